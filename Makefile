@@ -1,0 +1,67 @@
+# Developer entry points. Every target runs with loopback-only DDS discovery and a fixed domain
+# unless the caller sets them (e.g. `make run ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET`).
+# Workspace commands run through scripts/ws-env.sh (venv + colcon overlay), not a login shell.
+
+SHELL := /bin/bash
+.SHELLFLAGS := -eu -o pipefail -c
+.DEFAULT_GOAL := help
+
+export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
+export ROS_DOMAIN_ID ?= 42
+
+# Any CPython 3.10-3.13 works (the ROS wheels exist for those), e.g. PYTHON=python3.12.
+PYTHON ?= python3.11
+VENV := .venv
+WS_ENV := scripts/ws-env.sh
+# The stamp names the requirements' content: editing requirements.txt reinstalls, touching it
+# does not, and a second run finds the stamp and installs nothing.
+REQ_SHA := $(shell sha256sum requirements.txt | cut -d' ' -f1)
+STAMP := $(VENV)/.stamp-$(REQ_SHA)
+COLCON_BUILD_ARGS := --symlink-install --base-paths ../src --event-handlers console_cohesion-
+PYTEST_ARGS ?=
+
+.PHONY: help setup build run test bench lint clean
+
+help:
+	@echo 'make setup  create .venv ($(PYTHON)) and install requirements.txt (once per content)'
+	@echo 'make build  colcon build of src/* into ros2_ws/ (symlink install)'
+	@echo 'make run    setup + build, then idrrl-experiment main --quick --out results/main'
+	@echo 'make test   setup + build, then pytest over src/*/test and tests/'
+	@echo 'make bench  setup + build, then every bench/*.py'
+	@echo 'make lint   ruff check'
+	@echo 'make clean  remove ros2_ws/build, ros2_ws/install and ros2_ws/log'
+
+setup: $(STAMP)
+
+# No prerequisites on purpose: the file name carries the requirements' hash.
+$(STAMP):
+	@test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
+	@# pip warns about each missing local index directory of this machine's pip config: noise.
+	$(VENV)/bin/python -m pip install --quiet --upgrade pip 2>&1 \
+		| { grep -v 'is ignored: it is neither a file nor a directory' || true; }
+	$(VENV)/bin/python -m pip install --quiet -r requirements.txt 2>&1 \
+		| { grep -v 'is ignored: it is neither a file nor a directory' || true; }
+	rm -f $(VENV)/.stamp-*
+	touch $@
+
+build: setup
+	cd ros2_ws && COLCON_DEFAULTS_FILE="$$PWD/defaults.yaml" \
+		../$(WS_ENV) --venv-only colcon build $(COLCON_BUILD_ARGS)
+
+run: build
+	$(WS_ENV) scripts/ros2-run.sh idrrl_learner idrrl-experiment main --quick --out results/main
+
+test: export QT_QPA_PLATFORM ?= offscreen
+test: build
+	$(WS_ENV) pytest $(wildcard src/*/test) tests $(PYTEST_ARGS)
+
+bench: build
+	@shopt -s nullglob; scripts=(bench/*.py); \
+	if (( $${#scripts[@]} == 0 )); then echo 'make bench: no bench/*.py scripts'; fi; \
+	for f in "$${scripts[@]}"; do echo "== $$f"; $(WS_ENV) python "$$f"; done
+
+lint: setup
+	$(WS_ENV) --venv-only ruff check .
+
+clean:
+	rm -rf ros2_ws/build ros2_ws/install ros2_ws/log

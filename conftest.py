@@ -1,0 +1,39 @@
+"""Process-wide test environment defaults for every test directory (tests/ and src/*/test),
+set before any test module imports rclpy or Qt.
+
+- DDS discovery stays on loopback (mandatory on this machine: nothing may leave loopback).
+- Each run gets a fixed ROS domain; under pytest-xdist each worker gets its own domain
+  (base + worker index) so that parallel workers do not see each other's topics.
+- Qt renders offscreen, so GUI tests need no display.
+
+Values already in the environment win (the Makefile exports the same defaults).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+
+DEFAULT_ROS_DOMAIN_ID = 42
+# Fast DDS derives UDP ports from the domain id; 0..101 is the range that is safe on Linux.
+_MAX_SAFE_DOMAIN_ID = 101
+
+
+def _xdist_worker_index() -> int | None:
+    match = re.fullmatch(r'gw(\d+)', os.environ.get('PYTEST_XDIST_WORKER', ''))
+    return int(match.group(1)) if match else None
+
+
+def _domain_id() -> str:
+    base_text = os.environ.get('ROS_DOMAIN_ID', '')
+    base = int(base_text) if base_text.isdigit() else DEFAULT_ROS_DOMAIN_ID
+    worker = _xdist_worker_index()
+    if worker is None:
+        return str(base)
+    return str((base + worker) % (_MAX_SAFE_DOMAIN_ID + 1))
+
+
+os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+if 'ROS_DOMAIN_ID' not in os.environ or _xdist_worker_index() is not None:
+    os.environ['ROS_DOMAIN_ID'] = _domain_id()
+os.environ.setdefault('QT_QPA_PLATFORM', 'offscreen')

@@ -1,0 +1,105 @@
+"""The graph's contract: topic names, message types, QoS, frames and units, defined once.
+
+Every node, the recorder, the replay tool and the README table use these names; nothing else
+spells a topic. This module imports no rclpy so the pure cores and docs tooling can read it;
+:func:`qos_profile` builds the rclpy QoS object on demand.
+
+Custom ``.msg`` packages cannot be built from the PyPI wheels (see docs/setup.md), so the graph
+uses common_interfaces messages; where a field carries something its name does not say, the
+table below says so.
+
+| topic | type | QoS | frame | content and units |
+|---|---|---|---|---|
+| ``/joint_states`` | sensor_msgs/JointState | state | ``base_link`` | all 6 MH5F joints: position rad, velocity rad/s; header.stamp = sim time |
+| ``/ball/odom`` | nav_msgs/Odometry | state | ``plate`` -> ``ball`` | pose.position.x/y: ball position on the plate, m (origin at the plate centre, x along the 0.5 m side); twist.linear.x/y: ball velocity, m/s |
+| ``/reward`` | geometry_msgs/Vector3Stamped | state | ``plate`` | vector.x: reward of the step that led to this state; vector.y: status (0 running, 1 terminated: the ball fell, 2 truncated: 60 s limit, 3 episode start: no reward yet, vector.x 0); vector.z: episode number (1 = the first of a run) |
+| ``/episode/events`` | std_msgs/String | events | - | JSON ``{"event": "start"/"end", "episode": k, "stamp_ns": t, "steps": n, "return": R, "reason": "running"/"fell"/"time_limit"/"reset"}`` |
+| ``/acceleration_controller/commands`` | std_msgs/Float64MultiArray | command | - | 4 joint accelerations, rad/s^2, for joints 2-5 (joint_2_l .. joint_5_b); exactly one entry +-0.5 (the sim's accel_rad_s2; within 1e-9), the others 0 (the 8 actions); anything else, the all-zero command included (no neutral action), is dropped |
+| ``/clock`` | rosgraph_msgs/Clock | clock | - | sim time |
+| ``/arm_sim/reset`` (service) | std_srvs/Trigger | - | - | end the current episode (reason "reset") and start a new one |
+
+The four state topics of one step carry the same stamp (``header.stamp``; ``clock`` on
+``/clock``): the learner assembles a step only from messages with equal stamps. Sim time starts
+at 0 and advances by one step (0.01 s) per step and per episode change, so stamps strictly
+increase over a run. In lockstep mode the sim re-publishes its latest state with the *same*
+stamp when no command comes for a while (parameter ``lockstep_republish_s``): subscribers must
+deduplicate states by stamp.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+JOINT_STATES = '/joint_states'
+BALL_ODOM = '/ball/odom'
+REWARD = '/reward'
+EPISODE_EVENTS = '/episode/events'
+COMMANDS = '/acceleration_controller/commands'
+CLOCK = '/clock'
+RESET_SERVICE = '/arm_sim/reset'
+
+BASE_FRAME = 'base_link'
+PLATE_FRAME = 'plate'
+BALL_FRAME = 'ball'
+
+# vector.y of /reward
+STATUS_RUNNING = 0
+STATUS_TERMINATED = 1
+STATUS_TRUNCATED = 2
+STATUS_START = 3
+
+
+@dataclass(frozen=True)
+class QosSpec:
+    """A named QoS choice, rclpy-free: reliability, durability, history depth."""
+
+    name: str
+    reliable: bool
+    transient_local: bool
+    depth: int
+
+
+# Lockstep learning and loss-free recording need reliable delivery of every state message.
+STATE_QOS = QosSpec('state', reliable=True, transient_local=False, depth=100)
+COMMAND_QOS = QosSpec('command', reliable=True, transient_local=False, depth=10)
+# Late joiners (a recorder started after the simulator) still learn which episode is running.
+EVENTS_QOS = QosSpec('events', reliable=True, transient_local=True, depth=100)
+CLOCK_QOS = QosSpec('clock', reliable=False, transient_local=False, depth=1)
+
+
+@dataclass(frozen=True)
+class TopicSpec:
+    name: str
+    type_name: str   # ROS 2 type name, e.g. 'sensor_msgs/msg/JointState'
+    qos: QosSpec
+
+
+TOPICS: tuple[TopicSpec, ...] = (
+    TopicSpec(JOINT_STATES, 'sensor_msgs/msg/JointState', STATE_QOS),
+    TopicSpec(BALL_ODOM, 'nav_msgs/msg/Odometry', STATE_QOS),
+    TopicSpec(REWARD, 'geometry_msgs/msg/Vector3Stamped', STATE_QOS),
+    TopicSpec(EPISODE_EVENTS, 'std_msgs/msg/String', EVENTS_QOS),
+    TopicSpec(COMMANDS, 'std_msgs/msg/Float64MultiArray', COMMAND_QOS),
+    TopicSpec(CLOCK, 'rosgraph_msgs/msg/Clock', CLOCK_QOS),
+)
+TOPICS_BY_NAME = {t.name: t for t in TOPICS}
+
+
+def qos_profile(spec: QosSpec) -> Any:
+    """The rclpy QoSProfile for ``spec`` (imports rclpy lazily)."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=spec.depth,
+        reliability=ReliabilityPolicy.RELIABLE if spec.reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=(DurabilityPolicy.TRANSIENT_LOCAL if spec.transient_local
+                    else DurabilityPolicy.VOLATILE))
+
+
+def message_class(type_name: str) -> Any:
+    """Import the rclpy message class of ``'pkg/msg/Name'``."""
+    import importlib
+
+    pkg, _, name = type_name.split('/')
+    return getattr(importlib.import_module(f'{pkg}.msg'), name)

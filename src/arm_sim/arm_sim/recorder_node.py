@@ -1,0 +1,442 @@
+"""The ``recorder`` node: record topics into one rosbag2 (MCAP) bag per episode.
+
+It subscribes with ``raw=True`` (serialized CDR, written as received: no decode/encode round
+trip) to every topic of the contract (:data:`arm_sim.interfaces.TOPICS`) with the contract's
+QoS, or to the topics of the ``topics`` parameter. A topic outside the contract is subscribed
+once it appears in the graph, with a QoS adapted to its publishers (reliable / transient-local
+only if all of them are), as ``ros2 bag record`` does; its type must be one the rosbags
+ROS2_JAZZY typestore knows (the bag needs its message definition).
+
+Messages are split into episodes by :class:`arm_sim.recording.EpisodeSplitter` (the rule is in
+that module's docstring) and written by :class:`arm_sim.recording.EpisodeBagWriter` into
+``<bags_root>/<run_id>/<episode:05d>/``; ``<bags_root>/<run_id>/index.json`` lists the closed
+episodes (:class:`arm_sim.recording.RunIndex`). Bag time (MCAP log time) is the node's clock at
+receipt: wall time, or sim time with ``use_sim_time:=true`` (the header stamps inside the
+messages are sim time either way). Each connection carries the publishers' offered QoS as
+reported by the graph when the bag was opened (the contract's QoS if no publisher was known).
+Open bags are flushed every ``flush_period_s`` of wall time (see the crash-loss bound in
+:mod:`arm_sim.recording`).
+
+Parameters (all read once at start):
+
+| name | type | default | meaning |
+|---|---|---|---|
+| ``bags_root`` | string | ``bags`` | directory holding the runs |
+| ``run_id`` | string | UTC start time | run directory name, e.g. ``20250131T235959Z`` (1) |
+| ``topics`` | string[] | the contract's six topics | topics to record |
+| ``grace_s`` | double | 0.5 | how long the splitter waits for late messages, s |
+| ``flush_period_s`` | double | 0.5 | flush open bags at least this often (wall and bag time) |
+| ``flush_max_messages`` | integer | 200 | flush after this many unflushed messages |
+| ``fsync`` | bool | true | fsync each flush |
+
+(1) An existing run is continued: new episodes get new numbers, no bag is overwritten.
+
+Shutdown (Ctrl-C, SIGTERM, ``--duration-s``): everything still waiting is written, every open
+bag is closed (summary + ``metadata.yaml``) and entered in the run index, and the counts of
+received vs written messages per topic are logged (they are also the attributes ``received``
+and ``written``).
+
+Run it with ``ros2 run arm_sim recorder`` (or ``install/arm_sim/lib/arm_sim/recorder``), e.g.
+``recorder --ros-args -p bags_root:=bags -p run_id:=demo``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from collections import Counter
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import rclpy
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    ParameterType,
+)
+from rclpy.clock import Clock, ClockType
+from rclpy.context import Context
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.task import Future
+from rclpy.utilities import remove_ros_args
+
+from arm_sim import interfaces
+from arm_sim.recording import (
+    END_REASON_RECORDING_STOPPED,
+    Action,
+    CloseEpisode,
+    EpisodeBagWriter,
+    EpisodeRecord,
+    EpisodeSplitter,
+    EpisodeSummary,
+    FlushPolicy,
+    MessageInspector,
+    OpenEpisode,
+    RecordingError,
+    TopicInfo,
+    WriteMessage,
+    default_typestore,
+    duration_dict,
+    open_run,
+    qos_profile_dict,
+    utc_run_id,
+)
+
+NODE_NAME = 'recorder'
+POLL_PERIOD_S = 0.1
+DISCOVERY_PERIOD_S = 1.0
+# QoS of a subscription to a topic outside the contract (adapted to the publishers, like rosbag2).
+ADAPTED_DEPTH = 100
+
+
+def _positive_seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError as err:
+        msg = f'expected a number of seconds, got {text!r}'
+        raise argparse.ArgumentTypeError(msg) from err
+    if not math.isfinite(value) or value <= 0.0:
+        msg = f'expected a finite number of seconds > 0, got {text!r}'
+        raise argparse.ArgumentTypeError(msg)
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog=NODE_NAME,
+        description=(
+            'Record topics (by default the arm_sim contract topics) into one rosbag2/MCAP bag '
+            'per episode under <bags_root>/<run_id>/, with an index.json. Parameters '
+            '(bags_root, run_id, topics, grace_s, flush_period_s, flush_max_messages, fsync) '
+            'are ROS parameters: pass them after --ros-args, e.g. '
+            '--ros-args -p bags_root:=bags -p run_id:=demo.'
+        ),
+    )
+    parser.add_argument(
+        '--duration-s', type=_positive_seconds, default=None, metavar='SECONDS',
+        help='stop recording after this many seconds of wall time (default: until Ctrl-C or '
+             'SIGTERM); the open bag is closed either way')
+    return parser
+
+
+def qos_to_dict(profile: QoSProfile) -> dict[str, Any]:
+    """An rclpy QoS profile as the rosbag2 (metadata v9) dict."""
+    return {
+        'history': profile.history.name.lower(),
+        'depth': int(profile.depth),
+        'reliability': profile.reliability.name.lower(),
+        'durability': profile.durability.name.lower(),
+        'deadline': duration_dict(profile.deadline.nanoseconds),
+        'lifespan': duration_dict(profile.lifespan.nanoseconds),
+        'liveliness': profile.liveliness.name.lower(),
+        'liveliness_lease_duration': duration_dict(profile.liveliness_lease_duration.nanoseconds),
+        'avoid_ros_namespace_conventions': bool(profile.avoid_ros_namespace_conventions),
+    }
+
+
+def _descriptor(description: str, kind: int, **ranges: Any) -> ParameterDescriptor:
+    return ParameterDescriptor(description=description, type=kind, read_only=True, **ranges)
+
+
+class RecorderNode(Node):
+    """Records topics into episode bags (see the module docstring)."""
+
+    def __init__(self, *, context: Context | None = None,
+                 parameter_overrides: list[Parameter] | None = None) -> None:
+        super().__init__(NODE_NAME, context=context, parameter_overrides=parameter_overrides)
+        contract_names = [t.name for t in interfaces.TOPICS]
+        bags_root = self.declare_parameter('bags_root', 'bags', _descriptor(
+            'directory holding the runs', ParameterType.PARAMETER_STRING)).value
+        run_id = self.declare_parameter('run_id', '', _descriptor(
+            'run directory name (default: the UTC start time)',
+            ParameterType.PARAMETER_STRING)).value or utc_run_id()
+        topics = list(self.declare_parameter('topics', contract_names, _descriptor(
+            'topics to record (default: the contract topics)',
+            ParameterType.PARAMETER_STRING_ARRAY)).value)
+        grace_s = self.declare_parameter('grace_s', 0.5, _descriptor(
+            'how long the episode splitter waits for late messages, s',
+            ParameterType.PARAMETER_DOUBLE,
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=10.0)])).value
+        flush_period_s = self.declare_parameter('flush_period_s', 0.5, _descriptor(
+            'flush open bags at least this often (wall time, and bag time), s',
+            ParameterType.PARAMETER_DOUBLE,
+            floating_point_range=[FloatingPointRange(from_value=0.01, to_value=10.0)])).value
+        flush_max_messages = self.declare_parameter('flush_max_messages', 200, _descriptor(
+            'flush open bags after this many unflushed messages',
+            ParameterType.PARAMETER_INTEGER,
+            integer_range=[IntegerRange(from_value=1, to_value=100_000, step=1)])).value
+        fsync = self.declare_parameter('fsync', True, _descriptor(
+            'fsync each flush (survive a power loss too)',
+            ParameterType.PARAMETER_BOOL)).value
+        if not topics or len(set(topics)) != len(topics) or not all(
+                isinstance(t, str) and t.startswith('/') for t in topics):
+            msg = f'topics must be distinct absolute topic names, got {topics!r}'
+            raise RecordingError(msg)
+
+        self.flush_policy = FlushPolicy(max_messages=int(flush_max_messages),
+                                        max_span_ns=int(flush_period_s * 1e9), fsync=bool(fsync))
+        self.run = open_run(Path(bags_root), run_id)
+        self.splitter = EpisodeSplitter(grace_ns=int(grace_s * 1e9),
+                                        first_number=self.run.next_number())
+        self.inspector = MessageInspector()
+        self.received: Counter[str] = Counter({t: 0 for t in topics})
+        self.written: Counter[str] = Counter({t: 0 for t in topics})
+        self.errors: Counter[str] = Counter()
+        self.closed_episodes: list[EpisodeRecord] = []
+        self._writers: dict[int, EpisodeBagWriter] = {}
+        self._types: dict[str, str] = {}
+        self._last_qos: dict[str, tuple[dict[str, Any], ...]] = {}
+        self._subscriptions: dict[str, Any] = {}
+        self._waiting_topics: list[str] = []
+        self._closed = False
+        for name in topics:
+            spec = interfaces.TOPICS_BY_NAME.get(name)
+            if spec is not None:
+                self._subscribe(name, spec.type_name, interfaces.qos_profile(spec.qos))
+            else:
+                self._waiting_topics.append(name)
+
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(POLL_PERIOD_S, self._poll, clock=steady)
+        self.create_timer(flush_period_s, self._flush, clock=steady)
+        if self._waiting_topics:
+            self._discovery_timer = self.create_timer(DISCOVERY_PERIOD_S, self._discover,
+                                                      clock=steady)
+            self._discover()
+        self.get_logger().info(
+            f'recording {len(topics)} topic(s) into {self.run.run_dir}'
+            + (f'; waiting for {self._waiting_topics} to appear' if self._waiting_topics
+               else ''))
+
+    # -- subscriptions -----------------------------------------------------------------------
+
+    def _subscribe(self, name: str, type_name: str, qos: QoSProfile) -> None:
+        try:
+            msg_type = interfaces.message_class(type_name)
+        except (ImportError, AttributeError, ValueError) as err:
+            self.get_logger().error(f'cannot record {name}: no Python message type '
+                                    f'{type_name!r} ({err})')
+            self.errors['unknown_type'] += 1
+            return
+        try:
+            default_typestore().generate_msgdef(type_name, ros_version=2)
+        except Exception as err:  # noqa: BLE001 (rosbags raises several types)
+            self.get_logger().error(f'cannot record {name}: the rosbags typestore has no '
+                                    f'definition of {type_name!r} ({err})')
+            self.errors['unknown_type'] += 1
+            return
+        self._types[name] = type_name
+
+        def callback(raw: bytes, topic: str = name, kind: str = type_name) -> None:
+            self._on_message(topic, kind, raw)
+
+        self._subscriptions[name] = self.create_subscription(
+            msg_type, name, callback, qos, raw=True)
+        self.get_logger().debug(f'subscribed to {name} [{type_name}]')
+
+    def _discover(self) -> None:
+        if not self._waiting_topics:
+            self._discovery_timer.cancel()
+            return
+        graph = dict(self.get_topic_names_and_types())
+        for name in list(self._waiting_topics):
+            types = graph.get(name)
+            if not types:
+                continue
+            self._waiting_topics.remove(name)
+            if len(types) != 1:
+                self.get_logger().error(f'cannot record {name}: it has several types {types}')
+                self.errors['ambiguous_type'] += 1
+                continue
+            self._subscribe(name, types[0], self._adapted_qos(name))
+
+    def _adapted_qos(self, name: str) -> QoSProfile:
+        infos = self.get_publishers_info_by_topic(name)
+        reliable = bool(infos) and all(
+            i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos)
+        latched = bool(infos) and all(
+            i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos)
+        return QoSProfile(
+            history=HistoryPolicy.KEEP_LAST, depth=ADAPTED_DEPTH,
+            reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+            durability=(DurabilityPolicy.TRANSIENT_LOCAL if latched
+                        else DurabilityPolicy.VOLATILE))
+
+    def _topic_info(self, name: str) -> TopicInfo:
+        """The topic with its publishers' offered QoS (as rosbag2 records them)."""
+        profiles: tuple[dict[str, Any], ...] = ()
+        try:
+            profiles = tuple(qos_to_dict(i.qos_profile)
+                             for i in self.get_publishers_info_by_topic(name))
+        except Exception:  # noqa: BLE001 (the graph is gone during shutdown: use what we had)
+            profiles = self._last_qos.get(name, ())
+        if not profiles:
+            spec = interfaces.TOPICS_BY_NAME.get(name)
+            profiles = self._last_qos.get(name, ()) or (
+                (qos_profile_dict(spec.qos),) if spec is not None else ())
+        self._last_qos[name] = profiles
+        return TopicInfo(name, self._types[name], profiles)
+
+    # -- messages ----------------------------------------------------------------------------
+
+    def _on_message(self, topic: str, type_name: str, raw: bytes) -> None:
+        self.received[topic] += 1
+        if self._closed:
+            self.errors['after_close'] += 1
+            return
+        arrival = self.inspector.arrival(
+            topic, type_name, raw, log_time_ns=self.get_clock().now().nanoseconds,
+            arrival_ns=time.monotonic_ns())
+        self._apply(self.splitter.push(arrival))
+
+    def _apply(self, actions: Sequence[Action]) -> None:
+        for action in actions:
+            if isinstance(action, WriteMessage):
+                self._write(action)
+            elif isinstance(action, OpenEpisode):
+                self._open(action)
+            elif isinstance(action, CloseEpisode):
+                self._close(action)
+
+    def _open(self, action: OpenEpisode) -> None:
+        path = self.run.episode_path(action.number)
+        custom = {'run_id': self.run.run_id, 'episode': str(action.number),
+                  'sim_episode': '' if action.sim_episode is None else str(action.sim_episode),
+                  'partial': str(action.partial).lower()}
+        try:
+            self._writers[action.number] = EpisodeBagWriter(
+                path, [self._topic_info(t) for t in self._types], flush=self.flush_policy,
+                custom_data=custom)
+        except (RecordingError, OSError) as err:
+            self.errors['open_failed'] += 1
+            self.get_logger().error(f'cannot open the bag of episode {action.number}: {err}')
+            return
+        kind = 'partial episode' if action.partial else 'episode'
+        self.get_logger().info(f'{kind} {action.number} (sim episode {action.sim_episode}) '
+                               f'-> {path}')
+
+    def _write(self, action: WriteMessage) -> None:
+        arrival = action.arrival
+        writer = self._writers.get(action.number)
+        if writer is None:
+            self.errors['no_open_bag'] += 1
+            self.get_logger().error(f'no open bag for episode {action.number}: dropped a '
+                                    f'{arrival.topic} message', throttle_duration_sec=5.0)
+            return
+        try:
+            if not writer.has_topic(arrival.topic):
+                writer.add_topic(self._topic_info(arrival.topic))
+            writer.write(arrival.topic, arrival.type_name, arrival.log_time_ns, arrival.raw)
+        except (RecordingError, OSError) as err:
+            self.errors['write_failed'] += 1
+            self.get_logger().error(f'writing {arrival.topic} to episode {action.number} '
+                                    f'failed: {err}', throttle_duration_sec=5.0)
+            return
+        self.written[arrival.topic] += 1
+
+    def _close(self, action: CloseEpisode) -> None:
+        writer = self._writers.pop(action.number, None)
+        if writer is None:
+            return
+        try:
+            info = writer.close()
+            record = EpisodeRecord.from_close(action.summary, info, self.run.run_dir)
+            self.run.add(record)
+        except (RecordingError, OSError) as err:
+            self.errors['close_failed'] += 1
+            self.get_logger().error(f'closing the bag of episode {action.number} failed: {err}')
+            return
+        self.closed_episodes.append(record)
+        s = action.summary
+        self.get_logger().info(
+            f'episode {s.number} closed: {record.message_count} messages, steps {s.steps}, '
+            f'return {s.return_}, end {s.end_reason}'
+            + (f', {s.late_messages} late' if s.late_messages else ''))
+
+    def _poll(self) -> None:
+        if not self._closed:
+            self._apply(self.splitter.poll(time.monotonic_ns()))
+
+    def _flush(self) -> None:
+        for number, writer in list(self._writers.items()):
+            try:
+                writer.flush()
+            except (RecordingError, OSError) as err:
+                self.errors['flush_failed'] += 1
+                self.get_logger().error(f'flushing episode {number} failed: {err}',
+                                        throttle_duration_sec=5.0)
+
+    # -- shutdown ----------------------------------------------------------------------------
+
+    def close_recording(self) -> None:
+        """Write what waits, close every open bag, update the index, log the counts.
+
+        Idempotent; messages arriving later are counted as received but not written.
+        """
+        if self._closed:
+            return
+        self._apply(self.splitter.finish())
+        self._closed = True
+        for number in list(self._writers):
+            # Only if the splitter failed to close a bag it opened (a bug): keep the data.
+            self._close(CloseEpisode(number, EpisodeSummary(
+                number, None, True, None, None, None, None, END_REASON_RECORDING_STOPPED, 0)))
+        log = self.get_logger()
+        for topic in sorted(self.received):
+            log.info(f'{topic}: received {self.received[topic]}, '
+                     f'written {self.written[topic]}')
+        rejects = dict(self.inspector.rejects)
+        if rejects or self.errors:
+            log.warning(f'rejected for splitting: {rejects}; errors: {dict(self.errors)}')
+        log.info(f'{len(self.closed_episodes)} episode(s) closed, index {self.run.path}')
+
+    def stop_after(self, duration_s: float) -> Future:
+        """A future completed after ``duration_s`` of wall (steady) time."""
+        done = Future()
+
+        def _expire() -> None:
+            timer.cancel()
+            self.get_logger().info(f'--duration-s {duration_s:g} elapsed, stopping')
+            done.set_result(True)
+
+        timer = self.create_timer(duration_s, _expire,
+                                  clock=Clock(clock_type=ClockType.STEADY_TIME))
+        return done
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Console-script entry point; ``argv`` excludes the program name (like argparse)."""
+    full_argv = [sys.argv[0], *(sys.argv[1:] if argv is None else argv)]
+    # argparse must not see the ROS arguments (--ros-args -p ...): rcl parses them.
+    args = build_parser().parse_args(remove_ros_args(full_argv)[1:])
+
+    rclpy.init(args=full_argv)
+    try:
+        node = RecorderNode()
+    except RecordingError as err:
+        print(f'{NODE_NAME}: {err}', file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    try:
+        if args.duration_s is None:
+            rclpy.spin(node)
+        else:
+            rclpy.spin_until_future_complete(node, node.stop_after(args.duration_s))
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.close_recording()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

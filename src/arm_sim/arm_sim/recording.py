@@ -1,0 +1,1411 @@
+"""Episode bags: one rosbag2 bag per episode, the run index, salvage, and the episode splitter.
+
+Pure: no rclpy. The recorder node (:mod:`arm_sim.recorder_node`) only feeds this module.
+
+Layout of a run::
+
+    <bags_root>/<run_id>/index.json          the run index (RunIndex), rewritten atomically
+    <bags_root>/<run_id>/00000/metadata.yaml  rosbag2 metadata, version 9, written atomically
+    <bags_root>/<run_id>/00000/00000_0.mcap   MCAP storage (profile ros2, chunked, indexed)
+    <bags_root>/<run_id>/00001/...
+
+Bags (:class:`EpisodeBagWriter`)
+    rosbag2 format version 9 with MCAP storage, as ``ros2 bag record`` on Jazzy writes it: one
+    schema per type (encoding ``ros2msg``, the full concatenated message definition generated
+    by the rosbags ROS2_JAZZY typestore, so mcap-ros2-support can decode), one channel per topic
+    (``cdr``; channel metadata ``offered_qos_profiles``, the YAML list of the publishers' QoS,
+    and ``topic_type_hash``), a ``rosbag2`` metadata record with the serialized metadata, and
+    a ``metadata.yaml`` next to the file. The foxglove ``mcap`` writer is used underneath with
+    chunk CRCs on, and chunk and message indexes always written (never "fastwrite"). Messages
+    are the CDR bytes as received: nothing is decoded and re-encoded on the way.
+
+Crash-loss bound
+    The writer ends its chunk and hands it to the operating system (flush, then ``fsync``
+    unless disabled) as soon as ANY of these holds for the messages not yet flushed:
+    ``FlushPolicy.max_messages`` messages (default 200), ``FlushPolicy.max_bytes`` bytes of
+    message data (default 256 KiB), or a span of ``FlushPolicy.max_span_ns`` of bag time
+    between the first unflushed message and the newest one (default 0.5 s). A crash of the
+    writing process (even SIGKILL) therefore loses at most the unflushed tail: fewer than
+    ``max_messages`` messages, fewer than ``max_bytes`` + one message of data, and less than
+    ``max_span_ns`` of bag time. The recorder node also calls :meth:`EpisodeBagWriter.flush`
+    from a timer (every 0.5 s of wall time), which bounds the tail in wall time when messages
+    stop arriving. With ``fsync`` on, the same bound holds for a power loss. Everything that
+    was flushed is recoverable with :func:`salvage`; a bag without ``metadata.yaml`` is one
+    whose writer did not close.
+
+Episode splitting (:class:`EpisodeSplitter`) — the rule
+    Inputs are :class:`Arrival` records in arrival order. "State" messages carry a header
+    stamp (``stamp_ns`` is not None); /reward is one of them and its status ``vector.y ==
+    STATUS_START`` marks the first state of an episode.
+
+    1. A /reward message with status START and header stamp ``t`` (later than every earlier
+       START) opens a new episode at ``t``. The episode open before it is "superseded".
+    2. A state message belongs to the episode whose start is the latest start ``<=`` its stamp.
+       Because the four state topics of a step arrive in any order, a state message whose stamp
+       is newer than the newest /reward seen waits until /reward reaches its stamp (that
+       /reward says whether the stamp starts an episode), at most ``grace_ns`` of arrival time.
+       (Until the first /reward is seen, nothing waits.)
+    3. Messages without a header stamp (commands, /clock, anything else) go to the newest open
+       episode when they arrive. /episode/events go to the open episode whose number
+       (``"episode"``, matched with /reward ``vector.z``) they name; an event of an episode
+       newer than any /reward seen waits for its START (at most ``grace_ns``); an event of an
+       episode that is not open any more (e.g. transient-local history) is treated like a
+       message without a header stamp and does not close anything.
+    4. An "end" event (``stamp_ns`` e) closes its episode as soon as every state topic seen so
+       far has delivered a stamp ``>= e`` (per-topic delivery is in order, so all of the
+       episode's states have been seen), or ``grace_ns`` after the event arrived. A superseded
+       episode without an end event closes ``grace_ns`` after the next START arrived.
+    5. Messages arriving while no episode is open (before the first START, or between an end
+       and the next START) wait: the next START takes them (except state messages stamped
+       before it: they, and then everything else waiting, go to a *partial* episode opened for
+       them); after ``grace_ns`` without a START they open a partial episode. A partial episode
+       has no START (the recorder joined mid-episode, or the graph has no /reward at all: then
+       the whole recording is one partial episode).
+    6. A state message whose episode has already closed (it arrived more than ``grace_ns``
+       late) goes to the next open episode and is counted as ``late_messages`` there. Nothing
+       is ever dropped.
+
+    The simulator must stamp the first state of an episode later than the last state of the
+    previous one (rule 2 uses ``>=`` the START stamp).
+
+Run index (:class:`RunIndex`) — ``index.json``, format ``idrrl-run-index`` version 1::
+
+    {"format": "idrrl-run-index", "version": 1, "run_id": "...", "created_utc": "...",
+     "episodes": [{"number": 0, "path": "00000", "sim_episode": 0, "partial": false,
+                   "start_ns": ..., "end_ns": ..., "steps": 12, "return": -3.5,
+                   "end_reason": "fell", "late_messages": 0, "message_count": 60,
+                   "message_counts": {"/joint_states": 13, ...},
+                   "bag_start_ns": ..., "bag_end_ns": ...}, ...]}
+
+    ``number`` is the recorder's episode sequence number and the directory name (5 digits);
+    ``sim_episode`` the simulator's episode number (``vector.z`` / event ``"episode"``, null if
+    never seen). ``start_ns``/``end_ns`` are header/event stamps (sim time): the START stamp
+    (for a partial episode its first state stamp) and the end event's ``stamp_ns`` (else the
+    last state stamp). ``steps``/``return``/``end_reason`` come from the end event; without one
+    steps and return are counted from /reward (steps: non-START rewards with distinct stamps,
+    as the sim may re-publish a state with the same stamp) and the reason is
+    ``no_end_event`` (superseded) or ``recording_stopped`` (recorder shut down).
+    ``bag_start_ns``/``bag_end_ns`` are the bag's log-time range (the recorder's clock at
+    receipt). The file is rewritten atomically after each episode closes; episodes are listed
+    in closing order. Episode directories without an entry are bags of a recorder that did not
+    close them: see :meth:`RunIndex.unindexed` and :func:`salvage`.
+"""
+
+from __future__ import annotations
+
+import bisect
+import contextlib
+import datetime
+import json
+import math
+import os
+import re
+import struct
+from collections import Counter
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+from typing import Any, BinaryIO, NamedTuple
+
+import yaml
+from mcap.exceptions import McapError
+from mcap.reader import NonSeekingReader
+from mcap.writer import CompressionType, IndexType
+from mcap.writer import Writer as McapWriter
+
+from arm_sim import interfaces
+from arm_sim.interfaces import QosSpec, TopicSpec
+from idrrl_learner.atomic import atomic_write_bytes
+from idrrl_learner.errors import IdrrlError
+
+ROSBAG2_VERSION = 9
+STORAGE_IDENTIFIER = 'mcap'
+SCHEMA_ENCODING = 'ros2msg'
+MESSAGE_ENCODING = 'cdr'
+MCAP_PROFILE = 'ros2'
+LIBRARY = 'arm_sim.recording (mcap python writer)'
+METADATA_NAME = 'metadata.yaml'
+INDEX_NAME = 'index.json'
+RUN_INDEX_FORMAT = 'idrrl-run-index'
+RUN_INDEX_VERSION = 1
+EPISODE_DIR_DIGITS = 5
+
+END_REASON_NO_END_EVENT = 'no_end_event'
+END_REASON_RECORDING_STOPPED = 'recording_stopped'
+
+DEFAULT_GRACE_NS = 500_000_000
+
+_MCAP_MAGIC = b'\x89MCAP0\r\n'
+# rmw's "infinite" duration, as rosbag2 writes it into offered_qos_profiles.
+_INFINITE_DURATION = {'sec': 9223372036, 'nsec': 854775807}
+_MAX_STAMP_NS = 2**64 - 1
+
+
+class RecordingError(IdrrlError):
+    """Root of the recording errors: a bag, the run index or a recorded message is unusable."""
+
+
+class BagExistsError(RecordingError, FileExistsError):
+    """The bag directory exists already; bags are never overwritten."""
+
+
+class RunIndexError(RecordingError):
+    """``index.json`` is missing, malformed, of an unknown version, or inconsistent."""
+
+
+# --------------------------------------------------------------------------------------------
+# QoS and topics
+# --------------------------------------------------------------------------------------------
+
+def qos_profile_dict(spec: QosSpec) -> dict[str, Any]:
+    """The rosbag2 (metadata v9) dict of a contract QoS: keep_last, infinite durations."""
+    return {
+        'history': 'keep_last',
+        'depth': spec.depth,
+        'reliability': 'reliable' if spec.reliable else 'best_effort',
+        'durability': 'transient_local' if spec.transient_local else 'volatile',
+        'deadline': dict(_INFINITE_DURATION),
+        'lifespan': dict(_INFINITE_DURATION),
+        'liveliness': 'automatic',
+        'liveliness_lease_duration': dict(_INFINITE_DURATION),
+        'avoid_ros_namespace_conventions': False,
+    }
+
+
+def duration_dict(nanoseconds: int) -> dict[str, int]:
+    """``{'sec', 'nsec'}`` of a duration; rmw's infinite (and beyond) maps to rosbag2's value."""
+    if nanoseconds >= _INFINITE_DURATION['sec'] * 10**9 + _INFINITE_DURATION['nsec']:
+        return dict(_INFINITE_DURATION)
+    return {'sec': nanoseconds // 10**9, 'nsec': nanoseconds % 10**9}
+
+
+@dataclass(frozen=True, eq=False)
+class TopicInfo:
+    """A topic to record: name, ROS 2 type (``pkg/msg/Name``) and the publishers' QoS.
+
+    ``offered_qos_profiles`` holds one rosbag2 QoS dict per publisher (see
+    :func:`qos_profile_dict`), as ``ros2 bag record`` stores them; it may be empty.
+    """
+
+    name: str
+    type_name: str
+    offered_qos_profiles: tuple[Mapping[str, Any], ...] = ()
+
+    @classmethod
+    def from_spec(cls, spec: TopicSpec) -> TopicInfo:
+        """The contract's topic with the contract's QoS as the offered profile."""
+        return cls(spec.name, spec.type_name, (qos_profile_dict(spec.qos),))
+
+
+def contract_topic_info(name: str, type_name: str) -> TopicInfo:
+    """``name`` with the contract's QoS when it is a contract topic, else no QoS."""
+    spec = interfaces.TOPICS_BY_NAME.get(name)
+    if spec is not None and spec.type_name == type_name:
+        return TopicInfo.from_spec(spec)
+    return TopicInfo(name, type_name)
+
+
+@lru_cache(maxsize=1)
+def default_typestore() -> Any:
+    """The rosbags typestore of ROS 2 Jazzy (message definitions and CDR of standard types)."""
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+def _message_definition(typestore: Any, type_name: str) -> tuple[str, str]:
+    try:
+        msgdef, _ = typestore.generate_msgdef(type_name, ros_version=2)
+        rihs01 = typestore.hash_rihs01(type_name)
+    except Exception as err:  # rosbags raises several types (TypesysError, KeyError)
+        msg = (f'message type {type_name!r} is unknown to the rosbags typestore '
+               f'(ROS2_JAZZY standard types only); register its definition first: {err}')
+        raise RecordingError(msg) from err
+    return msgdef, rihs01
+
+
+# --------------------------------------------------------------------------------------------
+# The bag writer
+# --------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class FlushPolicy:
+    """When :class:`EpisodeBagWriter` ends a chunk and hands it to the OS (the crash bound)."""
+
+    max_messages: int = 200
+    """Flush when this many messages are unflushed."""
+    max_bytes: int = 256 * 1024
+    """Flush when the unflushed message data reaches this many bytes."""
+    max_span_ns: int = 500_000_000
+    """Flush when the newest message is this much bag time after the first unflushed one."""
+    fsync: bool = True
+    """``os.fsync`` after each flush (also survive a power loss, not only a process crash)."""
+
+    def __post_init__(self) -> None:
+        for name in ('max_messages', 'max_bytes', 'max_span_ns'):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                msg = f'FlushPolicy.{name} must be an int >= 1, got {value!r}'
+                raise RecordingError(msg)
+
+
+@dataclass(frozen=True)
+class BagInfo:
+    """What a closed bag holds."""
+
+    path: Path
+    message_counts: dict[str, int]
+    start_ns: int | None
+    end_ns: int | None
+
+    @property
+    def message_count(self) -> int:
+        return sum(self.message_counts.values())
+
+
+class _Channel(NamedTuple):
+    id: int
+    info: TopicInfo
+    rihs01: str
+
+
+class EpisodeBagWriter:
+    """Write one rosbag2 (v9, MCAP) bag directory; see the module docstring.
+
+    ``path`` is the bag directory; it must not exist (:class:`BagExistsError`), its parent is
+    created. ``topics`` are registered at once (a connection per topic even if it stays empty).
+    Use as a context manager or call :meth:`close`; close writes the MCAP summary and then
+    ``metadata.yaml`` atomically. Until then at most the unflushed tail described by
+    ``flush`` (:class:`FlushPolicy`) is at risk.
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        topics: Iterable[TopicInfo] = (),
+        *,
+        flush: FlushPolicy | None = None,
+        typestore: Any = None,
+        custom_data: Mapping[str, str] | None = None,
+    ) -> None:
+        self.path = Path(path)
+        self.flush_policy = flush if flush is not None else FlushPolicy()
+        self._typestore = typestore if typestore is not None else default_typestore()
+        self._custom_data = {str(k): str(v) for k, v in (custom_data or {}).items()}
+        if os.path.lexists(self.path):
+            msg = f'bag directory {self.path} exists already; bags are never overwritten'
+            raise BagExistsError(msg)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            self.path.mkdir()
+        except FileExistsError as err:
+            msg = f'bag directory {self.path} exists already; bags are never overwritten'
+            raise BagExistsError(msg) from err
+        self.mcap_path = self.path / f'{self.path.name}_0.mcap'
+        self._stream: BinaryIO = open(self.mcap_path, 'xb')  # noqa: SIM115 (closed in close())
+        self._mcap = McapWriter(
+            self._stream,
+            chunk_size=self.flush_policy.max_bytes,
+            compression=CompressionType.NONE,
+            index_types=IndexType.ALL,
+            enable_crcs=True,
+        )
+        self._mcap.start(profile=MCAP_PROFILE, library=LIBRARY)
+        self._stream.flush()
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, _Channel] = {}
+        self._counts: dict[str, int] = {}
+        self._start_ns: int | None = None
+        self._end_ns: int | None = None
+        self._unflushed_messages = 0
+        self._unflushed_bytes = 0
+        self._unflushed_first_ns: int | None = None
+        self._flushed_count = 0
+        self._closed = False
+        self._info: BagInfo | None = None
+        for topic in topics:
+            self.add_topic(topic)
+
+    # -- registration ------------------------------------------------------------------------
+
+    def has_topic(self, name: str) -> bool:
+        return name in self._channels
+
+    def add_topic(self, topic: TopicInfo) -> None:
+        """Register a topic (idempotent for the same type; another type is an error)."""
+        self._check_open()
+        known = self._channels.get(topic.name)
+        if known is not None:
+            if known.info.type_name != topic.type_name:
+                msg = (f'topic {topic.name!r} is registered with type {known.info.type_name!r},'
+                       f' not {topic.type_name!r}')
+                raise RecordingError(msg)
+            return
+        msgdef, rihs01 = _message_definition(self._typestore, topic.type_name)
+        schema_id = self._schemas.get(topic.type_name)
+        if schema_id is None:
+            schema_id = self._mcap.register_schema(
+                name=topic.type_name, encoding=SCHEMA_ENCODING, data=msgdef.encode())
+            self._schemas[topic.type_name] = schema_id
+        qos_yaml = yaml.safe_dump(
+            [dict(q) for q in topic.offered_qos_profiles], default_flow_style=False,
+            sort_keys=False).strip() if topic.offered_qos_profiles else ''
+        channel_id = self._mcap.register_channel(
+            topic=topic.name, message_encoding=MESSAGE_ENCODING, schema_id=schema_id,
+            metadata={'offered_qos_profiles': qos_yaml, 'topic_type_hash': rihs01})
+        self._channels[topic.name] = _Channel(channel_id, topic, rihs01)
+        self._counts[topic.name] = 0
+
+    # -- writing -----------------------------------------------------------------------------
+
+    def write(self, topic: str, type_name: str, stamp_ns: int, data: bytes | memoryview) -> None:
+        """Write one message's CDR bytes with bag (log) time ``stamp_ns``.
+
+        An unregistered topic is registered with the contract's QoS (if it is a contract topic).
+        """
+        self._check_open()
+        if not isinstance(stamp_ns, int) or isinstance(stamp_ns, bool) or not (
+                0 <= stamp_ns <= _MAX_STAMP_NS):
+            msg = f'stamp_ns must be an int in [0, 2**64), got {stamp_ns!r} on {topic!r}'
+            raise RecordingError(msg)
+        channel = self._channels.get(topic)
+        if channel is None:
+            self.add_topic(contract_topic_info(topic, type_name))
+            channel = self._channels[topic]
+        elif channel.info.type_name != type_name:
+            msg = (f'topic {topic!r} is registered with type {channel.info.type_name!r}, '
+                   f'cannot write a {type_name!r}')
+            raise RecordingError(msg)
+        payload = data if isinstance(data, bytes) else bytes(data)
+        count = self._counts[topic]
+        self._mcap.add_message(
+            channel_id=channel.id, log_time=stamp_ns, publish_time=stamp_ns, data=payload,
+            sequence=count & 0xFFFFFFFF)
+        self._counts[topic] = count + 1
+        self._start_ns = stamp_ns if self._start_ns is None else min(self._start_ns, stamp_ns)
+        self._end_ns = stamp_ns if self._end_ns is None else max(self._end_ns, stamp_ns)
+        self._unflushed_messages += 1
+        self._unflushed_bytes += len(payload)
+        if self._unflushed_first_ns is None:
+            self._unflushed_first_ns = stamp_ns
+        policy = self.flush_policy
+        if (self._unflushed_messages >= policy.max_messages
+                or self._unflushed_bytes >= policy.max_bytes
+                or abs(stamp_ns - self._unflushed_first_ns) >= policy.max_span_ns):
+            self.flush()
+
+    def flush(self) -> None:
+        """End the current chunk, write it out and (per policy) fsync. Cheap when idle."""
+        self._check_open()
+        if self._unflushed_messages == 0:
+            return
+        self._mcap.flush()
+        if self.flush_policy.fsync:
+            os.fsync(self._stream.fileno())
+        self._flushed_count += self._unflushed_messages
+        self._unflushed_messages = 0
+        self._unflushed_bytes = 0
+        self._unflushed_first_ns = None
+
+    def close(self) -> BagInfo:
+        """Finish the MCAP (summary, indexes, footer), then write ``metadata.yaml`` atomically.
+
+        Idempotent: a second call returns the same :class:`BagInfo`.
+        """
+        if self._info is not None:
+            return self._info
+        self._check_open()
+        self.flush()
+        metadata = self._metadata()
+        self._mcap.add_metadata('rosbag2', {
+            'serialized_metadata': yaml.safe_dump(
+                metadata['rosbag2_bagfile_information'], default_flow_style=False,
+                sort_keys=False)})
+        self._mcap.finish()
+        self._stream.flush()
+        os.fsync(self._stream.fileno())
+        self._stream.close()
+        self._closed = True
+        text = yaml.safe_dump(metadata, default_flow_style=False, sort_keys=False)
+        atomic_write_bytes(self.path / METADATA_NAME, text.encode())
+        self._info = BagInfo(self.path, dict(self._counts), self._start_ns, self._end_ns)
+        return self._info
+
+    def abort(self) -> None:
+        """Close the file without summary or metadata (what a crash leaves, but flushed)."""
+        if self._closed:
+            return
+        with contextlib.suppress(Exception):
+            self._mcap.flush()
+        self._stream.close()
+        self._closed = True
+
+    def __enter__(self) -> EpisodeBagWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        # Close on error too: everything written so far is valid data worth a readable bag.
+        if not self._closed:
+            self.close()
+
+    # -- state -------------------------------------------------------------------------------
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    @property
+    def message_counts(self) -> dict[str, int]:
+        return dict(self._counts)
+
+    @property
+    def message_count(self) -> int:
+        return sum(self._counts.values())
+
+    @property
+    def flushed_message_count(self) -> int:
+        """Messages already handed to the OS: what a crash now would leave recoverable."""
+        return self._flushed_count
+
+    def _check_open(self) -> None:
+        if self._closed:
+            msg = f'bag {self.path} is closed'
+            raise RecordingError(msg)
+
+    def _metadata(self) -> dict[str, Any]:
+        count = self.message_count
+        start = self._start_ns if self._start_ns is not None else 0
+        duration = (self._end_ns - start) if self._end_ns is not None else 0
+        name = self.mcap_path.name
+        return {'rosbag2_bagfile_information': {
+            'version': ROSBAG2_VERSION,
+            'storage_identifier': STORAGE_IDENTIFIER,
+            'duration': {'nanoseconds': duration},
+            'starting_time': {'nanoseconds_since_epoch': start},
+            'message_count': count,
+            'topics_with_message_count': [
+                {'topic_metadata': {
+                    'name': ch.info.name,
+                    'type': ch.info.type_name,
+                    'serialization_format': MESSAGE_ENCODING,
+                    'offered_qos_profiles': [dict(q) for q in ch.info.offered_qos_profiles],
+                    'type_description_hash': ch.rihs01,
+                }, 'message_count': self._counts[ch.info.name]}
+                for ch in self._channels.values()],
+            'compression_format': '',
+            'compression_mode': '',
+            'relative_file_paths': [name],
+            'files': [{'path': name, 'starting_time': {'nanoseconds_since_epoch': start},
+                       'duration': {'nanoseconds': duration}, 'message_count': count}],
+            'custom_data': dict(self._custom_data),
+            'ros_distro': 'jazzy',
+        }}
+
+
+# --------------------------------------------------------------------------------------------
+# Salvage of a bag whose writer did not close
+# --------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class SalvageReport:
+    """What a linear read of an MCAP file recovered."""
+
+    path: Path
+    """The MCAP file read."""
+    complete: bool
+    """The file ends with a footer and the closing magic (its writer closed it)."""
+    message_count: int
+    message_counts: dict[str, int]
+    start_ns: int | None
+    end_ns: int | None
+    stopped_by: str | None
+    """Why reading stopped before a footer (None when the footer was reached)."""
+
+
+def _mcap_file(path: Path) -> Path:
+    if path.is_dir():
+        files = sorted(path.glob('*.mcap'))
+        if len(files) != 1:
+            msg = f'expected exactly one .mcap file in {path}, found {len(files)}'
+            raise RecordingError(msg)
+        return files[0]
+    return path
+
+
+def _ends_with_magic(path: Path) -> bool:
+    with path.open('rb') as handle:
+        handle.seek(0, os.SEEK_END)
+        size = handle.tell()
+        if size < 2 * len(_MCAP_MAGIC):
+            return False
+        handle.seek(-len(_MCAP_MAGIC), os.SEEK_END)
+        return handle.read() == _MCAP_MAGIC
+
+
+def salvage(
+    path: str | os.PathLike[str],
+    on_message: Callable[[str, str, int, bytes], None] | None = None,
+) -> SalvageReport:
+    """Read an MCAP file (or the one in a bag directory) front to back, without its summary.
+
+    Works on a truncated file (a crashed writer: no summary, footer or closing magic): every
+    complete chunk is recovered, a partly written one is not. CRCs are checked, so a corrupt
+    chunk stops the read too. ``on_message(topic, type_name, log_time_ns, data)`` receives
+    each recovered message in file order.
+    """
+    mcap_path = _mcap_file(Path(path))
+    counts: Counter[str] = Counter()
+    start: int | None = None
+    end: int | None = None
+    stopped_by: str | None = None
+    with mcap_path.open('rb') as handle:
+        reader = NonSeekingReader(handle, validate_crcs=True)
+        try:
+            for schema, channel, message in reader.iter_messages(log_time_order=False):
+                counts[channel.topic] += 1
+                start = message.log_time if start is None else min(start, message.log_time)
+                end = message.log_time if end is None else max(end, message.log_time)
+                if on_message is not None:
+                    on_message(channel.topic, schema.name if schema else '', message.log_time,
+                               message.data)
+        except (McapError, EOFError, struct.error, ValueError) as err:
+            # A truncated record ends the read; what came before is complete and kept.
+            stopped_by = f'{type(err).__name__}: {err}'
+    complete = stopped_by is None and _ends_with_magic(mcap_path)
+    return SalvageReport(mcap_path, complete, sum(counts.values()), dict(counts), start, end,
+                         stopped_by)
+
+
+# --------------------------------------------------------------------------------------------
+# Reading what the splitter needs from raw CDR
+# --------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class EpisodeEvent:
+    """One /episode/events message (the JSON of the contract)."""
+
+    event: str
+    episode: int | None
+    stamp_ns: int | None
+    steps: int | None = None
+    return_: float | None = None
+    reason: str | None = None
+
+
+def _optional_int(doc: Mapping[str, Any], key: str, minimum: int = 0) -> int | None:
+    value = doc.get(key)
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        msg = f'episode event field {key!r} must be an int >= {minimum}, got {value!r}'
+        raise RecordingError(msg)
+    return value
+
+
+def parse_episode_event(text: str) -> EpisodeEvent:
+    """Parse and check the JSON of an /episode/events message (:class:`RecordingError`)."""
+    try:
+        doc = json.loads(text)
+    except (json.JSONDecodeError, RecursionError) as err:
+        msg = f'episode event is not JSON: {text[:80]!r}'
+        raise RecordingError(msg) from err
+    if not isinstance(doc, dict):
+        msg = f'episode event must be a JSON object, got {type(doc).__name__}'
+        raise RecordingError(msg)
+    event = doc.get('event')
+    if event not in ('start', 'end'):
+        msg = f"episode event 'event' must be 'start' or 'end', got {event!r}"
+        raise RecordingError(msg)
+    ret = doc.get('return')
+    if ret is not None:
+        if isinstance(ret, bool) or not isinstance(ret, int | float) or not math.isfinite(ret):
+            msg = f"episode event 'return' must be a finite number, got {ret!r}"
+            raise RecordingError(msg)
+        ret = float(ret)
+    reason = doc.get('reason')
+    if reason is not None and not isinstance(reason, str):
+        msg = f"episode event 'reason' must be a string, got {reason!r}"
+        raise RecordingError(msg)
+    return EpisodeEvent(event, _optional_int(doc, 'episode'), _optional_int(doc, 'stamp_ns'),
+                        _optional_int(doc, 'steps'), ret, reason)
+
+
+class Arrival(NamedTuple):
+    """One received message as the splitter sees it."""
+
+    topic: str
+    stamp_ns: int | None
+    """Header stamp (sim time); None for a type without a header."""
+    raw: bytes
+    status: int | None = None
+    """/reward ``vector.y`` (0..3) when valid, else None."""
+    type_name: str = ''
+    log_time_ns: int = 0
+    """Bag time to write the message with (the recorder's clock at receipt)."""
+    arrival_ns: int = 0
+    """Monotonic arrival time; grace periods are measured in it."""
+    sim_episode: int | None = None
+    """/reward ``vector.z``: the simulator's episode number."""
+    reward: float | None = None
+    """/reward ``vector.x``."""
+    event: EpisodeEvent | None = None
+    """The parsed /episode/events message."""
+
+
+def _cdr_body(raw: bytes) -> tuple[memoryview, str]:
+    """The CDR body after the 4-byte encapsulation, and the struct byte-order prefix."""
+    if len(raw) < 4 or raw[0] != 0 or raw[1] not in (0, 1):
+        msg = f'unsupported CDR encapsulation {bytes(raw[:2]).hex()} (expected 0000 or 0001)'
+        raise RecordingError(msg)
+    return memoryview(raw)[4:], '<' if raw[1] == 1 else '>'
+
+
+def _cdr_string(body: memoryview, order: str, pos: int) -> tuple[str, int]:
+    pos = (pos + 3) & ~3
+    try:
+        (length,) = struct.unpack_from(order + 'I', body, pos)
+    except struct.error as err:
+        msg = f'CDR string length at offset {pos} is past the end ({len(body)} bytes)'
+        raise RecordingError(msg) from err
+    pos += 4
+    if length < 1 or pos + length > len(body):
+        msg = f'CDR string of length {length} at offset {pos} does not fit {len(body)} bytes'
+        raise RecordingError(msg)
+    try:
+        text = bytes(body[pos:pos + length - 1]).decode('utf-8')  # the length counts the NUL
+    except UnicodeDecodeError as err:
+        msg = f'CDR string at offset {pos} is not UTF-8'
+        raise RecordingError(msg) from err
+    return text, pos + length
+
+
+def header_stamp_ns(raw: bytes) -> int:
+    """Header stamp of CDR bytes of a message whose first field is ``std_msgs/Header``.
+
+    Reads the encapsulation (little or big endian CDR) and ``stamp.sec``/``stamp.nanosec``
+    directly, without decoding the rest.
+    """
+    body, order = _cdr_body(raw)
+    if len(body) < 8:
+        msg = f'CDR message too short for a header stamp: {len(raw)} bytes'
+        raise RecordingError(msg)
+    sec, nanosec = struct.unpack_from(order + 'iI', body, 0)
+    if sec < 0 or nanosec >= 10**9:
+        msg = f'header stamp out of range: sec={sec}, nanosec={nanosec}'
+        raise RecordingError(msg)
+    return sec * 10**9 + nanosec
+
+
+def read_vector3_stamped(raw: bytes) -> tuple[int, float, float, float]:
+    """``(stamp_ns, x, y, z)`` of a CDR ``geometry_msgs/msg/Vector3Stamped``.
+
+    A direct read (trailing bytes after the last field are tolerated, as DDS may pad).
+    """
+    stamp = header_stamp_ns(raw)
+    body, order = _cdr_body(raw)
+    _, pos = _cdr_string(body, order, 8)  # header.frame_id
+    pos = (pos + 7) & ~7
+    try:
+        x, y, z = struct.unpack_from(order + 'ddd', body, pos)
+    except struct.error as err:
+        msg = f'Vector3Stamped CDR of {len(raw)} bytes is too short for its vector'
+        raise RecordingError(msg) from err
+    return stamp, x, y, z
+
+
+def read_string(raw: bytes) -> str:
+    """``data`` of a CDR ``std_msgs/msg/String``."""
+    body, order = _cdr_body(raw)
+    text, _ = _cdr_string(body, order, 0)
+    return text
+
+
+class MessageInspector:
+    """Builds :class:`Arrival` records from raw CDR, reading only stamps, status and events.
+
+    The written bytes stay the received ones; this reads a copy. Invalid content (non-finite
+    reward, bad status, malformed event JSON, bad stamp) does not stop recording: the message
+    is still recorded, only not used for splitting, and ``rejects[reason]`` counts it.
+    """
+
+    def __init__(self, typestore: Any = None, *, reward_topic: str = interfaces.REWARD,
+                 events_topic: str = interfaces.EPISODE_EVENTS) -> None:
+        self._typestore = typestore if typestore is not None else default_typestore()
+        self.reward_topic = reward_topic
+        self.events_topic = events_topic
+        self._has_header: dict[str, bool] = {}
+        self.rejects: Counter[str] = Counter()
+
+    def has_header(self, type_name: str) -> bool:
+        """Whether the type's first field is a ``std_msgs/msg/Header`` (false if unknown)."""
+        known = self._has_header.get(type_name)
+        if known is None:
+            try:
+                fields = self._typestore.fielddefs[type_name][1]
+            except KeyError:
+                fields = []
+            known = bool(fields) and fields[0][0] == 'header' and fields[0][1][1] == (
+                'std_msgs/msg/Header')
+            self._has_header[type_name] = known
+        return known
+
+    def arrival(self, topic: str, type_name: str, raw: bytes, *, log_time_ns: int,
+                arrival_ns: int) -> Arrival:
+        stamp: int | None = None
+        if self.has_header(type_name):
+            try:
+                stamp = header_stamp_ns(raw)
+            except RecordingError:
+                self.rejects['bad_header_stamp'] += 1
+        status = sim_episode = None
+        reward = None
+        event = None
+        if (topic == self.reward_topic and stamp is not None
+                and type_name == 'geometry_msgs/msg/Vector3Stamped'):
+            status, sim_episode, reward = self._reward(raw)
+        elif topic == self.events_topic and type_name == 'std_msgs/msg/String':
+            event = self._event(raw)
+        return Arrival(topic, stamp, raw, status, type_name, log_time_ns, arrival_ns,
+                       sim_episode, reward, event)
+
+    def _reward(self, raw: bytes) -> tuple[int | None, int | None, float | None]:
+        try:
+            _, x, y, z = read_vector3_stamped(raw)
+        except RecordingError:
+            self.rejects['undecodable_reward'] += 1
+            return None, None, None
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+            self.rejects['non_finite_reward'] += 1
+            return None, None, None
+        status = int(y) if y == int(y) and int(y) in (
+            interfaces.STATUS_RUNNING, interfaces.STATUS_TERMINATED,
+            interfaces.STATUS_TRUNCATED, interfaces.STATUS_START) else None
+        if status is None:
+            self.rejects['bad_reward_status'] += 1
+        episode = int(z) if z == int(z) and z >= 0 else None
+        if episode is None:
+            self.rejects['bad_episode_number'] += 1
+        return status, episode, x
+
+    def _event(self, raw: bytes) -> EpisodeEvent | None:
+        try:
+            text = read_string(raw)
+        except RecordingError:
+            self.rejects['undecodable_episode_event'] += 1
+            return None
+        try:
+            return parse_episode_event(text)
+        except RecordingError:
+            self.rejects['bad_episode_event'] += 1
+        return None
+
+
+# --------------------------------------------------------------------------------------------
+# The splitter
+# --------------------------------------------------------------------------------------------
+
+class OpenEpisode(NamedTuple):
+    number: int
+    start_ns: int | None
+    sim_episode: int | None
+    partial: bool
+
+
+class WriteMessage(NamedTuple):
+    number: int
+    arrival: Arrival
+
+
+@dataclass(frozen=True)
+class EpisodeSummary:
+    """What the splitter knows about a closed episode (see the run index fields)."""
+
+    number: int
+    sim_episode: int | None
+    partial: bool
+    start_ns: int | None
+    end_ns: int | None
+    steps: int | None
+    return_: float | None
+    end_reason: str
+    late_messages: int
+
+
+class CloseEpisode(NamedTuple):
+    number: int
+    summary: EpisodeSummary
+
+
+Action = OpenEpisode | WriteMessage | CloseEpisode
+
+
+@dataclass
+class _Episode:
+    number: int
+    start_ns: int | None
+    sim_episode: int | None
+    partial: bool
+    start_key: int  # start stamp; a partial episode's first stamp (-1: before everything)
+    end_event: EpisodeEvent | None = None
+    end_arrival_ns: int | None = None
+    superseded_at_ns: int | None = None
+    steps: int = 0
+    return_sum: float = 0.0
+    last_reward_ns: int | None = None
+    first_state_ns: int | None = None
+    last_state_ns: int | None = None
+    late: int = 0
+    written: int = 0
+
+
+class EpisodeSplitter:
+    """Decide which episode each message belongs to (the rule is in the module docstring).
+
+    :meth:`push` takes one :class:`Arrival` and returns the actions to carry out, in order:
+    :class:`OpenEpisode`, :class:`WriteMessage` (to an open episode), :class:`CloseEpisode`.
+    :meth:`poll` applies the grace periods at a given arrival time (call it from a timer);
+    :meth:`finish` writes everything still waiting and closes all episodes. Episode numbers
+    start at ``first_number`` and increase by one per opened episode.
+    """
+
+    def __init__(self, *, grace_ns: int = DEFAULT_GRACE_NS, first_number: int = 0,
+                 reward_topic: str = interfaces.REWARD) -> None:
+        if not isinstance(grace_ns, int) or grace_ns < 0:
+            msg = f'grace_ns must be an int >= 0, got {grace_ns!r}'
+            raise RecordingError(msg)
+        self.grace_ns = grace_ns
+        self.reward_topic = reward_topic
+        self._next_number = first_number
+        self._open: list[_Episode] = []          # open episodes, oldest first
+        self._starts: list[int] = []             # start keys of all episodes, ascending
+        self._start_numbers: list[int] = []
+        self._closed_numbers: set[int] = set()
+        self._future: list[Arrival] = []         # state messages newer than the newest /reward
+        self._held: list[Arrival] = []           # 'start' events of episodes not opened yet
+        self._gap: list[Arrival] = []            # arrivals while no episode was open
+        self._topic_max: dict[str, int] = {}
+        self._reward_max: int | None = None
+        self._latest_start: int | None = None
+        self._max_sim: int | None = None
+        self._finished = False
+
+    # -- public ------------------------------------------------------------------------------
+
+    @property
+    def open_numbers(self) -> tuple[int, ...]:
+        return tuple(ep.number for ep in self._open)
+
+    @property
+    def waiting(self) -> int:
+        """Messages not yet assigned (waiting for /reward, a START or a grace period)."""
+        return len(self._future) + len(self._held) + len(self._gap)
+
+    def push(self, arrival: Arrival) -> list[Action]:
+        if self._finished:
+            msg = 'EpisodeSplitter.push after finish()'
+            raise RecordingError(msg)
+        acts: list[Action] = []
+        now = arrival.arrival_ns
+        stamp = arrival.stamp_ns
+        if stamp is not None:
+            self._topic_max[arrival.topic] = max(self._topic_max.get(arrival.topic, stamp), stamp)
+        if arrival.topic == self.reward_topic and stamp is not None:
+            self._reward_max = stamp if self._reward_max is None else max(self._reward_max, stamp)
+            if arrival.sim_episode is not None:
+                self._max_sim = (arrival.sim_episode if self._max_sim is None
+                                 else max(self._max_sim, arrival.sim_episode))
+            if arrival.status == interfaces.STATUS_START and (
+                    self._latest_start is None or stamp > self._latest_start):
+                acts += self._open_started(arrival, now)
+            else:
+                acts += self._place_stamped(arrival, now)
+            acts += self._release_future(now, expired_only=False)
+            acts += self._release_held(now, expired_only=False)
+        elif stamp is not None:
+            if self._reward_max is not None and stamp > self._reward_max:
+                self._future.append(arrival)
+            else:
+                acts += self._place_stamped(arrival, now)
+        elif arrival.event is not None:
+            acts += self._place_event(arrival, now)
+        else:
+            acts += self._place_headerless(arrival, now)
+        acts += self.poll(now)
+        return acts
+
+    def poll(self, now_ns: int) -> list[Action]:
+        """Apply the grace periods that have run out at arrival time ``now_ns``."""
+        acts: list[Action] = []
+        acts += self._release_future(now_ns, expired_only=True)
+        acts += self._release_held(now_ns, expired_only=True)
+        if self._gap and not self._open and now_ns - self._gap[0].arrival_ns >= self.grace_ns:
+            acts += self._open_partial_for_gap(now_ns)
+        acts += self._close_ready(now_ns)
+        return acts
+
+    def finish(self) -> list[Action]:
+        """Place everything still waiting, then close every open episode."""
+        if self._finished:
+            return []
+        acts: list[Action] = []
+        far = 2**63
+        acts += self._release_future(far, expired_only=False, force=True)
+        acts += self._release_held(far, expired_only=False, force=True)
+        if self._gap:
+            acts += self._open_partial_for_gap(far)
+        for ep in list(self._open):
+            reason = (ep.end_event.reason or 'unknown') if ep.end_event is not None else (
+                END_REASON_RECORDING_STOPPED)
+            acts.append(self._close(ep, reason))
+        self._finished = True
+        return acts
+
+    # -- opening -----------------------------------------------------------------------------
+
+    def _new_episode(self, start_ns: int | None, sim: int | None, partial: bool,
+                     start_key: int) -> tuple[_Episode, OpenEpisode]:
+        ep = _Episode(self._next_number, start_ns, sim, partial, start_key)
+        self._next_number += 1
+        pos = bisect.bisect_right(self._starts, start_key)
+        self._starts.insert(pos, start_key)
+        self._start_numbers.insert(pos, ep.number)
+        self._open.append(ep)
+        self._open.sort(key=lambda e: (e.start_key, e.number))
+        return ep, OpenEpisode(ep.number, start_ns, sim, partial)
+
+    def _open_started(self, start: Arrival, now: int) -> list[Action]:
+        assert start.stamp_ns is not None  # guaranteed by push()  # noqa: S101
+        t = start.stamp_ns
+        acts: list[Action] = []
+        gap, self._gap = self._gap, []
+        # Before the first START, states stamped earlier belong to the episode the recorder
+        # joined in the middle of: a partial one. Later, such states are late ones (rule 6).
+        needs_partial = self._latest_start is None and any(
+            a.stamp_ns is not None and a.stamp_ns < t for a in gap)
+        partial = None
+        if needs_partial:
+            # The first episode owns every stamp before the first START.
+            key = -1 if not self._starts else min(
+                a.stamp_ns for a in gap if a.stamp_ns is not None)
+            sims = [a.sim_episode for a in gap if a.sim_episode is not None]
+            partial, opened = self._new_episode(None, sims[-1] if sims else None, True, key)
+            acts.append(opened)
+        for ep in self._open:
+            if ep.superseded_at_ns is None:
+                ep.superseded_at_ns = now
+        self._latest_start = t
+        ep, opened = self._new_episode(t, start.sim_episode, False, t)
+        acts.append(opened)
+        if partial is not None:
+            partial.superseded_at_ns = now
+        acts += self._place_stamped(start, now)
+        for a in gap:
+            if a.stamp_ns is not None:
+                acts += self._place_stamped(a, now)
+            else:
+                # Arrived before this START: with a partial episode it was "the running one".
+                acts.append(self._write(partial if partial is not None else ep, a))
+        return acts
+
+    def _open_partial_for_gap(self, now: int) -> list[Action]:
+        gap, self._gap = self._gap, []
+        stamps = [a.stamp_ns for a in gap if a.stamp_ns is not None]
+        sims = [a.sim_episode for a in gap if a.sim_episode is not None]
+        if not self._starts:
+            key = -1  # the first episode owns every stamp before the first START
+        elif stamps:
+            key = min(stamps)
+        else:
+            key = self._starts[-1]
+        ep, opened = self._new_episode(None, sims[-1] if sims else None, True, key)
+        acts: list[Action] = [opened]
+        for a in gap:
+            acts.append(self._write(ep, a))
+        return acts
+
+    # -- placing -----------------------------------------------------------------------------
+
+    def _write(self, ep: _Episode, a: Arrival, late: bool = False) -> WriteMessage:
+        if a.stamp_ns is not None:
+            ep.first_state_ns = (a.stamp_ns if ep.first_state_ns is None
+                                 else min(ep.first_state_ns, a.stamp_ns))
+            ep.last_state_ns = (a.stamp_ns if ep.last_state_ns is None
+                                else max(ep.last_state_ns, a.stamp_ns))
+        if a.topic == self.reward_topic and a.status is not None:
+            if ep.sim_episode is None and a.sim_episode is not None:
+                ep.sim_episode = a.sim_episode
+            # In lockstep the sim re-publishes a state with the same stamp: count it once.
+            fresh = a.stamp_ns is not None and (
+                ep.last_reward_ns is None or a.stamp_ns > ep.last_reward_ns)
+            if fresh:
+                ep.last_reward_ns = a.stamp_ns
+            if a.status != interfaces.STATUS_START and fresh:
+                ep.steps += 1
+                ep.return_sum += a.reward or 0.0
+        if late:
+            ep.late += 1
+        ep.written += 1
+        return WriteMessage(ep.number, a)
+
+    def _place_stamped(self, a: Arrival, now: int) -> list[Action]:
+        assert a.stamp_ns is not None  # noqa: S101
+        if not self._open:
+            self._gap.append(a)
+            return []
+        pos = bisect.bisect_right(self._starts, a.stamp_ns) - 1
+        owner = self._start_numbers[pos] if pos >= 0 else None
+        for ep in self._open:
+            if ep.number == owner:
+                return [self._write(ep, a)]
+        # Its episode is closed (or was never opened): the next open one takes it, as late.
+        later = [ep for ep in self._open if ep.start_key > a.stamp_ns]
+        return [self._write(later[0] if later else self._open[-1], a, late=True)]
+
+    def _place_headerless(self, a: Arrival, now: int) -> list[Action]:
+        if not self._open:
+            self._gap.append(a)
+            return []
+        return [self._write(self._open[-1], a)]
+
+    def _find_sim(self, sim: int | None) -> _Episode | None:
+        if sim is None:
+            return None
+        for ep in reversed(self._open):
+            if ep.sim_episode == sim:
+                return ep
+        return None
+
+    def _place_event(self, a: Arrival, now: int) -> list[Action]:
+        ev = a.event
+        assert ev is not None  # noqa: S101
+        target = self._find_sim(ev.episode)
+        if target is not None:
+            return [self._deliver_event(target, a, now)]
+        if ev.episode is not None and (self._max_sim is None or ev.episode > self._max_sim):
+            # An event of an episode whose START has not arrived yet: wait for it.
+            self._held.append(a)
+            return []
+        # An event of an episode that is not open (e.g. transient-local history): record it.
+        return self._place_headerless(a, now)
+
+    def _deliver_event(self, target: _Episode, a: Arrival, now: int) -> WriteMessage:
+        assert a.event is not None  # noqa: S101
+        if a.event.event == 'end':
+            target.end_event = a.event
+            target.end_arrival_ns = now
+        return self._write(target, a)
+
+    def _release_future(self, now: int, *, expired_only: bool,
+                        force: bool = False) -> list[Action]:
+        if not self._future:
+            return []
+        keep: list[Arrival] = []
+        ready: list[Arrival] = []
+        for a in self._future:
+            assert a.stamp_ns is not None  # noqa: S101
+            reached = self._reward_max is not None and a.stamp_ns <= self._reward_max
+            expired = now - a.arrival_ns >= self.grace_ns
+            if force or expired or (reached and not expired_only):
+                ready.append(a)
+            else:
+                keep.append(a)
+        self._future = keep
+        acts: list[Action] = []
+        for a in ready:
+            acts += self._place_stamped(a, now)
+        return acts
+
+    def _release_held(self, now: int, *, expired_only: bool,
+                      force: bool = False) -> list[Action]:
+        if not self._held:
+            return []
+        keep: list[Arrival] = []
+        acts: list[Action] = []
+        for a in self._held:
+            ev = a.event
+            assert ev is not None and ev.episode is not None  # noqa: S101
+            target = self._find_sim(ev.episode)
+            passed = self._max_sim is not None and ev.episode <= self._max_sim
+            expired = now - a.arrival_ns >= self.grace_ns
+            if target is not None:
+                acts.append(self._deliver_event(target, a, now))
+            elif force or expired or (passed and not expired_only):
+                acts += self._place_headerless(a, now)
+            else:
+                keep.append(a)
+        self._held = keep
+        return acts
+
+    # -- closing -----------------------------------------------------------------------------
+
+    def _states_complete(self, end_ns: int) -> bool:
+        if any(a.stamp_ns is not None and a.stamp_ns <= end_ns for a in self._future):
+            return False
+        return all(m >= end_ns for m in self._topic_max.values())
+
+    def _close_ready(self, now: int) -> list[Action]:
+        acts: list[Action] = []
+        for ep in list(self._open):
+            if ep.end_event is not None:
+                end = ep.end_event.stamp_ns
+                assert ep.end_arrival_ns is not None  # noqa: S101
+                if ((end is not None and self._states_complete(end))
+                        or now - ep.end_arrival_ns >= self.grace_ns):
+                    acts.append(self._close(ep, ep.end_event.reason or 'unknown'))
+            elif ep.superseded_at_ns is not None and now - ep.superseded_at_ns >= self.grace_ns:
+                acts.append(self._close(ep, END_REASON_NO_END_EVENT))
+        return acts
+
+    def _close(self, ep: _Episode, reason: str) -> CloseEpisode:
+        self._open.remove(ep)
+        self._closed_numbers.add(ep.number)
+        ev = ep.end_event
+        end_ns = ev.stamp_ns if ev is not None and ev.stamp_ns is not None else ep.last_state_ns
+        steps = ev.steps if ev is not None and ev.steps is not None else ep.steps
+        ret = ev.return_ if ev is not None and ev.return_ is not None else ep.return_sum
+        start = ep.start_ns if not ep.partial else ep.first_state_ns
+        summary = EpisodeSummary(ep.number, ep.sim_episode, ep.partial, start, end_ns, steps,
+                                 ret, reason, ep.late)
+        return CloseEpisode(ep.number, summary)
+
+
+# --------------------------------------------------------------------------------------------
+# The run index
+# --------------------------------------------------------------------------------------------
+
+_RUN_ID = re.compile(r'[A-Za-z0-9][A-Za-z0-9._-]{0,127}')
+
+
+def check_run_id(run_id: str) -> str:
+    """A run id is a plain directory name: letters, digits, ``._-``, at most 128 characters."""
+    if not isinstance(run_id, str) or not _RUN_ID.fullmatch(run_id):
+        msg = (f'run_id must be 1-128 characters of letters, digits, ".", "_" or "-" and start '
+               f'with a letter or digit, got {run_id!r}')
+        raise RecordingError(msg)
+    return run_id
+
+
+def utc_run_id(now: datetime.datetime | None = None) -> str:
+    """The default run id: the UTC time, e.g. ``20250131T235959Z``."""
+    now = now or datetime.datetime.now(datetime.UTC)
+    return now.astimezone(datetime.UTC).strftime('%Y%m%dT%H%M%SZ')
+
+
+def episode_dir_name(number: int) -> str:
+    return f'{number:0{EPISODE_DIR_DIGITS}d}'
+
+
+@dataclass(frozen=True)
+class EpisodeRecord:
+    """One episode of the run index (the fields are documented in the module docstring)."""
+
+    number: int
+    path: str
+    sim_episode: int | None
+    partial: bool
+    start_ns: int | None
+    end_ns: int | None
+    steps: int | None
+    return_: float | None
+    end_reason: str
+    late_messages: int
+    message_counts: dict[str, int] = field(default_factory=dict)
+    bag_start_ns: int | None = None
+    bag_end_ns: int | None = None
+
+    @property
+    def message_count(self) -> int:
+        return sum(self.message_counts.values())
+
+    @classmethod
+    def from_close(cls, summary: EpisodeSummary, bag: BagInfo, run_dir: Path) -> EpisodeRecord:
+        ret = summary.return_
+        return cls(summary.number, bag.path.relative_to(run_dir).as_posix(),
+                   summary.sim_episode, summary.partial, summary.start_ns, summary.end_ns,
+                   summary.steps, ret if ret is None or math.isfinite(ret) else None,
+                   summary.end_reason, summary.late_messages, dict(bag.message_counts),
+                   bag.start_ns, bag.end_ns)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            'number': self.number, 'path': self.path, 'sim_episode': self.sim_episode,
+            'partial': self.partial, 'start_ns': self.start_ns, 'end_ns': self.end_ns,
+            'steps': self.steps, 'return': self.return_, 'end_reason': self.end_reason,
+            'late_messages': self.late_messages, 'message_count': self.message_count,
+            'message_counts': dict(self.message_counts), 'bag_start_ns': self.bag_start_ns,
+            'bag_end_ns': self.bag_end_ns,
+        }
+
+    @classmethod
+    def from_json(cls, doc: Any) -> EpisodeRecord:
+        if not isinstance(doc, dict):
+            msg = f'run index episode must be an object, got {type(doc).__name__}'
+            raise RunIndexError(msg)
+        try:
+            counts = doc['message_counts']
+            if not isinstance(counts, dict) or not all(
+                    isinstance(k, str) and isinstance(v, int) for k, v in counts.items()):
+                msg = f'message_counts must map topics to ints, got {counts!r}'
+                raise RunIndexError(msg)
+            record = cls(
+                number=_int_field(doc, 'number'), path=_str_field(doc, 'path'),
+                sim_episode=_int_field(doc, 'sim_episode', optional=True),
+                partial=bool(doc['partial']),
+                start_ns=_int_field(doc, 'start_ns', optional=True),
+                end_ns=_int_field(doc, 'end_ns', optional=True),
+                steps=_int_field(doc, 'steps', optional=True),
+                return_=None if doc['return'] is None else float(doc['return']),
+                end_reason=_str_field(doc, 'end_reason'),
+                late_messages=_int_field(doc, 'late_messages'),
+                message_counts=dict(counts),
+                bag_start_ns=_int_field(doc, 'bag_start_ns', optional=True),
+                bag_end_ns=_int_field(doc, 'bag_end_ns', optional=True))
+        except KeyError as err:
+            msg = f'run index episode lacks the field {err.args[0]!r}: {doc!r}'
+            raise RunIndexError(msg) from err
+        except (TypeError, ValueError) as err:
+            msg = f'run index episode has a malformed field: {err}'
+            raise RunIndexError(msg) from err
+        if Path(record.path).is_absolute() or '..' in Path(record.path).parts:
+            msg = f'run index episode path must be relative inside the run, got {record.path!r}'
+            raise RunIndexError(msg)
+        return record
+
+
+def _int_field(doc: Mapping[str, Any], key: str, optional: bool = False) -> Any:
+    value = doc[key]
+    if value is None and optional:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int):
+        msg = f'run index field {key!r} must be an int{" or null" if optional else ""}, ' \
+              f'got {value!r}'
+        raise RunIndexError(msg)
+    return value
+
+
+def _str_field(doc: Mapping[str, Any], key: str) -> str:
+    value = doc[key]
+    if not isinstance(value, str):
+        msg = f'run index field {key!r} must be a string, got {value!r}'
+        raise RunIndexError(msg)
+    return value
+
+
+class RunIndex:
+    """``<bags_root>/<run_id>/index.json``: the episodes of a run (format in the module doc).
+
+    :meth:`add` appends an episode and rewrites the file atomically (temp file, fsync,
+    rename, directory fsync), so a reader sees the previous or the new list, never a part.
+    """
+
+    def __init__(self, run_dir: str | os.PathLike[str], run_id: str,
+                 episodes: Sequence[EpisodeRecord] = (), created_utc: str | None = None) -> None:
+        self.run_dir = Path(run_dir)
+        self.run_id = check_run_id(run_id)
+        self._episodes: list[EpisodeRecord] = list(episodes)
+        self.created_utc = created_utc or datetime.datetime.now(datetime.UTC).isoformat(
+            timespec='seconds')
+
+    @property
+    def path(self) -> Path:
+        return self.run_dir / INDEX_NAME
+
+    @property
+    def episodes(self) -> tuple[EpisodeRecord, ...]:
+        return tuple(self._episodes)
+
+    def episode_path(self, number: int) -> Path:
+        return self.run_dir / episode_dir_name(number)
+
+    def next_number(self) -> int:
+        """One more than any indexed episode or existing episode directory (never reuse)."""
+        numbers = [e.number for e in self._episodes]
+        if self.run_dir.is_dir():
+            numbers += [int(p.name) for p in self.run_dir.iterdir()
+                        if p.name.isdigit() and p.is_dir()]
+        return max(numbers) + 1 if numbers else 0
+
+    def unindexed(self) -> list[Path]:
+        """Episode directories without an index entry (a recorder crashed or is still open)."""
+        indexed = {e.path for e in self._episodes}
+        if not self.run_dir.is_dir():
+            return []
+        return sorted(p for p in self.run_dir.iterdir()
+                      if p.is_dir() and p.name.isdigit() and p.name not in indexed)
+
+    def add(self, record: EpisodeRecord) -> None:
+        if any(e.number == record.number for e in self._episodes):
+            msg = f'episode {record.number} is already in the run index {self.path}'
+            raise RunIndexError(msg)
+        self._episodes.append(record)
+        self.save()
+
+    def to_json(self) -> dict[str, Any]:
+        return {'format': RUN_INDEX_FORMAT, 'version': RUN_INDEX_VERSION,
+                'run_id': self.run_id, 'created_utc': self.created_utc,
+                'episodes': [e.to_json() for e in self._episodes]}
+
+    def save(self) -> None:
+        text = json.dumps(self.to_json(), indent=1, allow_nan=False) + '\n'
+        atomic_write_bytes(self.path, text.encode(), overwrite=True)
+
+    @classmethod
+    def load(cls, run_dir: str | os.PathLike[str]) -> RunIndex:
+        path = Path(run_dir) / INDEX_NAME
+        try:
+            doc = json.loads(path.read_text(encoding='utf-8'))
+        except FileNotFoundError as err:
+            msg = f'no run index at {path}'
+            raise RunIndexError(msg) from err
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+            msg = f'run index {path} is unreadable or not JSON: {err}'
+            raise RunIndexError(msg) from err
+        if not isinstance(doc, dict) or doc.get('format') != RUN_INDEX_FORMAT:
+            got = doc.get('format') if isinstance(doc, dict) else type(doc).__name__
+            msg = f'{path} is not a run index: format {got!r}, expected {RUN_INDEX_FORMAT!r}'
+            raise RunIndexError(msg)
+        if doc.get('version') != RUN_INDEX_VERSION:
+            msg = (f'run index {path} has version {doc.get("version")!r}; this reader knows '
+                   f'version {RUN_INDEX_VERSION}')
+            raise RunIndexError(msg)
+        episodes = doc.get('episodes')
+        if not isinstance(episodes, list):
+            msg = f'run index {path}: "episodes" must be a list, got {episodes!r}'
+            raise RunIndexError(msg)
+        try:
+            run_id = check_run_id(doc.get('run_id'))
+        except RecordingError as err:
+            raise RunIndexError(f'run index {path}: {err}') from err
+        return cls(run_dir, run_id, [EpisodeRecord.from_json(e) for e in episodes],
+                   created_utc=str(doc.get('created_utc', '')) or None)
+
+
+def open_run(bags_root: str | os.PathLike[str], run_id: str) -> RunIndex:
+    """Open ``<bags_root>/<run_id>`` for recording: load its index, or create an empty one.
+
+    Recording into an existing run continues the episode numbering; no bag is overwritten.
+    """
+    run_dir = Path(bags_root) / check_run_id(run_id)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    if (run_dir / INDEX_NAME).exists():
+        index = RunIndex.load(run_dir)
+        if index.run_id != run_id:
+            msg = f'run index {index.path} is of run {index.run_id!r}, not {run_id!r}'
+            raise RunIndexError(msg)
+        return index
+    index = RunIndex(run_dir, run_id)
+    index.save()
+    return index
+
+
+def read_run_index(run_dir: str | os.PathLike[str]) -> RunIndex:
+    """Load ``<run_dir>/index.json`` (:class:`RunIndexError` if missing, corrupt or unknown)."""
+    return RunIndex.load(run_dir)
+
+
+def iter_episode_bags(run_dir: str | os.PathLike[str]) -> Iterator[tuple[EpisodeRecord, Path]]:
+    """The indexed episodes of a run with their bag directories, in index order."""
+    index = RunIndex.load(run_dir)
+    for record in index.episodes:
+        yield record, index.run_dir / record.path

@@ -1,0 +1,340 @@
+"""The node's ROS-free core: parameters, command validation, episodes and stamps."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+import numpy as np
+import pytest
+
+from arm_sim.env import ArmBalanceEnv
+from arm_sim.interfaces import (
+    STATUS_RUNNING,
+    STATUS_START,
+    STATUS_TERMINATED,
+    STATUS_TRUNCATED,
+)
+from arm_sim.physics import FALL_REWARD, JOINT_NAMES, N_ACTIONS, ArmParams
+from arm_sim.sim_core import (
+    REJECT_REASONS,
+    CommandRejected,
+    EpisodeEvent,
+    RejectCounter,
+    SimConfig,
+    SimCore,
+    Snapshot,
+    action_to_command,
+    command_to_action,
+    stamp_parts,
+)
+from idrrl_learner.errors import ConfigError, IdrrlError
+
+DT_NS = 10_000_000
+
+
+def events(outputs: list) -> list[EpisodeEvent]:
+    return [o for o in outputs if isinstance(o, EpisodeEvent)]
+
+
+def snapshots(outputs: list) -> list[Snapshot]:
+    return [o for o in outputs if isinstance(o, Snapshot)]
+
+
+# --- configuration ---------------------------------------------------------------------------
+
+
+def test_defaults_are_the_thesis_and_arm_params_defaults() -> None:
+    config = SimConfig()
+    assert config.mode == 'lockstep'
+    assert config.max_episode_steps == 6000
+    assert config.max_episodes == 0
+    assert config.arm_params == ArmParams()
+    for f in dataclasses.fields(SimConfig):
+        assert f.metadata['help'], f.name
+
+
+def test_lists_become_tuples() -> None:
+    config = SimConfig(velocity_limit_rad_s=[1, 2, 3, 4, 5, 6])
+    assert config.velocity_limit_rad_s == (1.0, 2.0, 3.0, 4.0, 5.0, 6.0)
+    assert config.arm_params.velocity_limit_rad_s == config.velocity_limit_rad_s
+
+
+@pytest.mark.parametrize(
+    ('name', 'value', 'match'),
+    [
+        ('mode', 'fast', r"parameter mode = 'fast' is invalid: expected one of"),
+        ('ball_start', 'top', r'parameter ball_start'),
+        ('seed', -2, r'parameter seed'),
+        ('seed', 1.5, r'parameter seed'),
+        ('max_episode_steps', 0, r'parameter max_episode_steps'),
+        ('max_episodes', -1, r'parameter max_episodes'),
+        ('shutdown_when_done', 1, r'parameter shutdown_when_done'),
+        ('lockstep_republish_s', math.nan, r'parameter lockstep_republish_s'),
+        ('lockstep_republish_s', -1.0, r'parameter lockstep_republish_s'),
+        ('accel_rad_s2', 0.0, r'invalid parameter: accel_rad_s2'),
+        ('plate_size_y_m', -0.25, r'invalid parameter: plate_size_y_m'),
+        ('position_upper_rad', (1.0,) * 5, r'invalid parameter: position_upper_rad'),
+        ('position_lower_rad', (0.1,) + (-1.0,) * 5, r'joint_1_s'),
+    ],
+)
+def test_invalid_values_name_the_parameter(name: str, value: object, match: str) -> None:
+    with pytest.raises(ConfigError, match=match):
+        SimConfig(**{name: value})
+
+
+# --- commands --------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize('action', range(N_ACTIONS))
+def test_every_action_round_trips(action: int) -> None:
+    command = action_to_command(action, 0.5)
+    assert sum(v != 0.0 for v in command) == 1
+    assert command_to_action(command, 0.5) == action
+
+
+def test_action_layout_matches_physics() -> None:
+    # Action 2k is + on used joint k, 2k + 1 is -.
+    assert command_to_action([0.0, 0.5, 0.0, 0.0], 0.5) == 2
+    assert command_to_action([0.0, 0.0, 0.0, -0.5], 0.5) == 7
+
+
+def test_tolerance_is_1e_9() -> None:
+    assert command_to_action([0.5 + 5e-10, 1e-10, 0.0, 0.0], 0.5) == 0
+    with pytest.raises(CommandRejected):
+        command_to_action([0.5 + 1e-6, 0.0, 0.0, 0.0], 0.5)
+
+
+@pytest.mark.parametrize(
+    ('values', 'reason'),
+    [
+        ([], 'wrong_length'),
+        ([0.5, 0.0, 0.0], 'wrong_length'),
+        ([0.5, 0.0, 0.0, 0.0, 0.0], 'wrong_length'),
+        ([math.nan, 0.0, 0.0, 0.0], 'non_finite'),
+        ([0.0, math.inf, 0.0, 0.0], 'non_finite'),
+        ([0.0, 0.0, -math.inf, 0.5], 'non_finite'),
+        ([0.0, 0.0, 0.0, 0.0], 'neutral'),
+        ([0.5, 0.5, 0.0, 0.0], 'not_an_action'),
+        ([0.5, -0.5, 0.0, 0.0], 'not_an_action'),
+        ([0.25, 0.0, 0.0, 0.0], 'not_an_action'),
+        ([0.0, 0.0, 1.0, 0.0], 'not_an_action'),
+        ([1e300, 0.0, 0.0, 0.0], 'not_an_action'),
+    ],
+)
+def test_malformed_commands_are_rejected_with_a_reason(values: list[float], reason: str) -> None:
+    with pytest.raises(CommandRejected) as exc_info:
+        command_to_action(values, 0.5)
+    assert exc_info.value.reason == reason
+    assert reason in REJECT_REASONS
+
+
+def test_rejects_follow_accel_parameter() -> None:
+    assert command_to_action([0.0, -2.0, 0.0, 0.0], 2.0) == 3
+    with pytest.raises(CommandRejected, match='not an action'):
+        command_to_action([0.0, -0.5, 0.0, 0.0], 2.0)
+
+
+@pytest.mark.parametrize('action', [-1, N_ACTIONS, 1.0, True, None])
+def test_action_to_command_refuses_non_actions(action: object) -> None:
+    with pytest.raises(ConfigError, match='action must be an int'):
+        action_to_command(action, 0.5)  # type: ignore[arg-type]
+
+
+def test_reject_counter_throttles_per_reason() -> None:
+    counter = RejectCounter(interval_s=5.0)
+    assert counter.record('non_finite', 0.0)
+    assert not counter.record('non_finite', 1.0)
+    # Another reason is not hidden by the first one's throttle.
+    assert counter.record('neutral', 1.0)
+    assert counter.record('non_finite', 5.0)
+    assert counter.counts == {'wrong_length': 0, 'non_finite': 3, 'neutral': 1,
+                              'not_an_action': 0}
+    assert counter.total == 4
+    assert 'non_finite 3' in counter.summary()
+    with pytest.raises(IdrrlError, match='unknown reject reason'):
+        counter.record('bogus', 0.0)
+
+
+# --- stamps and events -----------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(('ns', 'parts'), [(0, (0, 0)), (10_000_000, (0, 10_000_000)),
+                                           (61_990_000_000, (61, 990_000_000))])
+def test_stamp_parts(ns: int, parts: tuple[int, int]) -> None:
+    assert stamp_parts(ns) == parts
+
+
+@pytest.mark.parametrize('ns', [-1, 1.5])
+def test_stamp_parts_refuses_bad_stamps(ns: object) -> None:
+    with pytest.raises(IdrrlError, match='stamp_ns'):
+        stamp_parts(ns)  # type: ignore[arg-type]
+
+
+def test_event_json_has_the_contract_keys() -> None:
+    event = EpisodeEvent('end', 3, 120_000_000, 11, -990.0, 'fell')
+    assert json.loads(event.to_json()) == {
+        'event': 'end', 'episode': 3, 'stamp_ns': 120_000_000, 'steps': 11,
+        'return': -990.0, 'reason': 'fell'}
+
+
+# --- episodes --------------------------------------------------------------------------------
+
+
+def test_begin_starts_episode_one_at_time_zero() -> None:
+    core = SimCore(SimConfig(ball_start='right'))
+    out = core.begin()
+    assert out == [EpisodeEvent('start', 1, 0, 0, 0.0, 'running'), core.latest]
+    snap = out[1]
+    assert isinstance(snap, Snapshot)
+    assert (snap.stamp_ns, snap.episode, snap.steps, snap.status, snap.reward) == (
+        0, 1, 0, STATUS_START, 0.0)
+    assert snap.ball_position_m == (0.125, 0.0)
+    assert len(snap.joint_positions_rad) == len(JOINT_NAMES) == len(snap.joint_velocities_rad_s)
+    with pytest.raises(IdrrlError, match='twice'):
+        core.begin()
+
+
+def test_step_before_begin_is_an_error() -> None:
+    with pytest.raises(IdrrlError, match='before begin'):
+        SimCore(SimConfig()).step(0)
+
+
+@pytest.mark.parametrize('action', [-1, 8, 2.0, 'a'])
+def test_step_refuses_invalid_actions(action: object) -> None:
+    core = SimCore(SimConfig())
+    core.begin()
+    with pytest.raises(ConfigError, match='action must be'):
+        core.step(action)  # type: ignore[arg-type]
+
+
+def test_each_step_advances_one_dt_and_moves_the_commanded_joint() -> None:
+    core = SimCore(SimConfig(ball_start='middle'))
+    core.begin()
+    for i in range(1, 4):
+        (snap,) = core.step(2)  # +accel on joint_3_u
+        assert snap.stamp_ns == i * DT_NS
+        assert (snap.steps, snap.status, snap.reward) == (i, STATUS_RUNNING, 1.0)
+        assert snap.joint_velocities_rad_s[2] == pytest.approx(0.5 * 0.01 * i)
+        assert snap.joint_velocities_rad_s[1] == 0.0
+    assert core.episode_return == 3.0
+
+
+def test_truncation_ends_the_episode_and_starts_the_next_one_dt_later() -> None:
+    core = SimCore(SimConfig(ball_start='middle', max_episode_steps=3))
+    core.begin()
+    core.step(0)
+    core.step(1)
+    out = core.step(0)
+    assert [type(o) for o in out] == [Snapshot, EpisodeEvent, EpisodeEvent, Snapshot]
+    last, end, start, first = out
+    assert (last.stamp_ns, last.status, last.reward) == (3 * DT_NS, STATUS_TRUNCATED, 1.0)
+    assert end == EpisodeEvent('end', 1, 3 * DT_NS, 3, 3.0, 'time_limit')
+    assert start == EpisodeEvent('start', 2, 4 * DT_NS, 0, 0.0, 'running')
+    assert (first.stamp_ns, first.episode, first.steps, first.status) == (
+        4 * DT_NS, 2, 0, STATUS_START)
+    assert not core.done
+
+
+def run_until_fall(core: SimCore, action: int = 2, limit: int = 5000) -> list:
+    for _ in range(limit):
+        out = core.step(action)
+        if snapshots(out)[0].status == STATUS_TERMINATED:
+            return out
+    raise AssertionError('the ball did not fall')
+
+
+def test_fall_terminates_with_the_fall_reward() -> None:
+    core = SimCore(SimConfig(ball_start='right'))
+    core.begin()
+    out = run_until_fall(core)  # +roll sends the ball to +x, off the near edge
+    last = snapshots(out)[0]
+    assert last.reward == FALL_REWARD
+    assert last.ball_position_m[0] > 0.25
+    end = events(out)[0]
+    assert (end.event, end.episode, end.reason, end.steps) == ('end', 1, 'fell', last.steps)
+    assert end.return_ == pytest.approx(last.steps - 1 + FALL_REWARD)
+
+
+def test_a_fall_on_the_last_allowed_step_is_a_termination() -> None:
+    probe = SimCore(SimConfig(ball_start='right'))
+    probe.begin()
+    steps_to_fall = snapshots(run_until_fall(probe))[0].steps
+    core = SimCore(SimConfig(ball_start='right', max_episode_steps=steps_to_fall))
+    core.begin()
+    out = run_until_fall(core)
+    assert snapshots(out)[0].status == STATUS_TERMINATED
+    assert events(out)[0].reason == 'fell'
+
+
+def test_reset_ends_with_reason_reset_and_counts_towards_max_episodes() -> None:
+    core = SimCore(SimConfig(max_episodes=2))
+    core.begin()
+    core.step(4)
+    out = core.reset()
+    assert events(out) == [EpisodeEvent('end', 1, DT_NS, 1, 1.0, 'reset'),
+                           EpisodeEvent('start', 2, 2 * DT_NS, 0, 0.0, 'running')]
+    assert snapshots(out)[0].status == STATUS_START
+    out = core.reset()  # a reset of an episode that has not stepped yet
+    assert out == [EpisodeEvent('end', 2, 2 * DT_NS, 0, 0.0, 'reset')]
+    assert core.done and core.episodes_ended == 2
+    with pytest.raises(IdrrlError, match='max_episodes = 2'):
+        core.step(0)
+    with pytest.raises(IdrrlError, match='max_episodes = 2'):
+        core.reset()
+
+
+def test_max_episodes_stops_after_the_end_event() -> None:
+    core = SimCore(SimConfig(max_episode_steps=2, max_episodes=1))
+    core.begin()
+    core.step(0)
+    out = core.step(0)
+    assert [type(o) for o in out] == [Snapshot, EpisodeEvent]
+    assert events(out)[0].reason == 'time_limit'
+    assert core.done
+
+
+def test_stamps_strictly_increase_over_episodes() -> None:
+    core = SimCore(SimConfig(max_episode_steps=4, seed=3))
+    stamps = [s.stamp_ns for s in snapshots(core.begin())]
+    rng = np.random.default_rng(0)
+    for i in range(40):
+        out = core.reset() if i % 7 == 6 else core.step(int(rng.integers(N_ACTIONS)))
+        stamps += [s.stamp_ns for s in snapshots(out)]
+    assert all(b - a == DT_NS for a, b in zip(stamps, stamps[1:], strict=False))
+    assert core.episode > 5
+
+
+def test_none_holds_the_arm_still() -> None:
+    core = SimCore(SimConfig(ball_start='left'))
+    core.begin()
+    for _ in range(5):
+        (snap,) = core.step(None)
+    assert snap.joint_positions_rad == (0.0,) * 6
+    assert snap.joint_velocities_rad_s == (0.0,) * 6
+    assert snap.ball_position_m == (-0.125, 0.0)
+    assert snap.reward == 1.0
+
+
+def test_episodes_are_those_of_arm_balance_env() -> None:
+    seed, steps = 11, 25
+    core = SimCore(SimConfig(seed=seed, max_episode_steps=steps))
+    env = ArmBalanceEnv(max_episode_steps=steps)
+    rng = np.random.default_rng(5)
+    core.begin()
+    for episode in range(3):
+        env.reset(seed=seed if episode == 0 else None)
+        np.testing.assert_array_equal(core.state, env.state)
+        for _ in range(steps):
+            action = int(rng.integers(N_ACTIONS))
+            out = core.step(action)
+            obs, reward, terminated, truncated, info = env.step(action)
+            snap = snapshots(out)[0]
+            assert snap.reward == reward
+            assert snap.joint_positions_rad == tuple(info['joint_positions_rad'])
+            assert snap.ball_position_m == tuple(obs[8:10])
+            assert (snap.status == STATUS_TERMINATED) == terminated
+            assert (snap.status == STATUS_TRUNCATED) == truncated
+            if terminated or truncated:
+                break

@@ -1,0 +1,219 @@
+"""Configuration dataclasses, one per algorithm.
+
+Each field carries its documentation in ``metadata['help']`` so the same objects feed the
+command line (``idrrl-experiment``), ROS parameters (dotted names such as ``q.alpha``) and
+tests. Every config validates itself on construction and raises :class:`ConfigError`
+naming the offending field and value.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import numbers
+import typing
+from dataclasses import dataclass, field
+from typing import Any
+
+from idrrl_learner.errors import ConfigError
+
+
+def _doc(help_text: str, **kw: Any) -> Any:
+    return field(metadata={'help': help_text}, **kw)
+
+
+def _require(ok: bool, name: str, value: object, expected: str) -> None:
+    if not ok:
+        msg = f'{name} = {value!r} is invalid: expected {expected}'
+        raise ConfigError(msg)
+
+
+# Type checks come first in each condition (``and`` short-circuits), so a float where an int
+# belongs (16.0 tilings would yield float tile "indices") or a string where a number belongs is
+# refused here, naming the field, instead of failing later inside numpy.
+def _is_int(value: object) -> bool:
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
+
+
+def _is_real(value: object) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
+
+
+@dataclass(frozen=True)
+class TileCodingConfig:
+    """Tile coding (CMAC) per Alg. 2 of the thesis."""
+
+    n_tilings: int = _doc('Number of overlapping tilings n; each update steps alpha/n.',
+                          default=16)
+    intervals: int = _doc('Tiles per state variable in one tiling, i.e. 1/g for the '
+                          'generalisation factor g (thesis: 10 for Mountain Car).', default=10)
+    memory_size: int = _doc('Largest weight table, in rows of n_actions weights. A space whose '
+                            'tiles do not fit is hashed into this many rows.', default=2**20)
+    hash_seed: int = _doc('Seed of the tile hash (used only when a space is hashed).',
+                          default=0)
+    weight_dtype: str = _doc("Weight precision: 'float64' or 'float32' (halves memory).",
+                             default='float64')
+
+    def __post_init__(self) -> None:
+        _require(_is_int(self.n_tilings) and self.n_tilings >= 1, 'n_tilings', self.n_tilings,
+                 'a positive integer')
+        _require(_is_int(self.intervals) and self.intervals >= 1, 'intervals', self.intervals,
+                 'a positive integer')
+        _require(_is_int(self.memory_size) and self.memory_size >= self.n_tilings,
+                 'memory_size', self.memory_size, f'at least n_tilings = {self.n_tilings}')
+        _require(_is_int(self.hash_seed) and self.hash_seed >= 0, 'hash_seed', self.hash_seed,
+                 'a non-negative integer')
+        _require(self.weight_dtype in ('float64', 'float32'), 'weight_dtype',
+                 self.weight_dtype, "'float64' or 'float32'")
+
+
+@dataclass(frozen=True)
+class QLearningConfig:
+    """Q-learning with epsilon-greedy exploration (Eq. 2.5, Alg. 1)."""
+
+    alpha: float = _doc('Learning rate (thesis Sec 4.4.3: 0.1).', default=0.1)
+    gamma: float = _doc('Discount factor (thesis: 0.99).', default=0.99)
+    epsilon: float = _doc('Exploration rate of epsilon-greedy (not given by the thesis for '
+                          'these domains).', default=0.1)
+    tiles: TileCodingConfig = _doc('Tile coding of the value function.',
+                                   default_factory=TileCodingConfig)
+
+    def __post_init__(self) -> None:
+        _require(_is_real(self.alpha) and 0.0 < self.alpha <= 1.0, 'alpha', self.alpha,
+                 'a value in (0, 1]')
+        _require(_is_real(self.gamma) and 0.0 <= self.gamma <= 1.0, 'gamma', self.gamma,
+                 'a value in [0, 1]')
+        _require(_is_real(self.epsilon) and 0.0 <= self.epsilon <= 1.0, 'epsilon',
+                 self.epsilon, 'a value in [0, 1]')
+
+
+@dataclass(frozen=True)
+class DRRLConfig:
+    """Dimensionality-reduced RL in one fixed d-dimensional projection (Alg. 3)."""
+
+    q: QLearningConfig = _doc('The Q-learner run in the projected space.',
+                              default_factory=QLearningConfig)
+    d: int = _doc('Dimension of the projection, 1..n.', default=2)
+
+    def __post_init__(self) -> None:
+        _require(_is_int(self.d) and self.d >= 1, 'd', self.d, 'a dimension >= 1')
+
+
+@dataclass(frozen=True)
+class IDRRLConfig:
+    """Iterative DRRL with Q-Value Reuse (Alg. 4, Eq. 4.1, Sec 4.3.3)."""
+
+    q: QLearningConfig = _doc('The Q-learner run in each dimension.',
+                              default_factory=QLearningConfig)
+    convergence_threshold: float = _doc(
+        'Move to d+1 after an episode in which at least this fraction of steps left the '
+        'greedy action unchanged by the update (thesis: 0.9).', default=0.9)
+    min_episodes_per_dim: int = _doc(
+        'Episodes to spend in a dimension before the convergence test may move on '
+        '(thesis rule: 1, i.e. test after every episode).', default=1)
+    max_episodes_per_dim: int = _doc(
+        'Move on after this many episodes in a dimension even if not converged; 0 means '
+        'no limit (thesis rule).', default=0)
+    r_max: float | None = _doc(
+        'Optimism added to each frozen source Q (Sec 4.3.3). None takes the domain\'s '
+        'largest one-step reward; 0 disables it.', default=None)
+    start_dim: int = _doc('Dimension to start in (thesis: 1).', default=1)
+
+    def __post_init__(self) -> None:
+        _require(_is_real(self.convergence_threshold)
+                 and 0.0 < self.convergence_threshold <= 1.0, 'convergence_threshold',
+                 self.convergence_threshold, 'a fraction in (0, 1]')
+        _require(_is_int(self.min_episodes_per_dim) and self.min_episodes_per_dim >= 1,
+                 'min_episodes_per_dim', self.min_episodes_per_dim, 'an integer >= 1')
+        _require(_is_int(self.max_episodes_per_dim)
+                 and (self.max_episodes_per_dim == 0
+                      or self.max_episodes_per_dim >= self.min_episodes_per_dim),
+                 'max_episodes_per_dim', self.max_episodes_per_dim,
+                 f'0 (no limit) or >= min_episodes_per_dim = {self.min_episodes_per_dim}')
+        _require(self.r_max is None or (_is_real(self.r_max) and math.isfinite(self.r_max)),
+                 'r_max', self.r_max, 'None or a finite number')
+        _require(_is_int(self.start_dim) and self.start_dim >= 1, 'start_dim', self.start_dim,
+                 'a dimension >= 1')
+
+
+# --- one mechanism for CLI flags, ROS parameters and checkpoints -------------------------
+
+def _field_types(cls: type) -> dict[str, Any]:
+    return typing.get_type_hints(cls)
+
+
+def to_flat_dict(cfg: Any, prefix: str = '') -> dict[str, Any]:
+    """Flatten a (nested) config into ``{'q.alpha': 0.1, ...}``."""
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(cfg):
+        value = getattr(cfg, f.name)
+        key = prefix + f.name
+        if dataclasses.is_dataclass(value):
+            out.update(to_flat_dict(value, key + '.'))
+        else:
+            out[key] = value
+    return out
+
+
+def from_flat_dict(cls: type, values: dict[str, Any], prefix: str = '') -> Any:
+    """Build ``cls`` from dotted keys; unknown keys raise ConfigError naming them."""
+    known = set(flat_fields(cls))
+    unknown = sorted(k[len(prefix):] for k in values
+                     if k.startswith(prefix) and k[len(prefix):] not in known)
+    if prefix == '' and unknown:
+        msg = f'unknown {cls.__name__} field(s): {", ".join(unknown)}'
+        raise ConfigError(msg)
+    kwargs: dict[str, Any] = {}
+    types = _field_types(cls)
+    for f in dataclasses.fields(cls):
+        key = prefix + f.name
+        ftype = types[f.name]
+        if dataclasses.is_dataclass(ftype):
+            kwargs[f.name] = from_flat_dict(ftype, values, key + '.')
+        elif key in values:
+            kwargs[f.name] = values[key]
+    try:
+        return cls(**kwargs)
+    except TypeError as err:
+        msg = f'cannot build {cls.__name__} from {kwargs!r}: {err}'
+        raise ConfigError(msg) from err
+
+
+def flat_fields(cls: type, prefix: str = '') -> dict[str, tuple[Any, Any, str]]:
+    """Dotted name -> (type, default, help) for every leaf field of a config class."""
+    out: dict[str, tuple[Any, Any, str]] = {}
+    types = _field_types(cls)
+    defaults = cls()
+    for f in dataclasses.fields(cls):
+        ftype = types[f.name]
+        key = prefix + f.name
+        if dataclasses.is_dataclass(ftype):
+            out.update(flat_fields(ftype, key + '.'))
+        else:
+            out[key] = (ftype, getattr(defaults, f.name), f.metadata.get('help', ''))
+    return out
+
+
+def add_arguments(parser: Any, cls: type, prefix: str = '') -> None:
+    """Add ``--q.alpha``-style flags for every field of ``cls`` to an argparse parser."""
+    for key, (ftype, default, help_text) in flat_fields(cls).items():
+        conv = _converter(ftype)
+        parser.add_argument(f'--{prefix}{key}', dest=f'{prefix}{key}', type=conv,
+                            default=None, help=f'{help_text} (default: {default!r})')
+
+
+def from_arguments(cls: type, namespace: Any, prefix: str = '') -> Any:
+    """Build ``cls`` from the flags added by :func:`add_arguments` (unset flags keep defaults)."""
+    values = {key: getattr(namespace, prefix + key) for key in flat_fields(cls)
+              if getattr(namespace, prefix + key, None) is not None}
+    return from_flat_dict(cls, values)
+
+
+def _converter(ftype: Any) -> Any:
+    args = typing.get_args(ftype)
+    base = next((a for a in args if a is not type(None)), ftype) if args else ftype
+    if base is bool:
+        return lambda s: s.lower() in ('1', 'true', 'yes', 'on')
+    if base is float and type(None) in args:
+        return lambda s: None if s.lower() == 'none' else float(s)
+    return base

@@ -1,0 +1,1 @@
+"""Named, seeded, statistical experiments reproducing the thesis's figures."""

@@ -1,0 +1,94 @@
+"""``idrrl-experiment NAME``: run a named experiment and write its summary, curves and plot."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from idrrl_learner import config as cfgmod
+from idrrl_learner.config import IDRRLConfig
+from idrrl_learner.errors import IdrrlError
+from idrrl_learner.experiments.execute import RunSettings, default_jobs, run_experiment
+from idrrl_learner.experiments.registry import EXPERIMENTS
+
+
+def build_parser() -> argparse.ArgumentParser:
+    names = ', '.join(EXPERIMENTS)
+    p = argparse.ArgumentParser(
+        prog='idrrl-experiment',
+        description='Run a named IDRRL experiment with many seeded runs; writes summary.json, '
+                    f'curves.csv and plot.png under --out. Experiments: {names}.')
+    p.add_argument('name', nargs='?', help='experiment name (see --list)')
+    p.add_argument('--list', action='store_true', help='list the experiments and exit')
+    p.add_argument('--runs', type=int, help='statistical runs per condition')
+    p.add_argument('--episodes', type=int, help='episodes per run')
+    p.add_argument('--seed', type=int, default=0, help='base seed (default: 0)')
+    p.add_argument('--quick', action='store_true',
+                   help='small run counts and episodes, for tests and a first look')
+    p.add_argument('--out', type=Path, default=None,
+                   help='output directory (default: results/<name>)')
+    p.add_argument('--demo-sets', type=int, default=5,
+                   help='demonstration sets per condition, each with its own seed and fitted '
+                        'reducer; run b uses set b %% N (default: %(default)s)')
+    p.add_argument('--jobs', type=int, default=default_jobs(),
+                   help='conditions run in parallel processes (default: %(default)s)')
+    group = p.add_argument_group('IDRRL settings (dotted names as in ROS parameters)')
+    cfgmod.add_arguments(group, IDRRLConfig, prefix='idrrl.')
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.list or not args.name:
+        for exp in EXPERIMENTS.values():
+            print(f'{exp.name:8s} {exp.figure:16s} {exp.title}')
+        return 0 if args.list else 2
+    if args.name not in EXPERIMENTS:
+        parser.error(f'unknown experiment {args.name!r}; known: {", ".join(EXPERIMENTS)}')
+    exp = EXPERIMENTS[args.name]
+    # `is None`, not `or`: an explicit --runs 0 must be refused below, not replaced by the default.
+    runs = args.runs if args.runs is not None else (exp.quick_runs if args.quick else exp.runs)
+    episodes = (args.episodes if args.episodes is not None
+                else (exp.quick_episodes if args.quick else exp.episodes))
+    if runs < 1 or episodes < 1 or args.jobs < 1 or args.demo_sets < 1:
+        parser.error(f'--runs, --episodes, --jobs and --demo-sets must be >= 1 (got {runs}, '
+                     f'{episodes}, {args.jobs}, {args.demo_sets})')
+    shared_q = sorted(k for k in vars(args)
+                      if k.startswith('idrrl.q.') and getattr(args, k) is not None)
+    if shared_q:
+        # build_agent gives every condition the experiment's own Q-learning settings (a fair
+        # comparison), so these flags would be silently ignored.
+        parser.error(f'{", ".join("--" + k for k in shared_q)}: the Q-learning settings of an '
+                     f'experiment are shared by all its conditions and cannot be overridden')
+    out = args.out or Path('results') / exp.name
+    try:
+        overrides = {k[len('idrrl.'):]: v for k, v in vars(args).items()
+                     if k.startswith('idrrl.') and v is not None}
+        idrrl = cfgmod.from_flat_dict(IDRRLConfig, overrides)
+        settings = RunSettings(runs=runs, episodes=episodes, seed=args.seed, out=out,
+                               quick=args.quick, jobs=args.jobs, demo_sets=args.demo_sets,
+                               idrrl=idrrl)
+        summary = run_experiment(exp, settings)
+    except IdrrlError as err:
+        print(f'idrrl-experiment: error: {err}', file=sys.stderr)
+        return 1
+    print(f'{exp.figure}: {exp.title}')
+    for label, c in summary['conditions'].items():
+        print(f'  {label:16s} mean return {c["auc_mean"]:8.1f} (all episodes)  '
+              f'final {c["final_mean"]:8.1f} +- {c["final_sem"]:.1f}  '
+              f'goal rate {c["goal_rate_final"]:.2f}  {c["steps_per_second"]:,.0f} steps/s')
+    for claim in summary['claims']:
+        mark = 'holds' if claim['holds'] else 'DOES NOT HOLD'
+        print(f'  [{mark}] {claim["text"]} ({claim["metric"]}: {claim["a_mean"]:.1f} vs '
+              f'{claim["b_mean"]:.1f}, p={claim["p"]:.3g})')
+    print(f'summary: {out / "summary.json"}')
+    print(f'curves:  {out / "curves.csv"}')
+    print(f'table:   {out / "table.md"}')
+    print(f'plot:    {out / "plot.png"}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

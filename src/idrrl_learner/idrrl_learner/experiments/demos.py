@@ -1,0 +1,124 @@
+"""Demonstrations for the experiments, collected as the thesis defines them (Sec 4.1.1.2).
+
+- ``random``: a uniformly random policy; episodes run to the random-demonstration step
+  limit (the thesis: "approximately 2,000 samples" per trajectory, none reaching the goal).
+- ``good`` / ``bad``: "We define good and bad policies by the reward they received during
+  learning": the episodes of Q-learning runs, recorded while they learn, that reach the goal
+  within 300 steps (good) or in 500-1000 steps (bad). Each demonstration set comes from its own
+  Q-learning run; several sets are collected in one vectorised batch.
+
+Every set has its own seed, so that experiments can fit one reducer per group of runs and the
+spread over runs includes the spread over demonstrations. Sets are cached as ``.npz`` files
+(no pickle) named by domain, quality, size and seed.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from idrrl_learner.agents import QLearningAgent
+from idrrl_learner.config import QLearningConfig
+from idrrl_learner.demonstrations import (
+    BAD,
+    GOOD,
+    AcceptRule,
+    Demonstrations,
+    collect,
+    random_policy,
+)
+from idrrl_learner.domains import make_env, make_vector_env
+from idrrl_learner.errors import DemonstrationError
+from idrrl_learner.runner import train
+
+RANDOM_DEMO_STEPS = 2000
+LEARNING_DEMO_MAX_EPISODES = 5000
+_RULES: dict[str, AcceptRule] = {'good': GOOD, 'bad': BAD}
+
+
+def _cache_path(cache_dir: Path, domain: str, quality: str, n_states: int, seed: int) -> Path:
+    return Path(cache_dir) / f'{domain}-{quality}-{n_states}-seed{seed}.npz'
+
+
+def make_demonstration_sets(domain: str, quality: str, n_states: int, seeds: list[int], *,
+                            q_cfg: QLearningConfig,
+                            cache_dir: Path | None = None) -> list[Demonstrations]:
+    """One set of ``n_states`` demonstration states per seed (loaded from the cache if there)."""
+    if quality not in ('random', *_RULES):
+        msg = f'unknown demonstration quality {quality!r}: expected good, bad or random'
+        raise DemonstrationError(msg)
+    found: dict[int, Demonstrations] = {}
+    if cache_dir is not None:
+        for s in seeds:
+            path = _cache_path(cache_dir, domain, quality, n_states, s)
+            if path.is_file():
+                found[s] = Demonstrations.load(path)
+    missing = [s for s in seeds if s not in found]
+    if missing:
+        if quality == 'random':
+            env = make_env(domain, max_episode_steps=RANDOM_DEMO_STEPS)
+            fresh = {s: collect(env, random_policy(env.spec.n_actions), n_states, seed=s,
+                                quality='random') for s in missing}
+        else:
+            fresh = dict(zip(missing, _from_learning(domain, _RULES[quality], n_states,
+                                                     missing, q_cfg), strict=True))
+        for s, demos in fresh.items():
+            if cache_dir is not None:
+                path = _cache_path(cache_dir, domain, quality, n_states, s)
+                path.parent.mkdir(parents=True, exist_ok=True)
+                demos.save(path, overwrite=True)
+            found[s] = demos
+    return [found[s] for s in seeds]
+
+
+def _from_learning(domain: str, rule: AcceptRule, n_states: int, seeds: list[int],
+                   q_cfg: QLearningConfig) -> list[Demonstrations]:
+    """Record the accepted episodes of len(seeds) Q-learning runs while they learn."""
+    b = len(seeds)
+    env = make_vector_env(domain, b)
+    agent = QLearningAgent(env.spec, q_cfg, num_learners=b, seed=seeds[0])
+    current: list[list[np.ndarray]] = [[] for _ in range(b)]
+    kept: list[list[np.ndarray]] = [[] for _ in range(b)]
+    lengths: list[list[int]] = [[] for _ in range(b)]
+    returns: list[list[float]] = [[] for _ in range(b)]
+    count = np.zeros(b, dtype=np.int64)
+    ep_return = np.zeros(b)
+
+    def observe(next_obs: np.ndarray, rewards: np.ndarray | None,
+                terminated: np.ndarray | None, truncated: np.ndarray | None,
+                obs: np.ndarray) -> bool:
+        if rewards is None or terminated is None or truncated is None:
+            for i in range(b):
+                current[i] = [obs[i].copy()]
+            return False
+        ep_return[:] += rewards
+        for i in range(b):
+            current[i].append(next_obs[i].copy())
+            if terminated[i] or truncated[i]:
+                length = len(current[i]) - 1
+                if count[i] < n_states and rule(length, bool(terminated[i])):
+                    kept[i].append(np.asarray(current[i]))
+                    lengths[i].append(length)
+                    returns[i].append(float(ep_return[i]))
+                    count[i] += len(current[i])
+                current[i] = [obs[i].copy()]
+                ep_return[i] = 0.0
+        return bool(np.all(count >= n_states))
+
+    train(agent, env, LEARNING_DEMO_MAX_EPISODES, seed=seeds[0], observer=observe)
+    if np.any(count < n_states):
+        msg = (f'{rule.label} demonstrations: Q-learning on {domain} produced only '
+               f'{count.tolist()} accepted states of {n_states} per set in '
+               f'{LEARNING_DEMO_MAX_EPISODES} episodes')
+        raise DemonstrationError(msg)
+    out = []
+    for i in range(b):
+        states = np.concatenate(kept[i])[:n_states]
+        index = np.concatenate([np.full(len(e), k) for k, e in enumerate(kept[i])])[:n_states]
+        out.append(Demonstrations(
+            states=states, episode_index=index, episode_return=np.asarray(returns[i]),
+            episode_length=np.asarray(lengths[i], dtype=np.int64),
+            reached_goal=np.ones(len(lengths[i]), dtype=bool), quality=rule.label,
+            domain=domain))
+    return out

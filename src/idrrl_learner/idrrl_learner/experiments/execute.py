@@ -1,0 +1,224 @@
+"""Run an experiment's conditions and write ``summary.json``, ``curves.csv`` and ``plot.png``."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from idrrl_learner.agents import DRRLAgent, IDRRLAgent, QLearningAgent, ReuseAgent
+from idrrl_learner.atomic import atomic_open
+from idrrl_learner.config import DRRLConfig, IDRRLConfig, to_flat_dict
+from idrrl_learner.domains import make_vector_env
+from idrrl_learner.experiments import stats
+from idrrl_learner.experiments.demos import make_demonstration_sets
+from idrrl_learner.experiments.registry import Claim, Condition, Experiment
+from idrrl_learner.experiments.report import experiment_markdown
+from idrrl_learner.reducers import make_reducer
+from idrrl_learner.runner import TrainingLog, train
+
+
+@dataclass(frozen=True)
+class RunSettings:
+    runs: int
+    episodes: int
+    seed: int
+    out: Path
+    quick: bool
+    jobs: int = 1
+    demo_sets: int = 5          # demonstration sets (and fitted reducers) per condition
+    idrrl: IDRRLConfig | None = None  # overrides of the IDRRL settings (CLI flags)
+
+
+def demo_seeds(settings: RunSettings, n_sets: int) -> list[int]:
+    """Seeds of the demonstration sets; run b uses set b % n_sets."""
+    return [settings.seed * 1000 + k for k in range(n_sets)]
+
+
+def build_agent(exp: Experiment, cond: Condition, settings: RunSettings,
+                cache_dir: Path) -> tuple[ReuseAgent, Any]:
+    venv = make_vector_env(exp.domain, settings.runs, max_episode_steps=exp.max_episode_steps)
+    spec = venv.spec
+    seed = settings.seed
+    if cond.algo == 'q':
+        return QLearningAgent(spec, exp.q, settings.runs, seed), venv
+    n_sets = max(1, min(settings.runs, settings.demo_sets))
+    seeds = demo_seeds(settings, n_sets)
+    sets = make_demonstration_sets(exp.domain, cond.demos, cond.n_demo_states, seeds,
+                                   q_cfg=exp.q, cache_dir=cache_dir)
+    fitted = []
+    for s, demos in zip(seeds, sets, strict=True):
+        kw = {'seed': s} if cond.reducer == 'random' else {}
+        fitted.append(make_reducer(cond.reducer, **kw).fit(demos.states))
+    reducers = [fitted[b % n_sets] for b in range(settings.runs)]
+    if cond.algo == 'drrl':
+        return DRRLAgent(spec, DRRLConfig(q=exp.q, d=cond.d), reducers, settings.runs,
+                         seed), venv
+    cfg = dataclasses.replace(settings.idrrl or IDRRLConfig(), q=exp.q)
+    return IDRRLAgent(spec, cfg, reducers, settings.runs, seed), venv
+
+
+def run_condition(exp: Experiment, cond: Condition, settings: RunSettings,
+                  show_progress: bool = True) -> tuple[TrainingLog, float]:
+    """Train ``settings.runs`` learners of one condition in one vectorised batch."""
+    cache = settings.out.parent / '_demos'
+    agent, venv = build_agent(exp, cond, settings, cache)
+    bar = None
+    if show_progress:
+        from tqdm import tqdm
+        bar = tqdm(total=settings.runs * settings.episodes, desc=f'{exp.name} {cond.label}',
+                   unit='ep', leave=False, mininterval=1.0)
+    t0 = time.perf_counter()
+    log = train(agent, venv, settings.episodes, seed=settings.seed,
+                progress=None if bar is None else bar.update)
+    if bar is not None:
+        bar.close()
+    return log, time.perf_counter() - t0
+
+
+def _worker(args: tuple[Experiment, Condition, RunSettings]) -> tuple[TrainingLog, float]:
+    return run_condition(*args, show_progress=False)
+
+
+def run_experiment(exp: Experiment, settings: RunSettings) -> dict[str, Any]:
+    """Run every condition (in ``settings.jobs`` processes) and write the three outputs."""
+    out = settings.out
+    out.mkdir(parents=True, exist_ok=True)
+    tasks = [(exp, c, settings) for c in exp.conditions]
+    if settings.jobs > 1:
+        with ProcessPoolExecutor(max_workers=settings.jobs) as pool:
+            results = list(pool.map(_worker, tasks))
+    else:
+        results = [run_condition(*t) for t in tasks]
+    logs = {c.label: r[0] for c, r in zip(exp.conditions, results, strict=True)}
+    seconds = {c.label: r[1] for c, r in zip(exp.conditions, results, strict=True)}
+    summary = summarise(exp, settings, logs, seconds)
+    _write_curves(out / 'curves.csv', logs)
+    _write_json(out / 'summary.json', summary)
+    from idrrl_learner.experiments.plotting import plot_experiment
+    plot_experiment(exp, logs, out / 'plot.png', quick=settings.quick)
+    with atomic_open(out / 'table.md', 'wb', overwrite=True) as fh:
+        fh.write(experiment_markdown(summary).encode())
+    return summary
+
+
+def summarise(exp: Experiment, settings: RunSettings, logs: dict[str, TrainingLog],
+              seconds: dict[str, float]) -> dict[str, Any]:
+    metrics = {label: stats.per_run_metrics(log.returns) for label, log in logs.items()}
+    conds: dict[str, Any] = {}
+    for label, log in logs.items():
+        m = metrics[label]
+        k_final = max(1, int(round(log.returns.shape[1] * 0.1)))
+        conds[label] = {
+            **{f'{key}_mean': float(v.mean()) for key, v in m.items()},
+            **{f'{key}_sem': float(stats.mean_sem(v)[1]) for key, v in m.items()},
+            'goal_rate_final': float(log.reached[:, -k_final:].mean()),
+            'final_dim_mean': float(log.dims[:, -1].mean()),
+            'episodes_to_full_dim_mean': _episodes_to_full(log),
+            'agent_steps': log.total_steps,
+            'seconds': seconds[label],
+            'steps_per_second': log.total_steps / max(seconds[label], 1e-9),
+        }
+    return {
+        'experiment': exp.name, 'figure': exp.figure, 'title': exp.title,
+        'domain': exp.domain, 'runs': settings.runs, 'episodes': settings.episodes,
+        'seed': settings.seed, 'quick': settings.quick,
+        'demo_sets': max(1, min(settings.runs, settings.demo_sets)),
+        'max_episode_steps': exp.max_episode_steps,
+        'q_config': to_flat_dict(exp.q),
+        # What build_agent actually ran: the experiment's Q settings inside the IDRRL config.
+        'idrrl_config': to_flat_dict(dataclasses.replace(settings.idrrl or IDRRLConfig(),
+                                                         q=exp.q)),
+        'conditions': conds,
+        'claims': [evaluate_claim(c, metrics) for c in exp.claims],
+    }
+
+
+def _episodes_to_full(log: TrainingLog) -> float | None:
+    top = log.dims.max()
+    first = [int(np.flatnonzero(row == top)[0]) for row in log.dims if (row == top).any()]
+    return float(np.mean(first)) if first else None
+
+
+def evaluate_claim(claim: Claim, metrics: dict[str, dict[str, np.ndarray]]) -> dict[str, Any]:
+    """Check one claim on per-run metrics; ``holds`` is a bool with the numbers beside it."""
+    a, b = metrics[claim.a], metrics[claim.b]
+    key = 'final' if claim.kind in ('same_final', 'worse_final') else 'auc'
+    t, p = stats.welch_t(a[key], b[key])
+    diff = float(a[key].mean() - b[key].mean())
+    if claim.kind == 'faster':
+        holds = diff > 0 and p < 0.05
+    elif claim.kind == 'slower':
+        holds = diff < 0
+    elif claim.kind == 'same_final':
+        holds = p >= 0.05 or abs(diff) <= claim.tol
+    elif claim.kind == 'worse_final':
+        holds = diff < 0 and p < 0.05
+    elif claim.kind == 'no_difference':
+        holds = p >= 0.05
+    else:
+        msg = f'unknown claim kind {claim.kind!r}'
+        raise ValueError(msg)
+    return {**asdict(claim), 'metric': key, 'a_mean': float(a[key].mean()),
+            'b_mean': float(b[key].mean()), 'difference': diff, 't': t, 'p': p,
+            'holds': bool(holds)}
+
+
+def _write_json(path: Path, data: dict[str, Any]) -> None:
+    text = json.dumps(_finite_or_none(data), indent=2, allow_nan=False, default=_json_default)
+    with atomic_open(path, 'wb', overwrite=True) as fh:
+        fh.write(text.encode())
+
+
+def _finite_or_none(o: Any) -> Any:
+    """Non-finite floats become null: json never passes floats to ``default``, and Welch's t
+    is +-inf when both samples are constant (e.g. --runs 1), which allow_nan=False refuses."""
+    if isinstance(o, dict):
+        return {k: _finite_or_none(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_finite_or_none(v) for v in o]
+    if isinstance(o, (float, np.floating)) and not np.isfinite(o):
+        return None
+    return o
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, np.generic):
+        return o.item()
+    raise TypeError(f'not JSON serialisable: {type(o).__name__}')
+
+
+def _write_curves(path: Path, logs: dict[str, TrainingLog]) -> None:
+    """Per condition and episode: mean and SEM of return and length, goal rate, mean dim."""
+    with atomic_open(path, 'wb', overwrite=True) as raw:
+        lines: list[list[Any]] = [['condition', 'episode', 'runs', 'return_mean', 'return_sem',
+                                   'length_mean', 'goal_rate', 'dim_mean']]
+        for label, log in logs.items():
+            rm, rs = stats.mean_sem(log.returns)
+            lm = log.lengths.mean(axis=0)
+            gr = log.reached.mean(axis=0)
+            dm = log.dims.mean(axis=0)
+            for e in range(log.returns.shape[1]):
+                lines.append([label, e, log.returns.shape[0], f'{rm[e]:.4f}', f'{rs[e]:.4f}',
+                              f'{lm[e]:.2f}', f'{gr[e]:.4f}', f'{dm[e]:.3f}'])
+        text = _csv_text(lines)
+        raw.write(text.encode())
+
+
+def _csv_text(rows: list[list[Any]]) -> str:
+    import io
+    buf = io.StringIO()
+    csv.writer(buf, lineterminator='\n').writerows(rows)
+    return buf.getvalue()
+
+
+def default_jobs() -> int:
+    return max(1, min(2, os.cpu_count() or 1))

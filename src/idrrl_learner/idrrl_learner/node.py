@@ -1,0 +1,626 @@
+"""The ``learner`` ROS 2 node: the arm's topics in, IDRRL (or DRRL, Q-learning) out.
+
+A thin adapter over :class:`~idrrl_learner.online.OnlineLearner`: it turns the simulator's
+messages (contract: :mod:`arm_sim.interfaces`) into 12-dim states and transitions, and the
+learner's actions into acceleration commands. Everything it learns, and the run directory it
+keeps (``episodes.csv``, ``checkpoint.npz``, ``learner.json``, ``demonstrations.npz``), is the
+online learner's.
+
+Topics (names, types and QoS from :mod:`arm_sim.interfaces`):
+
+* in: ``/joint_states`` (sensor_msgs/JointState), ``/ball/odom`` (nav_msgs/Odometry),
+  ``/reward`` (geometry_msgs/Vector3Stamped: x reward, y status, z episode), QoS 'state';
+* out: ``/acceleration_controller/commands`` (std_msgs/Float64MultiArray, 4 accelerations in
+  rad/s^2 for joint_2_l .. joint_5_b, one of them +-0.5), QoS 'command'.
+
+Assembling a step. The three messages of one simulator step carry the same ``header.stamp``;
+a step is assembled only from three messages with equal stamps (:class:`StepAssembler`).
+Parts wait in a buffer of a few stamps; when a stamp is complete it is used, and every older
+buffered stamp is dropped (counted 'incomplete', or 'stale' if older than the last used
+stamp). A message with the stamp of the last used step is a re-publication (the lockstep
+simulator repeats its state while it waits for a command) and is dropped as
+'duplicate_stamp', without learning or commanding again. A complete set older than the last
+used stamp is dropped as 'stale' -- unless its status is START: a simulator that restarted
+(or restarts its clock per episode) begins a new timeline, and the buffer starts over.
+
+State: joint angles and velocities are taken by joint NAME (``arm_sim.physics.USED_JOINTS``),
+not by position in the message, then ball x, y, vx, vy (``arm_sim.physics`` STATE order).
+
+Validation: every message is checked (finite values, lengths, all four joints present exactly
+once, a known status, an integral episode number, a valid stamp); a bad one is dropped and
+counted per reason (:attr:`LearnerNode.drops`), with a warning at most every few seconds per
+reason. Nothing a message holds can stop the node.
+
+Episodes: status START begins an episode (a running one is first aborted: recorded, not
+tested for convergence); RUNNING is a step; TERMINATED / TRUNCATED end the episode (updated
+with ``terminated`` only; a truncated state is bootstrapped from) and get no command -- the
+simulator starts the next episode itself. A node started in the middle of an episode joins it
+at the first state it sees. After each episode the run is checkpointed and one line is logged.
+With ``max_episodes`` reached, the node stops acting and, if ``shutdown_when_done``, exits
+with status 0.
+
+Shutdown (Ctrl-C, SIGTERM, ``--duration-s``): the checkpoint of the completed episodes is
+already on disk (written after each one); the running episode is discarded, the CSV closed,
+and the process exits with status 0.
+
+Run it with ``ros2 run idrrl_learner learner --ros-args -p algo:=idrrl -p demo_episodes:=20``;
+``learner --help`` lists every parameter (dotted names such as ``idrrl.q.alpha``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+import typing
+from collections import Counter
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+import rclpy
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    ParameterType,
+)
+from rclpy.clock import Clock, ClockType
+from rclpy.context import Context
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.task import Future
+from rclpy.utilities import remove_ros_args
+
+from arm_sim import interfaces
+from arm_sim.env import arm_spec
+from arm_sim.physics import USED_JOINTS, ArmParams, action_accelerations
+from idrrl_learner.config import flat_fields, from_flat_dict
+from idrrl_learner.demonstrations import Demonstrations
+from idrrl_learner.errors import ConfigError, IdrrlError
+from idrrl_learner.online import (
+    OnlineConfig,
+    OnlineLearner,
+    RunDirectory,
+    config_conflicts,
+    new_run_id,
+)
+
+NODE_NAME = 'learner'
+
+# The arm's tile coding (thesis Sec 4.2.1.3: 64 tilings, 8 intervals, hashed). 2^18 rows per
+# hashed level: the 9 hashed levels of IDRRL (d = 4..12) then hold 9 * 2^18 * 8 actions
+# float64 weights, ~150 MB in memory and in each per-episode checkpoint (2^20: ~570 MB).
+ARM_TILE_DEFAULTS: dict[str, Any] = {
+    'tiles.n_tilings': 64,
+    'tiles.intervals': 8,
+    'tiles.memory_size': 2**18,
+}
+
+# Parameters of the node itself (not of what is learned): name -> (type, default, help).
+NODE_PARAMETERS: dict[str, tuple[type, Any, str]] = {
+    'runs_root': (str, 'runs', 'Directory holding one subdirectory per run.'),
+    'run_id': (str, '', 'Name of the run directory; empty: a new id from the UTC time and pid.'
+               ' Required with resume.'),
+    'resume': (bool, False, 'Continue run_id from its last checkpoint (its saved settings win; '
+               'a parameter set to another value than the run has is refused).'),
+    'demo_file': (str, '', 'Demonstrations (.npz written by idrrl_learner.demonstrations) to '
+                  'fit the reducer on; empty: collect them online for demo_episodes episodes.'),
+    'max_episodes': (int, 0, 'Stop after this many episodes of the run (counting earlier '
+                     'segments); 0: unlimited.'),
+    'shutdown_when_done': (bool, True, 'Exit (status 0) when max_episodes is reached; false: '
+                           'stay up without acting.'),
+}
+
+_UNIT_RANGE_FIELDS = ('alpha', 'gamma', 'epsilon', 'convergence_threshold')
+_NON_NEGATIVE_INT_FIELDS = ('seed', 'demo_episodes', 'max_episodes')
+_INT_MAX = 2**62
+WARN_PERIOD_S = 5.0
+COMMAND_RETRY_PERIOD_S = 0.05
+
+
+# --- parameters ------------------------------------------------------------------------------
+
+def _base_type(ftype: Any) -> tuple[type, bool]:
+    """(type, optional) of a config field type such as ``float | None``."""
+    args = typing.get_args(ftype)
+    if args:
+        base = next(a for a in args if a is not type(None))
+        return base, type(None) in args
+    return ftype, False
+
+
+def parameter_table() -> dict[str, tuple[type, Any, str]]:
+    """Every ROS parameter: dotted name -> (type, default, help); config fields first."""
+    table: dict[str, tuple[type, Any, str]] = {}
+    for key, (ftype, default, help_text) in flat_fields(OnlineConfig).items():
+        for suffix, value in ARM_TILE_DEFAULTS.items():
+            if key == f'q.{suffix}' or key.endswith(f'.q.{suffix}'):
+                default = value
+        base, optional = _base_type(ftype)
+        if optional:
+            help_text = f'{help_text} (NaN stands for None.)'
+        table[key] = (base, default, help_text)
+    table.update(NODE_PARAMETERS)
+    return table
+
+
+def _to_ros(value: Any) -> Any:
+    return math.nan if value is None else value
+
+
+def _from_ros(value: Any, ftype: type, optional: bool) -> Any:
+    if optional and isinstance(value, float) and math.isnan(value):
+        return None
+    return value
+
+
+_ROS_TYPES = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
+              float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING}
+
+
+def _descriptor(name: str, ptype: type, help_text: str) -> ParameterDescriptor:
+    desc = ParameterDescriptor(name=name, type=_ROS_TYPES[ptype], description=help_text,
+                               read_only=True)
+    leaf = name.rsplit('.', 1)[-1]
+    if ptype is float and leaf in _UNIT_RANGE_FIELDS:
+        desc.floating_point_range = [FloatingPointRange(from_value=0.0, to_value=1.0, step=0.0)]
+    elif ptype is int and leaf in _NON_NEGATIVE_INT_FIELDS:
+        desc.integer_range = [IntegerRange(from_value=0, to_value=_INT_MAX, step=1)]
+    return desc
+
+
+def _ros_type_name(ptype: type) -> str:
+    return {bool: 'bool', int: 'integer', float: 'double', str: 'string'}[ptype]
+
+
+# --- message parsing (pure: attribute access only) -------------------------------------------
+
+class Rejected(Exception):
+    """A message failed validation; ``reason`` is the counter it is dropped under."""
+
+    def __init__(self, reason: str, detail: str) -> None:
+        super().__init__(f'{reason}: {detail}')
+        self.reason = reason
+        self.detail = detail
+
+
+class RewardPart(NamedTuple):
+    reward: float
+    status: int
+    episode: int
+
+
+_STATUSES = (interfaces.STATUS_RUNNING, interfaces.STATUS_TERMINATED,
+             interfaces.STATUS_TRUNCATED, interfaces.STATUS_START)
+
+
+def stamp_ns(header: Any) -> int:
+    """``header.stamp`` as int nanoseconds; a nanosec field outside [0, 1e9) is rejected."""
+    sec, nsec = int(header.stamp.sec), int(header.stamp.nanosec)
+    if not 0 <= nsec < 1_000_000_000:
+        raise Rejected('bad_stamp', f'stamp nanosec {nsec} is outside [0, 1e9)')
+    return sec * 1_000_000_000 + nsec
+
+
+def _finite(values: Sequence[float], reason: str, what: str) -> np.ndarray:
+    arr = np.asarray(values, dtype=np.float64)
+    if not np.all(np.isfinite(arr)):
+        raise Rejected(reason, f'{what} holds a non-finite value: {arr.tolist()}')
+    return arr
+
+
+def parse_joint_state(msg: Any) -> np.ndarray:
+    """Angles then velocities of ``USED_JOINTS`` (found by name), shape (8,)."""
+    names = list(msg.name)
+    pos, vel = list(msg.position), list(msg.velocity)
+    if len(pos) != len(names) or len(vel) != len(names):
+        raise Rejected('joint_lengths', f'{len(names)} names, {len(pos)} positions, '
+                       f'{len(vel)} velocities: expected equal lengths')
+    if len(set(names)) != len(names):
+        raise Rejected('duplicate_joint', f'joint names repeat: {names}')
+    index = {n: i for i, n in enumerate(names)}
+    missing = [j for j in USED_JOINTS if j not in index]
+    if missing:
+        raise Rejected('missing_joint', f'joints {missing} missing from {names}')
+    rows = [index[j] for j in USED_JOINTS]
+    return _finite([pos[i] for i in rows] + [vel[i] for i in rows], 'non_finite',
+                   f'joint state of {list(USED_JOINTS)}')
+
+
+def parse_ball(msg: Any) -> np.ndarray:
+    """Ball x, y (m, plate frame) and vx, vy (m/s), shape (4,)."""
+    p, v = msg.pose.pose.position, msg.twist.twist.linear
+    return _finite([p.x, p.y, v.x, v.y], 'non_finite', 'ball odometry')
+
+
+def parse_reward(msg: Any) -> RewardPart:
+    """``/reward``: x reward, y status, z episode number."""
+    r, status, episode = msg.vector.x, msg.vector.y, msg.vector.z
+    if not math.isfinite(r):
+        raise Rejected('non_finite', f'reward {r}')
+    if not math.isfinite(status) or status not in _STATUSES:
+        raise Rejected('unknown_status', f'status {status}: expected one of {_STATUSES}')
+    if not math.isfinite(episode) or episode != int(episode) or episode < 0:
+        raise Rejected('bad_episode', f'episode number {episode}: expected an integer >= 0')
+    return RewardPart(float(r), int(status), int(episode))
+
+
+class StepAssembler:
+    """Collects the parts of one step by stamp; see the module docstring.
+
+    Args:
+        parts: Names of the parts a step needs.
+        is_restart: ``is_restart(parts) -> bool`` for a complete set older than the last used
+            stamp: True accepts it as the start of a new timeline.
+        on_drop: ``on_drop(reason, count, detail)`` for every dropped message.
+        max_pending: Stamps kept waiting at most; the oldest is dropped beyond that.
+    """
+
+    def __init__(self, parts: Sequence[str], is_restart: Callable[[dict[str, Any]], bool],
+                 on_drop: Callable[[str, int, str], None], max_pending: int = 8) -> None:
+        self.parts = tuple(parts)
+        self._is_restart = is_restart
+        self._on_drop = on_drop
+        self.max_pending = max_pending
+        self.pending: dict[int, dict[str, Any]] = {}
+        self.last_used: int | None = None
+
+    def _evict(self, stamp: int) -> None:
+        entry = self.pending.pop(stamp)
+        old = self.last_used is not None and stamp < self.last_used
+        self._on_drop('stale' if old else 'incomplete', len(entry),
+                      f'stamp {stamp} ns had only {sorted(entry)}')
+
+    def add(self, part: str, stamp: int, payload: Any) -> tuple[int, dict[str, Any]] | None:
+        """Offer one part; returns ``(stamp, parts)`` when it completes a usable step."""
+        if stamp == self.last_used:
+            self._on_drop('duplicate_stamp', 1, f'{part} of the already used stamp {stamp} ns')
+            return None
+        entry = self.pending.setdefault(stamp, {})
+        if part in entry:
+            self._on_drop('duplicate_part', 1, f'a second {part} for stamp {stamp} ns')
+            return None
+        entry[part] = payload
+        if len(entry) < len(self.parts):
+            while len(self.pending) > self.max_pending:
+                self._evict(min(self.pending))
+            return None
+        del self.pending[stamp]
+        older = self.last_used is not None and stamp < self.last_used
+        if older and not self._is_restart(entry):
+            self._on_drop('stale', len(entry),
+                          f'stamp {stamp} ns is older than the last used {self.last_used} ns')
+            return None
+        for other in [s for s in self.pending if older or s < stamp]:
+            self._evict(other)
+        self.last_used = stamp
+        return stamp, entry
+
+
+# --- the node -------------------------------------------------------------------------------
+
+class LearnerNode(Node):
+    """See the module docstring. Raises IdrrlError / ParameterException on bad settings."""
+
+    def __init__(self, *, context: Context | None = None,
+                 parameter_overrides: list[Parameter] | None = None) -> None:
+        super().__init__(NODE_NAME, context=context, parameter_overrides=parameter_overrides)
+        self.drops: Counter[str] = Counter()
+        self.commands_sent = 0
+        self.done = Future()
+        self._last_warn: dict[str, float] = {}
+        self._drops_logged: Counter[str] = Counter()
+        self._finished = False
+        self._sim_episode: int | None = None
+        self._pending_cmd: Any = None
+        self._arm = ArmParams()
+        self.learner: OnlineLearner | None = None
+        try:
+            self._setup()
+        except BaseException:
+            if self.learner is not None:
+                self.learner.close()
+            super().destroy_node()
+            raise
+
+    # setup
+
+    def _setup(self) -> None:
+        table = parameter_table()
+        values: dict[str, Any] = {}
+        for name, (ptype, default, help_text) in table.items():
+            self.declare_parameter(name, _to_ros(default), _descriptor(name, ptype, help_text))
+            values[name] = self.get_parameter(name).value
+        fields = flat_fields(OnlineConfig)
+        requested: dict[str, Any] = {}
+        defaults: dict[str, Any] = {}
+        for key, (ftype, _, _) in fields.items():
+            base, optional = _base_type(ftype)
+            requested[key] = _from_ros(values[key], base, optional)
+            defaults[key] = _from_ros(_to_ros(table[key][1]), base, optional)
+        self.max_episodes = int(values['max_episodes'])
+        self.shutdown_when_done = bool(values['shutdown_when_done'])
+        if self.max_episodes < 0:
+            msg = f'max_episodes = {self.max_episodes} is invalid: expected >= 0 (0: unlimited)'
+            raise ConfigError(msg)
+        spec = arm_spec()
+        runs_root = Path(str(values['runs_root'])).expanduser()
+        run_id = str(values['run_id'])
+        log = self.get_logger()
+        if values['resume']:
+            if not run_id:
+                msg = 'resume needs run_id: the name of the run directory to continue'
+                raise ConfigError(msg)
+            run_dir = RunDirectory.of(runs_root, run_id)
+            # Checked before resuming: a refused resume changes no file of the run.
+            conflicts = config_conflicts(OnlineLearner.saved_config(run_dir), requested,
+                                         defaults)
+            if conflicts:
+                msg = f'cannot resume {run_dir.path} with other settings: ' + '; '.join(conflicts)
+                raise ConfigError(msg)
+            self.learner = OnlineLearner.resume(run_dir, expected_spec=spec)
+            log.info(f'resumed run {run_dir.path} at episode {self.learner.episodes_done} '
+                     f'(segment {self.learner.segment}, phase {self.learner.phase}, '
+                     f'd={self.learner.current_dim})')
+            if self.learner.orphan_rows:
+                log.warning(f'{self.learner.orphan_rows} CSV row(s) follow the last checkpoint '
+                            '(a crash before their commit); those episodes run again')
+        else:
+            config = from_flat_dict(OnlineConfig, requested)
+            run_dir = RunDirectory.of(runs_root, run_id or new_run_id())
+            demos = None
+            if values['demo_file'] and config.needs_demonstrations:
+                demos = Demonstrations.load(str(values['demo_file']))
+            elif values['demo_file']:
+                log.warning(f"algo 'q' needs no demonstrations: ignoring {values['demo_file']}")
+            self.learner = OnlineLearner(spec, config, run_dir, demonstrations=demos)
+            source = (f'demonstrations from {values["demo_file"]}' if demos is not None else
+                      f'{config.demo_episodes} Q-learning demonstration episodes first'
+                      if config.needs_demonstrations else 'no demonstrations')
+            log.info(f'new run {run_dir.path}: algo {config.algo}, reducer {config.reducer}, '
+                     f'{source}, seed {config.seed}')
+        qos = interfaces.qos_profile(interfaces.STATE_QOS)
+        topics = interfaces.TOPICS_BY_NAME
+        self._assembler = StepAssembler(
+            ('joints', 'ball', 'reward'),
+            is_restart=lambda parts: parts['reward'].status == interfaces.STATUS_START,
+            on_drop=self._drop)
+        for topic, part, parse in ((interfaces.JOINT_STATES, 'joints', parse_joint_state),
+                                   (interfaces.BALL_ODOM, 'ball', parse_ball),
+                                   (interfaces.REWARD, 'reward', parse_reward)):
+            self.create_subscription(interfaces.message_class(topics[topic].type_name), topic,
+                                     self._callback(part, parse), qos)
+        self._cmd_type = interfaces.message_class(topics[interfaces.COMMANDS].type_name)
+        self._cmd_pub = self.create_publisher(
+            self._cmd_type, interfaces.COMMANDS,
+            interfaces.qos_profile(interfaces.COMMAND_QOS))
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(COMMAND_RETRY_PERIOD_S, self._retry_command, clock=steady)
+        if self.max_episodes and self.learner.episodes_done >= self.max_episodes:
+            self._finish_run(self.learner)
+
+    # validation and counting
+
+    def _drop(self, reason: str, count: int, detail: str) -> None:
+        self.drops[reason] += count
+        now = time.monotonic()
+        if now - self._last_warn.get(reason, -math.inf) >= WARN_PERIOD_S:
+            self._last_warn[reason] = now
+            self.get_logger().warning(
+                f'dropped {count} message(s), {reason}: {detail} ({self.drops[reason]} so far;'
+                f' next warning for {reason!r} in {WARN_PERIOD_S:g} s at the earliest)')
+
+    def _callback(self, part: str, parse: Callable[[Any], Any]) -> Callable[[Any], None]:
+        def on_message(msg: Any) -> None:
+            try:
+                stamp = stamp_ns(msg.header)
+                payload = parse(msg)
+            except Rejected as rej:
+                self._drop(rej.reason, 1, f'{part}: {rej.detail}')
+                return
+            except (AttributeError, TypeError, ValueError, OverflowError) as err:
+                self._drop('malformed', 1, f'{part}: {err}')
+                return
+            step = self._assembler.add(part, stamp, payload)
+            if step is not None:
+                self._on_step(*step)
+        return on_message
+
+    # acting
+
+    def _on_step(self, stamp: int, parts: dict[str, Any]) -> None:
+        learner = self.learner
+        if learner is None or self._finished:
+            return
+        state = np.concatenate([parts['joints'], parts['ball']])
+        rew: RewardPart = parts['reward']
+        status = rew.status
+        log = self.get_logger()
+        try:
+            if status == interfaces.STATUS_START or (
+                    learner.in_episode and rew.episode != self._sim_episode):
+                if learner.in_episode:
+                    rec = learner.abort_episode()
+                    if rec is not None:
+                        log.info(f'episode {rec.episode} aborted after {rec.steps} steps: '
+                                 f'the simulator started episode {rew.episode}')
+                        self._after_episode(learner)
+                        if self._finished:
+                            return
+                if status in (interfaces.STATUS_START, interfaces.STATUS_RUNNING):
+                    self._start(learner, state, stamp, rew.episode,
+                                joined=status != interfaces.STATUS_START)
+                return
+            if not learner.in_episode:
+                if status == interfaces.STATUS_RUNNING:
+                    self._start(learner, state, stamp, rew.episode, joined=True)
+                else:
+                    self._drop('no_episode', 3, f'status {status} with no episode running')
+                return
+            action = learner.step(rew.reward, state, status == interfaces.STATUS_TERMINATED,
+                                  status == interfaces.STATUS_TRUNCATED, stamp_ns=stamp)
+        except IdrrlError as err:
+            log.error(f'learner: {err}')
+            if learner.in_episode:
+                return
+            action = None
+        if action is None:
+            self._after_episode(learner)
+        else:
+            self._publish(action)
+
+    def _start(self, learner: OnlineLearner, state: np.ndarray, stamp: int, episode: int, *,
+               joined: bool) -> None:
+        if joined:
+            self.get_logger().info(f'joining simulator episode {episode} at the first state seen')
+        self._sim_episode = episode
+        self._publish(learner.start_episode(state, stamp_ns=stamp, source_episode=episode))
+
+    def _publish(self, action: int) -> None:
+        msg = self._cmd_type()
+        msg.data = [float(a) for a in action_accelerations(action, self._arm)]
+        if self._cmd_pub.get_subscription_count() == 0:
+            # Nobody listens yet (discovery): a volatile publish would be lost and the lockstep
+            # simulator would wait for it forever. Sent by _retry_command once matched.
+            self._pending_cmd = msg
+            return
+        self._pending_cmd = None
+        self._cmd_pub.publish(msg)
+        self.commands_sent += 1
+
+    def _retry_command(self) -> None:
+        if self._pending_cmd is not None and self._cmd_pub.get_subscription_count() > 0:
+            msg, self._pending_cmd = self._pending_cmd, None
+            self._cmd_pub.publish(msg)
+            self.commands_sent += 1
+
+    def _after_episode(self, learner: OnlineLearner) -> None:
+        rec = learner.last_record
+        if rec is None:
+            return
+        parts = [f'episode {rec.episode} ({rec.phase}, {rec.algo}): return '
+                 f'{rec.episode_return:g}, {rec.steps} steps, d={rec.dim}, unchanged '
+                 f'{rec.unchanged_fraction:.2f}, {rec.reason}']
+        if rec.phase != learner.phase:
+            parts.append(f'demonstrations done ({learner.demo_states} states): '
+                         f'{learner.config.algo} starts in d={learner.current_dim}')
+        elif learner.current_dim != rec.dim:
+            parts.append(f'moving to d={learner.current_dim}')
+        new_drops = self.drops - self._drops_logged
+        if new_drops:
+            parts.append(f'dropped since the last episode: {dict(sorted(new_drops.items()))}')
+            self._drops_logged = self.drops.copy()
+        self.get_logger().info('; '.join(parts))
+        if self.max_episodes and learner.episodes_done >= self.max_episodes:
+            self._finish_run(learner)
+
+    def _finish_run(self, learner: OnlineLearner) -> None:
+        self._finished = True
+        what = 'shutting down' if self.shutdown_when_done else 'staying up without acting'
+        self.get_logger().info(f'reached max_episodes = {self.max_episodes} '
+                               f'({learner.episodes_done} episodes done): {what}')
+        if self.shutdown_when_done and not self.done.done():
+            self.done.set_result(True)
+
+    # lifecycle
+
+    def stop_after(self, duration_s: float) -> Future:
+        """Complete :attr:`done` after ``duration_s`` s of wall time (steady clock)."""
+        def _expire() -> None:
+            timer.cancel()
+            self.get_logger().info(f'--duration-s {duration_s:g} elapsed, shutting down')
+            if not self.done.done():
+                self.done.set_result(True)
+
+        timer = self.create_timer(duration_s, _expire,
+                                  clock=Clock(clock_type=ClockType.STEADY_TIME))
+        return self.done
+
+    def destroy_node(self) -> None:
+        learner, self.learner = self.learner, None
+        if learner is not None:
+            log = self.get_logger()
+            if learner.in_episode:
+                log.info(f'episode {learner.episodes_done} was running: discarded (the '
+                         'checkpoint holds the completed episodes)')
+            if learner.unsaved:
+                try:
+                    learner.checkpoint()
+                except (OSError, IdrrlError) as err:
+                    log.error(f'final checkpoint failed: {err}')
+            learner.close()
+            summary = dict(sorted(self.drops.items())) or 'none'
+            where = learner.run_dir.path if learner.run_dir is not None else '(no run directory)'
+            log.info(f'{learner.episodes_done} episodes in {where}; dropped messages: {summary}')
+        super().destroy_node()
+
+
+# --- command line ---------------------------------------------------------------------------
+
+def _positive_seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError as err:
+        msg = f'expected a number of seconds, got {text!r}'
+        raise argparse.ArgumentTypeError(msg) from err
+    if not math.isfinite(value) or value <= 0.0:
+        msg = f'expected a finite number of seconds > 0, got {text!r}'
+        raise argparse.ArgumentTypeError(msg)
+    return value
+
+
+def _parameters_epilog() -> str:
+    lines = ['ROS parameters (set with --ros-args -p NAME:=VALUE):']
+    for name, (ptype, default, help_text) in parameter_table().items():
+        shown = 'NaN' if default is None else repr(default)
+        lines.append(f'  {name} ({_ros_type_name(ptype)}, default {shown})')
+        lines.append(f'      {help_text}')
+    return '\n'.join(lines)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog=NODE_NAME, formatter_class=argparse.RawDescriptionHelpFormatter,
+        description=('Online IDRRL learner for the ball-balancing arm: subscribes to the '
+                     "simulator's state topics, publishes acceleration commands, keeps a run "
+                     'directory (episodes.csv, checkpoint.npz, learner.json). ROS arguments '
+                     'go after --ros-args.'),
+        epilog=_parameters_epilog())
+    parser.add_argument('--duration-s', type=_positive_seconds, default=None, metavar='SECONDS',
+                        help='shut down after this many seconds of wall time (default: run '
+                             'until interrupted or done)')
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Console-script entry point; ``argv`` excludes the program name (like argparse)."""
+    full_argv = [sys.argv[0], *(sys.argv[1:] if argv is None else argv)]
+    # argparse must not see the ROS arguments (--ros-args -p ...): rcl parses them.
+    args = build_parser().parse_args(remove_ros_args(full_argv)[1:])
+
+    rclpy.init(args=full_argv)
+    try:
+        node = LearnerNode()
+    except (IdrrlError, ParameterException) as err:
+        print(f'{NODE_NAME}: error: {err}', file=sys.stderr)
+        rclpy.try_shutdown()
+        return 1
+    try:
+        if args.duration_s is not None:
+            node.stop_after(args.duration_s)
+        rclpy.spin_until_future_complete(node, node.done)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,828 @@
+"""Online learning, one step at a time, for one learner, with a run directory on disk.
+
+:class:`OnlineLearner` is what the ``learner`` ROS node drives: the environment is somewhere
+else (a simulator behind topics), so instead of calling ``env.step`` the learner is *given*
+each transition. It wraps a :class:`~idrrl_learner.agents.ReuseAgent` with one learner and
+follows :func:`idrrl_learner.runner.train` step for step, so that for the same seed and the
+same environment it produces the same actions, updates and returns as ``train`` with B = 1
+(``test_online.py`` checks this bit for bit):
+
+* ``start_episode(s)`` computes the features and Q-values of ``s`` afresh (the level may have
+  changed at the end of the previous episode) and selects the first action;
+* ``step(r, s', terminated, truncated)`` updates with ``terminated`` only -- a truncated
+  episode ended by the clock, ``s'`` is a real state and is bootstrapped from -- counts whether
+  the update left the greedy action at ``s`` unchanged, and either selects the next action from
+  the updated ``Q(s', .)`` or, at the end of the episode, applies the IDRRL convergence test
+  (``end_episodes``) to the episode's unchanged fraction and returns None.
+
+The only random numbers are the agent's (``agent.select``), drawn in the same order as in
+``train``.
+
+Demonstrations (what the reducer of 'idrrl' / 'drrl' is fitted on) come either from a file
+(``demonstrations=``) or are collected online: during the first ``demo_episodes`` episodes
+(phase ``'demo'``) a Q-learner in the full state space acts and learns, as the thesis gathered
+its good and bad demonstrations from Q-learning runs (Sec 4.1.1.2), and every visited state is
+kept (the start state and the state after each step, as :func:`~idrrl_learner.demonstrations.
+collect` does). After the last demonstration episode the reducer is fitted on those states, the
+demonstrations are saved, and the chosen algorithm starts from scratch (phase ``'learn'``); the
+Q-learner is discarded. Q-learning rather than a random policy because on the arm a random
+policy drops the ball within a second or two and its states cover little of what a learning
+policy visits; the demonstration episodes are real learning episodes and are logged like the
+others (``phase`` column).
+
+Run directory ``<runs_root>/<run_id>/`` (:class:`RunDirectory`):
+
+* ``episodes.csv`` -- one row per episode (:data:`CSV_COLUMNS`), appended line by line with
+  flush + fsync (an append cannot be atomic; a crash can leave a partial last line, which a
+  resumed run terminates with a newline and readers skip). Never truncated.
+* ``checkpoint.npz`` -- the agent (:func:`~idrrl_learner.checkpoint.save_agent`), written after
+  every episode.
+* ``learner.json`` -- the run's commit record: config, phase, episodes done, and the SHA-256 of
+  the checkpoint it belongs to.
+* ``demonstrations.npz`` -- the demonstrations the reducer was (or is being) fitted on.
+
+Commit protocol after episode k (so a crash at any point leaves a resumable run):
+append the CSV row; save the demonstrations (phase 'demo'); save the agent to the staging file
+``.checkpoint.staged.npz`` (atomic); write ``learner.json`` naming the staged file's hash
+(atomic: this is the commit); rename the staged file over ``checkpoint.npz``. :meth:`resume`
+loads whichever of the two files has the committed hash and changes no file until it
+succeeded. A crash after the CSV row but before the commit leaves a row whose learning was
+lost; the resumed run plays that episode number again in a new ``segment`` (readers keep the
+row of the highest segment per episode).
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import json
+import os
+import re
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from idrrl_learner.agents import DRRLAgent, IDRRLAgent, QLearningAgent, ReuseAgent
+from idrrl_learner.atomic import atomic_open
+from idrrl_learner.checkpoint import load_agent, save_agent
+from idrrl_learner.config import (
+    DRRLConfig,
+    IDRRLConfig,
+    QLearningConfig,
+    from_flat_dict,
+    to_flat_dict,
+)
+from idrrl_learner.demonstrations import Demonstrations
+from idrrl_learner.domains.base import DomainSpec
+from idrrl_learner.errors import (
+    CheckpointError,
+    ConfigError,
+    DemonstrationError,
+    IdrrlError,
+    ReducerError,
+    StateError,
+)
+from idrrl_learner.reducers import Reducer, make_reducer
+from idrrl_learner.validation import as_states
+
+ALGOS = ('idrrl', 'drrl', 'q')
+PHASE_DEMO = 'demo'
+PHASE_LEARN = 'learn'
+
+SIDECAR_FORMAT = 'idrrl-online-run'
+SIDECAR_VERSION = 1
+
+CSV_COLUMNS = ('episode', 'segment', 'phase', 'algo', 'source_episode', 'return', 'steps',
+               'dim', 'unchanged_fraction', 'reason', 'wall_s', 'sim_s', 'total_steps')
+
+REASON_TERMINATED = 'terminated'
+REASON_TRUNCATED = 'truncated'
+REASON_ABORTED = 'aborted'
+
+DEMO_QUALITY = 'online-q-learning'
+
+_RUN_ID = re.compile(r'[A-Za-z0-9][A-Za-z0-9._-]*')
+
+
+def _doc(help_text: str, **kw: Any) -> Any:
+    return field(metadata={'help': help_text}, **kw)
+
+
+def _is_int(value: object) -> bool:
+    return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
+
+
+@dataclass(frozen=True)
+class OnlineConfig:
+    """Everything that decides what an online run learns; one family per algorithm.
+
+    The flat dotted names (``idrrl.q.alpha``, ``drrl.d``, ``q.tiles.n_tilings``, ...) are the
+    ROS parameter names of the ``learner`` node. Only the family named by ``algo`` is used.
+    """
+
+    algo: str = _doc("Algorithm: 'idrrl' (Alg. 4, Q-Value Reuse over d = 1..n), 'drrl' "
+                     "(Alg. 3, one fixed d) or 'q' (Q-learning in the full state space).",
+                     default='idrrl')
+    reducer: str = _doc("Dimensionality reducer of 'idrrl' and 'drrl', fitted on the "
+                        "demonstrations: 'pca', 'random' (sparse random projection), ...",
+                        default='pca')
+    demo_episodes: int = _doc(
+        'Without a demonstrations file: episodes acted and learned by a full-space '
+        'Q-learner whose visited states become the demonstrations; then the reducer is '
+        "fitted and the chosen algorithm starts. 0: a file is required ('q' needs none).",
+        default=20)
+    seed: int = _doc('Seed of the exploration generator (and of a random-projection reducer).',
+                     default=0)
+    q: QLearningConfig = _doc("Settings of algo 'q'.", default_factory=QLearningConfig)
+    drrl: DRRLConfig = _doc("Settings of algo 'drrl'.", default_factory=DRRLConfig)
+    idrrl: IDRRLConfig = _doc("Settings of algo 'idrrl'.", default_factory=IDRRLConfig)
+
+    def __post_init__(self) -> None:
+        if self.algo not in ALGOS:
+            msg = f'algo = {self.algo!r} is invalid: expected one of {", ".join(ALGOS)}'
+            raise ConfigError(msg)
+        if not isinstance(self.reducer, str) or not self.reducer:
+            msg = f'reducer = {self.reducer!r} is invalid: expected a reducer kind name'
+            raise ConfigError(msg)
+        if not _is_int(self.demo_episodes) or self.demo_episodes < 0:
+            msg = f'demo_episodes = {self.demo_episodes!r} is invalid: expected an integer >= 0'
+            raise ConfigError(msg)
+        if not _is_int(self.seed) or self.seed < 0:
+            msg = f'seed = {self.seed!r} is invalid: expected an integer >= 0'
+            raise ConfigError(msg)
+
+    @property
+    def family(self) -> QLearningConfig | DRRLConfig | IDRRLConfig:
+        """The config of the selected algorithm."""
+        config: QLearningConfig | DRRLConfig | IDRRLConfig = getattr(self, self.algo)
+        return config
+
+    @property
+    def q_config(self) -> QLearningConfig:
+        """The Q-learning settings of the selected algorithm (also used by the demo phase)."""
+        family = self.family
+        return family if isinstance(family, QLearningConfig) else family.q
+
+    @property
+    def needs_demonstrations(self) -> bool:
+        return self.algo != 'q'
+
+
+def config_conflicts(saved: OnlineConfig, requested: dict[str, Any],
+                     defaults: dict[str, Any]) -> list[str]:
+    """Dotted names a resuming caller set to something other than the saved run's value.
+
+    A requested value equal to its default counts as "not set" (the caller cannot tell the
+    two apart, e.g. for ROS parameters), so resuming needs no repetition of the run's settings
+    but refuses a contradiction.
+    """
+    saved_flat = to_flat_dict(saved)
+    return [f'{key}: requested {value!r}, the run has {saved_flat[key]!r}'
+            for key, value in sorted(requested.items())
+            if key in saved_flat and value != defaults.get(key) and value != saved_flat[key]]
+
+
+class EpisodeRecord(NamedTuple):
+    """One finished episode, as written to ``episodes.csv``."""
+
+    episode: int                 # 0-based, continues across resumes
+    segment: int                 # 0 for the first process of a run, +1 per resume
+    phase: str                   # 'demo' or 'learn'
+    algo: str                    # agent that acted: 'q', 'drrl' or 'idrrl'
+    source_episode: int | None   # the environment's own episode number, if given
+    episode_return: float
+    steps: int
+    dim: int                     # dimension learned in during the episode
+    unchanged_fraction: float    # steps whose greedy action the update left alone
+    reason: str                  # 'terminated', 'truncated' or 'aborted'
+    wall_s: float
+    sim_s: float | None          # from the stamps given, if any
+    total_steps: int             # steps of the whole run so far
+
+    def csv_row(self) -> list[str]:
+        def opt(v: object) -> str:
+            return '' if v is None else repr(v) if isinstance(v, float) else str(v)
+        return [str(self.episode), str(self.segment), self.phase, self.algo,
+                opt(self.source_episode), repr(float(self.episode_return)), str(self.steps),
+                str(self.dim), repr(float(self.unchanged_fraction)), self.reason,
+                repr(float(self.wall_s)), opt(self.sim_s), str(self.total_steps)]
+
+
+def new_run_id(now: datetime | None = None) -> str:
+    """A fresh run id: UTC time plus the process id, e.g. ``20250101-120000-4242``."""
+    stamp = (now or datetime.now(UTC)).strftime('%Y%m%d-%H%M%S')
+    return f'{stamp}-{os.getpid()}'
+
+
+@dataclass(frozen=True)
+class RunDirectory:
+    """The files of one run: ``<runs_root>/<run_id>/``."""
+
+    path: Path
+
+    @classmethod
+    def of(cls, runs_root: str | os.PathLike[str], run_id: str) -> RunDirectory:
+        if not isinstance(run_id, str) or not _RUN_ID.fullmatch(run_id):
+            msg = (f'run_id = {run_id!r} is invalid: expected letters, digits, ".", "_" or "-",'
+                   ' starting with a letter or digit')
+            raise ConfigError(msg)
+        return cls(Path(runs_root).expanduser() / run_id)
+
+    @property
+    def run_id(self) -> str:
+        return self.path.name
+
+    @property
+    def checkpoint(self) -> Path:
+        return self.path / 'checkpoint.npz'
+
+    @property
+    def staged_checkpoint(self) -> Path:
+        return self.path / '.checkpoint.staged.npz'
+
+    @property
+    def sidecar(self) -> Path:
+        return self.path / 'learner.json'
+
+    @property
+    def episodes_csv(self) -> Path:
+        return self.path / 'episodes.csv'
+
+    @property
+    def demonstrations(self) -> Path:
+        return self.path / 'demonstrations.npz'
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with path.open('rb') as fh:
+        for block in iter(lambda: fh.read(1 << 20), b''):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+class EpisodeLog:
+    """``episodes.csv``: header once, then one fsynced line per episode; never truncated."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        header = ','.join(CSV_COLUMNS)
+        first, last = b'', b''
+        if path.exists():
+            with path.open('rb') as fh:
+                first = fh.readline()
+                if first:
+                    fh.seek(-1, os.SEEK_END)
+                    last = fh.read(1)
+        self._fh = path.open('a', encoding='utf-8', newline='')
+        try:
+            if not first:
+                self._write(header + '\n')
+                return
+            got = first.decode('utf-8', 'replace').rstrip('\r\n')
+            if got != header:
+                msg = f'{path} has header {got!r}, expected {header!r}'
+                raise CheckpointError(msg)
+            if last != b'\n':
+                # A crash cut the last line short: end it so the next row starts on its own line.
+                self._write('\n')
+        except BaseException:
+            self._fh.close()
+            raise
+
+    def _write(self, text: str) -> None:
+        self._fh.write(text)
+        self._fh.flush()
+        os.fsync(self._fh.fileno())
+
+    def append(self, record: EpisodeRecord) -> None:
+        buf = io.StringIO()
+        csv.writer(buf, lineterminator='\n').writerow(record.csv_row())
+        self._write(buf.getvalue())
+
+    def close(self) -> None:
+        self._fh.close()
+
+
+def read_episodes(path: str | os.PathLike[str]) -> list[dict[str, str]]:
+    """The complete rows of an ``episodes.csv`` (a partial or malformed line is skipped)."""
+    rows = []
+    with Path(path).open(encoding='utf-8', newline='') as fh:
+        for row in csv.DictReader(fh):
+            if None in row or any(v is None for v in row.values()):
+                continue
+            try:
+                int(row['episode'])
+            except (TypeError, ValueError):
+                continue
+            rows.append(row)
+    return rows
+
+
+def _build_learning_agent(spec: DomainSpec, config: OnlineConfig, states: np.ndarray
+                          ) -> ReuseAgent:
+    if config.algo == 'q':
+        return QLearningAgent(spec, config.q, 1, config.seed)
+    kw = {'seed': config.seed} if config.reducer == 'random' else {}
+    try:
+        reducer: Reducer = make_reducer(config.reducer, **kw).fit(states)
+    except ReducerError as err:
+        msg = f'cannot fit reducer {config.reducer!r} on {len(states)} demonstration states: {err}'
+        raise ConfigError(msg) from err
+    if config.algo == 'drrl':
+        return DRRLAgent(spec, config.drrl, reducer, 1, config.seed)
+    return IDRRLAgent(spec, config.idrrl, reducer, 1, config.seed)
+
+
+def _reached_goal(terminated: bool, last_reward: float) -> bool:
+    # Termination is the goal in Mountain Car (+100) but a failure on the arm (the ball fell,
+    # -1000): only a termination with a positive last reward counts as reaching a goal.
+    return terminated and last_reward > 0.0
+
+
+class OnlineLearner:
+    """One learner fed one transition at a time; see the module docstring.
+
+    Args:
+        spec: The domain (state width and box, actions, r_max).
+        config: What to learn.
+        run_dir: Where to keep the run (created; must not exist yet). None keeps nothing on
+            disk (no CSV, no checkpoints).
+        demonstrations: States to fit the reducer on; None collects them online for
+            ``config.demo_episodes`` episodes (only for 'idrrl' and 'drrl').
+        clock: Wall clock in seconds for the ``wall_s`` column.
+
+    Raises:
+        ConfigError: Inconsistent settings (no demonstrations and ``demo_episodes = 0``,
+            demonstrations of another width, an existing run directory, ...).
+    """
+
+    def __init__(self, spec: DomainSpec, config: OnlineConfig, run_dir: RunDirectory | None = None,
+                 *, demonstrations: Demonstrations | None = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self._init_common(spec, config, run_dir, clock)
+        if config.needs_demonstrations:
+            make_reducer(config.reducer)  # an unknown kind fails now, not after the demo phase
+        if not config.needs_demonstrations:
+            self.phase = PHASE_LEARN
+            self.agent = _build_learning_agent(spec, config, np.empty((0, spec.n_states)))
+        elif demonstrations is not None:
+            states = self._check_demonstrations(demonstrations)
+            self.phase = PHASE_LEARN
+            self.agent = _build_learning_agent(spec, config, states)
+        elif config.demo_episodes >= 1:
+            self.phase = PHASE_DEMO
+            self.agent = QLearningAgent(spec, config.q_config, 1, config.seed)
+        else:
+            msg = (f"algo {config.algo!r} needs demonstrations: give a demonstrations file or "
+                   'set demo_episodes >= 1')
+            raise ConfigError(msg)
+        if run_dir is not None:
+            try:
+                run_dir.path.mkdir(parents=True, exist_ok=False)
+            except FileExistsError as err:
+                msg = (f'run directory {run_dir.path} already exists: resume it, or choose '
+                       'another run_id')
+                raise ConfigError(msg) from err
+            if demonstrations is not None and config.needs_demonstrations:
+                demonstrations.save(run_dir.demonstrations)
+            self._log = EpisodeLog(run_dir.episodes_csv)
+            # A checkpoint of episode 0 makes the run resumable from the start.
+            self.checkpoint()
+
+    def _init_common(self, spec: DomainSpec, config: OnlineConfig, run_dir: RunDirectory | None,
+                     clock: Callable[[], float]) -> None:
+        self.spec = spec
+        self.config = config
+        self.run_dir = run_dir
+        self.run_id = run_dir.run_id if run_dir is not None else ''
+        self._clock = clock
+        self.phase = PHASE_LEARN
+        self.agent: ReuseAgent
+        self.episodes_done = 0
+        self.total_steps = 0
+        self.segment = 0
+        self.created_utc = datetime.now(UTC).isoformat(timespec='seconds')
+        self.last_record: EpisodeRecord | None = None
+        self.orphan_rows = 0
+        self._log: EpisodeLog | None = None
+        self._unsaved = False
+        # Demonstrations collected in phase 'demo'.
+        self._demo_chunks: list[np.ndarray] = []
+        self._demo_returns: list[float] = []
+        self._demo_lengths: list[int] = []
+        self._demo_goals: list[bool] = []
+        # The running episode.
+        self._in_episode = False
+        self._feats: Any = None
+        self._q = np.empty((1, spec.n_actions))
+        self._action = 0
+        self._ep_return = 0.0
+        self._ep_len = 0
+        self._ep_unchanged = 0
+        self._ep_states: list[np.ndarray] = []
+        self._ep_wall0 = 0.0
+        self._ep_stamp0: int | None = None
+        self._ep_stamp: int | None = None
+        self._ep_source: int | None = None
+
+    def _check_demonstrations(self, demos: Demonstrations) -> np.ndarray:
+        states = np.asarray(demos.states)
+        if states.shape[1] != self.spec.n_states:
+            msg = (f'demonstrations have {states.shape[1]} state variables, {self.spec.name} '
+                   f'has {self.spec.n_states}')
+            raise ConfigError(msg)
+        if demos.domain != self.spec.name:
+            msg = f'demonstrations are of domain {demos.domain!r}, expected {self.spec.name!r}'
+            raise ConfigError(msg)
+        return states
+
+    # --- state --------------------------------------------------------------------------------
+
+    @property
+    def in_episode(self) -> bool:
+        return self._in_episode
+
+    @property
+    def current_dim(self) -> int:
+        """The dimension the acting agent learns in now."""
+        return int(self.agent.current_dim[0])
+
+    @property
+    def demo_states(self) -> int:
+        """Demonstration states collected so far (phase 'demo')."""
+        return sum(len(c) for c in self._demo_chunks)
+
+    @property
+    def unsaved(self) -> bool:
+        """True if an episode ended since the last successful checkpoint."""
+        return self._unsaved
+
+    # --- acting and learning --------------------------------------------------------------------
+
+    def start_episode(self, state: object, *, stamp_ns: int | None = None,
+                      source_episode: int | None = None) -> int:
+        """Begin an episode in ``state``; returns the first action.
+
+        Raises:
+            StateError: ``state`` has the wrong width or non-finite values.
+            IdrrlError: An episode is already running (finish it with :meth:`step` or
+                :meth:`abort_episode`).
+        """
+        if self._in_episode:
+            msg = ('start_episode called while episode '
+                   f'{self.episodes_done} is running; step it to its end or abort_episode()')
+            raise IdrrlError(msg)
+        s = as_states(state, self.spec.n_states).reshape(1, -1)
+        # Fresh features: the previous episode's end may have moved the learner up a level.
+        self._feats = self.agent.features(s)
+        self._q = self.agent.q_values(self._feats)
+        self._action = int(self.agent.select(self._q)[0])
+        self._in_episode = True
+        self._ep_return = 0.0
+        self._ep_len = 0
+        self._ep_unchanged = 0
+        self._ep_states = [s[0].copy()] if self.phase == PHASE_DEMO else []
+        self._ep_wall0 = self._clock()
+        self._ep_stamp0 = self._ep_stamp = stamp_ns
+        self._ep_source = source_episode
+        return self._action
+
+    def step(self, reward: float, next_state: object, terminated: bool, truncated: bool, *,
+             stamp_ns: int | None = None) -> int | None:
+        """Learn from the transition of the last action; returns the next action, or None.
+
+        None means the episode ended (``terminated`` or ``truncated``): it was recorded, the
+        convergence test applied, and (with a run directory) the run checkpointed.
+
+        Raises:
+            StateError: ``next_state`` or ``reward`` is invalid (nothing was learned).
+            IdrrlError: No episode is running.
+            CheckpointError: The episode ended but could not be written to disk; the learner
+                itself is consistent (the episode is finished) and :meth:`checkpoint` may be
+                retried.
+        """
+        if not self._in_episode:
+            msg = 'step called without a running episode; call start_episode first'
+            raise IdrrlError(msg)
+        try:
+            r = float(reward)  # type: ignore[arg-type]
+        except (TypeError, ValueError) as err:
+            msg = f'reward must be a number, got {reward!r}'
+            raise StateError(msg) from err
+        if not np.isfinite(r):
+            msg = f'reward must be finite, got {r}'
+            raise StateError(msg)
+        s2 = as_states(next_state, self.spec.n_states, 'next_state').reshape(1, -1)
+        term = bool(terminated)
+        agent = self.agent
+        feats2 = agent.features(s2)
+        q2 = agent.q_values(feats2)
+        # Terminated only, never terminated | truncated: a truncated s2 is bootstrapped from.
+        res = agent.update(self._feats, self._q, np.array([self._action]), np.array([r]),
+                           feats2, q2, np.array([term]))
+        self._ep_return += r
+        self._ep_len += 1
+        self._ep_unchanged += int(res.greedy_unchanged[0])
+        self.total_steps += 1
+        self._ep_stamp = stamp_ns
+        if self.phase == PHASE_DEMO:
+            self._ep_states.append(s2[0].copy())
+        if term or truncated:
+            frac = self._ep_unchanged / max(self._ep_len, 1)
+            dim = self.current_dim
+            # Alg. 4 lines 18-25: the convergence test of the episode just ended.
+            agent.end_episodes(np.array([True]), np.array([frac]))
+            reason = REASON_TERMINATED if term else REASON_TRUNCATED
+            self._finish(reason, dim, frac, _reached_goal(term, r))
+            return None
+        # q_next holds Q(s2, .) after the update: the values the next action is chosen from.
+        self._q = res.q_next
+        self._feats = feats2
+        self._action = int(agent.select(self._q)[0])
+        return self._action
+
+    def abort_episode(self, reason: str = REASON_ABORTED) -> EpisodeRecord | None:
+        """End the running episode without an outcome (e.g. the simulator was reset).
+
+        The updates of its steps stay learned and the episode is recorded and numbered, but
+        it does not enter the convergence test: it has no last transition. Returns the record,
+        or None if no episode was running.
+        """
+        if not self._in_episode:
+            return None
+        frac = self._ep_unchanged / max(self._ep_len, 1)
+        self._finish(reason, self.current_dim, frac, False)
+        return self.last_record
+
+    def _finish(self, reason: str, dim: int, frac: float, reached: bool) -> None:
+        self._in_episode = False
+        wall = self._clock() - self._ep_wall0
+        sim = (None if self._ep_stamp0 is None or self._ep_stamp is None
+               else (self._ep_stamp - self._ep_stamp0) * 1e-9)
+        record = EpisodeRecord(self.episodes_done, self.segment, self.phase, self.agent.kind,
+                               self._ep_source, self._ep_return, self._ep_len, dim, frac, reason,
+                               wall, sim, self.total_steps)
+        self.last_record = record
+        self.episodes_done += 1
+        self._unsaved = True
+        if self.phase == PHASE_DEMO:
+            self._demo_chunks.append(np.stack(self._ep_states))
+            self._demo_returns.append(self._ep_return)
+            self._demo_lengths.append(self._ep_len)
+            self._demo_goals.append(reached)
+            self._ep_states = []
+        io_errors: list[str] = []
+        fit_error = ''
+        if self._log is not None:
+            try:
+                self._log.append(record)
+            except OSError as err:
+                io_errors.append(f'CSV row not written: {err}')
+        if self.phase == PHASE_DEMO:
+            self._save_demonstrations(io_errors)
+            if len(self._demo_chunks) >= self.config.demo_episodes:
+                try:
+                    self.agent = _build_learning_agent(self.spec, self.config,
+                                                       np.concatenate(self._demo_chunks))
+                    self.phase = PHASE_LEARN
+                except ConfigError as err:
+                    # Stay in the demonstration phase: more states may make the fit possible.
+                    fit_error = f'{err}; collecting one more demonstration episode'
+        if self.run_dir is not None:
+            try:
+                self.checkpoint()
+            except (OSError, CheckpointError) as err:
+                io_errors.append(f'checkpoint not written: {err}')
+        if io_errors:
+            msg = f'episode {record.episode} ended but ' + '; '.join(io_errors + [fit_error])
+            raise CheckpointError(msg.rstrip('; '))
+        if fit_error:
+            raise ReducerError(f'episode {record.episode} ended the demonstration phase but '
+                               f'{fit_error}')
+
+    def _save_demonstrations(self, errors: list[str]) -> None:
+        if self.run_dir is None:
+            return
+        try:
+            self.demonstrations().save(self.run_dir.demonstrations, overwrite=True)
+        except (OSError, DemonstrationError) as err:
+            errors.append(f'demonstrations not written: {err}')
+
+    def demonstrations(self) -> Demonstrations:
+        """The demonstrations collected online so far (phase 'demo', or the completed set)."""
+        if not self._demo_chunks:
+            msg = 'no demonstration episodes have been collected'
+            raise DemonstrationError(msg)
+        index = np.concatenate([np.full(len(c), i, dtype=np.int64)
+                                for i, c in enumerate(self._demo_chunks)])
+        return Demonstrations(states=np.concatenate(self._demo_chunks), episode_index=index,
+                              episode_return=np.array(self._demo_returns, dtype=np.float64),
+                              episode_length=np.array(self._demo_lengths, dtype=np.int64),
+                              reached_goal=np.array(self._demo_goals, dtype=bool),
+                              quality=DEMO_QUALITY, domain=self.spec.name)
+
+    # --- persistence ---------------------------------------------------------------------------
+
+    def _sidecar(self, digest: str) -> dict[str, Any]:
+        return {
+            'format': SIDECAR_FORMAT,
+            'format_version': SIDECAR_VERSION,
+            'run_id': self.run_id,
+            'domain': self.spec.name,
+            'created_utc': self.created_utc,
+            'updated_utc': datetime.now(UTC).isoformat(timespec='seconds'),
+            'config': to_flat_dict(self.config),
+            'phase': self.phase,
+            'agent_kind': self.agent.kind,
+            'episodes_done': self.episodes_done,
+            'total_steps': self.total_steps,
+            'segment': self.segment,
+            'demo_episodes_done': len(self._demo_chunks),
+            'current_dim': self.current_dim,
+            'checkpoint_sha256': digest,
+        }
+
+    def _write_sidecar(self, run_dir: RunDirectory, meta: dict[str, Any]) -> None:
+        with atomic_open(run_dir.sidecar, 'w', overwrite=True) as fh:
+            json.dump(meta, fh, indent=1, sort_keys=True)
+            fh.write('\n')
+
+    def checkpoint(self) -> Path:
+        """Write the agent and the run's commit record (see the module docstring).
+
+        Called after every episode; call it yourself only to retry after a failure. With an
+        episode running, the weights include that episode's updates so far while the episode
+        count does not include it.
+        """
+        if self.run_dir is None:
+            msg = 'this learner has no run directory to checkpoint to'
+            raise ConfigError(msg)
+        rd = self.run_dir
+        save_agent(self.agent, rd.staged_checkpoint, overwrite=True)
+        digest = _sha256(rd.staged_checkpoint)
+        self._write_sidecar(rd, self._sidecar(digest))  # the commit
+        os.replace(rd.staged_checkpoint, rd.checkpoint)
+        _fsync_dir(rd.path)
+        self._unsaved = False
+        return rd.checkpoint
+
+    def close(self) -> None:
+        """Close the CSV file (checkpoints are already on disk)."""
+        if self._log is not None:
+            self._log.close()
+            self._log = None
+
+    @staticmethod
+    def saved_config(run_dir: RunDirectory) -> OnlineConfig:
+        """The config of a run, read from its ``learner.json`` (nothing is changed)."""
+        meta = _read_sidecar(run_dir)
+        try:
+            config: OnlineConfig = from_flat_dict(OnlineConfig, meta['config'])
+        except (AttributeError, KeyError, TypeError, ValueError, ConfigError) as err:
+            msg = f'{run_dir.sidecar} is not a valid run record: {err}'
+            raise CheckpointError(msg) from err
+        return config
+
+    @classmethod
+    def resume(cls, run_dir: RunDirectory, *, expected_spec: DomainSpec | None = None,
+               clock: Callable[[], float] = time.monotonic) -> OnlineLearner:
+        """Reload a run from its last committed checkpoint and continue its numbering.
+
+        No file is changed unless the whole state loaded; then ``learner.json`` is rewritten
+        with the new segment number and the CSV is opened for appending.
+
+        Raises:
+            CheckpointError: The run is missing, its files are corrupt, disagree with each
+                other, or are for another domain than ``expected_spec``.
+        """
+        meta = _read_sidecar(run_dir)
+        try:
+            config = from_flat_dict(OnlineConfig, meta['config'])
+            phase = meta['phase']
+            episodes_done = int(meta['episodes_done'])
+            total_steps = int(meta['total_steps'])
+            segment = int(meta['segment'])
+            demo_done = int(meta['demo_episodes_done'])
+            digest = str(meta['checkpoint_sha256'])
+            kind = str(meta['agent_kind'])
+            created = str(meta.get('created_utc', ''))
+        except (AttributeError, KeyError, TypeError, ValueError, ConfigError) as err:
+            msg = f'{run_dir.sidecar} is not a valid run record: {err}'
+            raise CheckpointError(msg) from err
+        if phase not in (PHASE_DEMO, PHASE_LEARN) or min(episodes_done, total_steps, segment,
+                                                         demo_done) < 0:
+            msg = f'{run_dir.sidecar} is not a valid run record: phase {phase!r}, counts {meta}'
+            raise CheckpointError(msg)
+        path = _committed_checkpoint(run_dir, digest)
+        if phase == PHASE_DEMO:
+            expected_cfg: Any = config.q_config
+        else:
+            expected_cfg = config.family
+        agent = load_agent(path, expected_config=expected_cfg, expected_spec=expected_spec)
+        want_kind = 'q' if phase == PHASE_DEMO else config.algo
+        if agent.kind != kind or agent.kind != want_kind or agent.num_learners != 1:
+            msg = (f'{path} holds a {agent.kind!r} agent with {agent.num_learners} learners; '
+                   f'{run_dir.sidecar} expects one {want_kind!r} learner')
+            raise CheckpointError(msg)
+        demos: Demonstrations | None = None
+        if phase == PHASE_DEMO and demo_done > 0:
+            try:
+                demos = Demonstrations.load(run_dir.demonstrations)
+            except DemonstrationError as err:
+                msg = f'cannot resume the demonstration phase of {run_dir.path}: {err}'
+                raise CheckpointError(msg) from err
+            if demos.n_episodes < demo_done:
+                msg = (f'{run_dir.demonstrations} holds {demos.n_episodes} episodes, '
+                       f'{run_dir.sidecar} counts {demo_done}')
+                raise CheckpointError(msg)
+        learner = cls.__new__(cls)
+        learner._init_common(agent.spec, config, run_dir, clock)
+        learner.run_id = str(meta.get('run_id') or run_dir.run_id)
+        learner.created_utc = created or learner.created_utc
+        learner.agent = agent
+        learner.phase = phase
+        learner.episodes_done = episodes_done
+        learner.total_steps = total_steps
+        learner.segment = segment + 1
+        if demos is not None:
+            # Episodes after the committed count belong to an episode whose commit was lost.
+            for i in range(demo_done):
+                sel = demos.episode_index == i
+                learner._demo_chunks.append(np.array(demos.states[sel]))
+                learner._demo_returns.append(float(demos.episode_return[i]))
+                learner._demo_lengths.append(int(demos.episode_length[i]))
+                learner._demo_goals.append(bool(demos.reached_goal[i]))
+        if run_dir.episodes_csv.exists():
+            try:
+                rows = read_episodes(run_dir.episodes_csv)
+            except (OSError, UnicodeDecodeError, csv.Error) as err:
+                msg = f'cannot read {run_dir.episodes_csv}: {err}'
+                raise CheckpointError(msg) from err
+            learner.orphan_rows = sum(1 for r in rows if int(r['episode']) >= episodes_done)
+        learner._log = EpisodeLog(run_dir.episodes_csv)
+        try:
+            learner._write_sidecar(run_dir, learner._sidecar(digest))
+        except BaseException:
+            learner.close()
+            raise
+        return learner
+
+
+def _fsync_dir(directory: Path) -> None:
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def _read_sidecar(run_dir: RunDirectory) -> dict[str, Any]:
+    path = run_dir.sidecar
+    if not run_dir.path.is_dir():
+        msg = f'run directory {run_dir.path} does not exist'
+        raise CheckpointError(msg)
+    try:
+        meta = json.loads(path.read_text(encoding='utf-8'))
+    except FileNotFoundError as err:
+        msg = f'{path} does not exist: {run_dir.path} is not a run directory'
+        raise CheckpointError(msg) from err
+    except (OSError, UnicodeDecodeError, ValueError) as err:
+        msg = f'{path} is corrupt: {err}'
+        raise CheckpointError(msg) from err
+    if not isinstance(meta, dict) or meta.get('format') != SIDECAR_FORMAT:
+        msg = f'{path} is not a run record (format {SIDECAR_FORMAT!r} expected)'
+        raise CheckpointError(msg)
+    if meta.get('format_version') != SIDECAR_VERSION:
+        msg = (f'{path} has format version {meta.get("format_version")!r}; this build reads '
+               f'version {SIDECAR_VERSION}')
+        raise CheckpointError(msg)
+    return meta
+
+
+def _committed_checkpoint(run_dir: RunDirectory, digest: str) -> Path:
+    """The checkpoint file whose content ``learner.json`` committed."""
+    seen = []
+    for path in (run_dir.checkpoint, run_dir.staged_checkpoint):
+        if path.is_file():
+            got = _sha256(path)
+            if got == digest:
+                # The staged file matches only after a crash between the commit and the rename.
+                return path
+            seen.append(f'{path.name} has sha256 {got[:12]}...')
+    found = '; '.join(seen) if seen else 'no checkpoint file exists'
+    msg = (f'no checkpoint in {run_dir.path} matches {run_dir.sidecar.name} (sha256 '
+           f'{digest[:12]}...): {found}; the checkpoint is corrupt or from another run')
+    raise CheckpointError(msg)
+

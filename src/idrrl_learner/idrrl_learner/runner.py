@@ -1,0 +1,109 @@
+"""Training loop: B learners and B environment copies stepped together.
+
+Each learner runs its own sequence of episodes; copies end at different steps and are reset
+individually. A learner that has finished its episodes stops learning (its copy keeps
+stepping, ignored, until every learner is done).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from idrrl_learner.agents import ReuseAgent
+from idrrl_learner.domains.base import VectorEnv
+from idrrl_learner.errors import ConfigError
+
+
+@dataclass
+class TrainingLog:
+    """Per learner and episode (arrays of shape (B, episodes))."""
+
+    returns: np.ndarray
+    lengths: np.ndarray
+    reached: np.ndarray      # episode ended by termination (goal), not truncation
+    dims: np.ndarray         # dimension learned in during the episode
+    unchanged: np.ndarray    # fraction of steps whose greedy action the update left alone
+
+    @property
+    def total_steps(self) -> int:
+        return int(self.lengths.sum())
+
+
+Observer = Callable[[np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray | None,
+                     np.ndarray], bool]
+
+
+def train(agent: ReuseAgent, env: VectorEnv, episodes: int, *, seed: int,
+          progress: Callable[[int], None] | None = None,
+          observer: Observer | None = None) -> TrainingLog:
+    """Run ``episodes`` episodes for each of the agent's learners in ``env``.
+
+    ``progress`` is called with the number of newly finished episodes (summed over learners).
+    ``observer(first_obs, None, None, None, first_obs)`` is called once after the first reset,
+    then after every step as ``observer(next_obs, rewards, terminated, truncated, obs)``
+    where ``obs`` is ``next_obs`` with ended copies already restarted; returning True stops
+    training early (the log then holds zeros for episodes not run).
+    """
+    b = agent.num_learners
+    if env.num_envs != b:
+        msg = f'env has {env.num_envs} copies but the agent has {b} learners'
+        raise ConfigError(msg)
+    if episodes < 1:
+        msg = f'episodes = {episodes} is invalid: expected >= 1'
+        raise ConfigError(msg)
+    log = TrainingLog(np.zeros((b, episodes)), np.zeros((b, episodes), dtype=np.int64),
+                      np.zeros((b, episodes), dtype=bool), np.zeros((b, episodes), dtype=np.int64),
+                      np.zeros((b, episodes)))
+    done_eps = np.zeros(b, dtype=np.int64)
+    ep_return = np.zeros(b)
+    ep_len = np.zeros(b, dtype=np.int64)
+    ep_unchanged = np.zeros(b, dtype=np.int64)
+    obs = env.reset(seed=seed)
+    if observer is not None and observer(obs, None, None, None, obs):
+        return log
+    feats = agent.features(obs)
+    q = agent.q_values(feats)
+    while True:
+        active = done_eps < episodes
+        if not active.any():
+            break
+        actions = agent.select(q)
+        obs2, rewards, terminated, truncated = env.step(actions)
+        feats2 = agent.features(obs2)
+        q2 = agent.q_values(feats2)
+        res = agent.update(feats, q, actions, rewards, feats2, q2, terminated, active)
+        ep_return += rewards
+        ep_len += 1
+        ep_unchanged += res.greedy_unchanged
+        ended = (terminated | truncated) & active
+        if ended.any():
+            idx = np.flatnonzero(ended)
+            k = done_eps[idx]
+            frac = ep_unchanged / np.maximum(ep_len, 1)
+            log.returns[idx, k] = ep_return[idx]
+            log.lengths[idx, k] = ep_len[idx]
+            log.reached[idx, k] = terminated[idx]
+            log.dims[idx, k] = agent.current_dim[idx]
+            log.unchanged[idx, k] = frac[idx]
+            agent.end_episodes(ended, frac)
+            done_eps[idx] += 1
+            ep_return[idx] = 0.0
+            ep_len[idx] = 0
+            ep_unchanged[idx] = 0
+            if progress is not None:
+                progress(idx.size)
+        restart = terminated | truncated
+        stepped = obs2
+        if restart.any():
+            obs2 = env.reset_where(restart)
+            feats2 = agent.features(obs2)  # levels may have changed: recompute for all
+            q = agent.q_values(feats2)
+        else:
+            q = res.q_next
+        feats = feats2
+        if observer is not None and observer(stepped, rewards, terminated, truncated, obs2):
+            break
+    return log

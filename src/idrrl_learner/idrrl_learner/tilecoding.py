@@ -1,0 +1,89 @@
+"""Tile coding (CMAC) per Alg. 2 of the thesis, vectorised over batches of states.
+
+A state is normalised to [0, 1] per variable using its box, multiplied by the number of
+intervals (``1 / g`` for the generalisation factor g), and mapped to one active tile in each of
+``n_tilings`` tilings. Tiling ``t`` is displaced along variable ``j`` by ``t * (2j + 1) / T``
+of a tile (Sutton's asymmetric offsets; taken modulo a whole tile, which yields the same
+partitions and keeps each variable at ``intervals + 1`` tile coordinates).
+
+If every tile of every tiling fits in ``memory_size`` rows, tiles are numbered densely (no
+collisions). Otherwise, as in 12-dimensional spaces with 8^12 tiles per tiling, the tile
+coordinates are hashed into ``memory_size`` rows with a seeded 64-bit mixing hash; distinct
+tiles may then share a row (a collision), which tile coding tolerates as extra
+generalisation.
+
+Each row holds one weight per action, so the values of all actions in a state cost one gather.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from idrrl_learner.config import TileCodingConfig
+from idrrl_learner.errors import ConfigError
+
+_MASK64 = np.uint64(0xFFFFFFFFFFFFFFFF)
+
+
+class TileCoder:
+    """Maps states of a ``dims``-dimensional box to ``n_tilings`` row indices each.
+
+    Args:
+        low: Lower corner of the box the states live in (values below are clipped); shape
+            (dims,), or (learners, dims) for one box per learner of a batch (the tilings and
+            the weight-row numbering are the same for every learner).
+        high: Upper corner (values above are clipped), same shape as ``low``.
+        cfg: Tiling parameters.
+    """
+
+    def __init__(self, low: np.ndarray, high: np.ndarray, cfg: TileCodingConfig) -> None:
+        low = np.asarray(low, dtype=np.float64)
+        high = np.asarray(high, dtype=np.float64)
+        if (low.shape != high.shape or low.ndim not in (1, 2) or low.size == 0):
+            msg = (f'box corners must be equal-shape non-empty (dims,) or (learners, dims) '
+                   f'arrays, got {low.shape} and {high.shape}')
+            raise ConfigError(msg)
+        if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high)) and np.all(high > low)):
+            msg = f'box must be finite with high > low, got low={low} high={high}'
+            raise ConfigError(msg)
+        self.cfg = cfg
+        self.dims = int(low.shape[-1])
+        self.low = low
+        self.scale = cfg.intervals / (high - low)
+        t = np.arange(cfg.n_tilings, dtype=np.int64)[:, None]
+        j = np.arange(self.dims, dtype=np.int64)[None, :]
+        self._offsets = (t * (2 * j + 1)) % cfg.n_tilings  # (T, D), in 1/T of a tile
+        side = cfg.intervals + 1
+        tiles_per_tiling = side ** self.dims
+        self.hashed = tiles_per_tiling * cfg.n_tilings > cfg.memory_size
+        if self.hashed:
+            self.n_rows = int(cfg.memory_size)
+            rng = np.random.default_rng(np.random.SeedSequence([cfg.hash_seed, self.dims]))
+            mult = rng.integers(1, 2**63, size=self.dims + 1, dtype=np.uint64) | np.uint64(1)
+            self._hash_mult = mult[:-1]
+            self._tiling_salt = (np.arange(cfg.n_tilings, dtype=np.uint64) * mult[-1])
+        else:
+            self.n_rows = int(tiles_per_tiling * cfg.n_tilings)
+            self._strides = side ** np.arange(self.dims, dtype=np.int64)
+            self._tiling_base = np.arange(cfg.n_tilings, dtype=np.int64) * tiles_per_tiling
+
+    def indices(self, states: np.ndarray) -> np.ndarray:
+        """Row index of the active tile in each tiling: shape ``states.shape[:-1] + (T,)``.
+
+        ``states`` must already be validated (finite, right width): this is the hot path.
+        """
+        u = (states - self.low) * self.scale
+        np.clip(u, 0.0, float(self.cfg.intervals), out=u)
+        q = np.floor(u * self.cfg.n_tilings).astype(np.int64)  # (..., D) in 1/T tiles
+        coords = (q[..., None, :] + self._offsets) // self.cfg.n_tilings  # (..., T, D)
+        if not self.hashed:
+            return coords @ self._strides + self._tiling_base
+        h = coords.astype(np.uint64) * self._hash_mult
+        h = h.sum(axis=-1, dtype=np.uint64) + self._tiling_salt
+        # splitmix64-style finaliser: spreads nearby tile coordinates over the table
+        h ^= h >> np.uint64(30)
+        h *= np.uint64(0xBF58476D1CE4E5B9)
+        h ^= h >> np.uint64(27)
+        h *= np.uint64(0x94D049BB133111EB)
+        h ^= h >> np.uint64(31)
+        return (h % np.uint64(self.n_rows)).astype(np.int64)

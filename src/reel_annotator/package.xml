@@ -1,0 +1,29 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>reel_annotator</name>
+  <version>0.1.0</version>
+  <description>
+    Reel: a Qt (PySide6) annotator for episode bags. Currently a skeleton window that says the
+    annotator is not implemented yet.
+  </description>
+
+  <maintainer email="maintainers@users.noreply.idrrlon.example">Idrrlon maintainers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>nav_msgs</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <!-- PySide6, pyqtgraph, rosbags, mcap and mcap-ros2-support come from pip
+       (requirements.txt at the repository root). -->
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>
