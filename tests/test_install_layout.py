@@ -3,7 +3,7 @@
 For each package and each console script declared in its ``setup.py`` (read with ``ast``, so
 nothing is imported or executed), the executable must be where ros2run looks for it —
 ``get_package_prefix(pkg) / 'lib' / pkg / exe`` — be executable, and answer ``--help``. The
-skeleton nodes and windows must also start and stop on their own.
+nodes and windows must also start and stop on their own.
 
 Run after ``make build`` with the workspace sourced (``make test`` does both).
 """
@@ -183,8 +183,8 @@ def test_arm_sim_short_run_exits_cleanly() -> None:
     path = _executable(Script('arm_sim', 'arm_sim', 'arm_sim.node:main'))
     result = _run([str(path), '--duration-s', '0.5', '--ros-args', '-r', '__node:=arm_sim_test'])
     assert result.returncode == 0, _describe(result)
-    # The skeleton says that it is one, under the node name given through --ros-args.
-    assert '[arm_sim_test]' in result.stderr and 'skeleton' in result.stderr, _describe(result)
+    # The simulator announces its mode under the node name given through --ros-args.
+    assert '[arm_sim_test]' in result.stderr and 'lockstep' in result.stderr, _describe(result)
 
 
 def test_reel_short_run_exits_cleanly() -> None:

@@ -17,7 +17,10 @@
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
-  <exec_depend>arm_sim</exec_depend>
+  <!-- The learner node also imports arm_sim (the topic contract, arm_spec, the action ->
+       acceleration map), but arm_sim exec-depends on idrrl_learner, and colcon refuses
+       a dependency cycle ("Unable to order packages topologically"): arm_sim is not
+       declared here. Both packages are built and installed together from src/. -->
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>ament_index_python</exec_depend>

@@ -183,9 +183,13 @@ class RecorderNode(Node):
         self.flush_policy = FlushPolicy(max_messages=int(flush_max_messages),
                                         max_span_ns=int(flush_period_s * 1e9), fsync=bool(fsync))
         self.run = open_run(Path(bags_root), run_id)
-        self.splitter = EpisodeSplitter(grace_ns=int(grace_s * 1e9),
-                                        first_number=self.run.next_number())
         self.inspector = MessageInspector()
+        # The stamped topics recorded: an end event waits for each of them (or the grace).
+        state_topics = [t for t in topics if t in interfaces.TOPICS_BY_NAME
+                        and self.inspector.has_header(interfaces.TOPICS_BY_NAME[t].type_name)]
+        self.splitter = EpisodeSplitter(grace_ns=int(grace_s * 1e9),
+                                        first_number=self.run.next_number(),
+                                        state_topics=state_topics)
         self.received: Counter[str] = Counter({t: 0 for t in topics})
         self.written: Counter[str] = Counter({t: 0 for t in topics})
         self.errors: Counter[str] = Counter()
@@ -193,7 +197,7 @@ class RecorderNode(Node):
         self._writers: dict[int, EpisodeBagWriter] = {}
         self._types: dict[str, str] = {}
         self._last_qos: dict[str, tuple[dict[str, Any], ...]] = {}
-        self._subscriptions: dict[str, Any] = {}
+        self._raw_subscriptions: dict[str, Any] = {}
         self._waiting_topics: list[str] = []
         self._closed = False
         for name in topics:
@@ -237,7 +241,7 @@ class RecorderNode(Node):
         def callback(raw: bytes, topic: str = name, kind: str = type_name) -> None:
             self._on_message(topic, kind, raw)
 
-        self._subscriptions[name] = self.create_subscription(
+        self._raw_subscriptions[name] = self.create_subscription(
             msg_type, name, callback, qos, raw=True)
         self.get_logger().debug(f'subscribed to {name} [{type_name}]')
 

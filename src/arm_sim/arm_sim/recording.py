@@ -20,17 +20,21 @@ Bags (:class:`EpisodeBagWriter`)
     are the CDR bytes as received: nothing is decoded and re-encoded on the way.
 
 Crash-loss bound
-    The writer ends its chunk and hands it to the operating system (flush, then ``fsync``
-    unless disabled) as soon as ANY of these holds for the messages not yet flushed:
+    After each write the writer checks the messages not yet flushed; as soon as ANY of
     ``FlushPolicy.max_messages`` messages (default 200), ``FlushPolicy.max_bytes`` bytes of
-    message data (default 256 KiB), or a span of ``FlushPolicy.max_span_ns`` of bag time
-    between the first unflushed message and the newest one (default 0.5 s). A crash of the
-    writing process (even SIGKILL) therefore loses at most the unflushed tail: fewer than
-    ``max_messages`` messages, fewer than ``max_bytes`` + one message of data, and less than
-    ``max_span_ns`` of bag time. The recorder node also calls :meth:`EpisodeBagWriter.flush`
-    from a timer (every 0.5 s of wall time), which bounds the tail in wall time when messages
-    stop arriving. With ``fsync`` on, the same bound holds for a power loss. Everything that
-    was flushed is recoverable with :func:`salvage`; a bag without ``metadata.yaml`` is one
+    message data (default 256 KiB), or a bag-time span of ``FlushPolicy.max_span_ns`` from the
+    first unflushed message to the newest (default 0.5 s) is reached, it ends the chunk, hands
+    it to the operating system and (default) fsyncs. So between writes the unflushed tail is
+    fewer than ``max_messages`` messages, fewer than ``max_bytes`` bytes, and spans less than
+    ``max_span_ns``; a crash of the writing process at any moment (SIGKILL included, also
+    during a flush) loses at most that tail plus the message being written: **at most
+    ``max_messages`` messages and ``max_bytes`` + one message of data, all but the last within
+    ``max_span_ns`` of bag time** (defaults: 200 messages, 256 KiB, 0.5 s). The recorder node
+    also flushes every ``flush_period_s`` (0.5 s) of wall time, so a slow topic is not held
+    back either; in the node, messages still waiting in the splitter (rule 2/3/5 below:
+    normally none for longer than one step, never longer than ``grace_s``) are not yet
+    written and are lost too. With fsync on, the same bound holds for a power loss.
+    Everything flushed is recovered by :func:`salvage`; a bag without ``metadata.yaml`` is one
     whose writer did not close.
 
 Episode splitting (:class:`EpisodeSplitter`) — the rule
@@ -44,15 +48,17 @@ Episode splitting (:class:`EpisodeSplitter`) — the rule
        Because the four state topics of a step arrive in any order, a state message whose stamp
        is newer than the newest /reward seen waits until /reward reaches its stamp (that
        /reward says whether the stamp starts an episode), at most ``grace_ns`` of arrival time.
-       (Until the first /reward is seen, nothing waits.)
+       (Before the first /reward every state message waits, so a graph without /reward is
+       recorded ``grace_ns`` late, but completely.)
     3. Messages without a header stamp (commands, /clock, anything else) go to the newest open
        episode when they arrive. /episode/events go to the open episode whose number
        (``"episode"``, matched with /reward ``vector.z``) they name; an event of an episode
        newer than any /reward seen waits for its START (at most ``grace_ns``); an event of an
        episode that is not open any more (e.g. transient-local history) is treated like a
        message without a header stamp and does not close anything.
-    4. An "end" event (``stamp_ns`` e) closes its episode as soon as every state topic seen so
-       far has delivered a stamp ``>= e`` (per-topic delivery is in order, so all of the
+    4. An "end" event (``stamp_ns`` e) closes its episode as soon as every state topic (the
+       ``state_topics`` given, default the contract's three, plus any other stamped topic
+       seen) has delivered a stamp ``>= e`` (per-topic delivery is in order, so all of the
        episode's states have been seen), or ``grace_ns`` after the event arrived. A superseded
        episode without an end event closes ``grace_ns`` after the next START arrived.
     5. Messages arriving while no episode is open (before the first START, or between an end
@@ -83,7 +89,8 @@ Run index (:class:`RunIndex`) — ``index.json``, format ``idrrl-run-index`` ver
     (for a partial episode its first state stamp) and the end event's ``stamp_ns`` (else the
     last state stamp). ``steps``/``return``/``end_reason`` come from the end event; without one
     steps and return are counted from /reward (steps: non-START rewards with distinct stamps,
-    as the sim may re-publish a state with the same stamp) and the reason is
+    as the sim may re-publish a state with the same stamp; null without any /reward) and the
+    reason is
     ``no_end_event`` (superseded) or ``recording_stopped`` (recorder shut down).
     ``bag_start_ns``/``bag_end_ns`` are the bag's log-time range (the recorder's clock at
     receipt). The file is rewritten atomically after each episode closes; episodes are listed
@@ -135,6 +142,8 @@ END_REASON_NO_END_EVENT = 'no_end_event'
 END_REASON_RECORDING_STOPPED = 'recording_stopped'
 
 DEFAULT_GRACE_NS = 500_000_000
+# The contract's stamped topics of one step (/clock carries the same time but no header).
+DEFAULT_STATE_TOPICS = (interfaces.JOINT_STATES, interfaces.BALL_ODOM, interfaces.REWARD)
 
 _MCAP_MAGIC = b'\x89MCAP0\r\n'
 # rmw's "infinite" duration, as rosbag2 writes it into offered_qos_profiles.
@@ -870,12 +879,14 @@ class EpisodeSplitter:
     """
 
     def __init__(self, *, grace_ns: int = DEFAULT_GRACE_NS, first_number: int = 0,
-                 reward_topic: str = interfaces.REWARD) -> None:
+                 reward_topic: str = interfaces.REWARD,
+                 state_topics: Iterable[str] = DEFAULT_STATE_TOPICS) -> None:
         if not isinstance(grace_ns, int) or grace_ns < 0:
             msg = f'grace_ns must be an int >= 0, got {grace_ns!r}'
             raise RecordingError(msg)
         self.grace_ns = grace_ns
         self.reward_topic = reward_topic
+        self.state_topics = frozenset(state_topics)
         self._next_number = first_number
         self._open: list[_Episode] = []          # open episodes, oldest first
         self._starts: list[int] = []             # start keys of all episodes, ascending
@@ -923,7 +934,7 @@ class EpisodeSplitter:
             acts += self._release_future(now, expired_only=False)
             acts += self._release_held(now, expired_only=False)
         elif stamp is not None:
-            if self._reward_max is not None and stamp > self._reward_max:
+            if self._reward_max is None or stamp > self._reward_max:
                 self._future.append(arrival)
             else:
                 acts += self._place_stamped(arrival, now)
@@ -982,12 +993,12 @@ class EpisodeSplitter:
         # Before the first START, states stamped earlier belong to the episode the recorder
         # joined in the middle of: a partial one. Later, such states are late ones (rule 6).
         needs_partial = self._latest_start is None and any(
-            a.stamp_ns is not None and a.stamp_ns < t for a in gap)
+            a.stamp_ns is not None and a.stamp_ns < t for a in [*gap, *self._future])
         partial = None
         if needs_partial:
             # The first episode owns every stamp before the first START.
             key = -1 if not self._starts else min(
-                a.stamp_ns for a in gap if a.stamp_ns is not None)
+                a.stamp_ns for a in [*gap, *self._future] if a.stamp_ns is not None)
             sims = [a.sim_episode for a in gap if a.sim_episode is not None]
             partial, opened = self._new_episode(None, sims[-1] if sims else None, True, key)
             acts.append(opened)
@@ -1142,7 +1153,9 @@ class EpisodeSplitter:
     def _states_complete(self, end_ns: int) -> bool:
         if any(a.stamp_ns is not None and a.stamp_ns <= end_ns for a in self._future):
             return False
-        return all(m >= end_ns for m in self._topic_max.values())
+        # A state topic not heard from yet is incomplete (the grace period covers a silent one).
+        topics = self.state_topics | self._topic_max.keys()
+        return all(self._topic_max.get(t, -1) >= end_ns for t in topics)
 
     def _close_ready(self, now: int) -> list[Action]:
         acts: list[Action] = []
@@ -1162,8 +1175,12 @@ class EpisodeSplitter:
         self._closed_numbers.add(ep.number)
         ev = ep.end_event
         end_ns = ev.stamp_ns if ev is not None and ev.stamp_ns is not None else ep.last_state_ns
-        steps = ev.steps if ev is not None and ev.steps is not None else ep.steps
-        ret = ev.return_ if ev is not None and ev.return_ is not None else ep.return_sum
+        # Without an end event, count from /reward; with no /reward either, nothing is known.
+        counted = ep.last_reward_ns is not None
+        steps = ev.steps if ev is not None and ev.steps is not None else (
+            ep.steps if counted else None)
+        ret = ev.return_ if ev is not None and ev.return_ is not None else (
+            ep.return_sum if counted else None)
         start = ep.start_ns if not ep.partial else ep.first_state_ns
         summary = EpisodeSummary(ep.number, ep.sim_episode, ep.partial, start, end_ns, steps,
                                  ret, reason, ep.late)
@@ -1338,16 +1355,23 @@ class RunIndex:
         if any(e.number == record.number for e in self._episodes):
             msg = f'episode {record.number} is already in the run index {self.path}'
             raise RunIndexError(msg)
+        # Only a saved entry counts: if the write fails, memory and file both stay as they were.
+        self._save([*self._episodes, record])
         self._episodes.append(record)
-        self.save()
 
     def to_json(self) -> dict[str, Any]:
-        return {'format': RUN_INDEX_FORMAT, 'version': RUN_INDEX_VERSION,
-                'run_id': self.run_id, 'created_utc': self.created_utc,
-                'episodes': [e.to_json() for e in self._episodes]}
+        return self._doc(self._episodes)
 
     def save(self) -> None:
-        text = json.dumps(self.to_json(), indent=1, allow_nan=False) + '\n'
+        self._save(self._episodes)
+
+    def _doc(self, episodes: Sequence[EpisodeRecord]) -> dict[str, Any]:
+        return {'format': RUN_INDEX_FORMAT, 'version': RUN_INDEX_VERSION,
+                'run_id': self.run_id, 'created_utc': self.created_utc,
+                'episodes': [e.to_json() for e in episodes]}
+
+    def _save(self, episodes: Sequence[EpisodeRecord]) -> None:
+        text = json.dumps(self._doc(episodes), indent=1, allow_nan=False) + '\n'
         atomic_write_bytes(self.path, text.encode(), overwrite=True)
 
     @classmethod

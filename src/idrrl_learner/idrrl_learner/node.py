@@ -258,7 +258,7 @@ class StepAssembler:
         is_restart: ``is_restart(parts) -> bool`` for a complete set older than the last used
             stamp: True accepts it as the start of a new timeline.
         on_drop: ``on_drop(reason, count, detail)`` for every dropped message.
-        max_pending: Stamps kept waiting at most; the oldest is dropped beyond that.
+        max_pending: Stamps kept waiting at most; the one waiting longest is dropped beyond.
     """
 
     def __init__(self, parts: Sequence[str], is_restart: Callable[[dict[str, Any]], bool],
@@ -288,7 +288,9 @@ class StepAssembler:
         entry[part] = payload
         if len(entry) < len(self.parts):
             while len(self.pending) > self.max_pending:
-                self._evict(min(self.pending))
+                # The stamp that has waited longest (insertion order): after a restart of the
+                # simulator's clock that is the old timeline's, whatever the stamp values.
+                self._evict(next(iter(self.pending)))
             return None
         del self.pending[stamp]
         older = self.last_used is not None and stamp < self.last_used

@@ -30,6 +30,7 @@ from arm_sim.env import ArmBalanceEnv
 from arm_sim.physics import JOINT_NAMES, full_joint_positions, full_joint_velocities
 from idrrl_learner import node as learner_node
 from idrrl_learner.checkpoint import load_agent
+from idrrl_learner.demonstrations import Demonstrations
 from idrrl_learner.online import OnlineLearner, RunDirectory, read_episodes
 
 REPO = Path(__file__).resolve().parents[3]
@@ -81,6 +82,7 @@ class FakeArmSim(Node):
         self.steps = 0
         self.republished = 0
         self.episode_lengths: list[int] = []
+        self.sent_states: list[np.ndarray] = []  # each new state once (no re-publications)
         self.create_timer(0.05, self._tick)
 
     def _matched(self) -> bool:
@@ -100,6 +102,7 @@ class FakeArmSim(Node):
 
     def _send(self, state: np.ndarray, reward: float, status: int) -> None:
         self.last = (state, reward, status)
+        self.sent_states.append(np.array(state))
         self._publish(state, reward, status)
         self.waiting = status in (interfaces.STATUS_START, interfaces.STATUS_RUNNING)
 
@@ -196,7 +199,8 @@ def run_learner_against_sim(context: Context, params: list[Parameter],
     return node, sim
 
 
-@pytest.mark.parametrize('restart_clock', [False, True], ids=['continuous-clock', 'clock-per-episode'])
+@pytest.mark.parametrize('restart_clock', [False, True],
+                         ids=['continuous-clock', 'clock-per-episode'])
 def test_learner_completes_episodes_against_a_lockstep_sim(context: Context, tmp_path: Path,
                                                            restart_clock: bool) -> None:
     node, sim = run_learner_against_sim(context, learner_parameters(tmp_path, 'r1'),
@@ -213,7 +217,11 @@ def test_learner_completes_episodes_against_a_lockstep_sim(context: Context, tmp
     meta = json.loads(run.sidecar.read_text())
     assert meta['episodes_done'] == 3 and meta['phase'] == 'learn'
     assert load_agent(run.checkpoint).kind == 'idrrl'
-    assert run.demonstrations.is_file()
+    # The demonstrations are the states of episode 0 exactly as the simulator had them: the
+    # joints were found by name in the shuffled JointState, the parts matched by stamp.
+    demos = Demonstrations.load(run.demonstrations)
+    np.testing.assert_array_equal(demos.states, np.stack(sim.sent_states[:len(demos)]))
+    assert len(demos) == sim.episode_lengths[0] + 1
     # Every command answered a state the simulator was waiting on: none for terminal states.
     assert sim.unexpected_commands == 0 and sim.bad_commands == 0
     assert node.commands_sent == sim.steps
@@ -277,7 +285,9 @@ class RoguePublisher(Node):
                episode: float = 0.0) -> None:
         rw = Vector3Stamped()
         rw.header.stamp.sec, rw.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
-        rw.vector.x, rw.vector.y, rw.vector.z = reward, status, episode
+        # float(): Jazzy does not check field types, and an int in a float64 field is sent
+        # as garbage (the learner would drop it as an unknown status).
+        rw.vector.x, rw.vector.y, rw.vector.z = float(reward), float(status), float(episode)
         self.pub_reward.publish(rw)
 
     def step(self, stamp_ns: int, status: float, reward: float = 0.0) -> None:
@@ -402,9 +412,14 @@ def test_sigterm_exits_cleanly_with_the_completed_episodes_on_disk(context: Cont
     executor.add_node(sim)
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             text=True)
+    run = RunDirectory.of(tmp_path, 'r5')
+
+    def two_episodes_on_disk() -> bool:
+        return run.episodes_csv.exists() and len(read_episodes(run.episodes_csv)) >= 2
+
     try:
-        assert spin_until(executor, lambda: len(sim.episode_lengths) >= 2, timeout_s=20.0), (
-            proc.poll(), sim.steps)
+        assert spin_until(executor, two_episodes_on_disk, timeout_s=20.0), (proc.poll(),
+                                                                           sim.steps)
         proc.send_signal(signal.SIGTERM)
         out, _ = proc.communicate(timeout=15)
     finally:
@@ -415,7 +430,6 @@ def test_sigterm_exits_cleanly_with_the_completed_episodes_on_disk(context: Cont
         executor.shutdown()
     assert proc.returncode == 0, out
     assert 'episode 0 (learn, q): return' in out
-    run = RunDirectory.of(tmp_path, 'r5')
     resumed = OnlineLearner.resume(run)
     rows = read_episodes(run.episodes_csv)
     assert resumed.episodes_done == len(rows) >= 2

@@ -176,7 +176,8 @@ def test_corrupt_checkpoint_fails_and_leaves_the_files_untouched(
     learner.close()
     data = bytearray(run.checkpoint.read_bytes())
     mid = len(data) // 2
-    data[mid:mid + 64] = b'\x00' * 64
+    data[mid:mid + 64] = bytes(b ^ 0xFF for b in data[mid:mid + 64])  # flip, not zero: the
+    # middle of a young checkpoint is mostly zero weights
     run.checkpoint.write_bytes(bytes(data))
     before = {p.name: p.read_bytes() for p in run.path.iterdir()}
     with pytest.raises(CheckpointError, match='corrupt'):
@@ -239,6 +240,7 @@ def test_crash_before_commit_replays_the_episode_in_a_new_segment(
     with pytest.raises(CheckpointError, match='disk full'):
         drive(learner, env, 1, first_seed=None)
     assert learner.unsaved
+    monkeypatch.undo()
     learner.close()
     resumed = OnlineLearner.resume(run)
     assert resumed.episodes_done == 1 and resumed.orphan_rows == 1

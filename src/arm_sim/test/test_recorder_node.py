@@ -1,0 +1,210 @@
+"""The recorder node: two published episodes become two bags and an index (in-process), and
+a SIGTERM closes the open bag (subprocess)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections import Counter, defaultdict
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import pytest
+import rclpy
+import yaml
+from geometry_msgs.msg import Vector3Stamped
+from nav_msgs.msg import Odometry
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rosbags.rosbag2 import Reader as RosbagsReader
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, String
+
+from arm_sim import interfaces as ifc
+from arm_sim import recorder_node
+from arm_sim import recording as rec
+
+STEP_NS = 10_000_000
+STAMPED = (ifc.JOINT_STATES, ifc.BALL_ODOM, ifc.REWARD)
+
+
+def test_help_exits_zero_without_initialising_ros(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exc_info:
+        recorder_node.main(['--help'])
+    assert exc_info.value.code == 0
+    out = capsys.readouterr().out
+    assert 'usage: recorder' in out and '--duration-s' in out
+    assert not rclpy.ok()
+
+
+@pytest.fixture
+def context() -> Iterator[Context]:
+    ctx = Context()
+    rclpy.init(context=ctx)
+    try:
+        yield ctx
+    finally:
+        rclpy.try_shutdown(context=ctx)
+
+
+def _spin_until(executor: SingleThreadedExecutor, done: Callable[[], bool],
+                timeout_s: float = 10.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not done():
+        if time.monotonic() > deadline:
+            pytest.fail(f'condition not met within {timeout_s} s')
+        executor.spin_once(timeout_sec=0.01)
+
+
+def _stamp(msg: object, stamp_ns: int) -> None:
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 10**9)  # type: ignore
+
+
+class FakeSim(Node):
+    """Publishes the contract's topics with the contract's QoS, one message at a time."""
+
+    def __init__(self, context: Context) -> None:
+        super().__init__('fake_sim', context=context)
+        self.pubs = {t.name: self.create_publisher(ifc.message_class(t.type_name), t.name,
+                                                   ifc.qos_profile(t.qos)) for t in ifc.TOPICS}
+        self.sent: dict[int, Counter[str]] = defaultdict(Counter)
+
+    def state(self, stamp_ns: int, status: int, sim: int, reward: float) -> list[tuple]:
+        js = JointState(name=['joint_1_s'], position=[stamp_ns * 1e-9], velocity=[0.0])
+        _stamp(js, stamp_ns)
+        odom = Odometry()
+        _stamp(odom, stamp_ns)
+        odom.pose.pose.position.x = 0.01
+        rew = Vector3Stamped()
+        _stamp(rew, stamp_ns)
+        rew.vector.x, rew.vector.y, rew.vector.z = reward, float(status), float(sim)
+        clock = Clock()
+        clock.clock.sec, clock.clock.nanosec = divmod(stamp_ns, 10**9)
+        return [(ifc.REWARD, rew), (ifc.JOINT_STATES, js), (ifc.BALL_ODOM, odom),
+                (ifc.CLOCK, clock)]
+
+
+def test_two_episodes_become_two_bags_with_exact_counts(context: Context,
+                                                        tmp_path: Path) -> None:
+    executor = SingleThreadedExecutor(context=context)
+    recorder = recorder_node.RecorderNode(context=context, parameter_overrides=[
+        Parameter('bags_root', value=str(tmp_path)), Parameter('run_id', value='t1'),
+        Parameter('grace_s', value=0.2)])
+    sim = FakeSim(context)
+    executor.add_node(recorder)
+    executor.add_node(sim)
+    try:
+        _spin_until(executor, lambda: all(p.get_subscription_count() >= 1
+                                          for p in sim.pubs.values()))
+
+        def send(number: int, topic: str, msg: object) -> None:
+            before = recorder.received[topic]
+            sim.pubs[topic].publish(msg)
+            sim.sent[number][topic] += 1
+            _spin_until(executor, lambda: recorder.received[topic] == before + 1)
+
+        stamp = 0
+        for number, (sim_episode, steps) in enumerate([(1, 4), (2, 3)]):
+            send(number, ifc.EPISODE_EVENTS, String(data=json.dumps(
+                {'event': 'start', 'episode': sim_episode, 'stamp_ns': stamp})))
+            for k in range(steps + 1):
+                status = (ifc.STATUS_START if k == 0 else
+                          ifc.STATUS_TERMINATED if k == steps else ifc.STATUS_RUNNING)
+                for topic, msg in sim.state(stamp, status, sim_episode, 0.0 if k == 0 else -1.0):
+                    send(number, topic, msg)
+                if k < steps:
+                    cmd = Float64MultiArray(data=[0.5, 0.0, 0.0, 0.0])
+                    send(number, ifc.COMMANDS, cmd)
+                last = stamp
+                stamp += STEP_NS
+            send(number, ifc.EPISODE_EVENTS, String(data=json.dumps(
+                {'event': 'end', 'episode': sim_episode, 'stamp_ns': last, 'steps': steps,
+                 'return': -float(steps), 'reason': 'fell'})))
+            stamp += STEP_NS  # sim time advances at an episode change
+        _spin_until(executor, lambda: len(recorder.closed_episodes) == 2)
+        recorder.close_recording()
+        assert dict(recorder.received) == dict(recorder.written)
+        assert recorder.received[ifc.REWARD] == 9 and not recorder.errors
+    finally:
+        executor.shutdown()
+        sim.destroy_node()
+        recorder.destroy_node()
+
+    run_dir = tmp_path / 't1'
+    assert sorted(p.name for p in run_dir.iterdir()) == ['00000', '00001', 'index.json']
+    index = rec.read_run_index(run_dir)
+    assert [e.number for e in index.episodes] == [0, 1]
+    assert index.unindexed() == []
+    for record, (sim_episode, steps) in zip(index.episodes, [(1, 4), (2, 3)], strict=True):
+        bag = run_dir / record.path
+        expected = dict(sim.sent[record.number])
+        assert {k: v for k, v in record.message_counts.items() if v} == expected
+        assert (record.sim_episode, record.steps, record.return_, record.end_reason) == (
+            sim_episode, steps, -float(steps), 'fell')
+        assert not record.partial and record.late_messages == 0
+        meta = yaml.safe_load((bag / 'metadata.yaml').read_text())
+        assert meta['rosbag2_bagfile_information']['version'] == 9
+        log_times: dict[str, list[int]] = defaultdict(list)
+        stamps: dict[str, list[int]] = defaultdict(list)
+        with RosbagsReader(bag) as reader:
+            assert {c.topic: c.msgcount for c in reader.connections if c.msgcount} == expected
+            qos = {c.topic: c.ext.offered_qos_profiles for c in reader.connections}
+            for conn, log_time, raw in reader.messages():
+                log_times[conn.topic].append(log_time)
+                if conn.topic in STAMPED:
+                    stamps[conn.topic].append(rec.header_stamp_ns(raw))
+        assert qos[ifc.EPISODE_EVENTS][0].durability.name == 'TRANSIENT_LOCAL'
+        assert qos[ifc.CLOCK][0].reliability.name == 'BEST_EFFORT'
+        for topic, times in log_times.items():
+            assert times == sorted(times), topic
+        for topic in STAMPED:
+            assert stamps[topic] == sorted(set(stamps[topic])), topic  # strictly increasing
+            assert stamps[topic][0] == record.start_ns and stamps[topic][-1] == record.end_ns
+
+
+def test_sigterm_closes_the_open_bag_and_the_index(context: Context, tmp_path: Path) -> None:
+    """The recorder alone, on one topic and without /reward: one partial episode."""
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+               PYTHONPATH=os.pathsep.join(p for p in sys.path if p))
+    proc = subprocess.Popen(
+        [sys.executable, '-m', 'arm_sim.recorder_node', '--ros-args',
+         '-p', f'bags_root:={tmp_path}', '-p', 'run_id:=sig',
+         '-p', f"topics:=['{ifc.JOINT_STATES}']"],
+        env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    node = rclpy.create_node('sigterm_publisher', context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    try:
+        pub = node.create_publisher(JointState, ifc.JOINT_STATES, ifc.qos_profile(ifc.STATE_QOS))
+        _spin_until(executor, lambda: pub.get_subscription_count() >= 1, timeout_s=25.0)
+        for i in range(5):
+            msg = JointState(name=['j'], position=[float(i)])
+            _stamp(msg, (i + 1) * STEP_NS)
+            pub.publish(msg)
+        deadline = time.monotonic() + 1.5  # reliable delivery on loopback: plenty
+        while time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        proc.send_signal(signal.SIGTERM)
+        out, _ = proc.communicate(timeout=25)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=10)
+        executor.shutdown()
+        node.destroy_node()
+    assert proc.returncode == 0, out
+    assert f'{ifc.JOINT_STATES}: received 5, written 5' in out
+    index = rec.read_run_index(tmp_path / 'sig')
+    assert len(index.episodes) == 1
+    record = index.episodes[0]
+    assert record.partial and record.end_reason == rec.END_REASON_RECORDING_STOPPED
+    assert record.message_counts == {ifc.JOINT_STATES: 5}
+    assert (tmp_path / 'sig' / record.path / 'metadata.yaml').exists()
+    assert rec.salvage(tmp_path / 'sig' / record.path).complete
