@@ -53,10 +53,15 @@ class Level:
         self.dim = dim
         self.coder = TileCoder(low, high, cfg)
         self.n_actions = n_actions
-        self.weights = np.zeros((num_learners, self.coder.n_rows, n_actions),
+        self.weights = np.empty((num_learners, self.coder.n_rows, n_actions),
                                 dtype=np.dtype(cfg.weight_dtype))
+        # Write every page now: np.zeros maps pages lazily, and the first touch of each page
+        # during learning then costs a page fault inside the hot loop (measured: ~20x slower
+        # updates in the first episodes).
+        self.weights.fill(0.0)
         # Flat view: row r of learner b is flat row b * n_rows + r.
         self._flat = self.weights.reshape(-1, n_actions)
+        self._flat1d = self.weights.reshape(-1)
         self._row_base = (np.arange(num_learners, dtype=np.int64) * self.coder.n_rows)[:, None]
 
     def q(self, tiles: np.ndarray, learners: np.ndarray | None = None) -> np.ndarray:
@@ -67,14 +72,16 @@ class Level:
     def add(self, learners: np.ndarray, tiles: np.ndarray, actions: np.ndarray,
             step: np.ndarray) -> None:
         """theta[phi, a] += step for each learner (step already holds alpha/n * delta)."""
-        rows = (tiles + self._row_base[learners]).reshape(-1)
-        cols = np.repeat(actions, tiles.shape[1])
+        # One flat index per (row, action) weight: 1-D fancy indexing is two orders of
+        # magnitude faster than indexing with a (rows, cols) pair here.
+        flat = ((tiles + self._row_base[learners]) * self.n_actions
+                + actions[:, None]).reshape(-1)
         vals = np.repeat(step, tiles.shape[1]).astype(self.weights.dtype)
         if self.coder.hashed:
             # Two tilings may hash to one row: accumulate instead of overwriting.
-            np.add.at(self._flat, (rows, cols), vals)
+            np.add.at(self._flat1d, flat, vals)
         else:
-            self._flat[rows, cols] += vals
+            self._flat1d[flat] += vals
 
 
 def _overlap(tiles_a: np.ndarray, tiles_b: np.ndarray, hashed: bool) -> np.ndarray:

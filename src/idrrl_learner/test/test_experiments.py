@@ -17,7 +17,13 @@ from scipy import stats as sps
 from idrrl_learner.config import IDRRLConfig
 from idrrl_learner.experiments import execute, stats
 from idrrl_learner.experiments.cli import main
-from idrrl_learner.experiments.execute import RunSettings, evaluate_claim, run_experiment
+from idrrl_learner.experiments.execute import (
+    RunSettings,
+    evaluate_claim,
+    load_logs,
+    replot,
+    run_experiment,
+)
 from idrrl_learner.experiments.registry import EXPERIMENTS, Claim
 from idrrl_learner.runner import TrainingLog
 
@@ -263,6 +269,20 @@ def test_cli_main_quick_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture
     assert width > 100 and height > 100
     assert not list(out.glob('*.tmp*'))
     assert (tmp_path / '_demos').is_dir()
+
+    # Every run's record is kept: the curves' means are reproduced from it, and the plot can
+    # be redrawn without rerunning.
+    logs = load_logs(out / 'runs.npz')
+    assert list(logs) == ['Q-learning', 'IDRRL']
+    for label, log in logs.items():
+        assert log.returns.shape == (2, 15)
+        mine = [r for r in rows[1:] if r[0] == label]
+        np.testing.assert_allclose([float(r[3]) for r in mine], log.returns.mean(axis=0),
+                                   atol=1e-3)
+    (out / 'plot.png').unlink()
+    replot(out, EXPERIMENTS['main'])
+    assert (out / 'plot.png').read_bytes()[:8] == PNG_SIGNATURE
+    assert '| IDRRL |' in (out / 'table.md').read_text()
 
 
 def test_cli_unknown_experiment(capsys: pytest.CaptureFixture[str]) -> None:

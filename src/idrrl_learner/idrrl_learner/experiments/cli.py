@@ -86,6 +86,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f'summary: {out / "summary.json"}')
     print(f'curves:  {out / "curves.csv"}')
     print(f'table:   {out / "table.md"}')
+    print(f'runs:    {out / "runs.npz"}')
     print(f'plot:    {out / "plot.png"}')
     return 0
 

@@ -102,6 +102,7 @@ def run_experiment(exp: Experiment, settings: RunSettings) -> dict[str, Any]:
     seconds = {c.label: r[1] for c, r in zip(exp.conditions, results, strict=True)}
     summary = summarise(exp, settings, logs, seconds)
     _write_curves(out / 'curves.csv', logs)
+    save_logs(out / 'runs.npz', logs)
     _write_json(out / 'summary.json', summary)
     from idrrl_learner.experiments.plotting import plot_experiment
     plot_experiment(exp, logs, out / 'plot.png', quick=settings.quick)
@@ -170,6 +171,34 @@ def evaluate_claim(claim: Claim, metrics: dict[str, dict[str, np.ndarray]]) -> d
     return {**asdict(claim), 'metric': key, 'a_mean': float(a[key].mean()),
             'b_mean': float(b[key].mean()), 'difference': diff, 't': t, 'p': p,
             'holds': bool(holds)}
+
+
+_LOG_FIELDS = ('returns', 'lengths', 'reached', 'dims', 'unchanged')
+
+
+def save_logs(path: Path, logs: dict[str, TrainingLog]) -> None:
+    """Every run's per-episode record, so plots and statistics can be redone without rerunning."""
+    arrays: dict[str, np.ndarray] = {'labels': np.array(list(logs))}
+    for i, log in enumerate(logs.values()):
+        for f in _LOG_FIELDS:
+            arrays[f'{i}.{f}'] = getattr(log, f)
+    with atomic_open(path, 'wb', overwrite=True) as fh:
+        np.savez_compressed(fh, **arrays)
+
+
+def load_logs(path: Path) -> dict[str, TrainingLog]:
+    with np.load(path, allow_pickle=False) as data:
+        labels = [str(x) for x in data['labels']]
+        return {label: TrainingLog(*(data[f'{i}.{f}'] for f in _LOG_FIELDS))
+                for i, label in enumerate(labels)}
+
+
+def replot(out: Path, exp: Experiment) -> Path:
+    """Redraw ``plot.png`` of a finished experiment from its ``runs.npz``."""
+    from idrrl_learner.experiments.plotting import plot_experiment
+    summary = json.loads((out / 'summary.json').read_text())
+    return plot_experiment(exp, load_logs(out / 'runs.npz'), out / 'plot.png',
+                           quick=bool(summary.get('quick')))
 
 
 def _write_json(path: Path, data: dict[str, Any]) -> None:

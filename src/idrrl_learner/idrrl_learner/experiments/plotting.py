@@ -21,8 +21,10 @@ def plot_experiment(exp: Experiment, logs: dict[str, TrainingLog], path: Path, *
     window = max(1, episodes // 50)
     fig, ax = plt.subplots(figsize=(7.5, 4.5), dpi=110)
     for label, log in logs.items():
-        mean, sem = stats.mean_sem(log.returns)
-        m, s = stats.smooth(mean, window), stats.smooth(sem, window)
+        # Smooth each run first, then take mean and SEM over runs: the band is the standard
+        # error of the moving average, not an average of per-episode standard errors.
+        per_run = np.stack([stats.smooth(row, window) for row in log.returns])
+        m, s = stats.mean_sem(per_run)
         x = np.arange(1, episodes + 1)
         (line,) = ax.plot(x, m, label=f'{label} (n={log.returns.shape[0]})', lw=1.6)
         ax.fill_between(x, m - s, m + s, color=line.get_color(), alpha=0.25, lw=0)
