@@ -62,7 +62,8 @@ def build_agent(exp: Experiment, cond: Condition, settings: RunSettings,
     if cond.algo == 'drrl':
         return DRRLAgent(spec, DRRLConfig(q=exp.q, d=cond.d), reducers, settings.runs,
                          seed), venv
-    cfg = dataclasses.replace(settings.idrrl or IDRRLConfig(), q=exp.q)
+    cfg = dataclasses.replace(settings.idrrl or IDRRLConfig(), q=exp.q,
+                              **dict(cond.idrrl_overrides))
     return IDRRLAgent(spec, cfg, reducers, settings.runs, seed), venv
 
 
@@ -118,7 +119,11 @@ def summarise(exp: Experiment, settings: RunSettings, logs: dict[str, TrainingLo
     for label, log in logs.items():
         m = metrics[label]
         k_final = max(1, int(round(log.returns.shape[1] * 0.1)))
+        cond = next(c for c in exp.conditions if c.label == label)
         conds[label] = {
+            'algo': cond.algo, 'reducer': cond.reducer, 'demos': cond.demos,
+            'n_demo_states': cond.n_demo_states, 'd': cond.d,
+            'idrrl_overrides': dict(cond.idrrl_overrides),
             **{f'{key}_mean': float(v.mean()) for key, v in m.items()},
             **{f'{key}_sem': float(stats.mean_sem(v)[1]) for key, v in m.items()},
             'goal_rate_final': float(log.reached[:, -k_final:].mean()),

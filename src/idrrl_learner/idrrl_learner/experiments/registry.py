@@ -7,6 +7,7 @@ per-run metrics into statements beside the thesis's own words (see ``report.py``
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 from idrrl_learner.config import QLearningConfig, TileCodingConfig
 
@@ -21,6 +22,8 @@ class Condition:
     d: int = 0                   # DRRL's fixed dimension
     demos: str = 'good'          # demonstration quality: good, bad, random
     n_demo_states: int = 10000
+    # IDRRLConfig fields this condition sets differently from the run's, e.g. (('r_max', 0.0),)
+    idrrl_overrides: tuple[tuple[str, Any], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -134,3 +137,18 @@ _register(Experiment(
     conditions=(_Q, Condition('IDRRL', 'idrrl', demos='random')),
     claims=(Claim('IDRRL converges faster than Q-learning', 'faster', 'IDRRL', 'Q-learning'),),
     episodes=500, runs=10, quick_episodes=200, quick_runs=6, q=_MC_Q))
+
+_register(Experiment(
+    name='ablation-rmax', figure='Sec 4.3.3 ablation', domain='mc3d',
+    title='MC3D: IDRRL with and without the R_max optimism of Sec 4.3.3 (random demos)',
+    conditions=(_Q, Condition('IDRRL, R_max = 100 (thesis)', 'idrrl', demos='random'),
+                Condition('IDRRL, no R_max', 'idrrl', demos='random',
+                          idrrl_overrides=(('r_max', 0.0),)),
+                Condition('DRRL d=2', 'drrl', d=2, demos='random')),
+    claims=(
+        Claim('IDRRL with R_max converges faster than Q-learning', 'faster',
+              'IDRRL, R_max = 100 (thesis)', 'Q-learning'),
+        Claim('IDRRL without R_max converges faster than IDRRL with it (ours, not the '
+              "thesis's)", 'faster', 'IDRRL, no R_max', 'IDRRL, R_max = 100 (thesis)'),
+    ),
+    episodes=1000, runs=20, quick_episodes=150, quick_runs=4, q=_MC_Q))
