@@ -11,6 +11,7 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name + '/config', ['config/bringup.yaml']),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
@@ -26,6 +27,7 @@ setup(
     entry_points={
         'console_scripts': [
             'idrrl-experiment = idrrl_learner.experiments.cli:main',
+            'idrrl-bringup = idrrl_learner.bringup:main',
             'learner = idrrl_learner.node:main',
         ],
     },

@@ -2,7 +2,8 @@
 
 It subscribes with ``raw=True`` (serialized CDR, written as received: no decode/encode round
 trip) to every topic of the contract (:data:`arm_sim.interfaces.TOPICS`) with the contract's
-QoS, or to the topics of the ``topics`` parameter. A topic outside the contract is subscribed
+QoS but a history of at least ``RECORD_DEPTH`` (1000) messages, or to the topics of the
+``topics`` parameter. A topic outside the contract is subscribed
 once it appears in the graph, with a QoS adapted to its publishers (reliable / transient-local
 only if all of them are), as ``ros2 bag record`` does; its type must be one the rosbags
 ROS2_JAZZY typestore knows (the bag needs its message definition).
@@ -94,6 +95,10 @@ POLL_PERIOD_S = 0.1
 DISCOVERY_PERIOD_S = 1.0
 # QoS of a subscription to a topic outside the contract (adapted to the publishers, like rosbag2).
 ADAPTED_DEPTH = 100
+# History depth of the subscriptions to the contract topics. The reader's KEEP_LAST history is
+# what absorbs a stall of this node (an fsync, a slow disk): with the contract's depths (10 for
+# the commands, 1 for /clock) messages not yet taken were overwritten and lost from the bag.
+RECORD_DEPTH = 1000
 
 
 def _positive_seconds(text: str) -> float:
@@ -200,12 +205,27 @@ class RecorderNode(Node):
         self._raw_subscriptions: dict[str, Any] = {}
         self._waiting_topics: list[str] = []
         self._closed = False
-        for name in topics:
-            spec = interfaces.TOPICS_BY_NAME.get(name)
-            if spec is not None:
-                self._subscribe(name, spec.type_name, interfaces.qos_profile(spec.qos))
-            else:
-                self._waiting_topics.append(name)
+        # Subscription order matters: rclpy's executor takes one message from each ready
+        # subscription per wait, in creation order. Headerless messages (commands, /clock) are
+        # placed by arrival (rule 3 of the splitter), so they are taken before the states and
+        # events of the same wait, which the simulator published after them (its /clock
+        # precedes each state; a command precedes the state it causes); the events go last,
+        # so that an end event closes its episode only after the episode's last messages.
+        def take_order(name: str) -> int:
+            spec = interfaces.TOPICS_BY_NAME[name]
+            if name == interfaces.EPISODE_EVENTS:
+                return 2
+            return 1 if self.inspector.has_header(spec.type_name) else 0
+
+        contract = sorted((t for t in topics if t in interfaces.TOPICS_BY_NAME), key=take_order)
+        for name in contract:
+            spec = interfaces.TOPICS_BY_NAME[name]
+            qos = interfaces.qos_profile(spec.qos)
+            qos.depth = max(qos.depth, RECORD_DEPTH)
+            self._subscribe(name, spec.type_name, qos)
+        # The bags list their topics in the order given, whatever the subscription order.
+        self._types = {t: self._types[t] for t in topics if t in self._types}
+        self._waiting_topics = [t for t in topics if t not in interfaces.TOPICS_BY_NAME]
 
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(POLL_PERIOD_S, self._poll, clock=steady)

@@ -11,7 +11,9 @@
 # Set by idrrl-bringup itself, after this file (so its options win): run_id of learner and
 # recorder (--run-id, default the UTC start time; runs/<id> and bags/<id> then match),
 # runs_root (--runs-root), bags_root (--bags-root), and max_episodes of arm_sim and learner
-# (--episodes). Values given here for them are the defaults of those options.
+# (--episodes). Values given here for them are the defaults of those options. Unless this file
+# sets it, bringup also gives the learner command_subscribers: 2 (hold commands until the
+# simulator AND the recorder are matched, so that the first commands are recorded too).
 # ROS parameters are typed: floating-point values need a decimal point (1.0, not 1).
 
 arm_sim:

@@ -114,6 +114,9 @@ NODE_PARAMETERS: dict[str, tuple[type, Any, str]] = {
                      'segments); 0: unlimited.'),
     'shutdown_when_done': (bool, True, 'Exit (status 0) when max_episodes is reached; false: '
                            'stay up without acting.'),
+    'command_subscribers': (int, 1, 'Hold each command until at least this many subscriptions '
+                            'to the commands topic are matched: 1 (the simulator), or 2 when a '
+                            'recorder must record the first commands too (idrrl-bringup).'),
 }
 
 _UNIT_RANGE_FIELDS = ('alpha', 'gamma', 'epsilon', 'convergence_threshold')
@@ -347,8 +350,13 @@ class LearnerNode(Node):
             defaults[key] = _from_ros(_to_ros(table[key][1]), base, optional)
         self.max_episodes = int(values['max_episodes'])
         self.shutdown_when_done = bool(values['shutdown_when_done'])
+        self.command_subscribers = int(values['command_subscribers'])
         if self.max_episodes < 0:
             msg = f'max_episodes = {self.max_episodes} is invalid: expected >= 0 (0: unlimited)'
+            raise ConfigError(msg)
+        if self.command_subscribers < 1:
+            msg = (f'command_subscribers = {self.command_subscribers} is invalid: expected >= 1 '
+                   '(the simulator)')
             raise ConfigError(msg)
         spec = arm_spec()
         runs_root = Path(str(values['runs_root'])).expanduser()
@@ -486,9 +494,10 @@ class LearnerNode(Node):
     def _publish(self, action: int) -> None:
         msg = self._cmd_type()
         msg.data = [float(a) for a in action_accelerations(action, self._arm)]
-        if self._cmd_pub.get_subscription_count() == 0:
-            # Nobody listens yet (discovery): a volatile publish would be lost and the lockstep
-            # simulator would wait for it forever. Sent by _retry_command once matched.
+        if self._cmd_pub.get_subscription_count() < self.command_subscribers:
+            # Not everyone listens yet (discovery): a volatile publish would be lost and the
+            # lockstep simulator would wait for it forever (or a recorder miss it). Sent by
+            # _retry_command once matched.
             self._pending_cmd = msg
             return
         self._pending_cmd = None
@@ -496,7 +505,8 @@ class LearnerNode(Node):
         self.commands_sent += 1
 
     def _retry_command(self) -> None:
-        if self._pending_cmd is not None and self._cmd_pub.get_subscription_count() > 0:
+        if (self._pending_cmd is not None
+                and self._cmd_pub.get_subscription_count() >= self.command_subscribers):
             msg, self._pending_cmd = self._pending_cmd, None
             self._cmd_pub.publish(msg)
             self.commands_sent += 1

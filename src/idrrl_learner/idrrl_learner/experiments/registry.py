@@ -86,6 +86,8 @@ _register(Experiment(
               'DRRL d=2', 'Q-learning', tol=10.0),
         Claim('DRRL d=1 converges to a poorer policy than Q-learning', 'worse_final',
               'DRRL d=1', 'Q-learning'),
+        Claim('DRRL d=1 converges to a poorer policy than DRRL d=3', 'worse_final',
+              'DRRL d=1', 'DRRL d=3'),
     ),
     episodes=1000, runs=20, quick_episodes=150, quick_runs=4, q=_MC_Q))
 
