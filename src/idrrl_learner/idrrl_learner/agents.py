@@ -137,6 +137,11 @@ class ReuseAgent:
         # One reducer shared by every learner, or one per learner (each run fitted on its own
         # demonstrations, so that statistics over runs include the demonstrations' variance).
         self.reducers = reducers
+        # Per-learner affine reducers project the whole batch in one batched product.
+        maps = [r.affine() for r in reducers] if len(reducers) > 1 else []
+        self._batched_affine = (
+            (np.stack([m[0] for m in maps]), np.stack([m[1] for m in maps]))
+            if maps and all(m is not None for m in maps) else None)
         self.dims = list(dims)
         self.num_learners = num_learners
         self.r_max = float(r_max)
@@ -159,15 +164,22 @@ class ReuseAgent:
         """Dimension each learner currently learns in, shape (B,)."""
         return np.asarray(self.dims)[self.level_of]
 
+    def codes(self, states: np.ndarray, d: int) -> np.ndarray:
+        """Each learner's state projected to d dimensions by its reducer, shape (B, d)."""
+        if len(self.reducers) == 1:
+            return self.reducers[0].transform_unchecked(states, d)
+        if self._batched_affine is not None:
+            offset, matrix = self._batched_affine
+            # A stack of (1, n) @ (n, n) products: the same arithmetic as each learner's own
+            # transform, bit for bit (an einsum would round differently), 20x faster.
+            return np.matmul((states - offset)[:, None, :], matrix)[:, 0, :d]
+        return np.stack([r.transform_unchecked(states[b], d)
+                         for b, r in enumerate(self.reducers)])
+
     def features(self, states: np.ndarray) -> Features:
         """Tiles of every level up to the highest current one; ``states`` is (B, n), trusted."""
         top = int(self.level_of.max())
-        d = self.dims[top]
-        if len(self.reducers) == 1:
-            codes = self.reducers[0].transform_unchecked(states, d)
-        else:
-            codes = np.stack([r.transform_unchecked(states[b], d)
-                              for b, r in enumerate(self.reducers)])
+        codes = self.codes(states, self.dims[top])
         return Features(tuple(self.levels[j].coder.indices(codes[:, :self.dims[j]])
                               for j in range(top + 1)))
 

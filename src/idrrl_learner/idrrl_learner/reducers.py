@@ -209,6 +209,14 @@ class Reducer(ABC):
         """Hot path: codes (..., d) of float64 states (..., n) without any validation."""
         return self._transform_full(states)[..., :d]
 
+    def affine(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """``(offset (n,), matrix (n, n))`` with codes ``(x - offset) @ matrix``, if affine.
+
+        Lets a batch of learners with one fitted reducer each project all their states in
+        one batched product. Non-linear reducers return None.
+        """
+        return None
+
     def _check_d(self, d: object) -> int:
         n = self._require_fitted()
         if isinstance(d, bool) or not isinstance(d, (int, np.integer)) or not 1 <= d <= n:
@@ -375,6 +383,10 @@ class IdentityReducer(Reducer):
         # A copy, so that a caller keeping the code is not aliased to the caller's state.
         return states[..., :d].copy()
 
+    def affine(self) -> tuple[np.ndarray, np.ndarray] | None:
+        n = self._require_fitted()
+        return np.zeros(n), np.eye(n)
+
     def _inverse_unchecked(self, codes: np.ndarray) -> np.ndarray:
         d = codes.shape[-1]
         rest = np.broadcast_to(self._mean[d:], codes.shape[:-1] + (self._mean.shape[0] - d,))
@@ -451,6 +463,10 @@ class _LinearReducer(Reducer):
 
     def _transform_full(self, states: np.ndarray) -> np.ndarray:
         return (states - self._mean) @ self._forward
+
+    def affine(self) -> tuple[np.ndarray, np.ndarray] | None:
+        self._require_fitted()
+        return self._mean.copy(), self._forward.copy()
 
     def _inverse_unchecked(self, codes: np.ndarray) -> np.ndarray:
         recon: np.ndarray = self._mean + codes @ self._backward_matrix(codes.shape[-1])

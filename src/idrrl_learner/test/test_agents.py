@@ -583,3 +583,18 @@ def test_train_observer_sees_every_transition_and_can_stop(mc3d_pca: Reducer) ->
     assert all(not first for first, _ in seen[1:])
     assert len(seen) == 25                # stopped on request after 24 steps
     assert log.total_steps <= 2 * 24      # only episodes that ended within the 24 steps
+
+
+def test_batched_projection_is_bit_identical_to_each_learners_transform() -> None:
+    """The batched path for per-learner affine reducers must not change any number."""
+    rng = np.random.default_rng(4)
+    fits = [make_reducer('pca').fit(rng.normal(size=(400, 4)) * [1.0, 0.5, 0.05, 0.02])
+            for _ in range(3)]
+    spec = make_vector_env('mc3d', 6).spec
+    agent = IDRRLAgent(spec, IDRRLConfig(), [fits[b % 3] for b in range(6)], num_learners=6)
+    assert agent._batched_affine is not None  # the batched path is the one under test
+    for _ in range(200):
+        states = rng.uniform(spec.state_low, spec.state_high, size=(6, 4))
+        codes = agent.codes(states, 4)
+        for b in range(6):
+            np.testing.assert_array_equal(codes[b], fits[b % 3].transform_unchecked(states[b], 4))
