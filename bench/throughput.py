@@ -8,7 +8,10 @@ Compares, in one run on this machine:
 All use 16 tilings x 10 intervals, alpha 0.1, gamma 0.99, epsilon 0.1 and the same
 environment dynamics. Target: batched learners >= 10x the reference.
 
-Prints one JSON line at the end. ``--quick`` shortens the measurement.
+The variants are measured in interleaved rounds and the medians reported, so that load from
+other processes on the machine affects each alike. Agent construction (allocating and
+writing the weight tables) is outside the timed region. Prints one JSON line at the end;
+``--quick`` shortens the measurement.
 """
 
 from __future__ import annotations
@@ -18,6 +21,8 @@ import json
 import math
 import random
 import time
+
+import numpy as np
 
 from idrrl_learner.agents import IDRRLAgent, QLearningAgent
 from idrrl_learner.config import IDRRLConfig, QLearningConfig
@@ -113,26 +118,39 @@ def main() -> None:
     p.add_argument('--quick', action='store_true')
     p.add_argument('--batch', type=int, default=32)
     p.add_argument('--seed', type=int, default=0)
+    p.add_argument('--rounds', type=int, default=3,
+                   help='interleaved measurement rounds; medians are reported, so that load '
+                        'from other processes affects every variant alike')
     args = p.parse_args()
-    seconds = 3.0 if args.quick else 10.0
-    episodes = 10 if args.quick else 40
+    seconds = 2.0 if args.quick else 5.0
+    episodes = 10 if args.quick else 30
     demos = collect(make_env('mc3d', max_episode_steps=2000), random_policy(5), 10000,
                     seed=args.seed)
     reducer = make_reducer('pca').fit(demos.states)
-    res = {'reference': run_reference(seconds, args.seed)}
-    res['q_single'] = run_project('q', 1, episodes // 2, args.seed, reducer)
-    res['idrrl_single'] = run_project('idrrl', 1, episodes // 2, args.seed, reducer)
-    res['q_batch'] = run_project('q', args.batch, episodes, args.seed, reducer)
-    res['idrrl_batch'] = run_project('idrrl', args.batch, episodes, args.seed, reducer)
+    variants = {
+        'reference': lambda: run_reference(seconds, args.seed),
+        'q_single': lambda: run_project('q', 1, episodes // 3, args.seed, reducer),
+        'idrrl_single': lambda: run_project('idrrl', 1, episodes // 3, args.seed, reducer),
+        'q_batch': lambda: run_project('q', args.batch, episodes, args.seed, reducer),
+        'idrrl_batch': lambda: run_project('idrrl', args.batch, episodes, args.seed, reducer),
+    }
+    samples: dict[str, list[float]] = {k: [] for k in variants}
+    for _ in range(args.rounds):
+        for name, measure in variants.items():
+            samples[name].append(measure())
+    res = {k: float(np.median(v)) for k, v in samples.items()}
     out = {'benchmark': 'throughput', 'domain': 'mc3d', 'batch': args.batch,
-           'unit': 'agent-steps/s', **{k: round(v, 1) for k, v in res.items()},
+           'rounds': args.rounds, 'unit': 'agent-steps/s',
+           **{k: round(v, 1) for k, v in res.items()},
            **{f'{k}_x_reference': round(v / res['reference'], 2)
               for k, v in res.items() if k != 'reference'},
            'target_x_reference': 10.0,
            'meets_target': bool(min(res['q_batch'], res['idrrl_batch'])
                                 >= 10 * res['reference'])}
     for k, v in res.items():
-        print(f'{k:14s} {v:12,.0f} agent-steps/s  ({v / res["reference"]:.1f}x reference)')
+        spread = ', '.join(f'{x:,.0f}' for x in samples[k])
+        print(f'{k:14s} {v:12,.0f} agent-steps/s  ({v / res["reference"]:.1f}x reference; '
+              f'rounds: {spread})')
     print(json.dumps(out))
 
 
