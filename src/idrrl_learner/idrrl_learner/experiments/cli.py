@@ -12,9 +12,16 @@ from idrrl_learner.errors import IdrrlError
 from idrrl_learner.experiments.execute import RunSettings, default_jobs, run_experiment
 from idrrl_learner.experiments.registry import EXPERIMENTS
 
+# Not learning-curve experiments: name -> (figure, title); run by their own function.
+ANALYSES = {
+    'table4.1': ('Table 4.1, Fig 4.12-4.13',
+                 'Ball balancing: PCA spectrum of the learned Q-learning demonstrations '
+                 '(standardised and raw); --demo-sets sets, --demo-states states each'),
+}
+
 
 def build_parser() -> argparse.ArgumentParser:
-    names = ', '.join(EXPERIMENTS)
+    names = ', '.join([*EXPERIMENTS, *ANALYSES])
     p = argparse.ArgumentParser(
         prog='idrrl-experiment',
         description='Run a named IDRRL experiment with many seeded runs; writes summary.json, '
@@ -31,6 +38,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--demo-sets', type=int, default=5,
                    help='demonstration sets per condition, each with its own seed and fitted '
                         'reducer; run b uses set b %% N (default: %(default)s)')
+    p.add_argument('--demo-states', type=int, default=None,
+                   help='table4.1 only: states per demonstration set (default: 10000, '
+                        '2000 with --quick)')
     p.add_argument('--jobs', type=int, default=default_jobs(),
                    help='conditions run in parallel processes (default: %(default)s)')
     group = p.add_argument_group('IDRRL settings (dotted names as in ROS parameters)')
@@ -44,9 +54,14 @@ def main(argv: list[str] | None = None) -> int:
     if args.list or not args.name:
         for exp in EXPERIMENTS.values():
             print(f'{exp.name:8s} {exp.figure:16s} {exp.title}')
+        for name, (figure, title) in ANALYSES.items():
+            print(f'{name:8s} {figure:16s} {title}')
         return 0 if args.list else 2
+    if args.name in ANALYSES:
+        return _run_table41(parser, args)
     if args.name not in EXPERIMENTS:
-        parser.error(f'unknown experiment {args.name!r}; known: {", ".join(EXPERIMENTS)}')
+        parser.error(f'unknown experiment {args.name!r}; known: '
+                     f'{", ".join([*EXPERIMENTS, *ANALYSES])}')
     exp = EXPERIMENTS[args.name]
     # `is None`, not `or`: an explicit --runs 0 must be refused below, not replaced by the default.
     runs = args.runs if args.runs is not None else (exp.quick_runs if args.quick else exp.runs)
@@ -88,6 +103,37 @@ def main(argv: list[str] | None = None) -> int:
     print(f'table:   {out / "table.md"}')
     print(f'runs:    {out / "runs.npz"}')
     print(f'plot:    {out / "plot.png"}')
+    return 0
+
+
+def _run_table41(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
+    """PCA spectrum of fig4.11's IDRRL demonstrations (same seeds, cache and Q settings)."""
+    from idrrl_learner.experiments.spectrum import pca_spectrum
+
+    exp = EXPERIMENTS['fig4.11']
+    cond = next(c for c in exp.conditions if c.algo == 'idrrl')
+    n_states = (args.demo_states if args.demo_states is not None
+                else (2000 if args.quick else cond.n_demo_states))
+    if n_states < 2 or args.demo_sets < 1:
+        parser.error(f'--demo-states must be >= 2 and --demo-sets >= 1 (got {n_states}, '
+                     f'{args.demo_sets})')
+    out = args.out or Path('results') / args.name
+    try:
+        summary = pca_spectrum(out=out, q_cfg=exp.q, domain=exp.domain, quality=cond.demos,
+                               n_states=n_states, seed=args.seed, demo_sets=args.demo_sets,
+                               quick=args.quick)
+    except IdrrlError as err:
+        print(f'idrrl-experiment: error: {err}', file=sys.stderr)
+        return 1
+    print(f'{summary["figure"]}: {summary["title"]}')
+    thesis = summary['thesis']['explained_variance_ratio']
+    print('  thesis: ' + ', '.join(f'{k} {100 * v:.0f}%' for k, v in thesis.items())
+          + f', first 4 {100 * summary["thesis"]["first_4_cumulative"]:.0f}%')
+    for key, v in summary['variants'].items():
+        ratios = ', '.join(f'{100 * r:.1f}' for r in v['ratio_mean'][:4])
+        print(f'  {key:22s} PC1-4 {ratios} %, first 4 {100 * v["cumulative_mean"][3]:.1f}%')
+    for name in ('summary.json', 'table.md', 'plot.png'):
+        print(f'{name.split(".")[0] + ":":9s}{out / name}')
     return 0
 
 

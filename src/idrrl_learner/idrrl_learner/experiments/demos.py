@@ -6,6 +6,11 @@
   learning": the episodes of Q-learning runs, recorded while they learn, that reach the goal
   within 300 steps (good) or in 500-1000 steps (bad). Each demonstration set comes from its own
   Q-learning run; several sets are collected in one vectorised batch.
+- ``learned``: every episode of those Q-learning runs, recorded while they learn, whatever its
+  outcome (ball balancing, Sec 4.2.1.3: "learned trajectories from Q-Learning").
+
+Domains that live outside this package ('arm', from ``arm_sim``) are registered lazily by
+:func:`ensure_domain`, so that ``idrrl_learner`` never imports ``arm_sim`` at import time.
 
 Every set has its own seed, so that experiments can fit one reducer per group of runs and the
 spread over runs includes the spread over demonstrations. Sets are cached as ``.npz`` files
@@ -28,13 +33,33 @@ from idrrl_learner.demonstrations import (
     collect,
     random_policy,
 )
-from idrrl_learner.domains import make_env, make_vector_env
-from idrrl_learner.errors import DemonstrationError
+from idrrl_learner.domains import known_domains, make_env, make_vector_env
+from idrrl_learner.errors import ConfigError, DemonstrationError
 from idrrl_learner.runner import train
 
 RANDOM_DEMO_STEPS = 2000
 LEARNING_DEMO_MAX_EPISODES = 5000
-_RULES: dict[str, AcceptRule] = {'good': GOOD, 'bad': BAD}
+LEARNED = AcceptRule('learned')
+"""Every episode of a learning Q-learner, accepted whatever its length or outcome."""
+_RULES: dict[str, AcceptRule] = {'good': GOOD, 'bad': BAD, 'learned': LEARNED}
+
+
+def ensure_domain(domain: str) -> None:
+    """Register ``domain`` if it comes from another package ('arm' from ``arm_sim``).
+
+    Called before building an environment by name; a no-op for the built-in domains and for a
+    domain that is already registered. ``arm_sim`` imports ``idrrl_learner``, so it is imported
+    here, lazily, and never at package import time.
+    """
+    if domain != 'arm' or domain in known_domains():
+        return
+    try:
+        from arm_sim.env import register_arm_domain
+    except ImportError as err:
+        msg = (f"domain 'arm' needs the arm_sim package (src/arm_sim), which cannot be "
+               f'imported: {err}; put src/arm_sim on PYTHONPATH or install it')
+        raise ConfigError(msg) from err
+    register_arm_domain()
 
 
 def _cache_path(cache_dir: Path, domain: str, quality: str, n_states: int, seed: int) -> Path:
@@ -46,8 +71,10 @@ def make_demonstration_sets(domain: str, quality: str, n_states: int, seeds: lis
                             cache_dir: Path | None = None) -> list[Demonstrations]:
     """One set of ``n_states`` demonstration states per seed (loaded from the cache if there)."""
     if quality not in ('random', *_RULES):
-        msg = f'unknown demonstration quality {quality!r}: expected good, bad or random'
+        msg = (f'unknown demonstration quality {quality!r}: expected good, bad, learned or '
+               'random')
         raise DemonstrationError(msg)
+    ensure_domain(domain)
     found: dict[int, Demonstrations] = {}
     if cache_dir is not None:
         for s in seeds:
@@ -75,6 +102,7 @@ def make_demonstration_sets(domain: str, quality: str, n_states: int, seeds: lis
 def _from_learning(domain: str, rule: AcceptRule, n_states: int, seeds: list[int],
                    q_cfg: QLearningConfig) -> list[Demonstrations]:
     """Record the accepted episodes of len(seeds) Q-learning runs while they learn."""
+    ensure_domain(domain)
     b = len(seeds)
     env = make_vector_env(domain, b)
     agent = QLearningAgent(env.spec, q_cfg, num_learners=b, seed=seeds[0])
@@ -82,6 +110,7 @@ def _from_learning(domain: str, rule: AcceptRule, n_states: int, seeds: list[int
     kept: list[list[np.ndarray]] = [[] for _ in range(b)]
     lengths: list[list[int]] = [[] for _ in range(b)]
     returns: list[list[float]] = [[] for _ in range(b)]
+    ended_by_termination: list[list[bool]] = [[] for _ in range(b)]
     count = np.zeros(b, dtype=np.int64)
     ep_return = np.zeros(b)
 
@@ -101,6 +130,7 @@ def _from_learning(domain: str, rule: AcceptRule, n_states: int, seeds: list[int
                     kept[i].append(np.asarray(current[i]))
                     lengths[i].append(length)
                     returns[i].append(float(ep_return[i]))
+                    ended_by_termination[i].append(bool(terminated[i]))
                     count[i] += len(current[i])
                 current[i] = [obs[i].copy()]
                 ep_return[i] = 0.0
@@ -119,6 +149,7 @@ def _from_learning(domain: str, rule: AcceptRule, n_states: int, seeds: list[int
         out.append(Demonstrations(
             states=states, episode_index=index, episode_return=np.asarray(returns[i]),
             episode_length=np.asarray(lengths[i], dtype=np.int64),
-            reached_goal=np.ones(len(lengths[i]), dtype=bool), quality=rule.label,
+            # Termination (the goal in Mountain Car, a fall in ball balancing), not truncation.
+            reached_goal=np.asarray(ended_by_termination[i], dtype=bool), quality=rule.label,
             domain=domain))
     return out

@@ -19,7 +19,7 @@ from idrrl_learner.atomic import atomic_open
 from idrrl_learner.config import DRRLConfig, IDRRLConfig, to_flat_dict
 from idrrl_learner.domains import make_vector_env
 from idrrl_learner.experiments import stats
-from idrrl_learner.experiments.demos import make_demonstration_sets
+from idrrl_learner.experiments.demos import ensure_domain, make_demonstration_sets
 from idrrl_learner.experiments.registry import Claim, Condition, Experiment
 from idrrl_learner.experiments.report import experiment_markdown
 from idrrl_learner.reducers import make_reducer
@@ -45,6 +45,7 @@ def demo_seeds(settings: RunSettings, n_sets: int) -> list[int]:
 
 def build_agent(exp: Experiment, cond: Condition, settings: RunSettings,
                 cache_dir: Path) -> tuple[ReuseAgent, Any]:
+    ensure_domain(exp.domain)
     venv = make_vector_env(exp.domain, settings.runs, max_episode_steps=exp.max_episode_steps)
     spec = venv.spec
     seed = settings.seed
@@ -107,8 +108,12 @@ def run_experiment(exp: Experiment, settings: RunSettings) -> dict[str, Any]:
     _write_json(out / 'summary.json', summary)
     from idrrl_learner.experiments.plotting import plot_experiment
     plot_experiment(exp, logs, out / 'plot.png', quick=settings.quick)
+    text = experiment_markdown(summary)
+    if exp.domain == 'arm':
+        text += balance_markdown(summary)
+        plot_balance(exp, logs, out / 'balance.png', quick=settings.quick)
     with atomic_open(out / 'table.md', 'wb', overwrite=True) as fh:
-        fh.write(experiment_markdown(summary).encode())
+        fh.write(text.encode())
     return summary
 
 
@@ -132,7 +137,10 @@ def summarise(exp: Experiment, settings: RunSettings, logs: dict[str, TrainingLo
             'agent_steps': log.total_steps,
             'seconds': seconds[label],
             'steps_per_second': log.total_steps / max(seconds[label], 1e-9),
+            **_length_metrics(log, k_final),
+            **(_balance_metrics(log, k_final) if exp.domain == 'arm' else {}),
         }
+    extra: dict[str, Any] = {'thesis': dict(exp.thesis)} if exp.thesis else {}
     return {
         'experiment': exp.name, 'figure': exp.figure, 'title': exp.title,
         'domain': exp.domain, 'runs': settings.runs, 'episodes': settings.episodes,
@@ -145,7 +153,102 @@ def summarise(exp: Experiment, settings: RunSettings, logs: dict[str, TrainingLo
                                                          q=exp.q)),
         'conditions': conds,
         'claims': [evaluate_claim(c, metrics) for c in exp.claims],
+        **extra,
     }
+
+
+def _length_metrics(log: TrainingLog, k_final: int) -> dict[str, float]:
+    """Episode lengths in steps: mean over all episodes, over the last 10%, and the longest."""
+    per_run_max = log.lengths.max(axis=1)
+    return {
+        'length_mean': float(log.lengths.mean()),
+        'length_final_mean': float(log.lengths[:, -k_final:].mean()),
+        'length_max': int(per_run_max.max()),
+        'length_max_per_run_mean': float(per_run_max.mean()),
+    }
+
+
+def _arm_dt() -> float:
+    # Lazy: arm_sim imports idrrl_learner, never the other way round at import time.
+    from arm_sim.physics import ArmParams
+    return float(ArmParams().dt_s)
+
+
+def _balance_metrics(log: TrainingLog, k_final: int) -> dict[str, Any]:
+    """Ball balancing: how long the ball stayed on the plate, in simulated seconds.
+
+    An episode's length is its balance time (a fall ends it, the 60 s limit truncates it);
+    ``log.reached`` is True where the episode ended by termination, i.e. the ball fell.
+    """
+    dt = _arm_dt()
+    secs = log.lengths * dt
+    per_run_max = secs.max(axis=1)
+    per_run_mean = secs.mean(axis=1)
+    return {
+        'balance_s_mean': float(secs.mean()),
+        'balance_s_mean_sem': float(stats.mean_sem(per_run_mean)[1]),
+        'balance_s_final_mean': float(secs[:, -k_final:].mean()),
+        'balance_s_max': float(per_run_max.max()),
+        'balance_s_max_per_run': [float(v) for v in per_run_max],
+        'fall_rate_final': float(log.reached[:, -k_final:].mean()),
+        'full_time_episodes': int((~log.reached).sum()),
+        'runs_reaching_full_time': int((~log.reached).any(axis=1).sum()),
+    }
+
+
+def balance_markdown(summary: dict[str, Any]) -> str:
+    """Ball balancing: balance times per condition, beside the thesis's numbers."""
+    limit = summary['max_episode_steps'] * _arm_dt()
+    lines = ['', f'Balance time (simulated seconds; an episode ends when the ball falls or at '
+             f'{limit:g} s):', '',
+             '| condition | mean, all episodes | mean, last 10% | longest episode | '
+             'longest per run (mean) | falls, last 10% | runs with a full-length episode |',
+             '|---|---|---|---|---|---|---|']
+    for label, c in summary['conditions'].items():
+        if 'balance_s_mean' not in c:
+            continue
+        lines.append(
+            f'| {label} | {c["balance_s_mean"]:.2f} ± {c["balance_s_mean_sem"]:.2f} s | '
+            f'{c["balance_s_final_mean"]:.2f} s | {c["balance_s_max"]:.2f} s | '
+            f'{np.mean(c["balance_s_max_per_run"]):.2f} s | {c["fall_rate_final"]:.2f} | '
+            f'{c["runs_reaching_full_time"]} of {summary["runs"]} |')
+    for key, value in summary.get('thesis', {}).items():
+        lines.append(f'\nThesis, {key}: {value}')
+    return '\n'.join(lines) + '\n'
+
+
+def plot_balance(exp: Experiment, logs: dict[str, TrainingLog], path: Path, *,
+                 quick: bool = False) -> Path:
+    """Fig 4.11 style: balance time (s) per episode, mean ± SEM over runs, and the run max."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    dt = _arm_dt()
+    episodes = next(iter(logs.values())).lengths.shape[1]
+    window = max(1, episodes // 50)
+    fig, ax = plt.subplots(figsize=(7.5, 4.5), dpi=110)
+    x = np.arange(1, episodes + 1)
+    for label, log in logs.items():
+        secs = log.lengths * dt
+        per_run = np.stack([stats.smooth(row, window) for row in secs])
+        m, s = stats.mean_sem(per_run)
+        (line,) = ax.plot(x, m, lw=1.6, label=f'{label} mean (n={secs.shape[0]})')
+        ax.fill_between(x, m - s, m + s, color=line.get_color(), alpha=0.25, lw=0)
+        ax.plot(x, np.maximum.accumulate(secs.max(axis=0)), ls='--', lw=1.0,
+                color=line.get_color(), label=f'{label}: longest so far, any run')
+    ax.axhline(exp.max_episode_steps * dt, color='k', lw=0.8, ls=':')
+    ax.set_xlabel('episode')
+    ax.set_ylabel(f'balance time, s ({window}-episode moving average)')
+    ax.set_title(f'{exp.figure}: {exp.title}' + (' [quick]' if quick else ''), fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc='upper left')
+    fig.tight_layout()
+    tmp = path.with_name(path.name + '.tmp.png')
+    fig.savefig(tmp)
+    plt.close(fig)
+    tmp.replace(path)
+    return path
 
 
 def _episodes_to_full(log: TrainingLog) -> float | None:

@@ -58,6 +58,8 @@ class Experiment:
     quick_runs: int
     max_episode_steps: int = 1000
     q: QLearningConfig = field(default_factory=QLearningConfig)
+    # The thesis's own numbers for this figure, (what, value) pairs copied into summary.json.
+    thesis: tuple[tuple[str, Any], ...] = ()
 
 
 _Q = Condition('Q-learning', 'q')
@@ -154,3 +156,27 @@ _register(Experiment(
               "thesis's)", 'faster', 'IDRRL, no R_max', 'IDRRL, R_max = 100 (thesis)'),
     ),
     episodes=1000, runs=20, quick_episodes=150, quick_runs=4, q=_MC_Q))
+
+# Ball balancing (Sec 4.2.1.3): "64 tiles and a 8^n tiling" = 64 tilings of 8 intervals per
+# state variable. 8^12 tiles per tiling cannot be stored, so every level with more than 2^18 / 64
+# tiles per tiling (d >= 4 here) is hashed into 2^18 rows of 8 float32 weights (8 MiB per level
+# and learner: IDRRL's 12 levels take ~75 MiB per run, Q-learning's one 8 MiB).
+_ARM_Q = QLearningConfig(alpha=0.1, gamma=0.99, epsilon=0.1,
+                         tiles=TileCodingConfig(n_tilings=64, intervals=8, memory_size=2**18,
+                                                weight_dtype='float32'))
+
+_register(Experiment(
+    name='fig4.11', figure='Fig 4.11', domain='arm',
+    title='Ball balancing on the arm: IDRRL (PCA, learned Q-learning demos) vs Q-learning',
+    conditions=(_Q, Condition('IDRRL', 'idrrl', demos='learned')),
+    claims=(
+        # Return = steps on the plate, minus 1000 on a fall: a greater mean return is a longer
+        # mean balance time (plus fewer falls).
+        Claim('IDRRL balances the ball longer than Q-learning (mean return over all '
+              'episodes)', 'faster', 'IDRRL', 'Q-learning'),
+        Claim('Q-learning ends with a worse policy than IDRRL (mean return, last 10% of '
+              'episodes)', 'worse_final', 'Q-learning', 'IDRRL'),
+    ),
+    episodes=4000, runs=10, quick_episodes=3, quick_runs=2, max_episode_steps=6000, q=_ARM_Q,
+    thesis=(('IDRRL', 'balances the ball for the full 60 s (quickly converged to the optimum)'),
+            ('Q-learning', 'improved, but never balanced the ball longer than ~8 s'))))
