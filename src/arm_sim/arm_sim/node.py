@@ -75,7 +75,6 @@ from rclpy.clock import Clock, ClockType
 from rclpy.context import Context
 from rclpy.duration import Duration
 from rclpy.exceptions import InvalidParameterTypeException, ParameterException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.task import Future
@@ -113,6 +112,7 @@ from arm_sim.sim_core import (
     stamp_parts,
 )
 from idrrl_learner.errors import ConfigError
+from idrrl_learner.spin import spin_until_shutdown
 
 NODE_NAME = 'arm_sim'
 EXIT_CONFIG_ERROR = 2
@@ -457,12 +457,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         rclpy.try_shutdown()
         return EXIT_CONFIG_ERROR
     try:
-        if args.duration_s is None:
-            rclpy.spin(node)
-        else:
-            rclpy.spin_until_future_complete(node, node.stop_after(args.duration_s))
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        spin_until_shutdown(
+            node, None if args.duration_s is None else node.stop_after(args.duration_s))
     finally:
         node.destroy_node()
         rclpy.try_shutdown()

@@ -61,7 +61,6 @@ from rcl_interfaces.msg import (
 )
 from rclpy.clock import Clock, ClockType
 from rclpy.context import Context
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -89,6 +88,7 @@ from arm_sim.recording import (
     qos_profile_dict,
     utc_run_id,
 )
+from idrrl_learner.spin import spin_until_shutdown
 
 NODE_NAME = 'recorder'
 POLL_PERIOD_S = 0.1
@@ -449,12 +449,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         rclpy.try_shutdown()
         return 2
     try:
-        if args.duration_s is None:
-            rclpy.spin(node)
-        else:
-            rclpy.spin_until_future_complete(node, node.stop_after(args.duration_s))
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        spin_until_shutdown(
+            node, None if args.duration_s is None else node.stop_after(args.duration_s))
     finally:
         node.close_recording()
         node.destroy_node()

@@ -70,7 +70,6 @@ from rcl_interfaces.msg import (
 from rclpy.clock import Clock, ClockType
 from rclpy.context import Context
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.task import Future
@@ -89,6 +88,7 @@ from idrrl_learner.online import (
     config_conflicts,
     new_run_id,
 )
+from idrrl_learner.spin import spin_until_shutdown
 
 NODE_NAME = 'learner'
 
@@ -625,9 +625,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.duration_s is not None:
             node.stop_after(args.duration_s)
-        rclpy.spin_until_future_complete(node, node.done)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        spin_until_shutdown(node, node.done)
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
