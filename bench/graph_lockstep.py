@@ -62,7 +62,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -305,6 +305,27 @@ def spin_meter(executor: Any, meter: Meter) -> str | None:
     return None
 
 
+def run_metered(meter: Meter, nodes: Sequence[Any],
+                extras: Callable[[], dict[str, Any]] | None = None) -> int:
+    """Spin ``nodes`` on one executor until the meter's window ends, emit its result (plus
+    ``extras()``), then destroy the nodes and shut rclpy down."""
+    executor = SingleThreadedExecutor()
+    for n in nodes:
+        executor.add_node(n)
+    try:
+        error = spin_meter(executor, meter)
+        result = {'error': error} if error else meter.result()
+        if extras is not None:
+            result.update(extras())
+        emit_result(result)
+    finally:
+        executor.shutdown()
+        for n in nodes:
+            n.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
 def emit_result(result: dict[str, Any]) -> None:
     print(RESULT_PREFIX + json.dumps(result), flush=True)
 
@@ -425,34 +446,14 @@ def role_pong(args: argparse.Namespace) -> int:
 
     node.create_subscription(UInt8MultiArray, RAW_STATE_TOPIC, on_state,
                              interfaces.qos_profile(interfaces.STATE_QOS))
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    try:
-        error = spin_meter(executor, meter)
-        emit_result({'error': error} if error else meter.result())
-    finally:
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_metered(meter, [node])
 
 
 def role_responder(args: argparse.Namespace) -> int:
     rclpy.init()
     meter = Meter(args.warmup_s, args.measure_s, args.peer_pid)
     node = Responder(meter, seed=args.seed)
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    try:
-        error = spin_meter(executor, meter)
-        result = {'error': error} if error else meter.result()
-        result['duplicates_ignored'] = node.duplicates
-        emit_result(result)
-    finally:
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_metered(meter, [node], lambda: {'duplicates_ignored': node.duplicates})
 
 
 def sim_parameters() -> list[tuple[str, Any]]:
@@ -475,18 +476,7 @@ def role_inproc(args: argparse.Namespace) -> int:
     meter = Meter(args.warmup_s, args.measure_s)
     sim = ArmSimNode(parameter_overrides=[Parameter(n, value=v) for n, v in sim_parameters()])
     node = Responder(meter, seed=args.seed)
-    executor = SingleThreadedExecutor()
-    executor.add_node(sim)
-    executor.add_node(node)
-    try:
-        error = spin_meter(executor, meter)
-        emit_result({'error': error} if error else meter.result())
-    finally:
-        executor.shutdown()
-        node.destroy_node()
-        sim.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_metered(meter, [sim, node])
 
 
 def role_learner(args: argparse.Namespace) -> int:
@@ -507,22 +497,14 @@ def role_learner(args: argparse.Namespace) -> int:
     node = MeteredLearner(parameter_overrides=[
         Parameter('runs_root', value=args.runs_root), Parameter('run_id', value=args.run_id),
         Parameter('max_episodes', value=0), Parameter('shutdown_when_done', value=False)])
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    try:
-        error = spin_meter(executor, meter)
-        result = {'error': error} if error else meter.result()
+
+    def extras() -> dict[str, Any]:
         learner = node.learner
-        if learner is not None:
-            result['episodes'] = learner.episodes_done
-            result['phase'] = learner.phase
-        result['drops'] = dict(node.drops)
-        emit_result(result)
-    finally:
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+        found = {} if learner is None else {'episodes': learner.episodes_done,
+                                             'phase': learner.phase}
+        return {**found, 'drops': dict(node.drops)}
+
+    return run_metered(meter, [node], extras)
 
 
 # --------------------------------------------------------------------------------------------

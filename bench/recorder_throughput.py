@@ -78,9 +78,9 @@ from graph_lockstep import (  # noqa: E402 (a sibling bench script)
     cpu_seconds,
     emit_result,
     ros_environment,
+    run_metered,
     sim_messages,
     sim_parameters,
-    spin_meter,
 )
 
 DEFAULT_DOMAIN_ID = 63
@@ -269,18 +269,8 @@ def role_responder(args: argparse.Namespace) -> int:
     meter = Meter(0.5, args.run_s)
     # Two command subscribers: the simulator and the recorder (every command is recorded).
     node = Responder(meter, command_subscribers=2)
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    try:
-        error = spin_meter(executor, meter)
-        result = {'error': error} if error else meter.result()
-        result['published'] = {interfaces.COMMANDS: node.commands_sent}
-        emit_result(result)
-    finally:
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_metered(meter, [node],
+                       lambda: {'published': {interfaces.COMMANDS: node.commands_sent}})
 
 
 def role_flood(args: argparse.Namespace) -> int:

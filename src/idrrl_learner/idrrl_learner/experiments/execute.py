@@ -106,12 +106,12 @@ def run_experiment(exp: Experiment, settings: RunSettings) -> dict[str, Any]:
     _write_curves(out / 'curves.csv', logs)
     save_logs(out / 'runs.npz', logs)
     _write_json(out / 'summary.json', summary)
-    from idrrl_learner.experiments.plotting import plot_experiment
+    from idrrl_learner.experiments.plotting import plot_balance, plot_experiment
     plot_experiment(exp, logs, out / 'plot.png', quick=settings.quick)
     text = experiment_markdown(summary)
     if exp.domain == 'arm':
         text += balance_markdown(summary)
-        plot_balance(exp, logs, out / 'balance.png', quick=settings.quick)
+        plot_balance(exp, logs, out / 'balance.png', _arm_dt(), quick=settings.quick)
     with atomic_open(out / 'table.md', 'wb', overwrite=True) as fh:
         fh.write(text.encode())
     return summary
@@ -215,40 +215,6 @@ def balance_markdown(summary: dict[str, Any]) -> str:
     for key, value in summary.get('thesis', {}).items():
         lines.append(f'\nThesis, {key}: {value}')
     return '\n'.join(lines) + '\n'
-
-
-def plot_balance(exp: Experiment, logs: dict[str, TrainingLog], path: Path, *,
-                 quick: bool = False) -> Path:
-    """Fig 4.11 style: balance time (s) per episode, mean ± SEM over runs, and the run max."""
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-
-    dt = _arm_dt()
-    episodes = next(iter(logs.values())).lengths.shape[1]
-    window = max(1, episodes // 50)
-    fig, ax = plt.subplots(figsize=(7.5, 4.5), dpi=110)
-    x = np.arange(1, episodes + 1)
-    for label, log in logs.items():
-        secs = log.lengths * dt
-        per_run = np.stack([stats.smooth(row, window) for row in secs])
-        m, s = stats.mean_sem(per_run)
-        (line,) = ax.plot(x, m, lw=1.6, label=f'{label} mean (n={secs.shape[0]})')
-        ax.fill_between(x, m - s, m + s, color=line.get_color(), alpha=0.25, lw=0)
-        ax.plot(x, np.maximum.accumulate(secs.max(axis=0)), ls='--', lw=1.0,
-                color=line.get_color(), label=f'{label}: longest so far, any run')
-    ax.axhline(exp.max_episode_steps * dt, color='k', lw=0.8, ls=':')
-    ax.set_xlabel('episode')
-    ax.set_ylabel(f'balance time, s ({window}-episode moving average)')
-    ax.set_title(f'{exp.figure}: {exp.title}' + (' [quick]' if quick else ''), fontsize=9)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc='upper left')
-    fig.tight_layout()
-    tmp = path.with_name(path.name + '.tmp.png')
-    fig.savefig(tmp)
-    plt.close(fig)
-    tmp.replace(path)
-    return path
 
 
 def _episodes_to_full(log: TrainingLog) -> float | None:

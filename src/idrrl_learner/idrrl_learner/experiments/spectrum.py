@@ -178,12 +178,10 @@ def spectrum_markdown(summary: dict[str, Any]) -> str:
 
 def plot_spectrum(summary: dict[str, Any], path: Path) -> Path:
     """Fig 4.12 (per-component variance) and Fig 4.13 (first 4 eigenvectors) in one figure."""
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
+    from idrrl_learner.experiments.plotting import pyplot, save_figure
 
     v = summary['variants']
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(13, 4.8), dpi=110)
+    fig, (ax1, ax2) = pyplot().subplots(1, 2, figsize=(13, 4.8), dpi=110)
     keys = [k for k in ('standardised', 'raw') if k in v]
     n = len(v['standardised']['ratio_mean'])
     x = np.arange(1, n + 1)
@@ -221,8 +219,4 @@ def plot_spectrum(summary: dict[str, Any], path: Path) -> Path:
     fig.suptitle(f'{summary["figure"]}: {summary["title"]}'
                  + (' [quick]' if summary['quick'] else ''), fontsize=9)
     fig.tight_layout()
-    tmp = path.with_name(path.name + '.tmp.png')
-    fig.savefig(tmp)
-    plt.close(fig)
-    tmp.replace(path)
-    return path
+    return save_figure(fig, path)
