@@ -11,16 +11,16 @@
   <maintainer email="maintainers@users.noreply.idrrlon.example">Idrrlon maintainers</maintainer>
   <license>Apache-2.0</license>
 
+  <exec_depend>idrrl_common</exec_depend>
+  <!-- The learner node learns on the arm: the topic contract, arm_spec and the action ->
+       acceleration map come from arm_sim (which depends on idrrl_common only). -->
+  <exec_depend>arm_sim</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
-  <!-- The learner node also imports arm_sim (the topic contract, arm_spec, the action ->
-       acceleration map), but arm_sim exec-depends on idrrl_learner, and colcon refuses
-       a dependency cycle ("Unable to order packages topologically"): arm_sim is not
-       declared here. Both packages are built and installed together from src/. -->
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>ament_index_python</exec_depend>

@@ -3,8 +3,8 @@
 A plate on the arm's flange carries a ball bearing that slides without friction. The agent
 accelerates one of four joints per step and must keep the ball on the 0.5 m x 0.25 m plate for as
 long as it can, at most 60 s. The physics (and the choices made where the thesis is terse) are in
-:mod:`arm_sim.physics`; this module wraps them as an :class:`~idrrl_learner.domains.base.Env` and
-a :class:`~idrrl_learner.domains.base.VectorEnv`.
+:mod:`arm_sim.physics`; this module wraps them as an :class:`~idrrl_common.domain.Env` and
+a :class:`~idrrl_common.domain.VectorEnv`.
 
 Observation (12 floats; the ranges are ``spec.state_low`` / ``spec.state_high`` with the default
 :class:`~arm_sim.physics.ArmParams`):
@@ -60,7 +60,7 @@ Episode end:
   ``truncated=True``, ``terminated=False``. A fall on the last allowed step is termination only,
   so that a learner never bootstraps from a fallen state.
 
-Stepping an ended episode is an error (:class:`~idrrl_learner.errors.IdrrlError`): call
+Stepping an ended episode is an error (:class:`~idrrl_common.errors.IdrrlError`): call
 ``reset`` (single env) or ``reset_where`` (vector env) first.
 
 Seeding: ``reset(seed=s)`` reseeds one :class:`numpy.random.Generator`; ``reset()`` without a seed
@@ -93,8 +93,8 @@ from arm_sim.physics import (
     state_bounds,
     step_dynamics,
 )
-from idrrl_learner.domains.base import DomainSpec
-from idrrl_learner.errors import ConfigError, IdrrlError
+from idrrl_common.domain import DomainSpec
+from idrrl_common.errors import ConfigError, IdrrlError
 
 DOMAIN_NAME = 'arm'
 DEFAULT_MAX_EPISODE_STEPS = 6000  # 60 s at 0.01 s per step
@@ -240,7 +240,7 @@ class ArmBalanceVectorEnv:
     """``num_envs`` independent ball-balancing copies stepped together (the VectorEnv protocol).
 
     Each copy keeps its own step counter. A copy that terminated or was truncated stays ended:
-    ``step`` raises :class:`~idrrl_learner.errors.IdrrlError` while any copy is ended, so the
+    ``step`` raises :class:`~idrrl_common.errors.IdrrlError` while any copy is ended, so the
     caller must restart ended copies with ``reset_where(terminated | truncated)`` before the
     next step. ``reset(seed=)`` seeds one generator shared by all copies and restarts them all.
     """
@@ -346,14 +346,3 @@ class ArmBalanceVectorEnv:
         truncated = ~terminated & (self._steps >= self.max_episode_steps)
         self._done = terminated | truncated
         return self._obs(), result.reward, terminated.copy(), truncated
-
-
-def register_arm_domain() -> None:
-    """Add 'arm' to the :mod:`idrrl_learner.domains` registry (a no-op if it is already there).
-
-    Not done on import, so that importing this module has no side effects.
-    """
-    from idrrl_learner.domains import known_domains, register_domain
-
-    if DOMAIN_NAME not in known_domains():
-        register_domain(DOMAIN_NAME, ArmBalanceEnv, ArmBalanceVectorEnv)

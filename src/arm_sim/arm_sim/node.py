@@ -111,8 +111,8 @@ from arm_sim.sim_core import (
     command_to_action,
     stamp_parts,
 )
-from idrrl_learner.errors import ConfigError
-from idrrl_learner.spin import spin_until_shutdown
+from idrrl_common.errors import ConfigError
+from idrrl_common.spin import spin_until_shutdown
 
 NODE_NAME = 'arm_sim'
 EXIT_CONFIG_ERROR = 2

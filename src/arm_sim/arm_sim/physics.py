@@ -96,7 +96,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from idrrl_learner.errors import ConfigError
+from idrrl_common.errors import ConfigError
 
 JOINT_NAMES = ('joint_1_s', 'joint_2_l', 'joint_3_u', 'joint_4_r', 'joint_5_b', 'joint_6_t')
 # Thesis joints 2..5: indices into JOINT_NAMES of the four actuated joints, in state order.

@@ -88,7 +88,7 @@ from arm_sim.recording import (
     qos_profile_dict,
     utc_run_id,
 )
-from idrrl_learner.spin import spin_until_shutdown
+from idrrl_common.spin import spin_until_shutdown
 
 NODE_NAME = 'recorder'
 POLL_PERIOD_S = 0.1

@@ -123,8 +123,8 @@ from mcap.writer import Writer as McapWriter
 
 from arm_sim import interfaces
 from arm_sim.interfaces import QosSpec, TopicSpec
-from idrrl_learner.atomic import atomic_write_bytes
-from idrrl_learner.errors import IdrrlError
+from idrrl_common.atomic import atomic_write_bytes
+from idrrl_common.errors import IdrrlError
 
 ROSBAG2_VERSION = 9
 STORAGE_IDENTIFIER = 'mcap'

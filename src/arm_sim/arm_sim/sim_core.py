@@ -7,7 +7,7 @@ Configuration
 -------------
 :class:`SimConfig` holds every ROS parameter of the node (same names, same defaults; the
 node's descriptors come from its field metadata). It validates itself and raises
-:class:`~idrrl_learner.errors.ConfigError` naming the parameter, the value and what was
+:class:`~idrrl_common.errors.ConfigError` naming the parameter, the value and what was
 expected.
 
 Time
@@ -78,7 +78,7 @@ from arm_sim.physics import (
     step_dynamics,
     step_with_accelerations,
 )
-from idrrl_learner.errors import ConfigError, IdrrlError
+from idrrl_common.errors import ConfigError, IdrrlError
 
 MODES = ('lockstep', 'realtime')
 # A command entry counts as +-accel (or as 0) when it is within this of it: a learner that

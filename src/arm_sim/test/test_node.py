@@ -48,7 +48,7 @@ from arm_sim.interfaces import (
 )
 from arm_sim.physics import JOINT_NAMES
 from arm_sim.sim_core import SimConfig, action_to_command
-from idrrl_learner.errors import ConfigError
+from idrrl_common.errors import ConfigError
 
 DT_NS = 10_000_000
 TIMEOUT_S = 20.0  # per wait; generous for a loaded 2-core machine
@@ -189,7 +189,7 @@ def run_main(*args: str, timeout_s: float = 60.0) -> subprocess.CompletedProcess
     env = dict(os.environ)
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     env['PYTHONPATH'] = os.pathsep.join(
-        [str(PACKAGE_DIR), str(PACKAGE_DIR.parent / 'idrrl_learner'), env.get('PYTHONPATH', '')])
+        [str(PACKAGE_DIR), str(PACKAGE_DIR.parent / 'idrrl_common'), env.get('PYTHONPATH', '')])
     return subprocess.run([sys.executable, '-c', code, *args], env=env, capture_output=True,
                           text=True, timeout=timeout_s, stdin=subprocess.DEVNULL, check=False)
 

@@ -10,7 +10,7 @@ import pytest
 
 from arm_sim import env as env_module
 from arm_sim import physics
-from arm_sim.env import ArmBalanceEnv, ArmBalanceVectorEnv, arm_spec, register_arm_domain
+from arm_sim.env import ArmBalanceEnv, ArmBalanceVectorEnv, arm_spec
 from arm_sim.physics import (
     ArmGeometry,
     ArmParams,
@@ -23,7 +23,7 @@ from arm_sim.physics import (
     step_dynamics,
     step_with_accelerations,
 )
-from idrrl_learner.errors import ConfigError, IdrrlError
+from idrrl_common.errors import ConfigError, IdrrlError
 
 P = ArmParams()
 DT = 0.01
@@ -335,15 +335,6 @@ def test_spec_matches_the_docstring_table() -> None:
         assert spec.state_low[i] == pytest.approx(float(low), abs=0.01)
         assert spec.state_high[i] == pytest.approx(float(high), abs=0.01)
     assert not spec.state_low.flags.writeable
-
-
-def test_registry_entry() -> None:
-    register_arm_domain()
-    register_arm_domain()  # idempotent
-    from idrrl_learner.domains import make_env, make_vector_env
-
-    assert isinstance(make_env('arm', ball_start='left'), ArmBalanceEnv)
-    assert make_vector_env('arm', 2).num_envs == 2
 
 
 # --- Forward kinematics ----------------------------------------------------------------------

@@ -29,7 +29,7 @@ from arm_sim.sim_core import (
     command_to_action,
     stamp_parts,
 )
-from idrrl_learner.errors import ConfigError, IdrrlError
+from idrrl_common.errors import ConfigError, IdrrlError
 
 DT_NS = 10_000_000
 

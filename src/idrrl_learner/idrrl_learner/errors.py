@@ -1,4 +1,4 @@
-"""Exceptions of the IDRRL core, all under one root so callers can catch the family.
+"""Exceptions of the IDRRL core, under the project's one root so callers can catch the family.
 
 Messages name the offending value and what was expected; wrapping code builds the
 message first and then raises ``X(msg) from err``.
@@ -6,13 +6,17 @@ message first and then raises ``X(msg) from err``.
 
 from __future__ import annotations
 
+# The root and ConfigError are shared with arm_sim and reel_annotator (idrrl_common).
+from idrrl_common.errors import ConfigError, IdrrlError
 
-class IdrrlError(Exception):
-    """Root of every error raised by the idrrl_learner core."""
-
-
-class ConfigError(IdrrlError, ValueError):
-    """A configuration value is out of range or inconsistent with another."""
+__all__ = [
+    'CheckpointError',
+    'ConfigError',
+    'DemonstrationError',
+    'IdrrlError',
+    'ReducerError',
+    'StateError',
+]
 
 
 class StateError(IdrrlError, ValueError):

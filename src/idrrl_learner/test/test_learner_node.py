@@ -402,7 +402,7 @@ def test_ros_arguments_pass_through_to_rcl() -> None:
 def test_sigterm_exits_cleanly_with_the_completed_episodes_on_disk(context: Context,
                                                                    tmp_path: Path) -> None:
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(
-        [str(REPO / 'src' / 'idrrl_learner'), str(REPO / 'src' / 'arm_sim')]))
+        [str(REPO / 'src' / name) for name in ('idrrl_common', 'idrrl_learner', 'arm_sim')]))
     cmd = [sys.executable, '-m', 'idrrl_learner.node', '--ros-args',
            '-p', f'runs_root:={tmp_path}', '-p', 'run_id:=r5', '-p', 'algo:=q', '-p', 'seed:=1']
     for key, value in SMALL_TILES.items():

@@ -9,8 +9,8 @@
 - ``learned``: every episode of those Q-learning runs, recorded while they learn, whatever its
   outcome (ball balancing, Sec 4.2.1.3: "learned trajectories from Q-Learning").
 
-Domains that live outside this package ('arm', from ``arm_sim``) are registered lazily by
-:func:`ensure_domain`, so that ``idrrl_learner`` never imports ``arm_sim`` at import time.
+Domains that live in another package ('arm', from ``arm_sim``, a declared dependency) are
+registered on first use by :func:`ensure_domain`, so importing the core never imports them.
 
 Every set has its own seed, so that experiments can fit one reducer per group of runs and the
 spread over runs includes the spread over demonstrations. Sets are cached as ``.npz`` files
@@ -33,7 +33,12 @@ from idrrl_learner.demonstrations import (
     collect,
     random_policy,
 )
-from idrrl_learner.domains import known_domains, make_env, make_vector_env
+from idrrl_learner.domains import (
+    known_domains,
+    make_env,
+    make_vector_env,
+    register_domain,
+)
 from idrrl_learner.errors import ConfigError, DemonstrationError
 from idrrl_learner.runner import train
 
@@ -48,18 +53,19 @@ def ensure_domain(domain: str) -> None:
     """Register ``domain`` if it comes from another package ('arm' from ``arm_sim``).
 
     Called before building an environment by name; a no-op for the built-in domains and for a
-    domain that is already registered. ``arm_sim`` imports ``idrrl_learner``, so it is imported
-    here, lazily, and never at package import time.
+    domain that is already registered. ``arm_sim`` is a declared dependency of this package
+    (package.xml); it is imported here, on first use, so that importing the learning core does
+    not pay for the arm's modules.
     """
     if domain != 'arm' or domain in known_domains():
         return
     try:
-        from arm_sim.env import register_arm_domain
+        from arm_sim.env import DOMAIN_NAME, ArmBalanceEnv, ArmBalanceVectorEnv
     except ImportError as err:
         msg = (f"domain 'arm' needs the arm_sim package (src/arm_sim), which cannot be "
                f'imported: {err}; put src/arm_sim on PYTHONPATH or install it')
         raise ConfigError(msg) from err
-    register_arm_domain()
+    register_domain(DOMAIN_NAME, ArmBalanceEnv, ArmBalanceVectorEnv)
 
 
 def _cache_path(cache_dir: Path, domain: str, quality: str, n_states: int, seed: int) -> Path:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import rclpy
 
-from idrrl_learner import spin as spin_mod
+from idrrl_common import spin as spin_mod
 
 
 @pytest.fixture

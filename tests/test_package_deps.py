@@ -1,0 +1,70 @@
+"""The packages' declared dependencies are what their code imports, and they form no cycle.
+
+colcon orders the build by package.xml; a package that imports a sibling it does not declare
+works in a merged workspace and breaks for a user who builds it alone
+(``colcon build --packages-up-to idrrl_learner``). Read statically (ast, package.xml), nothing
+is imported.
+"""
+
+from __future__ import annotations
+
+import ast
+import xml.etree.ElementTree as ET
+from graphlib import CycleError, TopologicalSorter
+from pathlib import Path
+
+import pytest
+
+SRC = Path(__file__).resolve().parents[1] / 'src'
+PACKAGES = sorted(p.name for p in SRC.iterdir() if (p / 'package.xml').is_file())
+DEPEND_TAGS = ('depend', 'exec_depend', 'build_depend', 'build_export_depend')
+
+
+def declared(package: str) -> set[str]:
+    root = ET.parse(SRC / package / 'package.xml').getroot()
+    return {el.text.strip() for tag in DEPEND_TAGS for el in root.iter(tag) if el.text}
+
+
+def imported_siblings(package: str) -> dict[str, str]:
+    """Sibling packages imported by the package's library code -> one file that imports it."""
+    found: dict[str, str] = {}
+    for path in sorted((SRC / package / package).rglob('*.py')):
+        tree = ast.parse(path.read_text(), filename=str(path))
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import):
+                names = [alias.name for alias in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                names = [node.module]
+            else:
+                continue
+            for name in names:
+                top = name.split('.')[0]
+                if top in PACKAGES and top != package:
+                    found.setdefault(top, str(path.relative_to(SRC)))
+    return found
+
+
+def test_the_workspace_has_the_expected_packages() -> None:
+    assert PACKAGES == ['arm_sim', 'idrrl_common', 'idrrl_learner', 'reel_annotator']
+
+
+@pytest.mark.parametrize('package', PACKAGES)
+def test_every_imported_sibling_is_declared(package: str) -> None:
+    missing = {dep: where for dep, where in imported_siblings(package).items()
+               if dep not in declared(package)}
+    assert not missing, f'{package}/package.xml does not declare what its code imports: {missing}'
+
+
+def test_sibling_dependencies_form_no_cycle() -> None:
+    graph = {p: declared(p) & set(PACKAGES) for p in PACKAGES}
+    try:
+        order = list(TopologicalSorter(graph).static_order())
+    except CycleError as err:
+        pytest.fail(f'package dependency cycle: {err.args[1]}')
+    assert order.index('idrrl_common') < order.index('arm_sim') < order.index('idrrl_learner')
+
+
+def test_arm_sim_does_not_depend_on_the_learner() -> None:
+    # The simulator and recorder run without any learning code.
+    assert 'idrrl_learner' not in declared('arm_sim')
+    assert 'idrrl_learner' not in imported_siblings('arm_sim')
