@@ -20,12 +20,13 @@ STAMP := $(VENV)/.stamp-$(REQ_SHA)
 COLCON_BUILD_ARGS := --symlink-install --base-paths ../src --event-handlers console_cohesion-
 PYTEST_ARGS ?=
 
-.PHONY: help setup build run test bench lint clean
+.PHONY: help setup build run experiment test bench lint clean
 
 help:
 	@echo 'make setup  create .venv ($(PYTHON)) and install requirements.txt (once per content)'
 	@echo 'make build  colcon build of src/* into ros2_ws/ (symlink install)'
-	@echo 'make run    setup + build, then idrrl-experiment main --quick --out results/main'
+	@echo 'make run    setup + build, then idrrl-bringup: sim + learner + recorder, episodes recorded'
+	@echo 'make experiment  setup + build, then idrrl-experiment main --quick (in-process MC3D)'
 	@echo 'make test   setup + build, then pytest over src/*/test and tests/'
 	@echo 'make bench  setup + build, then every bench/*.py'
 	@echo 'make lint   ruff check'
@@ -48,7 +49,12 @@ build: setup
 	cd ros2_ws && COLCON_DEFAULTS_FILE="$$PWD/defaults.yaml" \
 		../$(WS_ENV) --venv-only colcon build $(COLCON_BUILD_ARGS)
 
+# The ROS graph on the embedded default parameters (src/idrrl_learner/config/bringup.yaml):
+# lockstep training, every episode recorded under bags/<run_id>/, learner output in runs/<run_id>/.
 run: build
+	$(WS_ENV) scripts/ros2-run.sh idrrl_learner idrrl-bringup --runs-root runs --bags-root bags
+
+experiment: build
 	$(WS_ENV) scripts/ros2-run.sh idrrl_learner idrrl-experiment main --quick --out results/main
 
 test: export QT_QPA_PLATFORM ?= offscreen

@@ -412,7 +412,7 @@ class RecorderNode(Node):
             # Only if the splitter failed to close a bag it opened (a bug): keep the data.
             self._close(CloseEpisode(number, EpisodeSummary(
                 number, None, True, None, None, None, None, END_REASON_RECORDING_STOPPED, 0)))
-        log = self.get_logger()
+        log = self._closing_logger()
         for topic in sorted(self.received):
             log.info(f'{topic}: received {self.received[topic]}, '
                      f'written {self.written[topic]}')
@@ -420,6 +420,16 @@ class RecorderNode(Node):
         if rejects or self.errors:
             log.warning(f'rejected for splitting: {rejects}; errors: {dict(self.errors)}')
         log.info(f'{len(self.closed_episodes)} episode(s) closed, index {self.run.path}')
+
+    def _closing_logger(self) -> Any:
+        """The node's logger, or a plain stderr one once Ctrl-C has shut the context down.
+
+        After the shutdown every line through the node's logger would also try /rosout through
+        an invalid publisher, and rcl prints an error per line.
+        """
+        if self.context.ok():
+            return self.get_logger()
+        return _StderrLogger(self.get_name())
 
     def stop_after(self, duration_s: float) -> Future:
         """A future completed after ``duration_s`` of wall (steady) time."""
@@ -433,6 +443,23 @@ class RecorderNode(Node):
         timer = self.create_timer(duration_s, _expire,
                                   clock=Clock(clock_type=ClockType.STEADY_TIME))
         return done
+
+
+class _StderrLogger:
+    """The subset of rclpy's logger used at shutdown, written to stderr in the same format."""
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+
+    def _write(self, level: str, text: str) -> None:
+        print(f'[{level}] [{time.time():.9f}] [{self.name}]: {text}', file=sys.stderr,
+              flush=True)
+
+    def info(self, text: str) -> None:
+        self._write('INFO', text)
+
+    def warning(self, text: str) -> None:
+        self._write('WARN', text)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
