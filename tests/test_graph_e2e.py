@@ -190,6 +190,7 @@ class Run:
     run_dir: Path
     bag_dir: Path
     index: dict[str, Any]
+    params: Path
 
     def describe(self) -> str:
         return _describe(self.code, self.out, self.err)
@@ -206,7 +207,7 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Run]:
     bag_dir = tmp / 'bags' / 'e2e'
     index_path = bag_dir / 'index.json'
     index = json.loads(index_path.read_text('utf-8')) if index_path.is_file() else {}
-    yield Run(proc.returncode, out, err, seconds, tmp / 'runs' / 'e2e', bag_dir, index)
+    yield Run(proc.returncode, out, err, seconds, tmp / 'runs' / 'e2e', bag_dir, index, params)
 
 
 def _episodes(run: Run) -> list[dict[str, Any]]:
@@ -226,6 +227,19 @@ def test_bringup_exits_0_and_reports_the_run(run: Run) -> None:
         or 'bags:           bags/e2e  (4 episode bag(s), 4 in index.json)' in run.out, run.out
     assert 'ros2 run reel_annotator reel bags/e2e' in run.out
     assert 'idrrl-bringup: error' not in run.err, run.describe()
+
+
+def test_the_graph_learns_exactly_what_the_in_process_learner_learns(run: Run) -> None:
+    # Same config and seed against the in-process ArmBalanceEnv: in lockstep the transport
+    # must change nothing (a lost, duplicated or reordered state would change a return).
+    from idrrl_learner.experiments.graph_check import compare
+
+    assert run.code == 0, run.describe()
+    result = compare(run.run_dir, run.params)
+    assert result.n == EPISODES
+    assert result.first_difference is None, (result.graph, result.in_process)
+    # The run crossed the demonstration phase into IDRRL (2 demo episodes in the default).
+    assert result.graph[-1].dim == 1 and result.graph[0].dim == 12
 
 
 def test_one_bag_per_episode_listed_in_the_index(run: Run) -> None:

@@ -28,6 +28,7 @@ setup(
         'console_scripts': [
             'idrrl-experiment = idrrl_learner.experiments.cli:main',
             'idrrl-bringup = idrrl_learner.bringup:main',
+            'idrrl-graph-check = idrrl_learner.experiments.graph_check:main',
             'learner = idrrl_learner.node:main',
         ],
     },
