@@ -187,14 +187,22 @@ def plot(comparison: Comparison, path: Path, title: str) -> None:
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(7.0, 3.6))
     x = np.arange(1, comparison.n + 1)
-    ax.plot(x, [e.episode_return for e in comparison.in_process], lw=3.0, alpha=0.35,
-            color='tab:blue', label='in-process (ArmBalanceEnv)')
-    ax.plot(x, [e.episode_return for e in comparison.graph], lw=1.0, color='black',
-            marker='.', ms=3, label='through the ROS graph (idrrl-bringup)')
+    graph = np.array([e.episode_return for e in comparison.graph])
+    local = np.array([e.episode_return for e in comparison.in_process])
+    ax.plot(x, local, lw=2.5, alpha=0.3, color='tab:blue', label='in-process (ArmBalanceEnv)')
+    ax.plot(x, graph, lw=0.6, color='black', alpha=0.6,
+            label='through the ROS graph (idrrl-bringup)')
+    window = max(1, min(50, comparison.n // 10))
+    if window > 1:
+        kernel = np.ones(window) / window
+        ax.plot(x[window - 1:], np.convolve(local, kernel, mode='valid'), lw=3.0,
+                color='tab:blue', label=f'in-process, mean of {window} episodes')
+        ax.plot(x[window - 1:], np.convolve(graph, kernel, mode='valid'), lw=1.2,
+                color='tab:orange', ls='--', label=f'graph, mean of {window} episodes')
     ax.set_xlabel('episode')
     ax.set_ylabel('return (steps on the plate, -1000 on a fall)')
     ax.set_title(title, fontsize=9)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=7)
     save_figure(fig, path)
 
 
