@@ -15,7 +15,7 @@ setup(
     zip_safe=True,
     maintainer='Idrrlon maintainers',
     maintainer_email='maintainers@users.noreply.idrrlon.example',
-    description='Shared errors, atomic writes, domain protocol and spin helper of the IDRRL packages.',
+    description='Errors, atomic writes, domain protocol and spin helper shared by the packages.',
     license='Apache-2.0',
     extras_require={
         'test': [
