@@ -11,6 +11,12 @@
   <maintainer email="maintainers@users.noreply.idrrlon.example">Idrrlon maintainers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- The bag model reads the recorder's run index and bag layout (arm_sim); annotations are
+       the contract shared with the learner (idrrl_learner); the error root is shared by all
+       packages (idrrl_common). -->
+  <exec_depend>idrrl_common</exec_depend>
+  <exec_depend>arm_sim</exec_depend>
+  <exec_depend>idrrl_learner</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
