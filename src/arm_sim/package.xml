@@ -23,6 +23,7 @@
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
   <exec_depend>idrrl_common</exec_depend>
 
   <test_depend>python3-pytest</test_depend>

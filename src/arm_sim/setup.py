@@ -29,6 +29,7 @@ setup(
         'console_scripts': [
             'arm_sim = arm_sim.node:main',
             'recorder = arm_sim.recorder_node:main',
+            'idrrl-replay = arm_sim.replay_node:main',
         ],
     },
 )

@@ -29,6 +29,7 @@ setup(
             'idrrl-experiment = idrrl_learner.experiments.cli:main',
             'idrrl-bringup = idrrl_learner.bringup:main',
             'idrrl-graph-check = idrrl_learner.experiments.graph_check:main',
+            'idrrl-offline = idrrl_learner.offline:main',
             'learner = idrrl_learner.node:main',
         ],
     },

@@ -117,6 +117,9 @@ NODE_PARAMETERS: dict[str, tuple[type, Any, str]] = {
     'command_subscribers': (int, 1, 'Hold each command until at least this many subscriptions '
                             'to the commands topic are matched: 1 (the simulator), or 2 when a '
                             'recorder must record the first commands too (idrrl-bringup).'),
+    'keep_checkpoints': (str, 'last', "Per-episode checkpoints kept as checkpoints/<k>.npz (the "
+                         "agent before episode k, for offline replay: idrrl-offline): 'last' "
+                         "none (only checkpoint.npz), 'all', or the N newest (a string: '3')."),
 }
 
 _UNIT_RANGE_FIELDS = ('alpha', 'gamma', 'epsilon', 'convergence_threshold')
@@ -361,12 +364,13 @@ class LearnerNode(Node):
         spec = arm_spec()
         runs_root = Path(str(values['runs_root'])).expanduser()
         run_id = str(values['run_id'])
+        keep = str(values['keep_checkpoints'])
         log = self.get_logger()
         if values['resume']:
             if not run_id:
                 msg = 'resume needs run_id: the name of the run directory to continue'
                 raise ConfigError(msg)
-            run_dir = RunDirectory.of(runs_root, run_id)
+            run_dir = RunDirectory.of(runs_root, run_id, keep_checkpoints=keep)
             # Checked before resuming: a refused resume changes no file of the run.
             conflicts = config_conflicts(OnlineLearner.saved_config(run_dir), requested,
                                          defaults)
@@ -382,7 +386,7 @@ class LearnerNode(Node):
                             '(a crash before their commit); those episodes run again')
         else:
             config = from_flat_dict(OnlineConfig, requested)
-            run_dir = RunDirectory.of(runs_root, run_id or new_run_id())
+            run_dir = RunDirectory.of(runs_root, run_id or new_run_id(), keep_checkpoints=keep)
             demos = None
             if values['demo_file'] and config.needs_demonstrations:
                 demos = Demonstrations.load(str(values['demo_file']))

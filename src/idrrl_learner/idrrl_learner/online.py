@@ -37,6 +37,13 @@ Run directory ``<runs_root>/<run_id>/`` (:class:`RunDirectory`):
   resumed run terminates with a newline and readers skip). Never truncated.
 * ``checkpoint.npz`` -- the agent (:func:`~idrrl_learner.checkpoint.save_agent`), written after
   every episode.
+* ``checkpoints/<k>.npz`` (5 digits, e.g. ``checkpoints/00003.npz``) -- with
+  ``RunDirectory.keep_checkpoints`` ``'all'`` or ``'N'``: the committed checkpoint taken before
+  episode k (after k episodes; ``00000`` is the untrained start), kept for offline replay
+  (:meth:`OnlineLearner.at_episode`, :mod:`idrrl_learner.offline`). ``'N'`` keeps the N newest,
+  ``'last'`` (the default) none: then only ``checkpoint.npz`` exists, as before. Each is a hard
+  link to (or, where links fail, a copy of) the committed ``checkpoint.npz``, made under a
+  temporary name and renamed into place after the commit, so it is never partial.
 * ``learner.json`` -- the run's commit record: config, phase, episodes done, and the SHA-256 of
   the checkpoint it belongs to.
 * ``demonstrations.npz`` -- the demonstrations the reducer was (or is being) fitted on.
@@ -44,21 +51,25 @@ Run directory ``<runs_root>/<run_id>/`` (:class:`RunDirectory`):
 Commit protocol after episode k (so a crash at any point leaves a resumable run):
 append the CSV row; save the demonstrations (phase 'demo'); save the agent to the staging file
 ``.checkpoint.staged.npz`` (atomic); write ``learner.json`` naming the staged file's hash
-(atomic: this is the commit); rename the staged file over ``checkpoint.npz``. :meth:`resume`
-loads whichever of the two files has the committed hash and changes no file until it
-succeeded. A crash after the CSV row but before the commit leaves a row whose learning was
-lost; the resumed run plays that episode number again in a new ``segment`` (readers keep the
-row of the highest segment per episode).
+(atomic: this is the commit); rename the staged file over ``checkpoint.npz``; keep it as
+``checkpoints/<k+1>.npz`` (if kept) and drop kept ones beyond N. :meth:`resume` loads whichever
+of the two files has the committed hash and changes no file until it succeeded (then it keeps
+the resumed checkpoint too, should a crash have come between the rename and the link). A crash
+after the CSV row but before the commit leaves a row whose learning was lost; the resumed run
+plays that episode number again in a new ``segment`` (readers keep the row of the highest
+segment per episode).
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import hashlib
 import io
 import json
 import os
 import re
+import shutil
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -220,19 +231,52 @@ def new_run_id(now: datetime | None = None) -> str:
     return f'{stamp}-{os.getpid()}'
 
 
+KEEP_LAST = 'last'
+KEEP_ALL = 'all'
+CHECKPOINT_DIGITS = 5
+
+
+def keep_limit(keep_checkpoints: str) -> int | None:
+    """How many per-episode checkpoints a ``keep_checkpoints`` value keeps: None = all.
+
+    ``'last'`` -> 0 (only ``checkpoint.npz``), ``'all'`` -> None, ``'N'`` (N >= 1) -> N.
+    """
+    if keep_checkpoints == KEEP_LAST:
+        return 0
+    if keep_checkpoints == KEEP_ALL:
+        return None
+    text = keep_checkpoints if isinstance(keep_checkpoints, str) else ''
+    if text.isascii() and text.isdigit() and int(text) >= 1:
+        return int(text)
+    msg = (f'keep_checkpoints = {keep_checkpoints!r} is invalid: expected {KEEP_LAST!r}, '
+           f'{KEEP_ALL!r} or a number N >= 1 (as a string) of newest checkpoints to keep')
+    raise ConfigError(msg)
+
+
 @dataclass(frozen=True)
 class RunDirectory:
-    """The files of one run: ``<runs_root>/<run_id>/``."""
+    """The files of one run: ``<runs_root>/<run_id>/``.
+
+    ``keep_checkpoints`` says which per-episode checkpoints ``checkpoints/<k>.npz`` the run
+    keeps besides ``checkpoint.npz`` (see the module docstring): ``'last'`` (none), ``'all'``
+    or ``'N'``. It is a storage choice, not part of what is learned: it is not saved with the
+    run, and a resumed run may change it.
+    """
 
     path: Path
+    keep_checkpoints: str = KEEP_LAST
+
+    def __post_init__(self) -> None:
+        keep_limit(self.keep_checkpoints)
 
     @classmethod
-    def of(cls, runs_root: str | os.PathLike[str], run_id: str) -> RunDirectory:
+    def of(cls, runs_root: str | os.PathLike[str], run_id: str, *,
+           keep_checkpoints: str = KEEP_LAST) -> RunDirectory:
         if not isinstance(run_id, str) or not _RUN_ID.fullmatch(run_id):
             msg = (f'run_id = {run_id!r} is invalid: expected letters, digits, ".", "_" or "-",'
                    ' starting with a letter or digit')
             raise ConfigError(msg)
-        return cls(Path(runs_root).expanduser() / run_id)
+        return cls(Path(runs_root).expanduser() / run_id, keep_checkpoints)
 
     @property
     def run_id(self) -> str:
@@ -257,6 +301,22 @@ class RunDirectory:
     @property
     def demonstrations(self) -> Path:
         return self.path / 'demonstrations.npz'
+
+    @property
+    def checkpoints_dir(self) -> Path:
+        return self.path / 'checkpoints'
+
+    def episode_checkpoint(self, episode: int) -> Path:
+        """``checkpoints/<episode>.npz``: the checkpoint taken before ``episode`` (0-based)."""
+        return self.checkpoints_dir / f'{episode:0{CHECKPOINT_DIGITS}d}.npz'
+
+    def kept_checkpoints(self) -> dict[int, Path]:
+        """The per-episode checkpoints on disk: episode -> path, in episode order."""
+        if not self.checkpoints_dir.is_dir():
+            return {}
+        found = {int(p.stem): p for p in self.checkpoints_dir.glob('*.npz')
+                 if p.stem.isascii() and p.stem.isdigit()}
+        return dict(sorted(found.items()))
 
 
 def _sha256(path: Path) -> str:
@@ -548,6 +608,24 @@ class OnlineLearner:
         self._action = int(agent.select(self._q)[0])
         return self._action
 
+    def replace_action(self, action: int) -> None:
+        """Act with ``action`` instead of the action just returned; the next step learns it.
+
+        For replaying recorded commands (:mod:`idrrl_learner.offline`): after a mismatch the
+        replayed learner follows the recorded trajectory. The random draws are not affected.
+
+        Raises:
+            IdrrlError: No episode is running.
+            StateError: ``action`` is not one of the domain's actions.
+        """
+        if not self._in_episode:
+            msg = 'replace_action called without a running episode'
+            raise IdrrlError(msg)
+        if not _is_int(action) or not 0 <= action < self.spec.n_actions:
+            msg = f'action = {action!r} is invalid: expected 0..{self.spec.n_actions - 1}'
+            raise StateError(msg)
+        self._action = int(action)
+
     def abort_episode(self, reason: str = REASON_ABORTED) -> EpisodeRecord | None:
         """End the running episode without an outcome (e.g. the simulator was reset).
 
@@ -671,7 +749,39 @@ class OnlineLearner:
         os.replace(rd.staged_checkpoint, rd.checkpoint)
         _fsync_dir(rd.path)
         self._unsaved = False
+        # Only between episodes: a mid-episode save must not replace "before episode k".
+        if not self._in_episode:
+            self._keep_checkpoint(rd, rd.checkpoint)
         return rd.checkpoint
+
+    def _keep_checkpoint(self, rd: RunDirectory, committed: Path) -> None:
+        """Keep ``committed`` as ``checkpoints/<episodes_done>.npz``; prune beyond the limit."""
+        limit = keep_limit(rd.keep_checkpoints)
+        if limit == 0:
+            return
+        target = rd.episode_checkpoint(self.episodes_done)
+        tmp = target.with_name(f'.{target.name}.tmp')
+        try:
+            rd.checkpoints_dir.mkdir(exist_ok=True)
+            with contextlib.suppress(FileNotFoundError):
+                tmp.unlink()
+            try:
+                # A second name for the committed file: no copy of (possibly) 100+ MB. Safe
+                # because checkpoint.npz is only ever replaced by rename, never rewritten.
+                os.link(committed, tmp)
+            except OSError:
+                shutil.copyfile(committed, tmp)
+                with tmp.open('rb+') as fh:
+                    os.fsync(fh.fileno())
+            os.replace(tmp, target)
+            if limit is not None:
+                for old in list(rd.kept_checkpoints().values())[:-limit]:
+                    old.unlink()
+            _fsync_dir(rd.checkpoints_dir)
+        except OSError as err:
+            msg = (f'the run is committed, but its checkpoint before episode '
+                   f'{self.episodes_done} was not kept as {target}: {err}')
+            raise CheckpointError(msg) from err
 
     def close(self) -> None:
         """Close the CSV file (checkpoints are already on disk)."""
@@ -769,9 +879,89 @@ class OnlineLearner:
         learner._log = EpisodeLog(run_dir.episodes_csv)
         try:
             learner._write_sidecar(run_dir, learner._sidecar(digest))
+            # The resumed state is "before episode episodes_done": keep it if it is not yet.
+            if not run_dir.episode_checkpoint(episodes_done).exists():
+                learner._keep_checkpoint(run_dir, path)
         except BaseException:
             learner.close()
             raise
+        return learner
+
+    @classmethod
+    def at_episode(cls, run_dir: RunDirectory, episode: int, *,
+                   expected_spec: DomainSpec | None = None,
+                   clock: Callable[[], float] = time.monotonic) -> OnlineLearner:
+        """A detached copy of the run's learner as it was before ``episode`` (0-based).
+
+        Loaded from ``checkpoints/<episode>.npz`` (kept with ``keep_checkpoints`` 'all' or N),
+        or from the committed checkpoint if the run has done exactly ``episode`` episodes, with
+        the run's config (``learner.json``) and, in the demonstration phase, the demonstration
+        episodes before ``episode``. The checkpoint holds the exploration generator's state, so
+        given the transitions of the recorded episode it selects the very actions the run
+        selected (:mod:`idrrl_learner.offline`). It has no run directory: nothing is written.
+        ``total_steps`` is counted from ``episodes.csv`` (0 without it); ``segment`` is 0.
+
+        Raises:
+            CheckpointError: No checkpoint of that episode was kept, or the run's files are
+                missing, corrupt, or disagree with each other or ``expected_spec``.
+        """
+        if not _is_int(episode) or episode < 0:
+            msg = f'episode = {episode!r} is invalid: expected an integer >= 0'
+            raise CheckpointError(msg)
+        meta = _read_sidecar(run_dir)
+        config = cls.saved_config(run_dir)
+        path = run_dir.episode_checkpoint(episode)
+        if not path.is_file():
+            if meta.get('episodes_done') != episode:
+                kept = sorted(run_dir.kept_checkpoints())
+                msg = (f'the run {run_dir.path} kept no checkpoint from before episode '
+                       f'{episode} ({path.name} is missing; kept: {kept or "none"}, committed: '
+                       f'before episode {meta.get("episodes_done")!r}); record the run with '
+                       "keep_checkpoints 'all'")
+                raise CheckpointError(msg)
+            path = _committed_checkpoint(run_dir, str(meta.get('checkpoint_sha256')))
+        agent = load_agent(path, expected_spec=expected_spec)
+        # A full-space Q-learner of an algorithm that needs demonstrations: the demo phase.
+        demo = config.needs_demonstrations and agent.kind == 'q'
+        want_kind = 'q' if demo else config.algo
+        expected_cfg = config.q_config if demo else config.family
+        saved_cfg = getattr(agent, 'cfg', None)
+        if agent.kind != want_kind or agent.num_learners != 1 or saved_cfg != expected_cfg:
+            msg = (f'{path} holds a {agent.kind!r} agent with {agent.num_learners} learners '
+                   f'and another config than {run_dir.sidecar} gives for one {want_kind!r} '
+                   'learner')
+            raise CheckpointError(msg)
+        learner = cls.__new__(cls)
+        learner._init_common(agent.spec, config, None, clock)
+        learner.run_id = str(meta.get('run_id') or run_dir.run_id)
+        learner.agent = agent
+        learner.phase = PHASE_DEMO if demo else PHASE_LEARN
+        learner.episodes_done = episode
+        if demo and episode > 0:
+            try:
+                demos = Demonstrations.load(run_dir.demonstrations)
+            except DemonstrationError as err:
+                msg = f'cannot restore the demonstration phase of {run_dir.path}: {err}'
+                raise CheckpointError(msg) from err
+            if demos.n_episodes < episode:
+                msg = (f'{run_dir.demonstrations} holds {demos.n_episodes} episodes, episode '
+                       f'{episode} of the demonstration phase needs {episode}')
+                raise CheckpointError(msg)
+            for i in range(episode):
+                sel = demos.episode_index == i
+                learner._demo_chunks.append(np.array(demos.states[sel]))
+                learner._demo_returns.append(float(demos.episode_return[i]))
+                learner._demo_lengths.append(int(demos.episode_length[i]))
+                learner._demo_goals.append(bool(demos.reached_goal[i]))
+        if run_dir.episodes_csv.exists():
+            try:
+                rows = read_episodes(run_dir.episodes_csv)
+            except (OSError, UnicodeDecodeError, csv.Error) as err:
+                msg = f'cannot read {run_dir.episodes_csv}: {err}'
+                raise CheckpointError(msg) from err
+            # A replayed episode (a resume after a lost commit) counts once: its last row.
+            steps = {int(r['episode']): int(r['steps']) for r in rows}
+            learner.total_steps = sum(n for k, n in steps.items() if k < episode)
         return learner
 
 
