@@ -4,8 +4,8 @@
   <name>reel_annotator</name>
   <version>0.1.0</version>
   <description>
-    Reel: a Qt (PySide6) annotator for episode bags. Currently a skeleton window that says the
-    annotator is not implemented yet.
+    Reel: an rqt_bag-style Qt (PySide6 + pyqtgraph) timeline for recorded episode bags, to
+    scrub, play and give time ranges human rewards that go back to the learner.
   </description>
 
   <maintainer email="maintainers@users.noreply.idrrlon.example">Idrrlon maintainers</maintainer>
@@ -18,6 +18,7 @@
   <exec_depend>arm_sim</exec_depend>
   <exec_depend>idrrl_learner</exec_depend>
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>nav_msgs</exec_depend>

@@ -15,7 +15,7 @@ setup(
     zip_safe=True,
     maintainer='Idrrlon maintainers',
     maintainer_email='maintainers@users.noreply.idrrlon.example',
-    description='Reel, the bag annotator GUI (skeleton window for now).',
+    description='Reel, the movie-reel annotator of recorded episode bags.',
     license='Apache-2.0',
     extras_require={
         'test': [

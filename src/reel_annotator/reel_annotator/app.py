@@ -1,9 +1,12 @@
-"""Entry point of ``reel`` / ``reel-annotator`` — SKELETON.
+"""Entry point of ``reel`` / ``reel-annotator`` (``ros2 run reel_annotator reel``).
 
-Today it parses its arguments and opens one main window that says the annotator is not
-implemented yet (naming PATH if one was given); nothing is read from PATH. PySide6 is imported
-inside the functions that need it so that ``--help`` is fast and works without Qt libraries.
-Set ``QT_QPA_PLATFORM=offscreen`` to run it without a display (tests do).
+``reel [PATH]`` opens a run directory (episode list beside the timeline), an episode bag
+directory or a single ``.mcap`` file, in the bag loader's worker thread. A PATH that cannot
+be opened (missing, empty, corrupt, not a bag) prints a message naming it and what is wrong
+on stderr and exits with status 2; from File > Open the same message appears in a dialog.
+``--quit-after-ms N`` closes the window after N ms (smoke tests). PySide6 is imported inside
+the functions that need it so that ``--help`` is fast and works without Qt libraries; set
+``QT_QPA_PLATFORM=offscreen`` to run without a display.
 """
 
 from __future__ import annotations
@@ -15,10 +18,10 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from PySide6.QtWidgets import QMainWindow
+    from reel_annotator.main_window import MainWindow
 
 WINDOW_TITLE = 'Reel annotator'
-NOT_IMPLEMENTED_TEXT = 'The Reel annotator is not implemented yet.'
+EXIT_BAD_PATH = 2
 
 
 def _non_negative_ms(text: str) -> int:
@@ -36,7 +39,7 @@ def _non_negative_ms(text: str) -> int:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog='reel',
-        description='Annotate episode bags (SKELETON: opens a placeholder window only).',
+        description='Annotate recorded episodes with human reward (the movie-reel interface).',
     )
     parser.add_argument(
         'path',
@@ -44,7 +47,7 @@ def build_parser() -> argparse.ArgumentParser:
         type=Path,
         default=None,
         metavar='PATH',
-        help='a bag or run directory to open (not read yet)',
+        help='a run directory, an episode bag directory or a .mcap file to open',
     )
     parser.add_argument(
         '--quit-after-ms',
@@ -56,20 +59,13 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def create_main_window(path: Path | None = None) -> QMainWindow:
-    """Build the placeholder main window (a QApplication must exist)."""
-    from PySide6.QtCore import Qt
-    from PySide6.QtWidgets import QLabel, QMainWindow
+def create_main_window(path: Path | None = None) -> MainWindow:
+    """Build the main window (a QApplication must exist) and start opening ``path``."""
+    from reel_annotator.main_window import MainWindow
 
-    window = QMainWindow()
-    window.setWindowTitle(WINDOW_TITLE if path is None else f'{WINDOW_TITLE} — {path}')
-    text = NOT_IMPLEMENTED_TEXT
+    window = MainWindow()
     if path is not None:
-        text += f'\n\n{path} was not opened.'
-    label = QLabel(text)
-    label.setAlignment(Qt.AlignmentFlag.AlignCenter)
-    window.setCentralWidget(label)
-    window.resize(640, 360)
+        window.open_path(path)
     return window
 
 
@@ -83,12 +79,47 @@ def main(argv: Sequence[str] | None = None) -> int:
     from PySide6.QtCore import QTimer
     from PySide6.QtWidgets import QApplication
 
+    from reel_annotator.main_window import MainWindow
+
     app = QApplication.instance() or QApplication([sys.argv[0]])
-    window = create_main_window(args.path)
+    # Quit when this window closes, explicitly: Qt's "last window closed" quit is a posted
+    # event that would reach whatever event loop runs next if main() returns first (an
+    # embedding application, the tests).
+    quit_on_close = app.quitOnLastWindowClosed()
+    app.setQuitOnLastWindowClosed(False)
+    window = MainWindow()
+    window.closed.connect(app.quit)
+    status = {'code': 0}
+
+    def bad_path(message: str) -> None:
+        print(f'reel: cannot open {args.path}: {message}', file=sys.stderr)
+        status['code'] = EXIT_BAD_PATH
+        window.close()
+
+    if args.path is not None:
+        window.openFailed.connect(bad_path)
+        window.open_path(args.path, from_command_line=True)
+
+        def later_failures_are_dialogs(ok: bool, _message: str) -> None:
+            window.openFailed.disconnect(bad_path)
+            window.loadFinished.disconnect(later_failures_are_dialogs)
+
+        window.loadFinished.connect(later_failures_are_dialogs)
     window.show()
+    # A timer object (not QTimer.singleShot) so that it can be stopped: main() may return
+    # early (a bad path) in a process whose QApplication lives on (tests, embedding).
+    quit_timer = QTimer()
+    quit_timer.setSingleShot(True)
+    quit_timer.timeout.connect(window.close)
     if args.quit_after_ms is not None:
-        QTimer.singleShot(args.quit_after_ms, app.quit)
-    return int(app.exec())
+        quit_timer.start(args.quit_after_ms)
+    code = int(app.exec())
+    quit_timer.stop()
+    if window.isVisible():
+        window.close()
+    window.closed.disconnect(app.quit)
+    app.setQuitOnLastWindowClosed(quit_on_close)
+    return status['code'] or code
 
 
 if __name__ == '__main__':

@@ -1,8 +1,12 @@
-"""The skeleton window and the command line of ``reel``."""
+"""The command line of ``reel``: arguments, opening a recorded run, bad paths."""
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -31,13 +35,35 @@ def test_missing_path_is_an_error(tmp_path: Path, capsys: pytest.CaptureFixture[
     assert str(missing) in capsys.readouterr().err
 
 
-@pytest.mark.parametrize('with_path', [False, True])
-def test_window_says_not_implemented(qtbot, tmp_path: Path, with_path: bool) -> None:
-    path = tmp_path if with_path else None
-    window = app.create_main_window(path)
-    qtbot.addWidget(window)
-    window.show()
-    text = window.centralWidget().text()
-    assert app.NOT_IMPLEMENTED_TEXT in text
-    assert (str(tmp_path) in text) is with_path
-    assert window.windowTitle().startswith(app.WINDOW_TITLE)
+def test_a_recorded_run_opens_and_the_window_quits(qapp: Any, run_dir: Path) -> None:
+    assert app.main([str(run_dir), '--quit-after-ms', '1500']) == 0
+
+
+@pytest.mark.parametrize(('name', 'content', 'says'), [
+    ('empty-dir', None, 'empty directory'),
+    ('readme.txt', b'not a bag', 'is not a bag'),
+    ('broken.mcap', b'\x89MCAP0\r\n' + bytes(64), 'nothing recoverable'),
+], ids=['empty-dir', 'text-file', 'broken-mcap'])
+def test_a_bad_path_prints_why_and_exits_2(qapp: Any, tmp_path: Path,
+                                           capsys: pytest.CaptureFixture[str], name: str,
+                                           content: bytes | None, says: str) -> None:
+    path = tmp_path / name
+    if content is None:
+        path.mkdir()
+    else:
+        path.write_bytes(content)
+    assert app.main([str(path), '--quit-after-ms', '20000']) == app.EXIT_BAD_PATH
+    err = capsys.readouterr().err
+    assert f'reel: cannot open {path}' in err and says in err
+
+
+def test_the_console_entry_point_fails_cleanly_in_a_fresh_process(tmp_path: Path) -> None:
+    junk = tmp_path / 'junk.mcap'
+    junk.write_bytes(b'hello')
+    env = dict(os.environ, QT_QPA_PLATFORM='offscreen')
+    result = subprocess.run([sys.executable, '-m', 'reel_annotator.app', str(junk),
+                             '--quit-after-ms', '20000'], capture_output=True, text=True,
+                            env=env, timeout=120)
+    assert result.returncode == app.EXIT_BAD_PATH
+    assert 'not an MCAP file' in result.stderr and str(junk) in result.stderr
+    assert 'Traceback' not in result.stderr

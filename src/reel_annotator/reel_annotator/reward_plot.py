@@ -1,0 +1,190 @@
+"""The reward graph under the timeline (Fig 5.2 c): domain reward, return, human feedback.
+
+Two rows sharing one time axis with the timeline above them (same visible range; the left
+axis is as wide as the timeline's topic-name column, so a time sits at the same x in both):
+
+* reward: ``/reward`` vector.x per step (the domain reward; the axis fits the typical
+  rewards and marks rare outliers such as the arm's -1000 fall on its edge), with the
+  annotation spans as shaded bands coloured by sign and labelled with their reward;
+* return: the running return of the episode (C's ``series('/reward')['return']``).
+
+A click sets the playhead. The series is computed by the bag loader in its worker thread
+(decoding every /reward message), never here.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from typing import Any
+
+import numpy as np
+import pyqtgraph as pg
+from PySide6.QtCore import Signal
+from PySide6.QtWidgets import QGraphicsItem, QWidget
+
+from reel_annotator.timeline_items import LABEL_W, reward_colour
+from reel_annotator.timemap import ViewRange
+
+PLAYHEAD_PEN = pg.mkPen('#d01c1c', width=1)
+
+
+class RewardPlot(pg.GraphicsLayoutWidget):
+    """See the module docstring. Times on the x axis are seconds from the bag start."""
+
+    playheadRequested = Signal(object)  # int ns
+
+    def __init__(self, parent: QWidget | None = None) -> None:
+        super().__init__(parent)
+        self.setBackground('w')
+        self.ci.layout.setContentsMargins(0, 2, 0, 0)
+        self.ci.layout.setSpacing(0)
+        self._origin_ns = 0
+        self.reward_plot = self.addPlot(row=0, col=0)
+        self.return_plot = self.addPlot(row=1, col=0)
+        for plot, label in ((self.reward_plot, 'reward'), (self.return_plot, 'return')):
+            plot.setMenuEnabled(False)
+            plot.setMouseEnabled(x=False, y=False)
+            plot.hideButtons()
+            plot.showGrid(x=False, y=True, alpha=0.15)
+            plot.getAxis('left').setWidth(LABEL_W)
+            plot.setLabel('left', label)
+            plot.layout.setContentsMargins(0, 0, 0, 0)
+            plot.getViewBox().setDefaultPadding(0.0)
+            for name in ('left', 'bottom'):
+                plot.getAxis(name).setCacheMode(QGraphicsItem.CacheMode.DeviceCoordinateCache)
+        self.return_plot.setXLink(self.reward_plot)
+        self.reward_plot.hideAxis('bottom')
+        self.return_plot.setLabel('bottom', 'time from bag start', units='s')
+        self.reward_curve = self.reward_plot.plot([], [], pen=pg.mkPen('#4060a0', width=1),
+                                                  symbol=None)
+        self.return_curve = self.return_plot.plot([], [], pen=pg.mkPen('#207040', width=1))
+        for curve in (self.reward_curve, self.return_curve):
+            curve.setClipToView(True)
+            curve.setDownsampling(auto=True, method='peak')
+            # A moving playhead repaints the plot under it: blit the curves from a pixmap
+            # instead of re-stroking thousands of segments every frame.
+            curve.curve.setCacheMode(QGraphicsItem.CacheMode.DeviceCoordinateCache)
+        self._playheads = []
+        for plot in (self.reward_plot, self.return_plot):
+            line = pg.InfiniteLine(angle=90, pen=PLAYHEAD_PEN, movable=False)
+            plot.addItem(line, ignoreBounds=True)
+            self._playheads.append(line)
+        self._bands: list[Any] = []
+        self._outliers: list[Any] = []
+        self._outlier_text: list[str] = []
+        self.note = pg.TextItem('', color='#808080', anchor=(0, 0))
+        self.reward_plot.addItem(self.note, ignoreBounds=True)
+        self.scene().sigMouseClicked.connect(self._on_click)
+        self.setMinimumHeight(120)
+
+    # -- content -------------------------------------------------------------------------
+
+    def set_series(self, origin_ns: int, series: dict[str, np.ndarray] | None,
+                   note: str = '') -> None:
+        """Plot ``series`` (columns 'stamp_ns', 'reward', 'return'; None: nothing to plot,
+        ``note`` says why)."""
+        self._origin_ns = int(origin_ns)
+        if series is None or 'reward' not in series or len(series['stamp_ns']) == 0:
+            self.reward_curve.setData([], [])
+            self.return_curve.setData([], [])
+            self._fit_reward_axis(np.zeros(0), np.zeros(0))
+            self.note.setText(note or 'no /reward in this bag')
+            return
+        x = (np.asarray(series['stamp_ns'], dtype=np.int64) - self._origin_ns) / 1e9
+        reward = np.asarray(series['reward'], dtype=np.float64)
+        self.reward_curve.setData(x, reward)
+        self.return_curve.setData(x, np.asarray(series['return'], dtype=np.float64))
+        self._fit_reward_axis(x, reward)
+        self.note.setText('   '.join([note, *self._outlier_text]).strip())
+
+    def _fit_reward_axis(self, x: np.ndarray, reward: np.ndarray) -> None:
+        """Scale the reward row to the typical rewards, not to a rare huge one.
+
+        The arm's reward is +1 per step and -1000 for the fall: on a linear axis fitted to
+        both, the +1 steps vanish. Rewards outside the 1st..99th percentile band (widened to
+        at least -1.5..1.5) are drawn as triangles on the row's edge; the note names their
+        values (one text, not a label per point: labels re-render on every view change).
+        """
+        for item in self._outliers:
+            self.reward_plot.removeItem(item)
+        self._outliers = []
+        self._outlier_text = []
+        finite = reward[np.isfinite(reward)]
+        if finite.size == 0:
+            return
+        lo_q, hi_q = np.percentile(finite, [1.0, 99.0])
+        lo, hi = min(-1.5, float(lo_q)), max(1.5, float(hi_q))
+        pad = 0.15 * (hi - lo)
+        lo, hi = lo - pad, hi + pad
+        self.reward_plot.setYRange(lo, hi, padding=0.0)
+        for below, edge, symbol in ((True, lo, 't'), (False, hi, 't1')):  # down, up
+            mask = (reward < lo) if below else (reward > hi)
+            if not mask.any():
+                continue
+            xs = x[mask]
+            marks = pg.ScatterPlotItem(xs, np.full(xs.shape, edge + (0.04 if below else -0.04)
+                                                   * (hi - lo)), symbol=symbol, size=10,
+                                       brush=pg.mkBrush('#c03030'), pen=None)
+            self.reward_plot.addItem(marks, ignoreBounds=True)
+            self._outliers.append(marks)
+            values = sorted(set(reward[mask].tolist()))
+            shown = ', '.join(f'{v:g}' for v in values[:4]) + (' ...' if len(values) > 4 else '')
+            arrow = '\u25bc' if below else '\u25b2'
+            self._outlier_text.append(f'{arrow} {shown} ({int(mask.sum())}x, off the axis)')
+
+    def set_annotations(self, spans: Iterable[Any]) -> None:
+        """Shade each annotation's span (objects with start_ns, end_ns, reward)."""
+        for band, label in self._bands:
+            self.reward_plot.removeItem(band)
+            self.reward_plot.removeItem(label)
+        self._bands = []
+        for span in spans:
+            x0 = (span.start_ns - self._origin_ns) / 1e9
+            x1 = (span.end_ns - self._origin_ns) / 1e9
+            band = pg.LinearRegionItem((x0, x1), movable=False,
+                                       brush=reward_colour(span.reward, 60),
+                                       pen=pg.mkPen(reward_colour(span.reward, 160)))
+            band.setZValue(-10)
+            label = pg.TextItem(f'{span.reward:+g}', color=reward_colour(span.reward),
+                                anchor=(0.5, 0))
+            label.setPos((x0 + x1) / 2, 0)
+            self.reward_plot.addItem(band, ignoreBounds=True)
+            self.reward_plot.addItem(label, ignoreBounds=True)
+            self._bands.append((band, label))
+        self._place_labels()
+
+    def band_count(self) -> int:
+        return len(self._bands)
+
+    # -- shared axis and playhead ---------------------------------------------------------------
+
+    def set_view_range(self, view: ViewRange) -> None:
+        self.reward_plot.setXRange((view.start_ns - self._origin_ns) / 1e9,
+                                   (view.end_ns - self._origin_ns) / 1e9, padding=0.0)
+        self._place_labels()
+
+    def x_range_s(self) -> tuple[float, float]:
+        lo, hi = self.reward_plot.getViewBox().viewRange()[0]
+        return float(lo), float(hi)
+
+    def set_playhead(self, t_ns: int) -> None:
+        x = (int(t_ns) - self._origin_ns) / 1e9
+        for line in self._playheads:
+            line.setValue(x)
+
+    def playhead_s(self) -> float:
+        return float(self._playheads[0].value())
+
+    def _place_labels(self) -> None:
+        (x0, _), (_, y1) = self.reward_plot.getViewBox().viewRange()
+        self.note.setPos(x0, y1)
+        for _, label in self._bands:
+            label.setPos(label.pos().x(), y1)
+
+    def _on_click(self, event: Any) -> None:
+        for plot in (self.reward_plot, self.return_plot):
+            vb = plot.getViewBox()
+            if vb.sceneBoundingRect().contains(event.scenePos()):
+                x = vb.mapSceneToView(event.scenePos()).x()
+                self.playheadRequested.emit(self._origin_ns + round(x * 1e9))
+                return
