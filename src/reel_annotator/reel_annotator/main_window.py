@@ -40,6 +40,7 @@ from PySide6.QtWidgets import (
 )
 
 from idrrl_learner.annotations import AnnotationError, AnnotationSet
+from reel_annotator import maze_view  # noqa: F401  (registers the maze view)
 from reel_annotator.annotation_panel import (
     AnnotationTableModel,
     RewardDialog,
