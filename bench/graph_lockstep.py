@@ -3,47 +3,53 @@
 One step is one round trip on the graph: the simulator publishes a state, the other side
 receives it and answers with a command, the simulator receives the command and publishes the
 next state. Measured, in one run on this machine and with the contract's QoS
-(:mod:`arm_sim.interfaces`: states reliable/volatile depth 100, commands reliable depth 10):
+(:mod:`arm_sim.interfaces`: states and commands reliable, volatile, KEEP_ALL):
 
-* ``raw_pingpong`` (2 processes): bare rclpy nodes. State side: ONE UInt8MultiArray as large
-  as a serialized JointState + Odometry + Vector3Stamped; command side: a Float64MultiArray
-  of 4. The floor the brief compares against.
+* ``raw_pingpong`` (2 processes): bare rclpy nodes on the stock ``SingleThreadedExecutor``.
+  State side: ONE UInt8MultiArray as large as a serialized JointState + Odometry +
+  Vector3Stamped; command side: a Float64MultiArray of 4. The floor the issue compares
+  against. ``raw_pingpong_events``: the same on rclpy's ``EventsExecutor``.
 * ``raw_sim_topics`` (2): a bare node publishing the sim's four messages per step (/clock,
   /joint_states, /ball/odom, /reward, filled like the sim's) without physics, against the
   responder below: the contract's three delivered messages per step (instead of one of the
-  same bytes) without the simulator's work.
-* ``responder`` (2): the real ``arm_sim`` node (``python -m arm_sim.node``, lockstep) against a
-  minimal responder that assembles the three state topics by stamp and answers each new stamp
-  with a valid command (none for a terminal/truncated state). Sim + DDS cost: the headline.
-* ``responder_no_clock`` (2): the same with the sim's ``publish_clock:=false``. Nothing in
-  these configs subscribes to /clock (neither the responder nor the learner node does), so a
-  /clock publication is only serialized, never delivered: this config shows that it costs
-  nothing then (its cost appears with a subscriber such as the recorder).
+  same bytes) without the simulator's work: the baseline with the same number of messages
+  per round trip. ``raw_sim_topics_events``: the same on the EventsExecutor.
+* ``responder`` (2): the real ``arm_sim`` node (``python -m arm_sim.node``, lockstep, its
+  default executor: events) against a minimal responder (EventsExecutor) that assembles the
+  three state topics by stamp and answers each new stamp with a valid command (none for a
+  terminal/truncated state). Sim + DDS cost: the headline. ``responder_single``: both on the
+  SingleThreadedExecutor (``executor:=single``), what the nodes ran before.
+* ``responder_no_clock`` (2): ``responder`` with the sim's ``publish_clock:=false``. Nothing
+  in these configs subscribes to /clock (neither the responder nor the learner node does), so
+  a /clock publication is only serialized, never delivered.
 * ``learner`` (2): the real ``arm_sim`` node against the real ``LearnerNode`` (IDRRL with the
   learner section of the shipped ``bringup.yaml``: 2 demonstration episodes, 2^14-row tile
-  tables, a checkpoint after every episode, as a training run does).
+  tables, a checkpoint after every episode, as a training run does), both on their default
+  EventsExecutor; ``learner_single``: both on the SingleThreadedExecutor.
 * ``responder_inproc`` (1): ``ArmSimNode`` and the responder in one process, one context, one
-  SingleThreadedExecutor.
+  EventsExecutor.
 
-Every process spins the stock rclpy ``SingleThreadedExecutor`` (what ``rclpy.spin`` and the
-real nodes use). The rate is counted on the command side over a window that starts
-``warmup`` after the first state: steps in the window / window time. The headline is
-``responder`` (separate processes, the real deployment) against ``raw_pingpong``; ``learner``
-adds the IDRRL learner's work. Also reported: the per-step time p50/p99 and the CPU time per
-step of each process (``/proc/<pid>/stat``, 10 ms ticks; less sensitive to the background load
-of this 2-core machine than the rates), and ``median_step_rate``, 1e6 / the median step time
-in us: the rate if every step took the median time, what the loop does when a background job
-does not take the core away. With ``--rounds`` > 1 (default 4 rounds of 6 s) the configs are
-interleaved round by round; reported are the median rate and, for the ratios to
-``raw_pingpong``, the median over rounds of the ratio within each round (the background load
-drifts between rounds more than within one).
+The rate is counted on the command side over a window that starts ``warmup`` after the first
+state: steps in the window / window time. The headline is ``responder`` (separate processes,
+the real deployment) against ``raw_pingpong`` (the issue's baseline) and against the baselines
+on the same executor and with the same number of messages (``*_x_raw_same_executor``,
+``*_x_raw_sim_topics``); ``learner`` adds the IDRRL learner's work. ``--profile DIR`` writes
+a cProfile of every child process (``DIR/<config>-<round>-<side>.prof``). Also reported: the
+per-step time p50/p99 and the CPU time per step of each process (``/proc/<pid>/stat``, 10 ms
+ticks; less sensitive to the background load of this 2-core machine than the rates), and
+``median_step_rate``, 1e6 / the median step time in us: the rate if every step took the median
+time, what the loop does when a background job does not take the core away. With
+``--rounds`` > 1 (default 4 rounds of 6 s) the configs are interleaved round by round;
+reported are the median rate and, for the ratios to a baseline, the median over rounds of the
+ratio within each round (the background load drifts between rounds more than within one).
 
 Targets: ``responder`` >= 50 % of ``raw_pingpong``, and >= 20x real time (2000 steps/s; one
 step is 10 ms of sim time) if the raw rate allows it.
 
 DDS stays on loopback: ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` unless the caller set the
 variable, and its own domain (``--domain-id``, default 61). Prints one JSON line at the end.
-``--quick`` shortens the measurement (one round of 3 s per config, under a minute).
+``--quick`` shortens the measurement (one round of 3 s per config, about two minutes);
+``--only`` / ``--skip`` choose configs.
 
 ``recorder_throughput.py`` imports :class:`Responder`, :class:`Meter`, :class:`Child` and
 :func:`ros_environment` from here.
@@ -70,16 +76,18 @@ import rclpy
 from geometry_msgs.msg import Vector3Stamped
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.serialization import serialize_message
+from rclpy.task import Future
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, UInt8MultiArray
 
 from arm_sim import interfaces
 from arm_sim.physics import JOINT_NAMES, N_ACTIONS
+from arm_sim.runtime import make_executor, publish_reliably
 from arm_sim.sim_core import action_to_command
 
 DEFAULT_DOMAIN_ID = 61
@@ -94,8 +102,10 @@ RAW_STATE_TOPIC = '/bench/state'
 REPUBLISH_S = 0.2
 FIRST_STATE_TIMEOUT_S = 30.0
 RESULT_PREFIX = 'RESULT '
-CONFIGS = ('raw_pingpong', 'raw_sim_topics', 'responder', 'responder_no_clock', 'learner',
+CONFIGS = ('raw_pingpong', 'raw_pingpong_events', 'raw_sim_topics', 'raw_sim_topics_events',
+           'responder_single', 'responder', 'responder_no_clock', 'learner', 'learner_single',
            'responder_inproc')
+EXECUTOR_KINDS = ('single', 'events')
 
 
 def ros_environment(domain_id: int) -> dict[str, str]:
@@ -157,6 +167,7 @@ class Meter:
         self.times: list[float] = []
         self.total_steps = 0
         self.done = False
+        self.finished = Future()  # completed with the window: spinning can wait for it
         self._cpu0 = self._cpu1 = 0.0
         self._peer0: float | None = None
         self._peer1: float | None = None
@@ -188,6 +199,7 @@ class Meter:
 
     def _finish(self) -> None:
         self.done = True
+        self.finished.set_result(True)
         self._cpu1 = time.process_time()
         self._peer1 = cpu_seconds(self.peer_pid)
 
@@ -223,8 +235,12 @@ class Responder(Node):
     than the last answered one have arrived, that is one step (re-publications of an answered
     stamp are ignored). A running or start state gets one command, a random one of the 8
     actions (seeded); a terminal/truncated state gets none (the sim starts the next episode by
-    itself). ``command_subscribers``: hold the first command until that many subscriptions are
-    matched (2 when a recorder must get every command too).
+    itself). ``command_subscribers``: a complete stamp that comes while fewer subscriptions to
+    the commands are matched (discovery is not symmetric: the state publisher may be matched
+    before the command subscriber is) is left unanswered and not counted; the simulator
+    re-publishes it after ``lockstep_republish_s``. A command published before the match
+    would be lost, and the loop would wait for it for ever. 2 when a recorder must get every
+    command too.
     """
 
     def __init__(self, meter: Meter, *, seed: int = 0, command_subscribers: int = 1,
@@ -252,10 +268,7 @@ class Responder(Node):
             lambda m: self._part(_stamp_ns(m.header.stamp), 4, int(m.vector.y)), state_qos)
         self.pub = self.create_publisher(Float64MultiArray, interfaces.COMMANDS,
                                          interfaces.qos_profile(interfaces.COMMAND_QOS))
-        self._retry: Any = None
-        if self._need > 1:
-            self._retry = self.create_timer(0.05, self._send_held,
-                                            clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._matched = False
 
     def _part(self, stamp: int, bit: int, status: int | None = None) -> None:
         if stamp <= self._last:
@@ -273,32 +286,27 @@ class Responder(Node):
         if self._parts:  # older incomplete stamps can never complete now
             self._parts = {s: k for s, k in self._parts.items() if s > stamp}
             self._status = {s: k for s, k in self._status.items() if s > stamp}
+        if not self._matched:
+            if self.pub.get_subscription_count() < self._need:
+                return  # unanswered: the re-publication of this stamp comes back here
+            self._matched = True  # once matched, every command goes out at once
         self._last = stamp
         if self.meter.step() and status in self._answer:
-            msg = self._commands[self._rng.randrange(len(self._commands))]
-            if self._retry is not None:
-                self._held = msg
-                self._send_held()
-            else:
-                self.pub.publish(msg)
-                self.commands_sent += 1
-
-    def _send_held(self) -> None:
-        if self._held is None or self.pub.get_subscription_count() < self._need:
-            return
-        msg, self._held = self._held, None
-        self.pub.publish(msg)
-        self.commands_sent += 1
-        # Matched once: from now on every command goes out at once.
-        self._retry.cancel()
-        self._retry = None
+            # KEEP_ALL: waits (never drops) while a reliable subscriber is far behind.
+            publish_reliably(self.pub, self._commands[self._rng.randrange(len(self._commands))],
+                             self.context)
+            self.commands_sent += 1
 
 
 def spin_meter(executor: Any, meter: Meter) -> str | None:
-    """Spin until the window has ended; an error text if no state came in time."""
+    """Spin until the window has ended; an error text if no state came in time.
+
+    As ``arm_sim.runtime.spin_node``: spin_until_future_complete with a timeout (the only way
+    the EventsExecutor of this rclpy returns), then the window's end is checked.
+    """
     t0 = time.monotonic()
     while not meter.done:
-        executor.spin_once(timeout_sec=0.05)
+        executor.spin_until_future_complete(meter.finished, timeout_sec=0.05)
         meter.check()
         if meter.first is None and time.monotonic() - t0 > FIRST_STATE_TIMEOUT_S:
             return f'no state within {FIRST_STATE_TIMEOUT_S:g} s'
@@ -306,10 +314,11 @@ def spin_meter(executor: Any, meter: Meter) -> str | None:
 
 
 def run_metered(meter: Meter, nodes: Sequence[Any],
-                extras: Callable[[], dict[str, Any]] | None = None) -> int:
-    """Spin ``nodes`` on one executor until the meter's window ends, emit its result (plus
-    ``extras()``), then destroy the nodes and shut rclpy down."""
-    executor = SingleThreadedExecutor()
+                extras: Callable[[], dict[str, Any]] | None = None,
+                executor_kind: str = 'single') -> int:
+    """Spin ``nodes`` on one executor (``'single'`` or ``'events'``) until the meter's window
+    ends, emit its result (plus ``extras()``), then destroy the nodes and shut rclpy down."""
+    executor = make_executor(executor_kind)
     for n in nodes:
         executor.add_node(n)
     try:
@@ -373,8 +382,10 @@ def raw_state_message(state_bytes: int) -> Any:
 # Roles (child processes)
 # --------------------------------------------------------------------------------------------
 
-def role_raw_server(variant: str, state_bytes: int) -> int:
+def role_raw_server(variant: str, state_bytes: int, executor_kind: str) -> int:
     """The state side of the raw loops: publish a state per command, nothing else."""
+    from arm_sim.runtime import spin_node
+
     rclpy.init()
     node = Node('bench_raw_server')
     state_qos = interfaces.qos_profile(interfaces.STATE_QOS)
@@ -416,7 +427,7 @@ def role_raw_server(variant: str, state_bytes: int) -> int:
     timer = node.create_timer(REPUBLISH_S, publish, clock=Clock(clock_type=ClockType.STEADY_TIME))
     publish()
     try:
-        rclpy.spin(node)
+        spin_node(node, executor_kind)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -434,26 +445,32 @@ def role_pong(args: argparse.Namespace) -> int:
     pub = node.create_publisher(Float64MultiArray, interfaces.COMMANDS,
                                 interfaces.qos_profile(interfaces.COMMAND_QOS))
     last = -1
+    matched = False
 
     def on_state(msg: UInt8MultiArray) -> None:
-        nonlocal last
+        nonlocal last, matched
         seq = msg.layout.data_offset
         if seq <= last:
             return
+        if not matched:
+            if pub.get_subscription_count() < 1:
+                return  # not matched yet: the server re-sends this state (see Responder)
+            matched = True
         last = seq
         if meter.step():
             pub.publish(cmd)
 
     node.create_subscription(UInt8MultiArray, RAW_STATE_TOPIC, on_state,
                              interfaces.qos_profile(interfaces.STATE_QOS))
-    return run_metered(meter, [node])
+    return run_metered(meter, [node], executor_kind=args.executor)
 
 
 def role_responder(args: argparse.Namespace) -> int:
     rclpy.init()
     meter = Meter(args.warmup_s, args.measure_s, args.peer_pid)
     node = Responder(meter, seed=args.seed)
-    return run_metered(meter, [node], lambda: {'duplicates_ignored': node.duplicates})
+    return run_metered(meter, [node], lambda: {'duplicates_ignored': node.duplicates},
+                       executor_kind=args.executor)
 
 
 def sim_parameters() -> list[tuple[str, Any]]:
@@ -461,8 +478,14 @@ def sim_parameters() -> list[tuple[str, Any]]:
     return [('mode', 'lockstep'), ('lockstep_republish_s', REPUBLISH_S), ('seed', 0)]
 
 
-def sim_command(**extra: Any) -> list[str]:
-    cmd = [sys.executable, '-m', 'arm_sim.node', '--ros-args']
+def sim_command(profile: str | None = None, **extra: Any) -> list[str]:
+    """``python -m arm_sim.node`` with the bench's parameters; with ``profile`` (an output
+    file) the same node main under this script's CPU-time cProfile (role ``sim``)."""
+    if profile:
+        cmd = [sys.executable, str(Path(__file__).resolve()), '--profile', profile,
+               '--role', 'sim', '--ros-args']
+    else:
+        cmd = [sys.executable, '-m', 'arm_sim.node', '--ros-args']
     for name, value in [*sim_parameters(), *extra.items()]:
         cmd += ['-p', f'{name}:={value}']
     return cmd
@@ -476,7 +499,7 @@ def role_inproc(args: argparse.Namespace) -> int:
     meter = Meter(args.warmup_s, args.measure_s)
     sim = ArmSimNode(parameter_overrides=[Parameter(n, value=v) for n, v in sim_parameters()])
     node = Responder(meter, seed=args.seed)
-    return run_metered(meter, [sim, node])
+    return run_metered(meter, [sim, node], executor_kind=args.executor)
 
 
 def role_learner(args: argparse.Namespace) -> int:
@@ -504,7 +527,7 @@ def role_learner(args: argparse.Namespace) -> int:
                                              'phase': learner.phase}
         return {**found, 'drops': dict(node.drops)}
 
-    return run_metered(meter, [node], extras)
+    return run_metered(meter, [node], extras, executor_kind=args.executor)
 
 
 # --------------------------------------------------------------------------------------------
@@ -588,30 +611,52 @@ class Child:
             return ''
 
 
+def config_executor(name: str) -> str:
+    """The executor both sides of a config spin: 'single' (the stock one) or 'events'."""
+    return ('single' if name in ('raw_pingpong', 'raw_sim_topics', 'responder_single',
+                                 'learner_single') else 'events')
+
+
 def run_config(name: str, args: argparse.Namespace, env: dict[str, str], work: Path,
                state_bytes: int, round_no: int) -> dict[str, Any]:
-    me = [sys.executable, str(Path(__file__).resolve())]
+    kind = config_executor(name)
+    tag = f'{name}-{round_no}'
+    prof_dir = Path(args.profile).resolve() if args.profile else None
+
+    def me(side: str) -> list[str]:
+        prof = ['--profile', str(prof_dir / f'{tag}-{side}.prof')] if prof_dir else []
+        return [sys.executable, str(Path(__file__).resolve()), '--executor', kind, *prof]
+
+    def sim(**extra: Any) -> list[str]:
+        return sim_command(str(prof_dir / f'{tag}-sim.prof') if prof_dir else None,
+                           executor=kind, **extra)
+
     timing = ['--warmup-s', str(args.warmup_s), '--measure-s', str(args.measure_s),
               '--seed', str(round_no)]
+    raw_one = [*me('server'), '--role', 'raw-server', '--variant', 'one',
+               '--state-bytes', str(state_bytes)]
+    raw_sim = [*me('server'), '--role', 'raw-server', '--variant', 'sim']
     server_cmd: list[str] | None = {
-        'raw_pingpong': [*me, '--role', 'raw-server', '--variant', 'one',
-                         '--state-bytes', str(state_bytes)],
-        'raw_sim_topics': [*me, '--role', 'raw-server', '--variant', 'sim'],
-        'responder': sim_command(),
-        'responder_no_clock': sim_command(publish_clock='false'),
-        'learner': sim_command(),
+        'raw_pingpong': raw_one, 'raw_pingpong_events': raw_one,
+        'raw_sim_topics': raw_sim, 'raw_sim_topics_events': raw_sim,
+        'responder': sim(), 'responder_single': sim(),
+        'responder_no_clock': sim(publish_clock='false'),
+        'learner': sim(), 'learner_single': sim(),
         'responder_inproc': None,
     }[name]
-    server = Child(f'{name}-{round_no}-server', server_cmd, env, work) if server_cmd else None
+    server = Child(f'{tag}-server', server_cmd, env, work) if server_cmd else None
     peer = ['--peer-pid', str(server.pid)] if server else []
+    pong = [*me('client'), '--role', 'pong', *timing, *peer]
+    responder = [*me('client'), '--role', 'responder', *timing, *peer]
+    learner = [*me('client'), '--role', 'learner', *timing, *peer, '--runs-root',
+               str(work / 'runs'), '--run-id', f'bench-{tag}']
     client_cmd = {
-        'raw_pingpong': [*me, '--role', 'pong', *timing, *peer],
-        'raw_sim_topics': [*me, '--role', 'responder', *timing, *peer],
-        'responder': [*me, '--role', 'responder', *timing, *peer],
-        'responder_no_clock': [*me, '--role', 'responder', *timing, *peer],
-        'learner': [*me, '--role', 'learner', *timing, *peer, '--runs-root',
-                    str(work / 'runs'), '--run-id', f'bench-{round_no}'],
-        'responder_inproc': [*me, '--role', 'inproc', *timing],
+        'raw_pingpong': pong, 'raw_pingpong_events': pong,
+        'raw_sim_topics': responder, 'raw_sim_topics_events': responder,
+        'responder': responder, 'responder_single': responder,
+        'responder_no_clock': responder,
+        'learner': learner, 'learner_single': learner,
+        'responder_inproc': [*me('client'), '--role', 'inproc', *timing],
     }[name]
     client = Child(f'{name}-{round_no}-client', client_cmd, env, work)
     try:
@@ -651,12 +696,20 @@ def summarize(per_round: dict[str, list[dict[str, Any]]]) -> dict[str, dict[str,
     return out
 
 
+# The baselines each config is compared with: the issue's (raw_pingpong), the ping-pong on the
+# config's own executor, and the raw loop with the contract's messages on that executor.
+BASELINES = {'single': ('raw_pingpong', 'raw_sim_topics'),
+             'events': ('raw_pingpong_events', 'raw_sim_topics_events')}
+
+
 def orchestrate(args: argparse.Namespace) -> int:
     env = ros_environment(args.domain_id)
     sizes = message_sizes()
     state_bytes = sum(sizes[t] for t in (interfaces.JOINT_STATES, interfaces.BALL_ODOM,
                                          interfaces.REWARD))
     configs = [c for c in CONFIGS if c not in args.skip]
+    if args.profile:
+        Path(args.profile).mkdir(parents=True, exist_ok=True)
     load_before = os.getloadavg()
     per_round: dict[str, list[dict[str, Any]]] = {c: [] for c in configs}
     with tempfile.TemporaryDirectory(prefix='bench-graph-lockstep-') as tmp:
@@ -667,80 +720,91 @@ def orchestrate(args: argparse.Namespace) -> int:
                 result = run_config(name, args, env, work, state_bytes, round_no)
                 per_round[name].append(result)
                 if 'error' in result:
-                    print(f'round {round_no} {name:17s} ERROR {result["error"]} '
+                    print(f'round {round_no} {name:21s} ERROR {result["error"]} '
                           f'{result.get("log", "")}', file=sys.stderr)
                 else:
-                    print(f'round {round_no} {name:17s} {result["steps_per_s"]:8,.0f} steps/s')
+                    print(f'round {round_no} {name:21s} {result["steps_per_s"]:8,.0f} steps/s',
+                          flush=True)
     load_after = os.getloadavg()
     summary = summarize(per_round)
 
     def rate(name: str) -> float | None:
         return summary.get(name, {}).get('steps_per_s')
 
-    def ratio(name: str) -> float | None:
-        """Median over rounds of this config's rate / raw_pingpong's rate in the same round."""
+    def ratio(name: str, base: str) -> float | None:
+        """Median over rounds of this config's rate / ``base``'s rate in the same round."""
         pairs = [r['steps_per_s'] / q['steps_per_s'] for r, q in
-                 zip(per_round.get(name, []), per_round.get('raw_pingpong', []), strict=False)
+                 zip(per_round.get(name, []), per_round.get(base, []), strict=False)
                  if 'error' not in r and 'error' not in q]
         return statistics.median(pairs) if pairs else None
 
-    raw = rate('raw_pingpong')
+    def fmt(x: float | None) -> str:
+        return f'{x:6.2f}' if x is not None else '     -'
+
     print(f'\nmessage sizes (serialized, bytes): {sizes}; raw state message {state_bytes} B')
     print(f'load average {load_before[0]:.2f} -> {load_after[0]:.2f} (2 cores)')
-    raw_med = summary.get('raw_pingpong', {}).get('median_step_rate')
-    print(f'{"config":17s} {"steps/s":>9s} {"x raw":>6s} {"x RT":>6s} {"p50 us":>8s} '
-          f'{"p99 us":>8s} {"1e6/p50":>8s} {"x raw":>6s}  cpu us/step (cmd side, state side)')
+    print('x raw: / raw_pingpong (stock executor); x pp: / the ping-pong on the same executor; '
+          'x 4msg: / raw_sim_topics on the same executor (medians of per-round ratios)')
+    print(f'{"config":21s} {"exec":6s} {"steps/s":>9s} {"x raw":>6s} {"x pp":>6s} '
+          f'{"x 4msg":>6s} {"x RT":>6s} {"p50 us":>8s} {"p99 us":>8s} {"1e6/p50":>8s}  '
+          'cpu us/step (cmd side, state side)')
     for name in configs:
-        s = summary[name]
-        if 'error' in s:
-            print(f'{name:17s} ERROR {s["error"]}')
+        st = summary[name]
+        if 'error' in st:
+            print(f'{name:21s} ERROR {st["error"]}')
             continue
-        r = s['steps_per_s']
-        x = ratio(name)
-        ratio_text = f'{x:6.2f}' if x is not None else '     -'
-        peer = s.get('peer_cpu_us_per_step')
-        med = s['median_step_rate']
-        med_ratio = f'{med / raw_med:6.2f}' if raw_med else '     -'
-        print(f'{name:17s} {r:9,.0f} {ratio_text} {r * STEP_S:6.1f} {s["step_p50_us"]:8.0f} '
-              f'{s["step_p99_us"]:8.0f} {med:8,.0f} {med_ratio}  {s["cpu_us_per_step"]:5.0f}, '
+        kind = config_executor(name)
+        pp, four = BASELINES[kind]
+        r = st['steps_per_s']
+        peer = st.get('peer_cpu_us_per_step')
+        print(f'{name:21s} {kind:6s} {r:9,.0f} {fmt(ratio(name, "raw_pingpong"))} '
+              f'{fmt(ratio(name, pp))} {fmt(ratio(name, four))} {r * STEP_S:6.1f} '
+              f'{st["step_p50_us"]:8.0f} {st["step_p99_us"]:8.0f} '
+              f'{st["median_step_rate"]:8,.0f}  {st["cpu_us_per_step"]:5.0f}, '
               + (f'{peer:.0f}' if peer is not None else '(same process)'))
 
-    headline = rate('responder')
-    learner = rate('learner')
     out: dict[str, Any] = {
         'benchmark': 'graph_lockstep', 'unit': 'steps/s',
-        'deployment': 'separate processes (state side, command side), SingleThreadedExecutor '
-                      'each; responder_inproc: one process, one executor',
+        'deployment': 'separate processes (state side, command side); responder_inproc: one '
+                      'process, one executor',
+        'executors': {c: config_executor(c) for c in configs},
         'quick': args.quick, 'rounds': args.rounds, 'measure_s': args.measure_s,
         'state_bytes': state_bytes, 'clock_bytes': sizes[interfaces.CLOCK],
         'command_bytes': sizes[interfaces.COMMANDS],
         'load_avg_1m': [round(load_before[0], 2), round(load_after[0], 2)],
     }
     for name in configs:
-        s = summary[name]
-        out[name] = round(s['steps_per_s'], 1) if 'steps_per_s' in s else None
+        st = summary[name]
+        out[name] = round(st['steps_per_s'], 1) if 'steps_per_s' in st else None
     for name in configs:
-        x = ratio(name)
-        if x is not None and name != 'raw_pingpong':
-            out[f'{name}_x_raw'] = round(x, 3)
+        pp, four = BASELINES[config_executor(name)]
+        for suffix, base in (('x_raw', 'raw_pingpong'), ('x_raw_same_executor', pp),
+                             ('x_raw_sim_topics', four)):
+            x = ratio(name, base)
+            if x is not None and name != base:
+                out[f'{name}_{suffix}'] = round(x, 3)
     for name in (c for c in configs if not c.startswith('raw_')):
         r = rate(name)
         if r:
             out[f'{name}_x_realtime'] = round(r * STEP_S, 2)
-    med = summary.get('responder', {}).get('median_step_rate')
-    if raw_med and med:
-        out['responder_x_raw_median_step'] = round(med / raw_med, 3)
     out['detail'] = {k: {kk: (round(vv, 1) if isinstance(vv, float) else vv)
                          for kk, vv in v.items()} for k, v in summary.items()}
     out['target_x_raw'] = TARGET_X_RAW
     out['target_x_realtime'] = TARGET_X_REALTIME
-    headline_x = ratio('responder')
+    headline, raw = rate('responder'), rate('raw_pingpong')
+    headline_x = ratio('responder', 'raw_pingpong')
+    same_x = ratio('responder', 'raw_pingpong_events')
     out['meets_target_x_raw'] = bool(headline_x is not None and headline_x >= TARGET_X_RAW)
+    out['meets_target_x_raw_same_executor'] = bool(same_x is not None and same_x >= TARGET_X_RAW)
     out['meets_target_x_realtime'] = bool(headline and headline * STEP_S >= TARGET_X_REALTIME)
-    out['raw_allows_x_realtime_target'] = bool(
-        raw and raw * TARGET_X_RAW * STEP_S >= TARGET_X_REALTIME)
+    for base in ('raw_pingpong', 'raw_pingpong_events'):
+        r = rate(base)
+        out[f'{base}_allows_x_realtime_target'] = bool(
+            r and r * TARGET_X_RAW * STEP_S >= TARGET_X_REALTIME)
+    learner = rate('learner')
     out['learner_meets_target_x_realtime'] = bool(learner
                                                   and learner * STEP_S >= TARGET_X_REALTIME)
+    del raw
     print(json.dumps(out))
     errors = [n for n in configs if 'error' in summary[n]]
     return 1 if errors else 0
@@ -755,10 +819,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument('--warmup-s', type=float, default=1.0)
     p.add_argument('--domain-id', type=int, default=DEFAULT_DOMAIN_ID)
     p.add_argument('--skip', nargs='*', default=[], choices=CONFIGS, help='configs to leave out')
+    p.add_argument('--only', nargs='*', default=None, choices=CONFIGS,
+                   help='run only these configs')
     p.add_argument('--log-dir', default=None,
                    help='keep the child processes\' logs (and the learner runs) here')
+    p.add_argument('--profile', default=None, metavar='DIR',
+                   help='write a cProfile of every child process into DIR (slows them down)')
     # Internal: the child processes.
-    p.add_argument('--role', choices=('raw-server', 'pong', 'responder', 'inproc', 'learner'),
+    p.add_argument('--role', choices=('raw-server', 'pong', 'responder', 'inproc', 'learner',
+                                      'sim'),
+                   help=argparse.SUPPRESS)
+    p.add_argument('--executor', choices=EXECUTOR_KINDS, default='single',
                    help=argparse.SUPPRESS)
     p.add_argument('--variant', choices=('one', 'sim'), help=argparse.SUPPRESS)
     p.add_argument('--state-bytes', type=int, default=0, help=argparse.SUPPRESS)
@@ -766,17 +837,38 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument('--seed', type=int, default=0, help=argparse.SUPPRESS)
     p.add_argument('--runs-root', default='', help=argparse.SUPPRESS)
     p.add_argument('--run-id', default='', help=argparse.SUPPRESS)
-    args = p.parse_args(argv)
+    args, ros_args = p.parse_known_args(argv)
+    if ros_args and args.role != 'sim':
+        p.error(f'unrecognized arguments: {" ".join(ros_args)}')
     args.rounds = args.rounds or (1 if args.quick else 4)
     args.measure_s = args.measure_s or (3.0 if args.quick else 6.0)
+    if args.only is not None:
+        args.skip = [c for c in CONFIGS if c not in args.only]
     if args.role is None:
         return orchestrate(args)
     # A child: the orchestrator passed the environment; still never leave loopback by default.
     ros_environment(int(os.environ.get('ROS_DOMAIN_ID', args.domain_id)))
-    if args.role == 'raw-server':
-        return role_raw_server(args.variant, args.state_bytes)
-    return {'pong': role_pong, 'responder': role_responder, 'inproc': role_inproc,
-            'learner': role_learner}[args.role](args)
+
+    def run_role() -> int:
+        if args.role == 'sim':
+            from arm_sim.node import main as sim_main
+
+            return sim_main(ros_args)
+        if args.role == 'raw-server':
+            return role_raw_server(args.variant, args.state_bytes, args.executor)
+        return {'pong': role_pong, 'responder': role_responder, 'inproc': role_inproc,
+                'learner': role_learner}[args.role](args)
+
+    if not args.profile:
+        return run_role()
+    import cProfile
+
+    # CPU time, not wall time: a process that waits (or is preempted) is not charged for it.
+    profiler = cProfile.Profile(time.process_time)
+    try:
+        return profiler.runcall(run_role)
+    finally:
+        profiler.dump_stats(args.profile)
 
 
 if __name__ == '__main__':

@@ -1,12 +1,14 @@
 """Control-period jitter of the arm_sim node in realtime mode (100 Hz, one step per 10 ms).
 
-The real ``ArmSimNode`` runs in realtime mode in its own process (a subclass that only records
+The real ``ArmSimNode`` runs in realtime mode in its own process, spun as its ``main`` spins it
+(``--executor``, default its default: events; a subclass that only records
 ``time.monotonic_ns()`` at the entry of each timer tick and around each state publication); a
 controller in another process subscribes to the three state topics and answers each /reward
 with a valid command (as a learner would: the sim then also handles a command per period;
 ``--no-commands`` to leave it out). Both processes read CLOCK_MONOTONIC, so times compare.
 
-Reported, over ``--duration-s`` (default 60 s; quick 10 s) after a 1 s warm-up, as the
+Reported, over ``--duration-s`` (default 60 s; quick 10 s) from 1 s after the start (and 0.5 s
+after the controller's first state: discovery may take a while), as the
 deviation of each period from 10 ms (p50, p99, max of ``|period - 10 ms|``, in us):
 
 * ``tick``: consecutive timer-callback entries inside the node (rclpy steady-clock timer);
@@ -17,8 +19,8 @@ deviation of each period from 10 ms (p50, p99, max of ``|period - 10 ms|``, in u
   controller process: the period the learner sees, the headline;
 * ``latency``: publication (start of the state's four messages) to arrival of its /reward;
 * ``bare_timer``: a control run afterwards (quick 5 s, else 20 s): a node with nothing but a
-  100 Hz steady-clock timer, to separate what rclpy's timer and this machine give from what the
-  simulator's work adds.
+  100 Hz steady-clock timer on the same executor, to separate what rclpy's timer and this
+  machine give from what the simulator's work adds.
 
 Also: ticks skipped (a late rcl timer is not caught up: sim time falls behind wall time), and
 messages lost (stamp gaps at the controller). Target: p99 < 1 ms. The machine has 2 cores and
@@ -91,17 +93,22 @@ class TimedSim(ArmSimNode):
         t0 = time.monotonic_ns()
         super()._publish_state()
         t1 = time.monotonic_ns()
-        rw = self._reward_msg
-        self.publish_ns.append((t0, t1, rw.header.stamp.sec * 1_000_000_000
-                                + rw.header.stamp.nanosec, int(rw.vector.y)))
+        snap = self.filled  # the state just published
+        assert snap is not None  # noqa: S101
+        self.publish_ns.append((t0, t1, snap.stamp_ns, snap.status))
 
 
 def role_sim(args: argparse.Namespace) -> int:
+    from arm_sim.runtime import spin_node
+
     rclpy.init()
     node = TimedSim(parameter_overrides=[Parameter('mode', value='realtime'),
-                                         Parameter('seed', value=0)])
+                                         Parameter('seed', value=0),
+                                         Parameter('executor', value=args.executor)])
     try:
-        rclpy.spin_until_future_complete(node, node.stop_after(args.run_s))
+        spin_node(node, node.config.executor, node.stop_after(args.run_s))  # as its main does
+        if node.context.ok():
+            node.wait_acknowledged(5.0)  # as its main does: the controller has the last states
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -163,7 +170,9 @@ def role_bare(args: argparse.Namespace) -> int:
     stop = node.create_timer(args.run_s, lambda: done.set_result(True),
                              clock=Clock(clock_type=ClockType.STEADY_TIME))
     try:
-        rclpy.spin_until_future_complete(node, done)  # as the sim node is spun
+        from arm_sim.runtime import spin_node
+
+        spin_node(node, args.executor, done)  # as the sim node is spun, on the same executor
         stop.cancel()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
@@ -230,7 +239,8 @@ def analyse(sim: Any, ctl: Any, window: tuple[int, int]) -> dict[str, Any]:
     tick_arr = arr_w[arr_w[:, 2] != interfaces.STATUS_START] if len(arr_w) else arr_w
     # Loss: published stamps of the window the controller never got.
     received = set(arr_w[:, 1].tolist()) if len(arr_w) else set()
-    lost = len(stamps_in_window - received)
+    missing = sorted(stamps_in_window - received)
+    lost = len(missing)
     first_arrival = {}
     for a, s, _ in arr_w.tolist():
         first_arrival.setdefault(s, a)
@@ -248,6 +258,10 @@ def analyse(sim: Any, ctl: Any, window: tuple[int, int]) -> dict[str, Any]:
         'expected_ticks': int(round(span_ns / PERIOD_NS)) + 1,
         'states_published': int(len(pub)),
         'lost_at_controller': lost,
+        # Where the missing stamps are (s of sim time): the first and the last.
+        'lost_stamps_s': [missing[0] / 1e9, missing[-1] / 1e9] if missing else [],
+        'window_stamps_s': ([min(stamps_in_window) / 1e9, max(stamps_in_window) / 1e9]
+                            if stamps_in_window else []),
     }
 
 
@@ -258,6 +272,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument('--no-commands', action='store_true',
                    help='the controller only listens (default: it answers each state)')
     p.add_argument('--domain-id', type=int, default=DEFAULT_DOMAIN_ID)
+    p.add_argument('--executor', choices=('events', 'single'), default='events',
+                   help="the simulator node's executor (default: events, its default)")
     p.add_argument('--role', choices=('sim', 'controller', 'bare'), help=argparse.SUPPRESS)
     p.add_argument('--out', default='', help=argparse.SUPPRESS)
     p.add_argument('--run-s', type=float, default=0.0, help=argparse.SUPPRESS)
@@ -283,15 +299,17 @@ def main(argv: Sequence[str] | None = None) -> int:
                 print(f'the controller did not start: {ctl.tail()}', file=sys.stderr)
                 return 1
             sim = Child('sim', [*me, '--role', 'sim', '--out', str(work / 'sim.npz'),
+                                '--executor', args.executor,
                                 '--run-s', str(WARMUP_S + duration)], env, work)
             sim.proc.wait(timeout=WARMUP_S + duration + 60.0)
-            time.sleep(0.5)  # the last messages in flight
+            time.sleep(2.0)  # a controller behind (load) takes its backlog meanwhile
         finally:
             ctl.stop()
             if sim is not None:
                 sim.stop()
         load_mid = os.getloadavg()
         bare = Child('bare', [*me, '--role', 'bare', '--out', str(work / 'bare.npz'),
+                              '--executor', args.executor,
                               '--run-s', str(bare_s + WARMUP_S)], env, work)
         try:
             bare.proc.wait(timeout=bare_s + 60.0)
@@ -310,12 +328,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     if len(ticks) < 3:
         print(f'the simulator ticked {len(ticks)} times', file=sys.stderr)
         return 1
-    lo = int(ticks[0] + WARMUP_S * 1e9)
-    res = analyse(sim_data, ctl_data, (lo, lo + int(duration * 1e9)))
+    # The window starts after the warm-up and once the controller receives (discovery may take
+    # a second or more on a loaded machine: states published before it are not losses).
+    arrivals = ctl_data['arrivals']
+    first_arrival = int(arrivals[0, 0]) if len(arrivals) else int(ticks[0])
+    lo = max(int(ticks[0] + WARMUP_S * 1e9), first_arrival + 500_000_000)
+    hi = min(lo + int(duration * 1e9), int(ticks[-1]))
+    res = analyse(sim_data, ctl_data, (lo, hi))
+    res['window_s'] = round((hi - lo) / 1e9, 2)
     bare_w = bare_ticks[bare_ticks >= (bare_ticks[0] + WARMUP_S * 1e9)] if len(bare_ticks) else []
     res['bare_timer'] = period_stats(np.asarray(bare_w, dtype=np.int64))
 
-    print(f'realtime mode, {duration:g} s, controller '
+    print(f'realtime mode, {duration:g} s, sim executor {args.executor}, controller '
           f'{"listening only" if args.no_commands else "answering each state"}; load average '
           f'{load_before[0]:.2f} / {load_mid[0]:.2f} / {load_after[0]:.2f} (2 cores)')
     print(f'{"|period - 10 ms|":22s} {"p50 us":>8s} {"p99 us":>8s} {"max us":>9s} '
@@ -332,7 +356,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if 'error' not in lat:
         print(f'publish -> receive latency: p50 {lat["p50_us"]} us, p99 {lat["p99_us"]} us, '
               f'max {lat["max_us"]} us')
-    print(f'ticks {res["ticks"]} of {res["expected_ticks"]} expected; states published '
+    print(f'window {res["window_s"]} s; ticks {res["ticks"]} of {res["expected_ticks"]} '
+          'expected; states published '
           f'{res["states_published"]}, lost at the controller {res["lost_at_controller"]}')
 
     def p99(key: str) -> float:
@@ -340,6 +365,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     out = {'benchmark': 'realtime_jitter', 'unit': 'us', 'period_ms': 10.0,
            'duration_s': duration, 'quick': args.quick, 'commands': not args.no_commands,
+           'sim_executor': args.executor,
            'deployment': 'sim and controller in separate processes',
            'load_avg_1m': [round(x[0], 2) for x in (load_before, load_mid, load_after)],
            **{f'{k}_p99_us': p99(k) for k in ('tick', 'publish', 'received', 'bare_timer')},

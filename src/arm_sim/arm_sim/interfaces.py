@@ -18,6 +18,13 @@ table below says so.
 | ``/clock`` | rosgraph_msgs/Clock | clock | - | sim time |
 | ``/arm_sim/reset`` (service) | std_srvs/Trigger | - | - | end the current episode (reason "reset") and start a new one |
 
+QoS names (:data:`STATE_QOS` ...): *state* and *command* are reliable, volatile, KEEP_ALL (no
+sample a matched reliable subscriber has not acknowledged is ever overwritten: a slow
+subscriber, such as the recorder under load, slows the publisher down instead of losing
+messages); *events* are reliable, transient local, KEEP_LAST 100 (late joiners get the recent
+events; the simulator keeps its unacknowledged events below that depth, see
+:mod:`arm_sim.node`); *clock* is best effort, KEEP_LAST 1 (as rclcpp's ClockQoS: it may drop).
+
 The four state topics of one step carry the same stamp (``header.stamp``; ``clock`` on
 ``/clock``): the learner assembles a step only from messages with equal stamps. Sim time starts
 at 0 and advances by one step (0.01 s) per step and per episode change, so stamps strictly
@@ -52,17 +59,26 @@ STATUS_START = 3
 
 @dataclass(frozen=True)
 class QosSpec:
-    """A named QoS choice, rclpy-free: reliability, durability, history depth."""
+    """A named QoS choice, rclpy-free: reliability, durability, history.
+
+    ``keep_all``: history KEEP_ALL (``depth`` is then only what a KEEP_LAST reader of the same
+    topic should use; rmw ignores it under KEEP_ALL); else KEEP_LAST ``depth``.
+    """
 
     name: str
     reliable: bool
     transient_local: bool
     depth: int
+    keep_all: bool = False
 
 
-# Lockstep learning and loss-free recording need reliable delivery of every state message.
-STATE_QOS = QosSpec('state', reliable=True, transient_local=False, depth=100)
-COMMAND_QOS = QosSpec('command', reliable=True, transient_local=False, depth=10)
+# Lockstep learning and loss-free recording need reliable delivery of every state message, and
+# a reliable KEEP_LAST writer overwrites samples that a slow reader has not acknowledged yet
+# (measured: a recorder stalled by CPU load lost messages with depths 100 and 10). KEEP_ALL
+# makes the writer wait instead (rmw_fastrtps: up to 100 ms per publish, then the publish fails
+# and is retried, see arm_sim.runtime.publish_reliably): backpressure, never loss.
+STATE_QOS = QosSpec('state', reliable=True, transient_local=False, depth=100, keep_all=True)
+COMMAND_QOS = QosSpec('command', reliable=True, transient_local=False, depth=100, keep_all=True)
 # Late joiners (a recorder started after the simulator) still learn which episode is running.
 EVENTS_QOS = QosSpec('events', reliable=True, transient_local=True, depth=100)
 CLOCK_QOS = QosSpec('clock', reliable=False, transient_local=False, depth=1)
@@ -91,7 +107,8 @@ def qos_profile(spec: QosSpec) -> Any:
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST, depth=spec.depth,
+        history=HistoryPolicy.KEEP_ALL if spec.keep_all else HistoryPolicy.KEEP_LAST,
+        depth=spec.depth,
         reliability=ReliabilityPolicy.RELIABLE if spec.reliable else ReliabilityPolicy.BEST_EFFORT,
         durability=(DurabilityPolicy.TRANSIENT_LOCAL if spec.transient_local
                     else DurabilityPolicy.VOLATILE))

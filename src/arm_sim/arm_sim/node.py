@@ -52,6 +52,22 @@ Parameters are those of :class:`arm_sim.sim_core.SimConfig` (read-only: read at 
 them with ``--ros-args --params-file config/arm_sim.yaml`` or ``-p name:=value``). An invalid
 value stops the node at start with a message naming the parameter, exit status 2.
 
+Speed and loss (docs/performance.md). The node is spun by rclpy's EventsExecutor (parameter
+``executor``, :mod:`arm_sim.runtime`), and each state is serialized once into ready CDR bytes
+(:class:`StateEncoder`) instead of filling four message objects that rclpy converts per
+publish. The state topics are KEEP_ALL: when a reliable subscriber (the recorder under load)
+is so far behind that a writer's history is full, the publish waits for it
+(:func:`arm_sim.runtime.publish_reliably`; counted in :attr:`ArmSimNode.publish_retries`), so
+the lockstep loop slows down instead of the subscriber losing messages. /episode/events is
+KEEP_LAST 100 (transient local): after every ``EVENTS_ACK_WINDOW`` (50) events the node waits
+until all of them are acknowledged, so none is ever overwritten unacknowledged.
+
+Shutdown. SIGINT and SIGTERM are handled by :func:`main` itself
+(:class:`arm_sim.runtime.StopSignals`): the node stops stepping, waits (at most
+``SHUTDOWN_ACK_TIMEOUT_S``, 10 s) until every reliable subscriber has acknowledged what it
+published, then exits 0; a second signal exits at once. ``shutdown_when_done`` and
+``--duration-s`` wait the same way.
+
 Run it with ``ros2 run arm_sim arm_sim`` (apt install) or through the installed script
 ``install/arm_sim/lib/arm_sim/arm_sim``; ROS arguments go after ``--ros-args`` as usual.
 """
@@ -61,13 +77,14 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
+import struct
 import sys
 import time
 from collections.abc import Sequence
 from typing import Any
 
+import numpy as np
 import rclpy
-from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Vector3Stamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
@@ -77,6 +94,7 @@ from rclpy.duration import Duration
 from rclpy.exceptions import InvalidParameterTypeException, ParameterException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 from rclpy.utilities import remove_ros_args
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -91,6 +109,7 @@ from arm_sim.interfaces import (
     CLOCK,
     COMMANDS,
     EPISODE_EVENTS,
+    EVENTS_QOS,
     JOINT_STATES,
     PLATE_FRAME,
     RESET_SERVICE,
@@ -99,7 +118,10 @@ from arm_sim.interfaces import (
     qos_profile,
 )
 from arm_sim.physics import JOINT_NAMES
+from arm_sim.recording import default_typestore
+from arm_sim.runtime import StopSignals, publish_reliably, spin_node, wait_for_acks
 from arm_sim.sim_core import (
+    EXECUTORS,
     MODES,
     CommandRejected,
     EpisodeEvent,
@@ -112,15 +134,23 @@ from arm_sim.sim_core import (
     stamp_parts,
 )
 from idrrl_common.errors import ConfigError
-from idrrl_common.spin import spin_until_shutdown
 
 NODE_NAME = 'arm_sim'
 EXIT_CONFIG_ERROR = 2
 REJECT_LOG_INTERVAL_S = 5.0
 # How long a node that is done waits for subscribers to acknowledge its last messages before
-# it shuts its context down (reliable QoS: otherwise the final end event could be lost).
-SHUTDOWN_ACK_TIMEOUT_S = 2.0
-_STRING_CHOICES = {'mode': MODES}
+# it shuts its context down (reliable QoS: otherwise the final end event could be lost, and a
+# recorder that lags behind would lose the tail the writers still hold). Below bringup's
+# patience with a node that announced its end (FINISH_TIMEOUT_S, 15 s).
+SHUTDOWN_ACK_TIMEOUT_S = 10.0
+# /episode/events is KEEP_LAST (transient local: a KEEP_ALL history would hand every event of
+# the run to a late joiner), so a writer that got more than its depth ahead of a slow reader
+# would overwrite events not yet acknowledged. After this many events the node waits until
+# every reliable subscriber has acknowledged all of them: at most this many are ever unacked.
+EVENTS_ACK_WINDOW = EVENTS_QOS.depth // 2
+EVENTS_ACK_POLL_S = 1.0
+BLOCKED_LOG_INTERVAL_S = 5.0
+_STRING_CHOICES = {'mode': MODES, 'executor': EXECUTORS}
 
 
 def _positive_seconds(text: str) -> float:
@@ -177,6 +207,111 @@ def parameter_descriptor(f: dataclasses.Field[Any], default: Any) -> ParameterDe
     return descriptor
 
 
+# Marker values that the serialized template messages contain exactly once (checked).
+_SEC_MARK, _NSEC_MARK = 0x5A5A5A5A, 0x2B2B2B2B
+_DOUBLE_MARKS = tuple(-1.2345678901234567e-299 * (k + 2) for k in range(24))
+
+
+class CdrTemplate:
+    """A message serialized once, and the byte offsets of the fields that change.
+
+    Publishing a message object converts it to C and serializes it on every call, field by
+    field; publishing bytes hands them to the rmw as they are (``Publisher.publish`` takes
+    ``bytes``). The state messages only change in their stamp and a few doubles, so each is
+    serialized once (by the rosbags typestore: canonical CDR, padding zeroed, exact length,
+    the bytes Fast DDS puts on the wire for the same message; rclpy's ``serialize_message``
+    leaves the padding uninitialised and appends 4 bytes to a JointState, which rosbags then
+    refuses), with marker values in those fields: where the markers land are the offsets, and
+    :meth:`render` packs new values there into a copy.
+    """
+
+    def __init__(self, raw: bytes, runs: Sequence[Sequence[float]]) -> None:
+        """``raw``: the serialized message with the stamp ``(_SEC_MARK, _NSEC_MARK)`` and, for
+        each run of contiguous doubles that changes, the marker values of ``runs``."""
+        self._order = '<' if raw[1] == 1 else '>'
+        self._stamp = struct.Struct(self._order + 'iI')
+        self._stamp_at = self._find(raw, self._stamp.pack(_SEC_MARK, _NSEC_MARK))
+        self._runs = []
+        for values in runs:
+            packer = struct.Struct(f'{self._order}{len(values)}d')
+            self._runs.append((packer, self._find(raw, packer.pack(*values))))
+        self._template = bytes(raw)
+
+    @staticmethod
+    def _find(raw: bytes, marker: bytes) -> int:
+        at = raw.find(marker)
+        if at < 0 or raw.find(marker, at + 1) >= 0:
+            msg = f'a template marker occurs {raw.count(marker)} times in the serialized message'
+            raise RuntimeError(msg)
+        return at
+
+    def render(self, sec: int, nanosec: int, *runs: Sequence[float]) -> bytes:
+        """The serialized message with this stamp and these doubles (one sequence per run)."""
+        buf = bytearray(self._template)
+        self._stamp.pack_into(buf, self._stamp_at, sec, nanosec)
+        for (packer, at), values in zip(self._runs, runs, strict=True):
+            packer.pack_into(buf, at, *values)
+        return bytes(buf)
+
+
+class StateEncoder:
+    """The serialized /joint_states, /ball/odom, /reward and /clock messages of a Snapshot,
+    filled as the module docstring says (frames, names, identity orientation, zero
+    covariances, empty effort)."""
+
+    def __init__(self) -> None:
+        ts = default_typestore()
+        t = ts.types
+        marks = iter(_DOUBLE_MARKS)
+
+        def take(n: int) -> tuple[float, ...]:
+            return tuple(next(marks) for _ in range(n))
+
+        def header(frame: str) -> Any:
+            return t['std_msgs/msg/Header'](
+                t['builtin_interfaces/msg/Time'](_SEC_MARK, _NSEC_MARK), frame)
+
+        def cdr(msg: Any) -> bytes:
+            return bytes(ts.serialize_cdr(msg, msg.__msgtype__))
+
+        n = len(JOINT_NAMES)
+        pos, vel = take(n), take(n)
+        js = t['sensor_msgs/msg/JointState'](header(BASE_FRAME), list(JOINT_NAMES),
+                                              np.array(pos), np.array(vel),
+                                              np.array([], dtype=np.float64))
+        self.joint_states = CdrTemplate(cdr(js), [pos, vel])
+        xy, vxy = take(2), take(2)
+        geo = 'geometry_msgs/msg/'
+        od = t['nav_msgs/msg/Odometry'](
+            header(PLATE_FRAME), BALL_FRAME,
+            t[geo + 'PoseWithCovariance'](
+                t[geo + 'Pose'](t[geo + 'Point'](*xy, 0.0),
+                                t[geo + 'Quaternion'](0.0, 0.0, 0.0, 1.0)),
+                np.zeros(36)),
+            t[geo + 'TwistWithCovariance'](
+                t[geo + 'Twist'](t[geo + 'Vector3'](*vxy, 0.0), t[geo + 'Vector3'](0.0, 0.0, 0.0)),
+                np.zeros(36)))
+        self.odom = CdrTemplate(cdr(od), [xy, vxy])
+        vec = take(3)
+        rw = t[geo + 'Vector3Stamped'](header(PLATE_FRAME), t[geo + 'Vector3'](*vec))
+        self.reward = CdrTemplate(cdr(rw), [vec])
+        clock = t['rosgraph_msgs/msg/Clock'](
+            t['builtin_interfaces/msg/Time'](_SEC_MARK, _NSEC_MARK))
+        self.clock = CdrTemplate(cdr(clock), [])
+
+    def encode(self, snap: Snapshot) -> tuple[bytes, bytes, bytes, bytes]:
+        """``(joint_states, odom, reward, clock)`` CDR bytes of one state."""
+        sec, nanosec = stamp_parts(snap.stamp_ns)
+        return (
+            self.joint_states.render(sec, nanosec, snap.joint_positions_rad,
+                                     snap.joint_velocities_rad_s),
+            self.odom.render(sec, nanosec, snap.ball_position_m, snap.ball_velocity_m_s),
+            self.reward.render(sec, nanosec, (snap.reward, float(snap.status),
+                                              float(snap.episode))),
+            self.clock.render(sec, nanosec),
+        )
+
+
 class ArmSimNode(Node):
     """The simulator node (see the module docstring).
 
@@ -209,6 +344,9 @@ class ArmSimNode(Node):
         self._held_action: int | None = None
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._shutdown_timer: Any = None
+        self._events_unconfirmed = 0
+        self.publish_retries = 0
+        self._last_blocked_log = -math.inf
 
         def qos(topic: str) -> Any:
             return qos_profile(TOPICS_BY_NAME[topic].qos)
@@ -223,18 +361,11 @@ class ArmSimNode(Node):
             Float64MultiArray, COMMANDS, self._on_command, qos(COMMANDS))
         self._reset_srv = self.create_service(Trigger, RESET_SERVICE, self._on_reset)
 
-        # The messages are reused: publish() serialises at once, and the republish timer sends
-        # exactly the latest state again.
-        self._joint_msg = JointState()
-        self._joint_msg.header.frame_id = BASE_FRAME
-        self._joint_msg.name = list(JOINT_NAMES)
-        self._odom_msg = Odometry()
-        self._odom_msg.header.frame_id = PLATE_FRAME
-        self._odom_msg.child_frame_id = BALL_FRAME
-        self._odom_msg.pose.pose.orientation.w = 1.0
-        self._reward_msg = Vector3Stamped()
-        self._reward_msg.header.frame_id = PLATE_FRAME
-        self._clock_msg = ClockMsg()
+        # Each state is serialized once (StateEncoder: no message objects filled per step); the
+        # republish timer sends exactly the latest bytes again.
+        self._encoder = StateEncoder()
+        self.filled: Snapshot | None = None  # the state _fill encoded last
+        self._state_cdr: tuple[bytes, bytes, bytes, bytes] = (b'', b'', b'', b'')
 
         # Steady-clock timers: with use_sim_time a ROS-time timer would wait for the /clock
         # this node itself publishes.
@@ -289,7 +420,7 @@ class ArmSimNode(Node):
         new_state = False
         for item in outputs:
             if isinstance(item, EpisodeEvent):
-                self._events_pub.publish(String(data=item.to_json()))
+                self._publish_event(String(data=item.to_json()))
                 if item.event == 'start':
                     # A command chosen for the previous episode says nothing about this one.
                     self._held_action = None
@@ -307,30 +438,39 @@ class ArmSimNode(Node):
             self._on_done()
 
     def _fill(self, snap: Snapshot) -> None:
-        sec, nanosec = stamp_parts(snap.stamp_ns)
-        stamp = Time(sec=sec, nanosec=nanosec)
-        js = self._joint_msg
-        js.header.stamp = stamp
-        js.position = list(snap.joint_positions_rad)
-        js.velocity = list(snap.joint_velocities_rad_s)
-        od = self._odom_msg
-        od.header.stamp = stamp
-        od.pose.pose.position.x, od.pose.pose.position.y = snap.ball_position_m
-        od.twist.twist.linear.x, od.twist.twist.linear.y = snap.ball_velocity_m_s
-        rw = self._reward_msg
-        rw.header.stamp = stamp
-        rw.vector.x = snap.reward
-        rw.vector.y = float(snap.status)
-        rw.vector.z = float(snap.episode)
-        self._clock_msg.clock = stamp
+        self.filled = snap
+        self._state_cdr = self._encoder.encode(snap)
 
     def _publish_state(self) -> None:
+        js, od, rw, clock = self._state_cdr
         # /clock first, so that a use_sim_time subscriber's clock has reached the stamp.
         if self._clock_pub is not None:
-            self._clock_pub.publish(self._clock_msg)
-        self._joint_pub.publish(self._joint_msg)
-        self._odom_pub.publish(self._odom_msg)
-        self._reward_pub.publish(self._reward_msg)
+            self._clock_pub.publish(clock)  # best effort: never blocks
+        for pub, raw in ((self._joint_pub, js), (self._odom_pub, od), (self._reward_pub, rw)):
+            self.publish_retries += publish_reliably(pub, raw, self.context, self._on_blocked)
+
+    def _publish_event(self, msg: String) -> None:
+        if self._events_unconfirmed >= EVENTS_ACK_WINDOW:
+            timeout = Duration(seconds=EVENTS_ACK_POLL_S)
+            waited = 0
+            while not self._events_pub.wait_for_all_acked(timeout) and self.context.ok():
+                waited += 1
+                self.get_logger().warning(
+                    f'{EPISODE_EVENTS}: a subscriber has not acknowledged the last '
+                    f'{self._events_unconfirmed} events for {waited * EVENTS_ACK_POLL_S:g} s; '
+                    'waiting (its history would overwrite them)', throttle_duration_sec=5.0)
+            self._events_unconfirmed = 0
+        self.publish_retries += publish_reliably(self._events_pub, msg, self.context,
+                                                 self._on_blocked)
+        self._events_unconfirmed += 1
+
+    def _on_blocked(self, attempts: int, blocked_s: float) -> None:
+        now = time.monotonic()
+        if now - self._last_blocked_log >= BLOCKED_LOG_INTERVAL_S:
+            self._last_blocked_log = now
+            self.get_logger().warning(
+                f'a reliable subscriber is {blocked_s:.1f} s behind: a publish waited for its '
+                f'acknowledgements {attempts} time(s); the simulator waits for it (KEEP_ALL)')
 
     # --- callbacks ------------------------------------------------------------------------
 
@@ -394,10 +534,19 @@ class ArmSimNode(Node):
 
     def _shutdown(self) -> None:
         self._shutdown_timer.cancel()
-        timeout = Duration(seconds=SHUTDOWN_ACK_TIMEOUT_S)
-        for pub in (self._joint_pub, self._odom_pub, self._reward_pub, self._events_pub):
-            pub.wait_for_all_acked(timeout)
+        self.wait_acknowledged()
         self.context.try_shutdown()
+
+    def wait_acknowledged(self, timeout_s: float = SHUTDOWN_ACK_TIMEOUT_S) -> bool:
+        """Wait until every reliable subscriber has acknowledged all this node published (a
+        recorder behind under load still gets the tail), at most ``timeout_s``."""
+        pending = wait_for_acks(
+            (self._joint_pub, self._odom_pub, self._reward_pub, self._events_pub), timeout_s)
+        if pending:
+            self.get_logger().warning(
+                f'{", ".join(pending)}: not every subscriber acknowledged the last messages '
+                f'within {timeout_s:g} s; shutting down anyway')
+        return not pending
 
     # --- diagnostics ----------------------------------------------------------------------
 
@@ -410,7 +559,8 @@ class ArmSimNode(Node):
         return (f'{self.core.episodes_ended} episodes ended; commands: {self.commands_accepted} '
                 f'accepted, {self._rejects.total} rejected ({self._rejects.summary()}), '
                 f'{self.commands_ignored} ignored after the end; {self.republished} '
-                'republished states')
+                f'republished states; {self.publish_retries} publishes waited for a slow '
+                'subscriber')
 
     def stop_after(self, duration_s: float) -> Future:
         """Return a future that completes after ``duration_s`` seconds of wall time.
@@ -445,8 +595,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     # argparse must not see the ROS arguments (--ros-args -r ... -p ...): rcl parses them.
     args = build_parser().parse_args(remove_ros_args(full_argv)[1:])
 
+    # Ctrl-C / SIGTERM stop stepping, then wait for the subscribers' acknowledgements
+    # (rclpy's own handlers would invalidate the context first, and a lagging recorder would
+    # lose what the KEEP_ALL writers still hold); a second signal stops at once.
+    stop = StopSignals()
     try:
-        rclpy.init(args=full_argv)
+        rclpy.init(args=full_argv, signal_handler_options=SignalHandlerOptions.NO)
     except RuntimeError as err:  # rcl's RCLError, e.g. a --params-file that is not valid YAML
         print(f'{NODE_NAME}: error: {err}', file=sys.stderr)
         return EXIT_CONFIG_ERROR
@@ -456,9 +610,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f'{NODE_NAME}: error: {err}', file=sys.stderr)
         rclpy.try_shutdown()
         return EXIT_CONFIG_ERROR
+    if args.duration_s is not None:
+        node.stop_after(args.duration_s).add_done_callback(lambda _: stop.request_stop())
     try:
-        spin_until_shutdown(
-            node, None if args.duration_s is None else node.stop_after(args.duration_s))
+        spin_node(node, node.config.executor, stop.future)
+        if node.context.ok():  # not after shutdown_when_done: that waited already
+            node.wait_acknowledged()
+    except KeyboardInterrupt:
+        pass  # the second signal
     finally:
         node.destroy_node()
         rclpy.try_shutdown()

@@ -2,11 +2,26 @@
 
 It subscribes with ``raw=True`` (serialized CDR, written as received: no decode/encode round
 trip) to every topic of the contract (:data:`arm_sim.interfaces.TOPICS`) with the contract's
-QoS but a history of at least ``RECORD_DEPTH`` (1000) messages, or to the topics of the
-``topics`` parameter. A topic outside the contract is subscribed
-once it appears in the graph, with a QoS adapted to its publishers (reliable / transient-local
-only if all of them are), as ``ros2 bag record`` does; its type must be one the rosbags
-ROS2_JAZZY typestore knows (the bag needs its message definition).
+reliability and durability and a KEEP_ALL history, or to the topics of the ``topics``
+parameter. A topic outside the contract is subscribed once it appears in the graph, with a
+QoS adapted to its publishers (reliable / transient-local only if all of them are), as
+``ros2 bag record`` does, KEEP_ALL too; its type must be one the rosbags ROS2_JAZZY typestore
+knows (the bag needs its message definition).
+
+Zero loss: a KEEP_LAST reader history overwrites what this node has not taken yet, and a
+KEEP_LAST writer overwrites what this node has not acknowledged: both lost messages when the
+recorder fell behind under CPU load. With KEEP_ALL on both ends (the contract's state and
+command publishers are KEEP_ALL) a recorder that falls behind slows its reliable publishers
+down instead (:mod:`arm_sim.runtime`); /clock stays best effort (it may drop, by contract).
+The executor thread never waits for the disk: bags are written with ``background_fsync``
+(:class:`arm_sim.recording.FlushPolicy`).
+
+Attribution: every callback receives the message's rmw info, and the publisher's source
+timestamp goes to the splitter, which orders the messages without a header stamp (commands)
+against the episode starts by it (rule 3 of :mod:`arm_sim.recording`). That needs the
+``single`` executor (the default here): the EventsExecutor of rclpy 7.1.6 fails on callbacks
+that take the message info (``SystemError``), so with ``executor:=events`` the callbacks take
+the message only and commands are attributed by arrival (+-1 command at an episode boundary).
 
 Messages are split into episodes by :class:`arm_sim.recording.EpisodeSplitter` (the rule is in
 that module's docstring) and written by :class:`arm_sim.recording.EpisodeBagWriter` into
@@ -26,16 +41,28 @@ Parameters (all read once at start):
 | ``run_id`` | string | UTC start time | run directory name, e.g. ``20250131T235959Z`` (1) |
 | ``topics`` | string[] | the contract's six topics | topics to record |
 | ``grace_s`` | double | 0.5 | how long the splitter waits for late messages, s |
+| ``quiet_s`` | double | 5.0 | no message for this long: the splitter's waits end (3) |
 | ``flush_period_s`` | double | 0.5 | flush open bags at least this often (wall and bag time) |
 | ``flush_max_messages`` | integer | 200 | flush after this many unflushed messages |
-| ``fsync`` | bool | true | fsync each flush |
+| ``fsync`` | bool | true | fsync each flush (in a background thread of each bag) |
+| ``executor`` | string | ``single`` | ``single`` (2) or ``events`` (attribution by arrival) |
 
 (1) An existing run is continued: new episodes get new numbers, no bag is overwritten.
+(2) :class:`BatchingExecutor`, a SingleThreadedExecutor that takes all a ready subscription
+holds per wake-up; with the message info, so attribution is exact (see above).
+(3) The splitter's clock is the publishers' time (:meth:`RecorderNode._clock_now`), so its
+grace periods hold however far the recorder lags; when the graph stops, nothing moves that
+clock, and after ``quiet_s`` the wall clock does (the last episode closes then, or at the stop).
 
-Shutdown (Ctrl-C, SIGTERM, ``--duration-s``): everything still waiting is written, every open
-bag is closed (summary + ``metadata.yaml``) and entered in the run index, and the counts of
-received vs written messages per topic are logged (they are also the attributes ``received``
-and ``written``).
+Shutdown (Ctrl-C, SIGTERM, ``--duration-s``): the node first takes what DDS has already
+delivered to its subscriptions (a recorder that fell behind has a backlog there, and its
+publishers, which acknowledged it, will not send it again): it spins on until no message came
+for ``DRAIN_IDLE_S`` (0.3 s), at most ``DRAIN_MAX_S`` (30 s); a second Ctrl-C stops at once.
+Then everything still waiting is written, every open bag is closed (summary +
+``metadata.yaml``) and entered in the run index, and the counts of received vs written
+messages per topic are logged (they are also the attributes ``received`` and ``written``).
+The node handles SIGINT and SIGTERM itself for this (rclpy's handlers would shut the context
+down at once, and the backlog with it).
 
 Run it with ``ros2 run arm_sim recorder`` (or ``install/arm_sim/lib/arm_sim/recorder``), e.g.
 ``recorder --ros-args -p bags_root:=bags -p run_id:=demo``.
@@ -61,9 +88,13 @@ from rcl_interfaces.msg import (
 )
 from rclpy.clock import Clock, ClockType
 from rclpy.context import Context
+from rclpy.exceptions import InvalidHandle
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+from rclpy.subscription import Subscription
 from rclpy.task import Future
 from rclpy.utilities import remove_ros_args
 
@@ -88,17 +119,81 @@ from arm_sim.recording import (
     qos_profile_dict,
     utc_run_id,
 )
-from idrrl_common.spin import spin_until_shutdown
+from arm_sim.runtime import StopSignals, check_executor, make_executor, spin_node
 
 NODE_NAME = 'recorder'
 POLL_PERIOD_S = 0.1
 DISCOVERY_PERIOD_S = 1.0
 # QoS of a subscription to a topic outside the contract (adapted to the publishers, like rosbag2).
 ADAPTED_DEPTH = 100
-# History depth of the subscriptions to the contract topics. The reader's KEEP_LAST history is
-# what absorbs a stall of this node (an fsync, a slow disk): with the contract's depths (10 for
-# the commands, 1 for /clock) messages not yet taken were overwritten and lost from the bag.
+# Kept for callers of the former KEEP_LAST design: the subscriptions are KEEP_ALL now (a
+# KEEP_LAST reader history of any depth overwrites what a stalled recorder has not taken).
 RECORD_DEPTH = 1000
+DEFAULT_EXECUTOR = 'single'
+# Shutdown: take the delivered backlog until no message came for this long, at most this long.
+DRAIN_IDLE_S = 0.3
+DRAIN_MAX_S = 30.0
+# BatchingExecutor: messages taken from one ready subscription per wake-up, at most.
+TAKE_BATCH = 64
+# A dense topic silent for this long (wall time) no longer holds the splitter's clock back,
+# and after this long without any message the wall clock moves that clock on (_poll): well
+# above a reliable repair's stall (Fast DDS writers send heartbeats every 3 s by default; under
+# heavy load, repeated drops stalled a topic for several seconds).
+ACTIVE_S = 10.0
+QUIET_S = 5.0
+
+
+class BatchingExecutor(SingleThreadedExecutor):
+    """A SingleThreadedExecutor that takes every message a ready subscription holds (up to
+    TAKE_BATCH) per wake-up, instead of one.
+
+    The stock executor builds a wait set, a task and two guard-condition triggers for every
+    single message: ~100 us of CPU per message here, which capped the recorder at a few
+    thousand messages per second and made it fall behind a fast lockstep loop. Callbacks (plain
+    functions, with or without the message info) are called in order; if one raises, the rest
+    of its batch is still delivered and the first error is raised after. This overrides
+    ``Executor._take_subscription`` of rclpy 7.1 (Jazzy), an internal method: on an rclpy
+    without it, :func:`make_recorder_executor` returns the stock executor.
+    """
+
+    def _take_subscription(self, sub: Subscription) -> Any:
+        batch = []
+        try:
+            with sub.handle:
+                while len(batch) < TAKE_BATCH:
+                    taken = sub.handle.take_message(sub.msg_type, sub.raw)
+                    if taken is None:
+                        break
+                    batch.append(taken)
+        except InvalidHandle:  # destroyed meanwhile: nothing to do
+            pass
+        if not batch:
+            return None
+        callback = sub.callback
+        with_info = sub._callback_type is Subscription.CallbackType.WithMessageInfo
+
+        async def _execute() -> None:
+            error: BaseException | None = None
+            for msg, info in batch:
+                try:
+                    if with_info:
+                        callback(msg, info)
+                    else:
+                        callback(msg)
+                except Exception as err:  # noqa: BLE001 (raised after the batch)
+                    error = error or err
+            if error is not None:
+                raise error
+
+        return _execute
+
+
+def make_recorder_executor(kind: str, context: Context) -> Any:
+    """The recorder's executor: ``'single'`` is the batching one (when this rclpy allows)."""
+    if kind == 'single' and callable(getattr(SingleThreadedExecutor, '_take_subscription',
+                                             None)):
+        return BatchingExecutor(context=context)
+    return make_executor(kind, context)
 
 
 def _positive_seconds(text: str) -> float:
@@ -146,6 +241,18 @@ def qos_to_dict(profile: QoSProfile) -> dict[str, Any]:
     }
 
 
+def _with_contract_history(profile: dict[str, Any],
+                           spec: interfaces.TopicSpec | None) -> dict[str, Any]:
+    """``profile`` (from discovery) with the contract's history, if it is the contract's QoS."""
+    if spec is None or profile['history'] not in ('unknown', 'system_default'):
+        return profile
+    contract = qos_profile_dict(spec.qos)
+    if (profile['reliability'], profile['durability']) != (contract['reliability'],
+                                                          contract['durability']):
+        return profile
+    return {**profile, 'history': contract['history'], 'depth': contract['depth']}
+
+
 def _descriptor(description: str, kind: int, **ranges: Any) -> ParameterDescriptor:
     return ParameterDescriptor(description=description, type=kind, read_only=True, **ranges)
 
@@ -173,28 +280,53 @@ class RecorderNode(Node):
             'flush open bags at least this often (wall time, and bag time), s',
             ParameterType.PARAMETER_DOUBLE,
             floating_point_range=[FloatingPointRange(from_value=0.01, to_value=10.0)])).value
+        self.quiet_s = float(self.declare_parameter('quiet_s', QUIET_S, _descriptor(
+            'with source timestamps: after this long without any message, the wall clock ends '
+            'the splitter\'s waits (e.g. the last episode of a run), s',
+            ParameterType.PARAMETER_DOUBLE,
+            floating_point_range=[FloatingPointRange(from_value=0.05, to_value=600.0)])).value)
         flush_max_messages = self.declare_parameter('flush_max_messages', 200, _descriptor(
             'flush open bags after this many unflushed messages',
             ParameterType.PARAMETER_INTEGER,
             integer_range=[IntegerRange(from_value=1, to_value=100_000, step=1)])).value
         fsync = self.declare_parameter('fsync', True, _descriptor(
-            'fsync each flush (survive a power loss too)',
+            'fsync each flush (survive a power loss too), in a background thread',
             ParameterType.PARAMETER_BOOL)).value
+        executor = self.declare_parameter('executor', DEFAULT_EXECUTOR, _descriptor(
+            "'single' (SingleThreadedExecutor: commands attributed by source timestamp) or "
+            "'events' (EventsExecutor: cheaper, commands attributed by arrival)",
+            ParameterType.PARAMETER_STRING)).value
         if not topics or len(set(topics)) != len(topics) or not all(
                 isinstance(t, str) and t.startswith('/') for t in topics):
             msg = f'topics must be distinct absolute topic names, got {topics!r}'
             raise RecordingError(msg)
 
+        try:
+            self.executor_kind = check_executor(executor)
+        except ValueError as err:
+            raise RecordingError(str(err)) from err
+        # rclpy 7.1.6's EventsExecutor cannot call callbacks that take the message info.
+        self._with_info = self.executor_kind == 'single'
+        self._source_now = 0
+        self._taken_at_poll = 0
+        self._last_take_s = time.monotonic()
         self.flush_policy = FlushPolicy(max_messages=int(flush_max_messages),
-                                        max_span_ns=int(flush_period_s * 1e9), fsync=bool(fsync))
+                                        max_span_ns=int(flush_period_s * 1e9), fsync=bool(fsync),
+                                        background_fsync=True)
         self.run = open_run(Path(bags_root), run_id)
         self.inspector = MessageInspector()
         # The stamped topics recorded: an end event waits for each of them (or the grace).
         state_topics = [t for t in topics if t in interfaces.TOPICS_BY_NAME
                         and self.inspector.has_header(interfaces.TOPICS_BY_NAME[t].type_name)]
+        source_topics = [t for t in topics if t == interfaces.COMMANDS]
         self.splitter = EpisodeSplitter(grace_ns=int(grace_s * 1e9),
                                         first_number=self.run.next_number(),
-                                        state_topics=state_topics)
+                                        state_topics=state_topics, source_topics=source_topics)
+        # The dense topics whose progress is the splitter's clock (see _clock_now).
+        self._paced_topics = frozenset(
+            [*state_topics, *source_topics, self.splitter.reward_topic]) & set(topics)
+        self._topic_source: dict[str, int] = {}
+        self._topic_taken_at: dict[str, float] = {}
         self.received: Counter[str] = Counter({t: 0 for t in topics})
         self.written: Counter[str] = Counter({t: 0 for t in topics})
         self.errors: Counter[str] = Counter()
@@ -205,12 +337,13 @@ class RecorderNode(Node):
         self._raw_subscriptions: dict[str, Any] = {}
         self._waiting_topics: list[str] = []
         self._closed = False
-        # Subscription order matters: rclpy's executor takes one message from each ready
-        # subscription per wait, in creation order. Headerless messages (commands, /clock) are
-        # placed by arrival (rule 3 of the splitter), so they are taken before the states and
-        # events of the same wait, which the simulator published after them (its /clock
-        # precedes each state; a command precedes the state it causes); the events go last,
-        # so that an end event closes its episode only after the episode's last messages.
+        # Subscription order: the SingleThreadedExecutor takes one message from each ready
+        # subscription per wait, in creation order. With source timestamps (rule 3 of the
+        # splitter) the order of headerless messages does not matter; without them (the
+        # events executor) they are placed by arrival, so they are taken before the states and
+        # events of the same wait, which the simulator published after them (a command
+        # precedes the state it causes); the events go last, so that an end event closes its
+        # episode only after the episode's last messages.
         def take_order(name: str) -> int:
             spec = interfaces.TOPICS_BY_NAME[name]
             if name == interfaces.EPISODE_EVENTS:
@@ -221,7 +354,7 @@ class RecorderNode(Node):
         for name in contract:
             spec = interfaces.TOPICS_BY_NAME[name]
             qos = interfaces.qos_profile(spec.qos)
-            qos.depth = max(qos.depth, RECORD_DEPTH)
+            qos.history = HistoryPolicy.KEEP_ALL
             self._subscribe(name, spec.type_name, qos)
         # The bags list their topics in the order given, whatever the subscription order.
         self._types = {t: self._types[t] for t in topics if t in self._types}
@@ -257,9 +390,14 @@ class RecorderNode(Node):
             self.errors['unknown_type'] += 1
             return
         self._types[name] = type_name
-
-        def callback(raw: bytes, topic: str = name, kind: str = type_name) -> None:
-            self._on_message(topic, kind, raw)
+        # rclpy picks the callback's form by its signature: exactly (raw, info) gets the info.
+        callback: Any
+        if self._with_info:
+            def callback(raw: bytes, info: dict[str, Any]) -> None:
+                self._on_message(name, type_name, raw, info.get('source_timestamp'))
+        else:
+            def callback(raw: bytes) -> None:
+                self._on_message(name, type_name, raw)
 
         self._raw_subscriptions[name] = self.create_subscription(
             msg_type, name, callback, qos, raw=True)
@@ -288,21 +426,26 @@ class RecorderNode(Node):
         latched = bool(infos) and all(
             i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos)
         return QoSProfile(
-            history=HistoryPolicy.KEEP_LAST, depth=ADAPTED_DEPTH,
+            history=HistoryPolicy.KEEP_ALL, depth=ADAPTED_DEPTH,
             reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
             durability=(DurabilityPolicy.TRANSIENT_LOCAL if latched
                         else DurabilityPolicy.VOLATILE))
 
     def _topic_info(self, name: str) -> TopicInfo:
-        """The topic with its publishers' offered QoS (as rosbag2 records them)."""
+        """The topic with its publishers' offered QoS (as rosbag2 records them).
+
+        DDS discovery carries no history: the graph reports it as ``unknown`` with depth 0. For
+        a contract topic whose publisher offers the contract's reliability and durability, the
+        contract's history and depth are recorded instead (what the graph's nodes use).
+        """
         profiles: tuple[dict[str, Any], ...] = ()
+        spec = interfaces.TOPICS_BY_NAME.get(name)
         try:
-            profiles = tuple(qos_to_dict(i.qos_profile)
+            profiles = tuple(_with_contract_history(qos_to_dict(i.qos_profile), spec)
                              for i in self.get_publishers_info_by_topic(name))
         except Exception:  # noqa: BLE001 (the graph is gone during shutdown: use what we had)
             profiles = self._last_qos.get(name, ())
         if not profiles:
-            spec = interfaces.TOPICS_BY_NAME.get(name)
             profiles = self._last_qos.get(name, ()) or (
                 (qos_profile_dict(spec.qos),) if spec is not None else ())
         self._last_qos[name] = profiles
@@ -310,15 +453,23 @@ class RecorderNode(Node):
 
     # -- messages ----------------------------------------------------------------------------
 
-    def _on_message(self, topic: str, type_name: str, raw: bytes) -> None:
+    def _on_message(self, topic: str, type_name: str, raw: bytes,
+                    source_ns: int | None = None) -> None:
         self.received[topic] += 1
         if self._closed:
             self.errors['after_close'] += 1
             return
+        if self._with_info:
+            now = self._clock_now(topic, source_ns)
+            # The message's own waits start when it was published (if the clock is behind):
+            # they end by grace only once every dense topic has delivered grace beyond it.
+            waits_from = max(now, source_ns or 0)
+        else:
+            now = waits_from = time.monotonic_ns()
         arrival = self.inspector.arrival(
             topic, type_name, raw, log_time_ns=self.get_clock().now().nanoseconds,
-            arrival_ns=time.monotonic_ns())
-        self._apply(self.splitter.push(arrival))
+            arrival_ns=waits_from, source_ns=source_ns)
+        self._apply(self.splitter.push(arrival, now))
 
     def _apply(self, actions: Sequence[Action]) -> None:
         for action in actions:
@@ -384,9 +535,65 @@ class RecorderNode(Node):
             f'return {s.return_}, end {s.end_reason}'
             + (f', {s.late_messages} late' if s.late_messages else ''))
 
+    def _clock_now(self, topic: str, source_ns: int | None) -> int:
+        """The splitter's clock with source timestamps: how far every dense topic has come.
+
+        A message that waits in the splitter (a command for a newer /reward, a state for its
+        /reward, an end for its episode's last states and commands) waits for another topic.
+        Measured in the recorder's receipt time, a recorder that lags (a backlog in its
+        subscriptions under CPU load), or one topic stalled while DDS repairs a lost sample
+        (reliable repair waits for the writer's next heartbeat: up to seconds), timed such a
+        wait out while the awaited message was on its way, and misplaced messages. So the
+        clock is the publishers' time up to which *every* dense topic (states, /reward,
+        commands: :attr:`_paced_topics`) has delivered: the smallest of their newest source
+        timestamps; a topic silent for ``ACTIVE_S`` of wall time (its publisher stopped) no
+        longer holds it back; until the first /reward it stands still (the quiet fallback of
+        :meth:`_poll` still moves it). Other recordings use the newest source timestamp of any
+        topic.
+        """
+        mono = time.monotonic()
+        if source_ns is not None:
+            if source_ns > self._topic_source.get(topic, 0):
+                self._topic_source[topic] = source_ns
+            self._topic_taken_at[topic] = mono
+        reward = self.splitter.reward_topic
+        active = [self._topic_source[t] for t in self._paced_topics
+                  if t in self._topic_source and mono - self._topic_taken_at[t] < ACTIVE_S]
+        if reward in self._paced_topics and reward not in self._topic_source:
+            # Nothing waits for less than the first /reward: the START state published before
+            # the recorder matched comes again (the simulator's lockstep re-publication), and
+            # the clock must not run out the waits of the states and events ahead of it.
+            value = self._source_now
+        elif active:
+            value = min(active)
+        elif self._topic_source:
+            value = max(self._topic_source.values())
+        else:
+            value = 0
+        self._source_now = max(self._source_now, value)
+        return self._source_now
+
     def _poll(self) -> None:
-        if not self._closed:
+        """Apply the splitter's grace periods.
+
+        With source timestamps, in the clock of :meth:`_clock_now`; only after ``quiet_s`` of
+        wall time without any message (the graph stopped, e.g. after its last episode; not a
+        stall of DDS delivery under load, which was seen to last seconds) does the wall clock
+        (the system clock, the source timestamps' clock) move it on.
+        """
+        if self._closed:
+            return
+        if not self._with_info:
             self._apply(self.splitter.poll(time.monotonic_ns()))
+            return
+        mono = time.monotonic()
+        taken = sum(self.received.values())
+        if taken != self._taken_at_poll:
+            self._taken_at_poll, self._last_take_s = taken, mono
+        now = self._clock_now('', None)
+        if mono - self._last_take_s >= self.quiet_s:
+            now = self._source_now = max(now, time.time_ns())
+        self._apply(self.splitter.poll(now))
 
     def _flush(self) -> None:
         for number, writer in list(self._writers.items()):
@@ -431,6 +638,26 @@ class RecorderNode(Node):
             return self.get_logger()
         return _StderrLogger(self.get_name())
 
+    def drained(self, idle_s: float = DRAIN_IDLE_S, max_s: float = DRAIN_MAX_S) -> Future:
+        """A future completed once no message came for ``idle_s``, or after ``max_s``."""
+        done = Future()
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        t0 = last_change = time.monotonic()
+        seen = sum(self.received.values())
+
+        def _check() -> None:
+            nonlocal seen, last_change
+            now = time.monotonic()
+            total = sum(self.received.values())
+            if total != seen:
+                seen, last_change = total, now
+            if now - last_change >= idle_s or now - t0 >= max_s:
+                timer.cancel()
+                done.set_result(now - t0)
+
+        timer = self.create_timer(min(idle_s / 3, 0.05), _check, clock=steady)
+        return done
+
     def stop_after(self, duration_s: float) -> Future:
         """A future completed after ``duration_s`` of wall (steady) time."""
         done = Future()
@@ -462,24 +689,40 @@ class _StderrLogger:
         self._write('WARN', text)
 
 
+def record_until(node: RecorderNode, stop: Future) -> None:
+    """Spin ``node`` until ``stop`` completes, take the delivered backlog, close the bags."""
+    kind = node.executor_kind
+    try:
+        spin_node(node, kind, stop, make_recorder_executor(kind, node.context))
+        if node.context.ok():
+            node.get_logger().info('stopping: taking the messages already delivered')
+            spin_node(node, kind, node.drained(), make_recorder_executor(kind, node.context))
+    except KeyboardInterrupt:
+        pass  # a second signal: close what was taken
+    finally:
+        node.close_recording()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Console-script entry point; ``argv`` excludes the program name (like argparse)."""
     full_argv = [sys.argv[0], *(sys.argv[1:] if argv is None else argv)]
     # argparse must not see the ROS arguments (--ros-args -p ...): rcl parses them.
     args = build_parser().parse_args(remove_ros_args(full_argv)[1:])
 
-    rclpy.init(args=full_argv)
+    # Our own SIGINT/SIGTERM handlers: rclpy's would invalidate the context before the drain.
+    stop = StopSignals()
+    rclpy.init(args=full_argv, signal_handler_options=SignalHandlerOptions.NO)
     try:
         node = RecorderNode()
     except RecordingError as err:
         print(f'{NODE_NAME}: {err}', file=sys.stderr)
         rclpy.try_shutdown()
         return 2
+    if args.duration_s is not None:
+        node.stop_after(args.duration_s).add_done_callback(lambda _: stop.request_stop())
     try:
-        spin_until_shutdown(
-            node, None if args.duration_s is None else node.stop_after(args.duration_s))
+        record_until(node, stop.future)
     finally:
-        node.close_recording()
         node.destroy_node()
         rclpy.try_shutdown()
     return 0

@@ -31,16 +31,27 @@ Crash-loss bound
     ``max_messages`` messages and ``max_bytes`` + one message of data, all but the last within
     ``max_span_ns`` of bag time** (defaults: 200 messages, 256 KiB, 0.5 s). The recorder node
     also flushes every ``flush_period_s`` (0.5 s) of wall time, so a slow topic is not held
-    back either; in the node, messages still waiting in the splitter (rule 2/3/5 below:
-    normally none for longer than one step, never longer than ``grace_s``) are not yet
-    written and are lost too. With fsync on, the same bound holds for a power loss.
+    back either; in the node, messages still waiting in the splitter (rules 2/3/5 below:
+    normally none for longer than one step, never longer than ``grace_s`` of the splitter's
+    clock, which the recorder node runs in the publishers' time: longer in wall time while the
+    recorder lags behind) are not yet written and are lost too, and so is a backlog that DDS
+    delivered to the node's subscriptions but the node has not taken yet (when it falls behind
+    under load: bounded by the KEEP_ALL histories' resource limits, thousands of messages per
+    topic; the publishers then wait for it). With fsync on, the same bound holds for a power
+    loss; with ``FlushPolicy.background_fsync`` (the recorder node's choice) a power loss may
+    also take what was flushed while the last fsync ran (one fsync: ~7 ms here, ~30 ms seen).
     Everything flushed is recovered by :func:`salvage`; a bag without ``metadata.yaml`` is one
     whose writer did not close.
 
 Episode splitting (:class:`EpisodeSplitter`) — the rule
     Inputs are :class:`Arrival` records in arrival order. "State" messages carry a header
     stamp (``stamp_ns`` is not None); /reward is one of them and its status ``vector.y ==
-    STATUS_START`` marks the first state of an episode.
+    STATUS_START`` marks the first state of an episode. Every wait below ends at the latest
+    ``grace_ns`` after the waiting message's ``arrival_ns``, on the clock the caller passes
+    (``push(arrival, now_ns)``, :meth:`EpisodeSplitter.poll`). The recorder node uses the
+    publishers' time up to which every dense topic has delivered, and lets a message's waits
+    start no earlier than its own publication: however far the recorder or one topic lags,
+    a wait then times out only when what it waits for was really not sent (or lost).
 
     1. A /reward message with status START and header stamp ``t`` (later than every earlier
        START) opens a new episode at ``t``. The episode open before it is "superseded".
@@ -50,17 +61,44 @@ Episode splitting (:class:`EpisodeSplitter`) — the rule
        /reward says whether the stamp starts an episode), at most ``grace_ns`` of arrival time.
        (Before the first /reward every state message waits, so a graph without /reward is
        recorded ``grace_ns`` late, but completely.)
-    3. Messages without a header stamp (commands, /clock, anything else) go to the newest open
-       episode when they arrive. /episode/events go to the open episode whose number
+       /clock (``rosgraph_msgs/msg/Clock``) counts as a state message stamped with the time it
+       carries (``Arrival.stamp_from_clock``): the /clock of an episode's START state belongs
+       to that episode, though the simulator publishes it before the START /reward.
+    3. Messages without a stamp (commands, anything else) are placed by the publisher's
+       **source timestamp** (``Arrival.source_ns``, rmw's ``MessageInfo``): such a message
+       belongs to the episode whose START /reward was *published* last before it was. The
+       simulator publishes an episode's START state after the previous episode's last state, a
+       learner publishes the command for a state after receiving it, and a command is published
+       before the state it causes: so a command for the last state of episode k is published
+       before the START of k+1, and one for the START state of k+1 after it. Arrival order
+       gives no such guarantee (the command and the START come from different publishers, on
+       different connections: the old arrival rule put one command per episode boundary into
+       the neighbouring bag about as often as not). A message published after the newest
+       /reward seen (or before any /reward was seen) waits until a /reward published after it
+       arrives (the /reward writer delivers in order, so every START published before it is
+       known by then), at most ``grace_ns``. **Bound**: the rule is exact when the publishers'
+       clocks agree to better than the time from a START's publication to the first command
+       answering it, and from a command's publication to the simulator's next state: on one
+       host (one system clock, the deployment here) always; across hosts, with clocks
+       synchronised (NTP, PTP) to better than one network transit. A system clock stepped
+       backwards during a run breaks it for the messages around the step. Without source
+       timestamps (``source_ns`` None: callers that have none, the recorder on the events
+       executor) a message without a stamp goes to the newest open episode when it arrives (+-1
+       command at a boundary). /episode/events go to the open episode whose number
        (``"episode"``, matched with /reward ``vector.z``) they name; an event of an episode
        newer than any /reward seen waits for its START (at most ``grace_ns``); an event of an
-       episode that is not open any more (e.g. transient-local history) is treated like a
-       message without a header stamp and does not close anything.
+       episode that is not open any more (e.g. transient-local history) is placed like a
+       message without a stamp and does not close anything.
     4. An "end" event (``stamp_ns`` e) closes its episode as soon as every state topic (the
-       ``state_topics`` given, default the contract's three, plus any other stamped topic
-       seen) has delivered a stamp ``>= e`` (per-topic delivery is in order, so all of the
-       episode's states have been seen), or ``grace_ns`` after the event arrived. A superseded
-       episode without an end event closes ``grace_ns`` after the next START arrived.
+       ``state_topics`` given, default the contract's three, plus any other stamped topic seen,
+       /clock included: if its last one was lost, best effort, the grace period closes the
+       episode) has delivered a stamp ``>= e`` (per-topic delivery is in order, so all of the
+       episode's states have been seen) and, with source timestamps, every ``source_topics``
+       topic (default the commands) and every other topic placed into it by source time (rule
+       3) has delivered a message published after the next START, with none published before it
+       still waiting (a silent one, e.g. no learner, is covered by the grace period); or
+       ``grace_ns`` after the event arrived. A superseded episode without an end event closes
+       ``grace_ns`` after the next START arrived.
     5. Messages arriving while no episode is open (before the first START, or between an end
        and the next START) wait: the next START takes them (except state messages stamped
        before it: they, and then everything else waiting, go to a *partial* episode opened for
@@ -108,6 +146,7 @@ import math
 import os
 import re
 import struct
+import threading
 from collections import Counter
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -142,13 +181,17 @@ END_REASON_NO_END_EVENT = 'no_end_event'
 END_REASON_RECORDING_STOPPED = 'recording_stopped'
 
 DEFAULT_GRACE_NS = 500_000_000
+CLOCK_TYPE = 'rosgraph_msgs/msg/Clock'
 # The contract's stamped topics of one step (/clock carries the same time but no header).
 DEFAULT_STATE_TOPICS = (interfaces.JOINT_STATES, interfaces.BALL_ODOM, interfaces.REWARD)
+# The contract's topic without a stamp that an episode's end waits for (rule 4).
+DEFAULT_SOURCE_TOPICS = (interfaces.COMMANDS,)
 
 _MCAP_MAGIC = b'\x89MCAP0\r\n'
 # rmw's "infinite" duration, as rosbag2 writes it into offered_qos_profiles.
 _INFINITE_DURATION = {'sec': 9223372036, 'nsec': 854775807}
 _MAX_STAMP_NS = 2**64 - 1
+_INF = 2**127  # larger than any stamp, source timestamp or arrival time
 
 
 class RecordingError(IdrrlError):
@@ -168,9 +211,10 @@ class RunIndexError(RecordingError):
 # --------------------------------------------------------------------------------------------
 
 def qos_profile_dict(spec: QosSpec) -> dict[str, Any]:
-    """The rosbag2 (metadata v9) dict of a contract QoS: keep_last, infinite durations."""
+    """The rosbag2 (metadata v9) dict of a contract QoS (its history and depth; infinite
+    durations)."""
     return {
-        'history': 'keep_last',
+        'history': 'keep_all' if spec.keep_all else 'keep_last',
         'depth': spec.depth,
         'reliability': 'reliable' if spec.reliable else 'best_effort',
         'durability': 'transient_local' if spec.transient_local else 'volatile',
@@ -250,6 +294,12 @@ class FlushPolicy:
     """Flush when the newest message is this much bag time after the first unflushed one."""
     fsync: bool = True
     """``os.fsync`` after each flush (also survive a power loss, not only a process crash)."""
+    background_fsync: bool = False
+    """With ``fsync``: run the fsync in a thread of the writer's own instead of in
+    :meth:`EpisodeBagWriter.flush` (an fsync takes ~7 ms here, up to 30 ms: a recorder that
+    fsyncs in its executor thread stops taking messages meanwhile). The data still reaches the
+    OS in ``flush``, so the process-crash bound is unchanged; the power-loss bound grows by
+    what was flushed while the fsync in progress runs (requests coalesce)."""
 
     def __post_init__(self) -> None:
         for name in ('max_messages', 'max_bytes', 'max_span_ns'):
@@ -257,6 +307,48 @@ class FlushPolicy:
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 msg = f'FlushPolicy.{name} must be an int >= 1, got {value!r}'
                 raise RecordingError(msg)
+
+
+class _BackgroundSync:
+    """fsyncs one open file in a daemon thread whenever asked; requests coalesce."""
+
+    def __init__(self, fd: int, name: str) -> None:
+        self._fd = fd
+        self._cond = threading.Condition()
+        self._requested = 0
+        self._synced = 0
+        self._stopping = False
+        self.error: OSError | None = None
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self._thread.start()
+
+    def request(self) -> None:
+        with self._cond:
+            self._requested += 1
+            self._cond.notify()
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                while not self._stopping and self._synced == self._requested:
+                    self._cond.wait()
+                if self._synced == self._requested:
+                    return  # stopping, nothing left to sync
+                target = self._requested
+            try:
+                os.fsync(self._fd)  # releases the GIL: the executor thread runs meanwhile
+            except OSError as err:
+                self.error = err
+            with self._cond:
+                self._synced = target
+
+    def stop(self) -> None:
+        """Finish the requested fsyncs and end the thread (before the file is closed: the
+        descriptor must not be reused under a pending fsync)."""
+        with self._cond:
+            self._stopping = True
+            self._cond.notify()
+        self._thread.join()
 
 
 @dataclass(frozen=True)
@@ -271,6 +363,23 @@ class BagInfo:
     @property
     def message_count(self) -> int:
         return sum(self.message_counts.values())
+
+
+# libyaml's emitter when PyYAML has it: the pure-Python one took ~90 ms per episode bag (the
+# QoS of six channels, the metadata twice), most of a recorder's CPU at a few episodes/s.
+_YAML_DUMPER: Any = getattr(yaml, 'CSafeDumper', yaml.SafeDumper)
+
+
+def _yaml_dump(doc: Any) -> str:
+    return yaml.dump(doc, Dumper=_YAML_DUMPER, default_flow_style=False, sort_keys=False)
+
+
+@lru_cache(maxsize=64)
+def _qos_yaml(profiles_json: str) -> str:
+    """The ``offered_qos_profiles`` channel metadata (a YAML list; '' for none), cached: the
+    same few profiles are written into every episode's bag."""
+    profiles = json.loads(profiles_json)
+    return _yaml_dump(profiles).strip() if profiles else ''
 
 
 class _Channel(NamedTuple):
@@ -333,6 +442,9 @@ class EpisodeBagWriter:
         self._flushed_count = 0
         self._closed = False
         self._info: BagInfo | None = None
+        self._syncer: _BackgroundSync | None = None
+        if self.flush_policy.fsync and self.flush_policy.background_fsync:
+            self._syncer = _BackgroundSync(self._stream.fileno(), f'fsync {self.path.name}')
         for topic in topics:
             self.add_topic(topic)
 
@@ -357,9 +469,7 @@ class EpisodeBagWriter:
             schema_id = self._mcap.register_schema(
                 name=topic.type_name, encoding=SCHEMA_ENCODING, data=msgdef.encode())
             self._schemas[topic.type_name] = schema_id
-        qos_yaml = yaml.safe_dump(
-            [dict(q) for q in topic.offered_qos_profiles], default_flow_style=False,
-            sort_keys=False).strip() if topic.offered_qos_profiles else ''
+        qos_yaml = _qos_yaml(json.dumps([dict(q) for q in topic.offered_qos_profiles]))
         channel_id = self._mcap.register_channel(
             topic=topic.name, message_encoding=MESSAGE_ENCODING, schema_id=schema_id,
             metadata={'offered_qos_profiles': qos_yaml, 'topic_type_hash': rihs01})
@@ -410,7 +520,13 @@ class EpisodeBagWriter:
         if self._unflushed_messages == 0:
             return
         self._mcap.flush()
-        if self.flush_policy.fsync:
+        if self._syncer is not None:
+            self._syncer.request()
+            if self._syncer.error is not None:
+                err = self._syncer.error
+                msg = f'fsync of bag {self.mcap_path} failed: {err}'
+                raise RecordingError(msg) from err
+        elif self.flush_policy.fsync:
             os.fsync(self._stream.fileno())
         self._flushed_count += self._unflushed_messages
         self._unflushed_messages = 0
@@ -425,18 +541,17 @@ class EpisodeBagWriter:
         if self._info is not None:
             return self._info
         self._check_open()
+        self._stop_syncer()
         self.flush()
         metadata = self._metadata()
         self._mcap.add_metadata('rosbag2', {
-            'serialized_metadata': yaml.safe_dump(
-                metadata['rosbag2_bagfile_information'], default_flow_style=False,
-                sort_keys=False)})
+            'serialized_metadata': _yaml_dump(metadata['rosbag2_bagfile_information'])})
         self._mcap.finish()
         self._stream.flush()
         os.fsync(self._stream.fileno())
         self._stream.close()
         self._closed = True
-        text = yaml.safe_dump(metadata, default_flow_style=False, sort_keys=False)
+        text = _yaml_dump(metadata)
         atomic_write_bytes(self.path / METADATA_NAME, text.encode())
         self._info = BagInfo(self.path, dict(self._counts), self._start_ns, self._end_ns)
         return self._info
@@ -447,8 +562,19 @@ class EpisodeBagWriter:
             return
         with contextlib.suppress(Exception):
             self._mcap.flush()
+        with contextlib.suppress(Exception):
+            self._stop_syncer()
         self._stream.close()
         self._closed = True
+
+    def _stop_syncer(self) -> None:
+        """Wait for the background fsyncs; later flushes fsync in the caller's thread."""
+        syncer, self._syncer = self._syncer, None
+        if syncer is not None:
+            syncer.stop()
+            if syncer.error is not None:
+                msg = f'fsync of bag {self.mcap_path} failed: {syncer.error}'
+                raise RecordingError(msg) from syncer.error
 
     def __enter__(self) -> EpisodeBagWriter:
         return self
@@ -660,6 +786,13 @@ class Arrival(NamedTuple):
     """/reward ``vector.x``."""
     event: EpisodeEvent | None = None
     """The parsed /episode/events message."""
+    source_ns: int | None = None
+    """The publisher's source timestamp (rmw ``MessageInfo['source_timestamp']``: the
+    publishing host's system clock at publication), None if unknown. Orders messages without
+    a stamp against the episode starts (rule 3)."""
+    stamp_from_clock: bool = False
+    """``stamp_ns`` is the time a ``rosgraph_msgs/msg/Clock`` carries, not a header stamp (the
+    message is placed like a state, rule 2)."""
 
 
 def _cdr_body(raw: bytes) -> tuple[memoryview, str]:
@@ -702,6 +835,19 @@ def header_stamp_ns(raw: bytes) -> int:
     sec, nanosec = struct.unpack_from(order + 'iI', body, 0)
     if sec < 0 or nanosec >= 10**9:
         msg = f'header stamp out of range: sec={sec}, nanosec={nanosec}'
+        raise RecordingError(msg)
+    return sec * 10**9 + nanosec
+
+
+def clock_time_ns(raw: bytes) -> int:
+    """The time of CDR ``rosgraph_msgs/msg/Clock`` bytes (``clock.sec``/``clock.nanosec``)."""
+    body, order = _cdr_body(raw)
+    if len(body) < 8:
+        msg = f'CDR message too short for a Clock: {len(raw)} bytes'
+        raise RecordingError(msg)
+    sec, nanosec = struct.unpack_from(order + 'iI', body, 0)
+    if sec < 0 or nanosec >= 10**9:
+        msg = f'clock time out of range: sec={sec}, nanosec={nanosec}'
         raise RecordingError(msg)
     return sec * 10**9 + nanosec
 
@@ -760,13 +906,20 @@ class MessageInspector:
         return known
 
     def arrival(self, topic: str, type_name: str, raw: bytes, *, log_time_ns: int,
-                arrival_ns: int) -> Arrival:
+                arrival_ns: int, source_ns: int | None = None) -> Arrival:
         stamp: int | None = None
+        from_clock = False
         if self.has_header(type_name):
             try:
                 stamp = header_stamp_ns(raw)
             except RecordingError:
                 self.rejects['bad_header_stamp'] += 1
+        elif type_name == CLOCK_TYPE:
+            try:
+                stamp = clock_time_ns(raw)  # builtin_interfaces/Time first, like a header
+                from_clock = True
+            except RecordingError:
+                self.rejects['bad_clock_time'] += 1
         status = sim_episode = None
         reward = None
         event = None
@@ -775,8 +928,12 @@ class MessageInspector:
             status, sim_episode, reward = self._reward(raw)
         elif topic == self.events_topic and type_name == 'std_msgs/msg/String':
             event = self._event(raw)
+        if source_ns is not None and (isinstance(source_ns, bool) or not isinstance(
+                source_ns, int) or source_ns <= 0):
+            self.rejects['bad_source_timestamp'] += 1
+            source_ns = None  # rmw reports 0 when it has none: order by arrival then
         return Arrival(topic, stamp, raw, status, type_name, log_time_ns, arrival_ns,
-                       sim_episode, reward, event)
+                       sim_episode, reward, event, source_ns, from_clock)
 
     def _reward(self, raw: bytes) -> tuple[int | None, int | None, float | None]:
         try:
@@ -866,6 +1023,8 @@ class _Episode:
     last_state_ns: int | None = None
     late: int = 0
     written: int = 0
+    start_source_ns: int | None = None  # source timestamp of the START /reward
+    headerless_topics: set[str] = field(default_factory=set)  # placed by source time
 
 
 class EpisodeSplitter:
@@ -875,25 +1034,40 @@ class EpisodeSplitter:
     :class:`OpenEpisode`, :class:`WriteMessage` (to an open episode), :class:`CloseEpisode`.
     :meth:`poll` applies the grace periods at a given arrival time (call it from a timer);
     :meth:`finish` writes everything still waiting and closes all episodes. Episode numbers
-    start at ``first_number`` and increase by one per opened episode.
+    start at ``first_number`` and increase by one per opened episode. ``state_topics`` and
+    ``source_topics`` are the stamped and the unstamped topics an end waits for (rule 4).
     """
 
     def __init__(self, *, grace_ns: int = DEFAULT_GRACE_NS, first_number: int = 0,
                  reward_topic: str = interfaces.REWARD,
-                 state_topics: Iterable[str] = DEFAULT_STATE_TOPICS) -> None:
+                 state_topics: Iterable[str] = DEFAULT_STATE_TOPICS,
+                 source_topics: Iterable[str] = DEFAULT_SOURCE_TOPICS) -> None:
         if not isinstance(grace_ns, int) or grace_ns < 0:
             msg = f'grace_ns must be an int >= 0, got {grace_ns!r}'
             raise RecordingError(msg)
         self.grace_ns = grace_ns
         self.reward_topic = reward_topic
         self.state_topics = frozenset(state_topics)
+        self.source_topics = frozenset(source_topics)
         self._next_number = first_number
         self._open: list[_Episode] = []          # open episodes, oldest first
         self._starts: list[int] = []             # start keys of all episodes, ascending
         self._start_numbers: list[int] = []
         self._closed_numbers: set[int] = set()
         self._future: list[Arrival] = []         # state messages newer than the newest /reward
+        # Smallest stamp / arrival in _future, and smallest source / arrival in _unordered: the
+        # per-message checks stay O(1) while many messages wait (a recorder behind under load
+        # holds thousands; scanning them for every message made it slower still).
+        self._future_min = _INF
+        self._future_first = _INF
+        self._unordered_min = _INF
+        self._unordered_first = _INF
         self._held: list[Arrival] = []           # 'start' events of episodes not opened yet
+        self._unordered: list[Arrival] = []      # headerless, newer than the newest /reward
+        self._start_sources: list[int] = []      # START /reward source timestamps, ascending
+        self._start_source_numbers: list[int] = []
+        self._reward_source_max: int | None = None
+        self._headerless_source_max: dict[str, int] = {}
         self._gap: list[Arrival] = []            # arrivals while no episode was open
         self._topic_max: dict[str, int] = {}
         self._reward_max: int | None = None
@@ -910,19 +1084,24 @@ class EpisodeSplitter:
     @property
     def waiting(self) -> int:
         """Messages not yet assigned (waiting for /reward, a START or a grace period)."""
-        return len(self._future) + len(self._held) + len(self._gap)
+        return len(self._future) + len(self._held) + len(self._gap) + len(self._unordered)
 
-    def push(self, arrival: Arrival) -> list[Action]:
+    def push(self, arrival: Arrival, now_ns: int | None = None) -> list[Action]:
+        """Take one arrival. Its ``arrival_ns`` is when its own waits start; ``now_ns`` (default
+        the same) is the splitter's clock for everything else (:meth:`poll`)."""
         if self._finished:
             msg = 'EpisodeSplitter.push after finish()'
             raise RecordingError(msg)
         acts: list[Action] = []
-        now = arrival.arrival_ns
+        now = arrival.arrival_ns if now_ns is None else now_ns
         stamp = arrival.stamp_ns
         if stamp is not None:
             self._topic_max[arrival.topic] = max(self._topic_max.get(arrival.topic, stamp), stamp)
         if arrival.topic == self.reward_topic and stamp is not None:
             self._reward_max = stamp if self._reward_max is None else max(self._reward_max, stamp)
+            if arrival.source_ns is not None:
+                self._reward_source_max = (arrival.source_ns if self._reward_source_max is None
+                                           else max(self._reward_source_max, arrival.source_ns))
             if arrival.sim_episode is not None:
                 self._max_sim = (arrival.sim_episode if self._max_sim is None
                                  else max(self._max_sim, arrival.sim_episode))
@@ -933,13 +1112,28 @@ class EpisodeSplitter:
                 acts += self._place_stamped(arrival, now)
             acts += self._release_future(now, expired_only=False)
             acts += self._release_held(now, expired_only=False)
+            acts += self._release_unordered(now, expired_only=False)
         elif stamp is not None:
             if self._reward_max is None or stamp > self._reward_max:
                 self._future.append(arrival)
+                self._future_min = min(self._future_min, stamp)
+                self._future_first = min(self._future_first, arrival.arrival_ns)
             else:
                 acts += self._place_stamped(arrival, now)
         elif arrival.event is not None:
             acts += self._place_event(arrival, now)
+        elif arrival.source_ns is not None:
+            source = arrival.source_ns
+            self._headerless_source_max[arrival.topic] = max(
+                self._headerless_source_max.get(arrival.topic, source), source)
+            if self._reward_source_max is None or source >= self._reward_source_max:
+                # A START published before this message may still be on its way (another
+                # publisher, another connection): wait for a /reward published after it.
+                self._unordered.append(arrival)
+                self._unordered_min = min(self._unordered_min, source)
+                self._unordered_first = min(self._unordered_first, arrival.arrival_ns)
+            else:
+                acts += self._place_headerless(arrival, now)
         else:
             acts += self._place_headerless(arrival, now)
         acts += self.poll(now)
@@ -950,6 +1144,7 @@ class EpisodeSplitter:
         acts: list[Action] = []
         acts += self._release_future(now_ns, expired_only=True)
         acts += self._release_held(now_ns, expired_only=True)
+        acts += self._release_unordered(now_ns, expired_only=True)
         if self._gap and not self._open and now_ns - self._gap[0].arrival_ns >= self.grace_ns:
             acts += self._open_partial_for_gap(now_ns)
         acts += self._close_ready(now_ns)
@@ -963,6 +1158,7 @@ class EpisodeSplitter:
         far = 2**63
         acts += self._release_future(far, expired_only=False, force=True)
         acts += self._release_held(far, expired_only=False, force=True)
+        acts += self._release_unordered(far, expired_only=False, force=True)
         if self._gap:
             acts += self._open_partial_for_gap(far)
         for ep in list(self._open):
@@ -1004,12 +1200,17 @@ class EpisodeSplitter:
             acts.append(opened)
         for ep in self._open:
             if ep.superseded_at_ns is None:
-                ep.superseded_at_ns = now
+                ep.superseded_at_ns = start.arrival_ns
         self._latest_start = t
         ep, opened = self._new_episode(t, start.sim_episode, False, t)
         acts.append(opened)
+        if start.source_ns is not None:
+            ep.start_source_ns = start.source_ns
+            pos = bisect.bisect_right(self._start_sources, start.source_ns)
+            self._start_sources.insert(pos, start.source_ns)
+            self._start_source_numbers.insert(pos, ep.number)
         if partial is not None:
-            partial.superseded_at_ns = now
+            partial.superseded_at_ns = start.arrival_ns
         acts += self._place_stamped(start, now)
         for a in gap:
             if a.stamp_ns is not None:
@@ -1074,10 +1275,40 @@ class EpisodeSplitter:
         return [self._write(later[0] if later else self._open[-1], a, late=True)]
 
     def _place_headerless(self, a: Arrival, now: int) -> list[Action]:
+        if a.source_ns is not None and self._start_sources:
+            return self._place_by_source(a)
         if not self._open:
             self._gap.append(a)
             return []
         return [self._write(self._open[-1], a)]
+
+    def _place_by_source(self, a: Arrival) -> list[Action]:
+        """Rule 3: the episode whose START /reward was published last before ``a`` was."""
+        assert a.source_ns is not None  # noqa: S101
+        pos = bisect.bisect_right(self._start_sources, a.source_ns) - 1
+        if pos < 0:
+            # Published before the first START seen: the episode the recorder joined (a
+            # partial one, if one is open), else as if no source time were known.
+            first = self._start_source_numbers[0]
+            partial = [ep for ep in self._open if ep.partial and ep.number < first]
+            if partial:
+                return [self._write(partial[-1], a)]
+            if not self._open:
+                self._gap.append(a)
+                return []
+            return [self._write(self._open[0], a)]
+        owner = self._start_source_numbers[pos]
+        for ep in self._open:
+            if ep.number == owner:
+                if a.event is None:  # an event placed here is an old one: never waited for
+                    ep.headerless_topics.add(a.topic)
+                return [self._write(ep, a)]
+        # Its episode has closed (it came more than grace_ns late): the next one takes it.
+        if not self._open:
+            self._gap.append(a)
+            return []
+        later = [ep for ep in self._open if ep.number > owner]
+        return [self._write(later[0] if later else self._open[-1], a, late=True)]
 
     def _find_sim(self, sim: int | None) -> _Episode | None:
         if sim is None:
@@ -1104,13 +1335,17 @@ class EpisodeSplitter:
         assert a.event is not None  # noqa: S101
         if a.event.event == 'end':
             target.end_event = a.event
-            target.end_arrival_ns = now
+            target.end_arrival_ns = a.arrival_ns
         return self._write(target, a)
 
     def _release_future(self, now: int, *, expired_only: bool,
                         force: bool = False) -> list[Action]:
         if not self._future:
             return []
+        reached_any = (not expired_only and self._reward_max is not None
+                       and self._future_min <= self._reward_max)
+        if not (force or reached_any or now - self._future_first >= self.grace_ns):
+            return []  # nothing can be released: O(1)
         keep: list[Arrival] = []
         ready: list[Arrival] = []
         for a in self._future:
@@ -1122,6 +1357,9 @@ class EpisodeSplitter:
             else:
                 keep.append(a)
         self._future = keep
+        self._future_min = min((a.stamp_ns for a in keep if a.stamp_ns is not None),
+                               default=_INF)
+        self._future_first = min((a.arrival_ns for a in keep), default=_INF)
         acts: list[Action] = []
         for a in ready:
             acts += self._place_stamped(a, now)
@@ -1148,14 +1386,56 @@ class EpisodeSplitter:
         self._held = keep
         return acts
 
+    def _release_unordered(self, now: int, *, expired_only: bool,
+                           force: bool = False) -> list[Action]:
+        if not self._unordered:
+            return []
+        newest = self._reward_source_max
+        ordered_any = not expired_only and newest is not None and self._unordered_min < newest
+        if not (force or ordered_any or now - self._unordered_first >= self.grace_ns):
+            return []  # nothing can be released: O(1)
+        keep: list[Arrival] = []
+        ready: list[Arrival] = []
+        for a in self._unordered:
+            assert a.source_ns is not None  # noqa: S101
+            ordered = newest is not None and a.source_ns < newest
+            expired = now - a.arrival_ns >= self.grace_ns
+            if force or expired or (ordered and not expired_only):
+                ready.append(a)
+            else:
+                keep.append(a)
+        self._unordered = keep
+        self._unordered_min = min((a.source_ns for a in keep if a.source_ns is not None),
+                                  default=_INF)
+        self._unordered_first = min((a.arrival_ns for a in keep), default=_INF)
+        acts: list[Action] = []
+        for a in ready:
+            acts += self._place_headerless(a, now)
+        return acts
+
     # -- closing -----------------------------------------------------------------------------
 
     def _states_complete(self, end_ns: int) -> bool:
-        if any(a.stamp_ns is not None and a.stamp_ns <= end_ns for a in self._future):
+        if self._future_min <= end_ns:  # a state of the episode still waits for its /reward
             return False
         # A state topic not heard from yet is incomplete (the grace period covers a silent one).
         topics = self.state_topics | self._topic_max.keys()
         return all(self._topic_max.get(t, -1) >= end_ns for t in topics)
+
+    def _headerless_complete(self, ep: _Episode) -> bool:
+        """Rule 4: every source topic, and every topic placed into ``ep`` by source time, has
+        delivered a message published after the next START (per-topic delivery is in order:
+        nothing of ``ep`` is still on its way), and none published before it is waiting."""
+        if ep.start_source_ns is None:
+            return True  # no source timestamps: arrival order, nothing to wait for
+        pos = bisect.bisect_right(self._start_sources, ep.start_source_ns)
+        if pos >= len(self._start_sources):
+            return False  # the next START has not arrived: more of ep's may still come
+        boundary = self._start_sources[pos]
+        if self._unordered_min < boundary:
+            return False
+        return all(self._headerless_source_max.get(t, -1) >= boundary
+                   for t in self.source_topics | ep.headerless_topics)
 
     def _close_ready(self, now: int) -> list[Action]:
         acts: list[Action] = []
@@ -1163,7 +1443,8 @@ class EpisodeSplitter:
             if ep.end_event is not None:
                 end = ep.end_event.stamp_ns
                 assert ep.end_arrival_ns is not None  # noqa: S101
-                if ((end is not None and self._states_complete(end))
+                if ((end is not None and self._states_complete(end)
+                     and self._headerless_complete(ep))
                         or now - ep.end_arrival_ns >= self.grace_ns):
                     acts.append(self._close(ep, ep.end_event.reason or 'unknown'))
             elif ep.superseded_at_ns is not None and now - ep.superseded_at_ns >= self.grace_ns:

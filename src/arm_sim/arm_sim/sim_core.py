@@ -81,6 +81,8 @@ from arm_sim.physics import (
 from idrrl_common.errors import ConfigError, IdrrlError
 
 MODES = ('lockstep', 'realtime')
+# Executors a node can be spun with (arm_sim.runtime): rclpy's EventsExecutor or the stock one.
+EXECUTORS = ('events', 'single')
 # A command entry counts as +-accel (or as 0) when it is within this of it: a learner that
 # computes its command as sign * accel in float64 is exact, one that went through text is not.
 COMMAND_TOLERANCE = 1e-9
@@ -172,9 +174,15 @@ class SimConfig:
         default=1.0, low=0.0, high=3600.0,
     )
     publish_clock: bool = _doc('Publish sim time on /clock.', default=True)
+    executor: str = _doc(
+        "Executor spinning the node: 'events' (rclpy's EventsExecutor: several times less CPU "
+        "per callback, the lockstep loop runs faster) or 'single' (SingleThreadedExecutor).",
+        default='events',
+    )
 
     def __post_init__(self) -> None:
         _require(self.mode in MODES, 'mode', self.mode, f'one of {MODES}')
+        _require(self.executor in EXECUTORS, 'executor', self.executor, f'one of {EXECUTORS}')
         _require(self.ball_start in BALL_STARTS, 'ball_start', self.ball_start,
                  f'one of {BALL_STARTS}')
         _require(_is_int(self.seed) and self.seed >= SEED_ENTROPY, 'seed', self.seed,

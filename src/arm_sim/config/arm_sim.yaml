@@ -32,3 +32,6 @@ arm_sim:
     # 0: never.
     lockstep_republish_s: 1.0
     publish_clock: true
+    # 'events': rclpy's EventsExecutor (several times less CPU per callback); 'single': the
+    # SingleThreadedExecutor that rclpy.spin uses.
+    executor: events

@@ -402,3 +402,70 @@ def test_invalid_parameter_exits_with_a_clear_message() -> None:
     assert result.returncode == arm_sim_node.EXIT_CONFIG_ERROR
     assert "arm_sim: error: parameter mode = 'fast' is invalid" in result.stderr
     assert 'Traceback' not in result.stderr
+
+
+# --- the serialized states -------------------------------------------------------------------
+
+
+def test_state_bytes_are_those_of_the_filled_messages_on_the_wire() -> None:
+    """The node publishes pre-serialized states (StateEncoder): the bytes must be the ones
+    Fast DDS sends for the same messages filled field by field, and rosbags must read them."""
+    from rclpy.serialization import deserialize_message
+
+    from arm_sim.recording import default_typestore
+    from arm_sim.sim_core import SimCore
+
+    core = SimCore(SimConfig(seed=5, ball_start='random'))
+    outputs = core.begin()
+    for action in (0, 3, 5, 6, 1, 7):
+        outputs += core.step(action)
+    snaps = [o for o in outputs if isinstance(o, arm_sim_node.Snapshot)]
+    encoder = arm_sim_node.StateEncoder()
+    ctx = Context()
+    rclpy.init(context=ctx)
+    node = rclpy.create_node('wire_probe', context=ctx)
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(node)
+    types = {JOINT_STATES: JointState, BALL_ODOM: Odometry, REWARD: Vector3Stamped,
+             CLOCK: ClockMsg}
+    wire: dict[str, list[bytes]] = {t: [] for t in types}
+    pubs = {}
+    try:
+        for topic, msg_type in types.items():  # depth 100 for all: /clock's 1 would drop
+            pubs[topic] = node.create_publisher(msg_type, topic, 100)
+            node.create_subscription(msg_type, topic, wire[topic].append, 100, raw=True)
+        for snap in snaps:
+            sec, nanosec = divmod(snap.stamp_ns, 10**9)
+            js = JointState(name=list(JOINT_NAMES), position=list(snap.joint_positions_rad),
+                            velocity=list(snap.joint_velocities_rad_s))
+            od = Odometry(child_frame_id=BALL_FRAME)
+            od.pose.pose.orientation.w = 1.0
+            od.pose.pose.position.x, od.pose.pose.position.y = snap.ball_position_m
+            od.twist.twist.linear.x, od.twist.twist.linear.y = snap.ball_velocity_m_s
+            rw = Vector3Stamped()
+            rw.vector.x, rw.vector.y, rw.vector.z = (snap.reward, float(snap.status),
+                                                     float(snap.episode))
+            for msg, frame in ((js, BASE_FRAME), (od, PLATE_FRAME), (rw, PLATE_FRAME)):
+                msg.header.frame_id = frame
+                msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
+            clock = ClockMsg()
+            clock.clock.sec, clock.clock.nanosec = sec, nanosec
+            for topic, msg in zip(types, (js, od, rw, clock), strict=True):
+                pubs[topic].publish(msg)
+        deadline = time.monotonic() + TIMEOUT_S
+        while any(len(v) < len(snaps) for v in wire.values()):
+            assert time.monotonic() < deadline, {t: len(v) for t, v in wire.items()}
+            executor.spin_once(timeout_sec=0.05)
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+    ts = default_typestore()
+    for k, snap in enumerate(snaps):
+        encoded = dict(zip(types, encoder.encode(snap), strict=True))
+        for topic in types:
+            assert encoded[topic] == wire[topic][k], (topic, k)
+            ts.deserialize_cdr(encoded[topic], TOPICS_BY_NAME[topic].type_name)
+        js = deserialize_message(encoded[JOINT_STATES], JointState)
+        assert list(js.position) == list(snap.joint_positions_rad)
+        assert stamp_ns(js.header.stamp) == snap.stamp_ns

@@ -8,6 +8,7 @@ import os
 import signal
 import subprocess
 import sys
+import textwrap
 import time
 from collections import Counter, defaultdict
 from collections.abc import Callable, Iterator
@@ -96,7 +97,7 @@ def test_two_episodes_become_two_bags_with_exact_counts(context: Context,
     executor = SingleThreadedExecutor(context=context)
     recorder = recorder_node.RecorderNode(context=context, parameter_overrides=[
         Parameter('bags_root', value=str(tmp_path)), Parameter('run_id', value='t1'),
-        Parameter('grace_s', value=0.2)])
+        Parameter('grace_s', value=0.2), Parameter('quiet_s', value=0.3)])
     sim = FakeSim(context)
     executor.add_node(recorder)
     executor.add_node(sim)
@@ -208,3 +209,90 @@ def test_sigterm_closes_the_open_bag_and_the_index(context: Context, tmp_path: P
     assert record.message_counts == {ifc.JOINT_STATES: 5}
     assert (tmp_path / 'sig' / record.path / 'metadata.yaml').exists()
     assert rec.salvage(tmp_path / 'sig' / record.path).complete
+
+
+BURST = 1500  # > every history the graph had before: commands 10, states 100, recorder 1000
+
+_BURST_PUBLISHER = textwrap.dedent(f'''
+    import sys, time
+    import rclpy
+    from rclpy.duration import Duration
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+    from arm_sim import interfaces as ifc
+    rclpy.init()
+    node = rclpy.create_node('burst_publisher')
+    cmd = node.create_publisher(Float64MultiArray, ifc.COMMANDS, ifc.qos_profile(ifc.COMMAND_QOS))
+    js = node.create_publisher(JointState, ifc.JOINT_STATES, ifc.qos_profile(ifc.STATE_QOS))
+    deadline = time.monotonic() + 25.0
+    while min(cmd.get_subscription_count(), js.get_subscription_count()) < 1:
+        if time.monotonic() > deadline:
+            sys.exit('no subscriber')
+        time.sleep(0.05)
+    time.sleep(0.5)  # both ends of each match
+    msg = JointState(name=['j'], position=[0.0])
+    for i in range({BURST}):
+        cmd.publish(Float64MultiArray(data=[0.5, 0.0, 0.0, float(i)]))
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod((i + 1) * 10_000_000, 10**9)
+        js.publish(msg)
+    print('PUBLISHED', flush=True)
+    acked = all(p.wait_for_all_acked(Duration(seconds=30.0)) for p in (cmd, js))
+    print('ACKED' if acked else 'NOT ACKED', flush=True)
+''')
+
+
+def test_a_burst_while_the_recorder_is_stalled_is_recorded_completely(
+        context: Context, tmp_path: Path) -> None:
+    """Another process publishes BURST commands and states while the recorder's executor does
+    not run at all (a recorder stalled by CPU load): KEEP_ALL publishers and subscriptions
+    keep every message until it is taken, and the bag has them all, in order. Spun by the
+    recorder's own (batching) executor, as its main spins it."""
+    executor = recorder_node.make_recorder_executor('single', context)
+    assert isinstance(executor, recorder_node.BatchingExecutor)
+    recorder = recorder_node.RecorderNode(context=context, parameter_overrides=[
+        Parameter('bags_root', value=str(tmp_path)), Parameter('run_id', value='burst'),
+        Parameter('grace_s', value=0.2), Parameter('quiet_s', value=0.3),
+        Parameter('topics', value=[ifc.JOINT_STATES, ifc.COMMANDS])])
+    executor.add_node(recorder)
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+               PYTHONPATH=os.pathsep.join(p for p in sys.path if p))
+    proc = subprocess.Popen([sys.executable, '-c', _BURST_PUBLISHER], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        lines = []
+        for line in proc.stdout:  # the executor does not spin meanwhile
+            lines.append(line)
+            if line.startswith('PUBLISHED'):
+                break
+        assert lines and lines[-1].startswith('PUBLISHED'), ''.join(lines)
+        _spin_until(executor, lambda: min(recorder.received[ifc.COMMANDS],
+                                          recorder.received[ifc.JOINT_STATES]) >= BURST,
+                    timeout_s=60.0)
+        out, _ = proc.communicate(timeout=40)
+        assert 'ACKED' in out and 'NOT ACKED' not in out, out
+        recorder.close_recording()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=10)
+        executor.shutdown()
+        recorder.destroy_node()
+    assert recorder.received == recorder.written
+    assert dict(recorder.written) == {ifc.COMMANDS: BURST, ifc.JOINT_STATES: BURST}
+    (record,) = rec.read_run_index(tmp_path / 'burst').episodes
+    commands, stamps = [], []
+    with RosbagsReader(tmp_path / 'burst' / record.path) as reader:
+        assert {c.topic: c.msgcount for c in reader.connections} == {
+            ifc.COMMANDS: BURST, ifc.JOINT_STATES: BURST}
+        qos = {c.topic: c.ext.offered_qos_profiles[0] for c in reader.connections}
+        for conn, _, raw in reader.messages():
+            if conn.topic == ifc.COMMANDS:
+                commands.append(rec.default_typestore().deserialize_cdr(
+                    raw, conn.msgtype).data[3])
+            else:
+                stamps.append(rec.header_stamp_ns(raw))
+    assert commands == [float(i) for i in range(BURST)]
+    assert stamps == [(i + 1) * STEP_NS for i in range(BURST)]
+    # The publishers' QoS as the graph reported it, with the contract's history filled in.
+    assert qos[ifc.COMMANDS].history.name == 'KEEP_ALL'
+    assert qos[ifc.JOINT_STATES].reliability.name == 'RELIABLE'

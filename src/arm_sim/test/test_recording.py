@@ -132,7 +132,8 @@ def test_round_trip_mcap_ros2_decodes_with_the_stored_definitions(tmp_path: Path
     assert all(ci.message_index_offsets for ci in summary.chunk_indexes)
     channel = next(c for c in summary.channels.values() if c.topic == JS)
     qos = yaml.safe_load(channel.metadata['offered_qos_profiles'])
-    assert qos[0]['reliability'] == 'reliable' and qos[0]['history'] == 'keep_last'
+    # The contract's publishers: reliable, KEEP_ALL.
+    assert qos[0]['reliability'] == 'reliable' and qos[0]['history'] == 'keep_all'
     assert channel.metadata['topic_type_hash'].startswith('RIHS01_')
     assert any(m.name == 'rosbag2' for m in make_reader(
         (bag / '00003_0.mcap').open('rb')).iter_metadata())
@@ -298,9 +299,15 @@ def test_inspector_reads_stamp_status_and_events() -> None:
                           arrival_ns=0)
     assert e.stamp_ns is None
     assert e.event == EpisodeEvent('end', 4, 99, 3, -1.5, 'fell')
-    c = inspector.arrival(CLOCK, 'rosgraph_msgs/msg/Clock', b'\x00\x01\x00\x00' + bytes(8),
-                          log_time_ns=0, arrival_ns=0)
-    assert c.stamp_ns is None  # /clock has no header: arrival order decides
+    clock = b'\x00\x01\x00\x00' + (3).to_bytes(4, 'little') + (40 * MS).to_bytes(4, 'little')
+    c = inspector.arrival(CLOCK, 'rosgraph_msgs/msg/Clock', clock, log_time_ns=0, arrival_ns=0,
+                          source_ns=123)
+    # /clock has no header but carries sim time: it is placed by that time, as a state.
+    assert (c.stamp_ns, c.stamp_from_clock, c.source_ns) == (3 * 10**9 + 40 * MS, True, 123)
+    cmd = inspector.arrival(COMMANDS, 'std_msgs/msg/Float64MultiArray', b'\x00\x01\x00\x00',
+                            log_time_ns=0, arrival_ns=0, source_ns=0)
+    assert cmd.stamp_ns is None and cmd.source_ns is None  # rmw's 0: no source timestamp
+    assert inspector.rejects['bad_source_timestamp'] == 1
     assert inspector.arrival(JS, 'sensor_msgs/msg/JointState', joint_state_cdr(7, 0.0),
                              log_time_ns=0, arrival_ns=0).stamp_ns == 7
 
@@ -675,3 +682,238 @@ def test_stamped_topic_without_reward_is_recorded_a_grace_period_late() -> None:
     run.finish()
     assert run.stamps(0, JS) == [0, 10]
     assert run.closed[0].steps is None and run.closed[0].return_ is None
+
+
+# -- the splitter: messages without a stamp, ordered by source timestamps (rule 3) -----------
+
+def sst(topic: str, stamp_ms: int, at_ms: int, src: int, status: int | None = None,
+        sim: int | None = None) -> Arrival:
+    """A state arrival with the publisher's source timestamp ``src`` (ms, any origin)."""
+    return st(topic, stamp_ms, at_ms, status, sim)._replace(source_ns=src * MS)
+
+
+def sstep(stamp_ms: int, at_ms: int, src: int, status: int = RUNNING,
+          sim: int = 1) -> list[Arrival]:
+    """The three state messages of one step, published at ``src`` .. ``src + 2``."""
+    return [sst(JS, stamp_ms, at_ms, src, status, sim), sst(ODOM, stamp_ms, at_ms, src + 1),
+            sst(REWARD, stamp_ms, at_ms, src + 2, status, sim)]
+
+
+def cmd(at_ms: int, src: int | None, tag: int) -> Arrival:
+    """A command (no stamp); ``tag`` (in ``raw``) identifies it in the bags."""
+    return Arrival(COMMANDS, None, bytes([tag]), None, '', 0, at_ms * MS,
+                   source_ns=None if src is None else src * MS)
+
+
+def commands_of(run: Run, number: int) -> list[int]:
+    return [a.raw[0] for a in run.written[number] if a.topic == COMMANDS]
+
+
+def boundary_stream(c1_at: int, c2_at: int, sources: bool) -> list[Arrival]:
+    """Episode 1: START (stamp 0), a step, the terminal step; episode 2: START (stamp 30).
+
+    Publication (source) order, as the lockstep graph produces it: state 0, command 0 (for
+    it), state 10, command 1, terminal state 20, end and start events, START 30, command 2.
+    Commands 1 and 2 arrive at ``c1_at`` / ``c2_at`` (ms) instead of in publication order.
+    """
+    def c(at: int, src: int, tag: int) -> Arrival:
+        return cmd(at, src if sources else None, tag)
+
+    def strip(items: list[Arrival]) -> list[Arrival]:
+        return items if sources else [a._replace(source_ns=None) for a in items]
+
+    timeline: list[tuple[int, Arrival]] = [
+        (0, ev('start', 1, 0, 0)), *[(1, a) for a in strip(sstep(0, 1, 1, START, 1))],
+        (2, c(2, 10, 0)), *[(3, a) for a in strip(sstep(10, 3, 20))],
+        (c1_at, c(c1_at, 30, 1)), *[(5, a) for a in strip(sstep(20, 5, 40, FELL, 1))],
+        (6, ev('end', 1, 20, 6, steps=2, ret=-1001.0, reason='fell')),
+        (6, ev('start', 2, 30, 6)), *[(7, a) for a in strip(sstep(30, 7, 60, START, 2))],
+        (c2_at, c(c2_at, 70, 2)), *[(10, a) for a in strip(sstep(40, 10, 80, RUNNING, 2))],
+    ]
+    return [a for _, a in sorted(timeline, key=lambda item: item[0])]
+
+
+def test_command_arriving_after_the_next_start_stays_in_its_episode() -> None:
+    """Command 1 (for the last running state of episode 1) arrives after episode 2's START."""
+    run = Run(grace_ms=10**6).feed(*boundary_stream(c1_at=8, c2_at=9, sources=True))
+    assert 0 in run.closed  # closed once command 2 (published after START 2) arrived
+    run.finish()
+    assert commands_of(run, 0) == [0, 1] and commands_of(run, 1) == [2]
+    assert all(s.late_messages == 0 for s in run.closed.values())
+
+
+def test_command_for_a_start_state_arriving_before_the_start_goes_to_the_new_episode() -> None:
+    """Command 2 (for episode 2's START state) overtakes that START on its way."""
+    run = Run(grace_ms=10**6).feed(*boundary_stream(c1_at=4, c2_at=5, sources=True))
+    run.finish()
+    assert commands_of(run, 0) == [0, 1] and commands_of(run, 1) == [2]
+
+
+def test_without_source_timestamps_commands_fall_back_to_arrival_order() -> None:
+    """The documented fallback (and the race the source timestamps remove): +-1 command."""
+    late = Run(grace_ms=10**6).feed(*boundary_stream(8, 9, sources=False)).finish()
+    assert commands_of(late, 0) == [0] and commands_of(late, 1) == [1, 2]
+    early = Run(grace_ms=10**6).feed(*boundary_stream(4, 5, sources=False)).finish()
+    assert commands_of(early, 0) == [0, 1, 2] and commands_of(early, 1) == []
+
+
+def test_end_waits_for_the_commands_published_before_the_next_start() -> None:
+    run = Run(grace_ms=100)
+    # Everything of episode 1 and the START of episode 2 has arrived, command 1 has not.
+    items = [a for a in boundary_stream(c1_at=8, c2_at=9, sources=True)
+             if not (a.topic == COMMANDS and a.raw[0] in (1, 2))]
+    run.feed(*items)
+    assert 0 not in run.closed
+    run.feed(cmd(8, 30, 1))
+    assert 0 not in run.closed  # a command published before START 2 might still come
+    run.feed(cmd(9, 70, 2))
+    assert run.closed[0].end_reason == 'fell' and commands_of(run, 0) == [0, 1]
+
+
+def test_a_command_waits_at_most_the_grace_period_for_a_newer_reward() -> None:
+    run = Run(grace_ms=100)
+    run.feed(*sstep(0, 0, 1, START, 1), cmd(1, 10, 0))
+    assert run.splitter.waiting == 1 and commands_of(run, 0) == []
+    run.poll(101)
+    assert run.splitter.waiting == 0 and commands_of(run, 0) == [0]
+
+
+@pytest.mark.parametrize('seed', range(30))
+def test_any_interleaving_of_sim_and_learner_puts_each_command_in_its_episode(
+        seed: int) -> None:
+    """A lockstep run: per-publisher order kept, publishers interleaved at random; every
+    command lands in the episode of the state it answers, /clock by its time."""
+    rng = random.Random(seed)
+    sim: list[tuple[str, Arrival]] = []        # one connection: the simulator's writers
+    learner: list[Arrival] = []
+    truth: dict[int, int] = {}                 # command tag -> episode number
+    src = stamp = tag = 0
+    for episode in range(3):
+        sim.append(('e', ev('start', episode + 1, stamp, 0)))
+        for k in range(4):
+            status = START if k == 0 else (FELL if k == 3 else RUNNING)
+            src += 1
+            sim.append(('c', Arrival(CLOCK, stamp * MS, b'', None, '', 0, 0, source_ns=src * MS,
+                                     stamp_from_clock=True)))
+            for topic in (JS, ODOM, REWARD):
+                src += 1
+                sim.append(('s', sst(topic, stamp, 0, src, status, episode + 1)))
+            if status != FELL:  # the learner answers every non-terminal state
+                src += 1
+                learner.append(cmd(0, src, tag))
+                truth[tag] = episode
+                tag += 1
+            last = stamp
+            stamp += 10
+        sim.append(('e', ev('end', episode + 1, last, 0, reason='fell')))
+        stamp += 10
+    # The recorder takes the two publishers' messages in a random interleaving (each
+    # publisher's topics may overtake each other too, but per topic the order is kept).
+    queues: dict[str, list[Arrival]] = defaultdict(list)
+    for _, a in sim:
+        queues[a.topic].append(a)
+    queues[COMMANDS] = learner
+    run = Run(grace_ms=10**6)
+    at = 0
+    while any(queues.values()):
+        topic = rng.choice([k for k, v in queues.items() if v])
+        at += 1
+        run.feed(queues[topic].pop(0)._replace(arrival_ns=at * MS))
+    run.finish()
+    assert [o.partial for o in run.opened] == [False, False, False]
+    for number in range(3):
+        assert [truth[t] for t in commands_of(run, number)] == [number] * 3
+        clocks = [a.stamp_ns // MS for a in run.written[number] if a.topic == CLOCK]
+        assert sorted(clocks) == [number * 50 + 10 * k for k in range(4)]
+    assert all(s.late_messages == 0 for s in run.closed.values())
+    assert [run.closed[n].end_reason for n in range(3)] == ['fell'] * 3
+
+
+def test_clock_is_placed_by_its_time_and_ends_wait_for_it() -> None:
+    run = Run(grace_ms=100)
+
+    def clock(stamp_ms: int, at_ms: int) -> Arrival:
+        return Arrival(CLOCK, stamp_ms * MS, b'', None, '', 0, at_ms * MS, stamp_from_clock=True)
+
+    run.feed(clock(0, 0), *step(0, 1, START, 1), *step(10, 3, FELL, 1),
+             ev('end', 1, 10, 4, reason='fell'))
+    assert 0 not in run.closed  # the /clock of stamp 10 has not come
+    run.feed(clock(10, 5))
+    assert 0 in run.closed
+    run.feed(clock(20, 6), ev('start', 2, 20, 7), *step(20, 8, START, 2), *step(30, 9, FELL, 2),
+             ev('end', 2, 30, 10, reason='fell'))
+    run.poll(111)  # the /clock of stamp 30 was lost (best effort): the grace period closes
+    assert 1 in run.closed
+    assert [a.stamp_ns // MS for a in run.written[0] if a.topic == CLOCK] == [0, 10]
+    assert [a.stamp_ns // MS for a in run.written[1] if a.topic == CLOCK] == [20]
+
+
+class SourceClock:
+    """The recorder node's splitter clock (RecorderNode._clock_now, without the wall-time
+    parts): the smallest newest source timestamp of the dense topics seen."""
+
+    DENSE = (JS, ODOM, REWARD, COMMANDS)
+
+    def __init__(self) -> None:
+        self.newest: dict[str, int] = {}
+        self.now = 0
+
+    def stamp(self, a: Arrival) -> tuple[Arrival, int]:
+        """``a`` with the node's ``arrival_ns`` (when its waits start), and the clock."""
+        if a.source_ns is not None and a.topic in self.DENSE:
+            self.newest[a.topic] = max(self.newest.get(a.topic, 0), a.source_ns)
+        if self.newest:
+            self.now = max(self.now, min(self.newest.values()))
+        return a._replace(arrival_ns=max(self.now, a.source_ns or 0)), self.now
+
+
+@pytest.mark.parametrize('seed', range(20))
+def test_a_topic_lagging_far_beyond_the_grace_period_is_still_attributed_exactly(
+        seed: int) -> None:
+    """The commands reach the recorder seconds after the states (a stalled topic under load);
+    the grace period is 20 ms of the publishers' time: nothing times out early."""
+    rng = random.Random(seed)
+    sim: list[Arrival] = []
+    learner: list[Arrival] = []
+    truth: dict[int, int] = {}
+    src = stamp = tag = 0
+    for episode in range(3):
+        sim.append(ev('start', episode + 1, stamp, 0)._replace(source_ns=(src + 1) * MS))
+        for k in range(6):
+            status = START if k == 0 else (FELL if k == 5 else RUNNING)
+            for topic in (JS, ODOM, REWARD):
+                src += 1
+                sim.append(sst(topic, stamp, 0, src, status, episode + 1))
+            if status != FELL:
+                src += 1
+                learner.append(cmd(0, src, tag))
+                truth[tag] = episode
+                tag += 1
+            last = stamp
+            stamp += 10
+        src += 1
+        sim.append(ev('end', episode + 1, last, 0, reason='fell')._replace(source_ns=src * MS))
+        stamp += 10
+    # The simulator's topics in a random interleaving; the commands come far behind.
+    queues: dict[str, list[Arrival]] = defaultdict(list)
+    for a in sim:
+        queues[a.topic].append(a)
+    order: list[Arrival] = []
+    while any(queues.values()):
+        topic = rng.choice([k for k, v in queues.items() if v])
+        order.append(queues[topic].pop(0))
+        if learner and rng.random() < 0.15:  # a command now and then: they fall behind
+            order.append(learner.pop(0))
+    order += learner
+    run = Run(grace_ms=20)
+    clock = SourceClock()
+    for k, a in enumerate(order):
+        stamped, now = clock.stamp(a)
+        run.apply(run.splitter.push(stamped, now))
+        if k % 7 == 0:
+            run.poll(now // MS)
+    run.finish()
+    for number in range(3):
+        assert [truth[t] for t in commands_of(run, number)] == [number] * 5
+    assert all(s.late_messages == 0 for s in run.closed.values())
+    assert [run.closed[n].end_reason for n in range(3)] == ['fell'] * 3

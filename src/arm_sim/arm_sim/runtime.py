@@ -1,0 +1,173 @@
+"""rclpy plumbing shared by the graph's nodes: which executor spins them, and publishing that
+never drops a message.
+
+Executors (:data:`EXECUTORS`, ROS parameter ``executor`` of each node):
+
+* ``'events'`` (default): rclpy's ``EventsExecutor`` (``rclpy.experimental``, in Jazzy since
+  rclpy 7.1.4): a C++ event queue instead of a wait set rebuilt in Python for every callback.
+  Measured here (bench/graph_lockstep.py, docs/performance.md): a ping-pong round trip costs
+  ~70 us of CPU per side instead of ~300 us. It is experimental in Jazzy: ``spin()`` and
+  ``spin_once()`` without a timeout never return on this rclpy (7.1.6), so :func:`spin_node`
+  only ever calls ``spin_until_future_complete`` with a timeout, and checks the context in
+  between.
+* ``'single'``: the stock ``SingleThreadedExecutor`` (what ``rclpy.spin`` uses).
+
+If the EventsExecutor cannot be imported (an older rclpy), ``'events'`` falls back to
+``'single'`` with a warning.
+
+Publishing (:func:`publish_reliably`): the state and command topics are KEEP_ALL
+(:mod:`arm_sim.interfaces`), so when a reliable subscriber lags so far behind that the
+writer's resource limit is reached, rmw_fastrtps blocks the publish for up to its
+``max_blocking_time`` (100 ms) and then fails it *without* queueing the sample. Retrying is
+then exact (no duplicate), and it is what turns a slow subscriber into backpressure instead of
+loss.
+"""
+
+from __future__ import annotations
+
+import signal
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from rclpy.context import Context
+from rclpy.duration import Duration
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.node import Node
+from rclpy.task import Future
+
+from arm_sim.sim_core import EXECUTORS
+from idrrl_common.errors import ConfigError
+
+DEFAULT_EXECUTOR = 'events'
+EXECUTOR_HELP = (
+    "Executor that spins the node: 'events' (rclpy's EventsExecutor, several times cheaper "
+    "per callback) or 'single' (SingleThreadedExecutor, what rclpy.spin uses).")
+# How often spin_node looks at the context and the future (a shutdown is noticed this late).
+SPIN_SLICE_S = 0.1
+# A publish that failed this many times in a row is logged (then every this many more).
+BLOCKED_LOG_EVERY = 10
+
+RCLError = _rclpy.RCLError
+
+
+def check_executor(kind: Any) -> str:
+    if kind not in EXECUTORS:
+        msg = f'parameter executor = {kind!r} is invalid: expected one of {EXECUTORS}'
+        raise ConfigError(msg)
+    return str(kind)
+
+
+def make_executor(kind: str, context: Context | None = None,
+                  warn: Callable[[str], None] | None = None) -> Any:
+    """A new executor of ``kind`` (one of EXECUTORS) on ``context``."""
+    check_executor(kind)
+    if kind == 'events':
+        try:
+            from rclpy.experimental import EventsExecutor
+        except ImportError as err:
+            if warn is not None:
+                warn(f'the EventsExecutor is not available in this rclpy ({err}): using the '
+                     'SingleThreadedExecutor')
+        else:
+            return EventsExecutor(context=context)
+    return SingleThreadedExecutor(context=context)
+
+
+def spin_node(node: Node, kind: str = DEFAULT_EXECUTOR, future: Future | None = None,
+              executor: Any = None) -> None:
+    """Spin ``node`` on a new executor of ``kind`` (or on ``executor``, a new one made by the
+    caller) until ``future`` completes (if given) or the context shuts down; a shutdown
+    (Ctrl-C, SIGTERM, ``context.try_shutdown()``) returns. The executor is shut down after.
+
+    As :func:`idrrl_common.spin.spin_until_shutdown`: an error raised while the context is
+    still valid propagates, one raised because it was shut down under the executor is a clean
+    stop.
+    """
+    if executor is None:
+        executor = make_executor(kind, node.context, node.get_logger().warning)
+    executor.add_node(node)
+    wait_for = future if future is not None else Future()
+    try:
+        while node.context.ok() and not wait_for.done():
+            executor.spin_until_future_complete(wait_for, timeout_sec=SPIN_SLICE_S)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception:
+        if node.context.ok():
+            raise
+    finally:
+        if node.context.ok():
+            executor.remove_node(node)
+        executor.shutdown()
+
+
+def publish_reliably(publisher: Any, msg: Any, context: Context,
+                     on_blocked: Callable[[int, float], None] | None = None) -> int:
+    """Publish ``msg``, retrying while the writer's KEEP_ALL history is full.
+
+    ``on_blocked(attempts, blocked_s)`` is called after the first failed attempt and then every
+    BLOCKED_LOG_EVERY attempts. Returns the number of failed attempts (0 normally). Raises the
+    rmw error if the context has shut down meanwhile (the caller's spin loop ends then).
+    """
+    failures = 0
+    t0 = 0.0
+    while True:
+        try:
+            publisher.publish(msg)
+            return failures
+        except RCLError:
+            if not context.ok():
+                raise
+            if failures == 0:
+                t0 = time.monotonic()
+            failures += 1
+            if on_blocked is not None and (failures == 1 or failures % BLOCKED_LOG_EVERY == 0):
+                on_blocked(failures, time.monotonic() - t0)
+
+
+class StopSignals:
+    """SIGINT and SIGTERM handled by the node's main instead of by rclpy.
+
+    rclpy's own handlers shut the context down at once: a node can then neither wait for its
+    subscribers to acknowledge what it published last (a recorder that lags behind would lose
+    that tail) nor take what was delivered to it. With these handlers (and
+    ``rclpy.init(signal_handler_options=SignalHandlerOptions.NO)``) the first signal completes
+    :attr:`future` (spin until it, then finish cleanly), a second one raises
+    KeyboardInterrupt (stop at once). Install them before ``rclpy.init``.
+    """
+
+    def __init__(self, signals: Sequence[int] = (signal.SIGINT, signal.SIGTERM)) -> None:
+        self.future = Future()
+        self.count = 0
+        for signum in signals:
+            signal.signal(signum, self._on_signal)
+
+    def _on_signal(self, signum: int, frame: Any) -> None:
+        self.count += 1
+        if self.count > 1:
+            raise KeyboardInterrupt
+        if not self.future.done():
+            self.future.set_result(signum)
+
+    def request_stop(self) -> None:
+        """Stop as the first signal would (e.g. ``--duration-s`` elapsed)."""
+        if not self.future.done():
+            self.future.set_result(0)
+
+
+def wait_for_acks(publishers: Sequence[Any], timeout_s: float,
+                  abort: Callable[[], bool] = lambda: False) -> list[str]:
+    """Wait until every reliable subscriber has acknowledged everything ``publishers`` sent,
+    at most ``timeout_s`` in all, in slices (``abort()`` true ends it early: a second
+    Ctrl-C). Returns the topics not acknowledged in time."""
+    deadline = time.monotonic() + timeout_s
+    pending = list(publishers)
+    while pending and not abort():
+        left = deadline - time.monotonic()
+        if left <= 0:
+            break
+        slice_ns = int(min(left, 0.2) * 1e9)
+        pending = [p for p in pending if not p.wait_for_all_acked(Duration(nanoseconds=slice_ns))]
+    return [p.topic_name for p in pending]
