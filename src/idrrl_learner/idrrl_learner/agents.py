@@ -142,6 +142,12 @@ class ReuseAgent:
         self._batched_affine = (
             (np.stack([m[0] for m in maps]), np.stack([m[1] for m in maps]))
             if maps and all(m is not None for m in maps) else None)
+        # Per-learner non-linear reducers of one kind (the CAE) may offer a stacked encoder:
+        # B learners then cost a few batched products per step, not B Python calls.
+        self._batched_encoder = (
+            type(reducers[0]).stacked_transform(reducers)
+            if len(reducers) > 1 and self._batched_affine is None
+            and all(type(r) is type(reducers[0]) for r in reducers) else None)
         self.dims = list(dims)
         self.num_learners = num_learners
         self.r_max = float(r_max)
@@ -173,6 +179,8 @@ class ReuseAgent:
             # A stack of (1, n) @ (n, n) products: the same arithmetic as each learner's own
             # transform, bit for bit (an einsum would round differently), 20x faster.
             return np.matmul((states - offset)[:, None, :], matrix)[:, 0, :d]
+        if self._batched_encoder is not None:
+            return self._batched_encoder(states)[:, :d]
         return np.stack([r.transform_unchecked(states[b], d)
                          for b, r in enumerate(self.reducers)])
 
@@ -307,16 +315,64 @@ class IDRRLAgent(ReuseAgent):
         super().__init__(spec, cfg.q, reducer, list(range(cfg.start_dim, n + 1)),
                          num_learners, seed, r_max)
         self.cfg = cfg
+        # Plateau rule state (cfg.plateau_window > 0), per learner, reset at each rise: the
+        # running episode return (the rewards the agent learned from), the last window of
+        # returns in this level, the best windowed mean and the episodes since it improved.
+        # Not saved in checkpoints: a resumed learner restarts its plateau bookkeeping.
+        b, w = self.num_learners, max(cfg.plateau_window, 1)
+        self._ep_return = np.zeros(b)
+        self._window = np.zeros((b, w))
+        self._best_window_mean = np.full(b, -np.inf)
+        self._since_best = np.zeros(b, dtype=np.int64)
+
+    def update(self, feats: Features, q_s: np.ndarray, actions: np.ndarray,
+               rewards: np.ndarray, feats_next: Features, q_next: np.ndarray,
+               terminated: np.ndarray, active: np.ndarray | None = None) -> StepResult:
+        """:meth:`ReuseAgent.update`, also summing the episode return for the plateau rule."""
+        res = super().update(feats, q_s, actions, rewards, feats_next, q_next, terminated,
+                             active)
+        if self.cfg.plateau_window > 0:
+            self._ep_return += rewards if active is None else np.where(active, rewards, 0.0)
+        return res
+
+    def _plateaued(self, mask: np.ndarray) -> np.ndarray:
+        """Record the episodes just ended in ``mask``; who has levelled off (plateau rule)."""
+        w = self.cfg.plateau_window
+        idx = np.flatnonzero(mask)
+        # episodes_in_level already counts the episode just ended: slot (count - 1) % w.
+        slot = (self.episodes_in_level[idx] - 1) % w
+        self._window[idx, slot] = self._ep_return[idx]
+        self._ep_return[idx] = 0.0
+        full = idx[self.episodes_in_level[idx] >= w]
+        mean = self._window[full].mean(axis=1)
+        best = self._best_window_mean[full]
+        seen = np.isfinite(best)
+        bar = np.where(seen, best + self.cfg.plateau_tolerance * np.abs(np.where(seen, best, 0)),
+                       -np.inf)
+        better = ~seen | (mean > bar)
+        self._since_best[full] = np.where(better, 0, self._since_best[full] + 1)
+        self._best_window_mean[full] = np.where(better, mean, best)
+        out = np.zeros(self.num_learners, dtype=bool)
+        out[full] = self._since_best[full] >= self.cfg.plateau_patience
+        return out
 
     def end_episodes(self, mask: np.ndarray, unchanged_fraction: np.ndarray) -> np.ndarray:
-        """Apply Alg. 4 lines 23-25 (plus the min/max episode guards) to learners in ``mask``."""
+        """Apply Alg. 4 lines 23-25 (plus the min/max episode guards) to learners in ``mask``.
+
+        With ``cfg.plateau_window > 0`` the convergence test also needs the plateau rule
+        (:class:`~idrrl_learner.config.IDRRLConfig`); ``max_episodes_per_dim`` still forces.
+        """
         self.episodes_in_level[mask] += 1
         enough = self.episodes_in_level >= self.cfg.min_episodes_per_dim
         converged = unchanged_fraction >= self.cfg.convergence_threshold
+        if self.cfg.plateau_window > 0:
+            converged = converged & self._plateaued(mask)
         forced = (self.cfg.max_episodes_per_dim > 0) & (
             self.episodes_in_level >= self.cfg.max_episodes_per_dim)
         can_rise = self.level_of < len(self.levels) - 1
         rise = mask & can_rise & ((enough & converged) | forced)
         self.level_of[rise] += 1
         self.episodes_in_level[rise] = 0
+        self._best_window_mean[rise] = -np.inf
+        self._since_best[rise] = 0
         return rise

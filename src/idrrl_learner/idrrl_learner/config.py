@@ -118,8 +118,25 @@ class IDRRLConfig:
         'Optimism added to each frozen source Q (Sec 4.3.3). None takes the domain\'s '
         'largest one-step reward; 0 disables it.', default=None)
     start_dim: int = _doc('Dimension to start in (thesis: 1).', default=1)
+    plateau_window: int = _doc(
+        'Plateau rule (not the thesis\'s; 0 = off): also require that learning in the '
+        'current dimension has levelled off, i.e. the mean return of the last plateau_window '
+        'episodes has not beaten its best value so far by plateau_tolerance for '
+        'plateau_patience episodes.', default=0)
+    plateau_patience: int = _doc(
+        'Plateau rule: episodes without improvement of the windowed mean return.', default=50)
+    plateau_tolerance: float = _doc(
+        'Plateau rule: an improvement counts if the windowed mean return beats its best so '
+        'far by more than this fraction of |best|.', default=0.05)
 
     def __post_init__(self) -> None:
+        _require(_is_int(self.plateau_window) and self.plateau_window >= 0, 'plateau_window',
+                 self.plateau_window, 'an integer >= 0 (0: off)')
+        _require(_is_int(self.plateau_patience) and self.plateau_patience >= 1,
+                 'plateau_patience', self.plateau_patience, 'an integer >= 1')
+        _require(_is_real(self.plateau_tolerance) and math.isfinite(self.plateau_tolerance)
+                 and self.plateau_tolerance >= 0.0, 'plateau_tolerance',
+                 self.plateau_tolerance, 'a finite fraction >= 0')
         _require(_is_real(self.convergence_threshold)
                  and 0.0 < self.convergence_threshold <= 1.0, 'convergence_threshold',
                  self.convergence_threshold, 'a fraction in (0, 1]')

@@ -41,7 +41,25 @@ with status 0.
 
 Shutdown (Ctrl-C, SIGTERM, ``--duration-s``): the checkpoint of the completed episodes is
 already on disk (written after each one); the running episode is discarded, the CSV closed,
-and the process exits with status 0.
+and the process exits with status 0. At a normal end (``max_episodes``, ``--duration-s``) the
+node first waits, at most ``COMMAND_ACK_TIMEOUT_S``, until its last commands are acknowledged
+(the commands topic is KEEP_ALL: a recorder that lags behind still gets them).
+
+Human feedback (Sec 5.2; parameters ``feedback.*``, on by default): at start the node queues
+``<feedback.bags_root>/<run>/annotations.json`` of each run of ``feedback.runs`` (default: its
+own run_id) and it subscribes to ``/reward_annotations`` (std_msgs/String JSON snapshots;
+reliable, transient local, depth 100). A worker thread
+(:class:`~idrrl_learner.feedback_live.LiveFeedback`) parses each snapshot, reads the annotated
+episodes' states from their bags and rebuilds H; the control step that follows takes the new H
+in one swap, so bag reading never delays a step and the effect starts at the next step after
+H is ready. With ``feedback.integration`` 'shaping' the learner learns from r + w H(s') (or
+H(s, a)); with 'direct_q' the new samples' Q updates are applied at that step (during the
+demonstration phase they go to the demonstration agent and are not carried over). The CSV
+gets ``shaped_return`` and ``feedback_samples`` per episode; the episode log line and the
+feedback lines say what is held (annotations, samples, rejections by reason), and when a new
+H came into effect (bag read and arrival -> first shaped step times). Malformed snapshots,
+other runs' snapshots and stale revisions are counted and warned about (throttled); rejected
+annotations are logged with their reason; none of it stops the node.
 
 Run it with ``ros2 run idrrl_learner learner --ros-args -p algo:=idrrl -p demo_episodes:=20``;
 ``learner --help`` lists every parameter (dotted names such as ``idrrl.q.alpha``).
@@ -78,9 +96,20 @@ from rclpy.utilities import remove_ros_args
 from arm_sim import interfaces
 from arm_sim.env import arm_spec
 from arm_sim.physics import USED_JOINTS, ArmParams, action_accelerations
+from arm_sim.runtime import (
+    DEFAULT_EXECUTOR,
+    EXECUTOR_HELP,
+    check_executor,
+    publish_reliably,
+    spin_node,
+    wait_for_acks,
+)
+from idrrl_learner.annotations import ANNOTATION_TOPIC, annotation_qos_profile
 from idrrl_learner.config import flat_fields, from_flat_dict
 from idrrl_learner.demonstrations import Demonstrations
 from idrrl_learner.errors import ConfigError, IdrrlError
+from idrrl_learner.feedback import FeedbackConfig, ShapedReward, apply_direct_updates
+from idrrl_learner.feedback_live import LiveFeedback, Ready
 from idrrl_learner.online import (
     OnlineConfig,
     OnlineLearner,
@@ -88,7 +117,6 @@ from idrrl_learner.online import (
     config_conflicts,
     new_run_id,
 )
-from idrrl_learner.spin import spin_until_shutdown
 
 NODE_NAME = 'learner'
 
@@ -117,6 +145,14 @@ NODE_PARAMETERS: dict[str, tuple[type, Any, str]] = {
     'command_subscribers': (int, 1, 'Hold each command until at least this many subscriptions '
                             'to the commands topic are matched: 1 (the simulator), or 2 when a '
                             'recorder must record the first commands too (idrrl-bringup).'),
+    'executor': (str, DEFAULT_EXECUTOR, EXECUTOR_HELP),
+    'feedback.enabled': (bool, True, 'Fold human feedback in: load the annotation files of '
+                         'feedback.runs at start and apply every /reward_annotations snapshot '
+                         'of those runs (Sec 5.2).'),
+    'feedback.bags_root': (str, 'bags', 'Directory holding the recorded runs whose episode bags '
+                           'the annotations refer to (<bags_root>/<run_id>/).'),
+    'feedback.runs': (str, '', 'Comma-separated run ids whose annotations count; empty: this '
+                      "learner's own run_id (the recorder's run of idrrl-bringup)."),
     'keep_checkpoints': (str, 'last', "Per-episode checkpoints kept as checkpoints/<k>.npz (the "
                          "agent before episode k, for offline replay: idrrl-offline): 'last' "
                          "none (only checkpoint.npz), 'all', or the N newest (a string: '3')."),
@@ -127,6 +163,9 @@ _NON_NEGATIVE_INT_FIELDS = ('seed', 'demo_episodes', 'max_episodes')
 _INT_MAX = 2**62
 WARN_PERIOD_S = 5.0
 COMMAND_RETRY_PERIOD_S = 0.05
+# At a normal end, how long the node waits for its commands to be acknowledged (KEEP_ALL: a
+# recorder that lags behind would otherwise lose the last ones).
+COMMAND_ACK_TIMEOUT_S = 10.0
 
 
 # --- parameters ------------------------------------------------------------------------------
@@ -151,6 +190,8 @@ def parameter_table() -> dict[str, tuple[type, Any, str]]:
         if optional:
             help_text = f'{help_text} (NaN stands for None.)'
         table[key] = (base, default, help_text)
+    for key, (ftype, default, help_text) in flat_fields(FeedbackConfig).items():
+        table[f'feedback.{key}'] = (_base_type(ftype)[0], default, help_text)
     table.update(NODE_PARAMETERS)
     return table
 
@@ -214,10 +255,10 @@ def stamp_ns(header: Any) -> int:
 
 
 def _finite(values: Sequence[float], reason: str, what: str) -> np.ndarray:
-    arr = np.asarray(values, dtype=np.float64)
-    if not np.all(np.isfinite(arr)):
-        raise Rejected(reason, f'{what} holds a non-finite value: {arr.tolist()}')
-    return arr
+    # A Python loop over the few values: a third of np.isfinite's cost on arrays this small.
+    if not all(map(math.isfinite, values)):
+        raise Rejected(reason, f'{what} holds a non-finite value: {list(values)}')
+    return np.array(values, dtype=np.float64)
 
 
 def parse_joint_state(msg: Any) -> np.ndarray:
@@ -320,6 +361,7 @@ class LearnerNode(Node):
         super().__init__(NODE_NAME, context=context, parameter_overrides=parameter_overrides)
         self.drops: Counter[str] = Counter()
         self.commands_sent = 0
+        self.publish_retries = 0
         self.done = Future()
         self._last_warn: dict[str, float] = {}
         self._drops_logged: Counter[str] = Counter()
@@ -328,11 +370,18 @@ class LearnerNode(Node):
         self._pending_cmd: Any = None
         self._arm = ArmParams()
         self.learner: OnlineLearner | None = None
+        self.feedback: LiveFeedback | None = None
+        self.feedback_installed: Ready | None = None
+        # (arrival -> ready, arrival -> first shaped step) in ns, per snapshot swapped in.
+        self.feedback_latencies_ns: list[tuple[int, int]] = []
+        self._fb_first: Ready | None = None
         try:
             self._setup()
         except BaseException:
             if self.learner is not None:
                 self.learner.close()
+            if self.feedback is not None:
+                self.feedback.close()
             super().destroy_node()
             raise
 
@@ -354,6 +403,7 @@ class LearnerNode(Node):
         self.max_episodes = int(values['max_episodes'])
         self.shutdown_when_done = bool(values['shutdown_when_done'])
         self.command_subscribers = int(values['command_subscribers'])
+        self.executor_kind = check_executor(values['executor'])
         if self.max_episodes < 0:
             msg = f'max_episodes = {self.max_episodes} is invalid: expected >= 0 (0: unlimited)'
             raise ConfigError(msg)
@@ -410,13 +460,88 @@ class LearnerNode(Node):
             self.create_subscription(interfaces.message_class(topics[topic].type_name), topic,
                                      self._callback(part, parse), qos)
         self._cmd_type = interfaces.message_class(topics[interfaces.COMMANDS].type_name)
+        # The 8 commands, built once (not a message and a list per step). Message objects, not
+        # rclpy's serialize_message bytes: those carry uninitialised alignment padding.
+        self._commands = [self._cmd_type(data=[
+            float(a) for a in action_accelerations(action, self._arm)])
+            for action in range(spec.n_actions)]
         self._cmd_pub = self.create_publisher(
             self._cmd_type, interfaces.COMMANDS,
             interfaces.qos_profile(interfaces.COMMAND_QOS))
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(COMMAND_RETRY_PERIOD_S, self._retry_command, clock=steady)
+        if values['feedback.enabled']:
+            self._setup_feedback(values, spec, run_dir.run_id)
         if self.max_episodes and self.learner.episodes_done >= self.max_episodes:
             self._finish_run(self.learner)
+
+    def _setup_feedback(self, values: dict[str, Any], spec: Any, run_id: str) -> None:
+        config = from_flat_dict(FeedbackConfig, {
+            key[len('feedback.'):]: values[key] for key in values
+            if key.startswith('feedback.') and key[len('feedback.'):] in flat_fields(
+                FeedbackConfig)})
+        runs = [r.strip() for r in str(values['feedback.runs']).split(',') if r.strip()]
+        runs = runs or [run_id]
+        bags_root = Path(str(values['feedback.bags_root'])).expanduser()
+        log = self.get_logger()
+
+        def to_log(level: str, text: str) -> None:
+            # One call site per severity: rclpy refuses a second severity at the same line.
+            if level == 'warning':
+                log.warning(text)
+            else:
+                log.info(text)
+
+        bag_source: list[Any] = []
+
+        def source(run: str, episode: int) -> Any:
+            # Built on first use, in the worker: importing the bag readers (rosbags) costs
+            # ~0.2 s that the node's start need not wait for.
+            if not bag_source:
+                from idrrl_learner.feedback_bags import ArmDecoder, BagEpisodeSource
+
+                bag_source.append(BagEpisodeSource(bags_root, ArmDecoder()))
+            return bag_source[0](run, episode)
+
+        self.feedback = LiveFeedback(spec, config, source, runs=runs, log=to_log)
+        # The callback only queues the text: parsing and bag reading are the worker's.
+        self.create_subscription(
+            interfaces.message_class('std_msgs/msg/String'), ANNOTATION_TOPIC,
+            lambda msg: self.feedback.offer(msg.data) if self.feedback else None,
+            annotation_qos_profile())
+        self.feedback.load_run_files(bags_root)
+        log.info(f'human feedback on ({config.integration}, {config.target}, weight '
+                 f'{config.shaping_weight:g}, width {config.width:g}): annotations of runs '
+                 f'{runs} over the bags in {bags_root}, from {ANNOTATION_TOPIC} and '
+                 'annotations.json')
+
+    def _install_feedback(self, learner: OnlineLearner) -> None:
+        """Swap in a new H made by the worker (the effect starts at this step)."""
+        ready = self.feedback.take_ready() if self.feedback is not None else None
+        if ready is None:
+            return
+        config = ready.feedback.config
+        if config.integration == 'shaping':
+            learner.shaping = ShapedReward(ready.feedback).one if ready.samples else None
+        else:
+            n = apply_direct_updates(learner.agent, ready.feedback)
+            self.get_logger().info(f'feedback: {n} direct Q updates applied')
+        learner.feedback_samples = ready.samples
+        self.feedback_installed = ready
+        self._fb_first = ready
+
+    def _note_first_shaped_step(self) -> None:
+        ready, self._fb_first = self._fb_first, None
+        if ready is None:
+            return
+        now = time.monotonic_ns()
+        pair = (ready.ready_ns - ready.arrival_ns, now - ready.arrival_ns)
+        self.feedback_latencies_ns.append(pair)
+        self.get_logger().info(
+            f'feedback revision {ready.report.revision} of run {ready.report.run_id!r} in effect:'
+            f' {ready.annotations} annotations, {ready.samples} samples; bags read and H '
+            f'rebuilt {pair[0] * 1e-6:.1f} ms after arrival, first shaped step '
+            f'{pair[1] * 1e-6:.1f} ms after arrival')
 
     # validation and counting
 
@@ -451,6 +576,8 @@ class LearnerNode(Node):
         learner = self.learner
         if learner is None or self._finished:
             return
+        if self.feedback is not None and self.feedback.has_ready:
+            self._install_feedback(learner)
         state = np.concatenate([parts['joints'], parts['ball']])
         rew: RewardPart = parts['reward']
         status = rew.status
@@ -478,6 +605,8 @@ class LearnerNode(Node):
                 return
             action = learner.step(rew.reward, state, status == interfaces.STATUS_TERMINATED,
                                   status == interfaces.STATUS_TRUNCATED, stamp_ns=stamp)
+            if self._fb_first is not None:
+                self._note_first_shaped_step()
         except IdrrlError as err:
             log.error(f'learner: {err}')
             if learner.in_episode:
@@ -496,8 +625,7 @@ class LearnerNode(Node):
         self._publish(learner.start_episode(state, stamp_ns=stamp, source_episode=episode))
 
     def _publish(self, action: int) -> None:
-        msg = self._cmd_type()
-        msg.data = [float(a) for a in action_accelerations(action, self._arm)]
+        msg = self._commands[action]
         if self._cmd_pub.get_subscription_count() < self.command_subscribers:
             # Not everyone listens yet (discovery): a volatile publish would be lost and the
             # lockstep simulator would wait for it forever (or a recorder miss it). Sent by
@@ -505,15 +633,24 @@ class LearnerNode(Node):
             self._pending_cmd = msg
             return
         self._pending_cmd = None
-        self._cmd_pub.publish(msg)
+        self._send(msg)
+
+    def _send(self, msg: Any) -> None:
+        # KEEP_ALL: a subscriber far behind (a loaded recorder) makes this wait, never drop.
+        self.publish_retries += publish_reliably(self._cmd_pub, msg, self.context,
+                                                 self._on_blocked)
         self.commands_sent += 1
+
+    def _on_blocked(self, attempts: int, blocked_s: float) -> None:
+        self.get_logger().warning(
+            f'a command subscriber is {blocked_s:.1f} s behind: the command waited for its '
+            f'acknowledgements {attempts} time(s) (KEEP_ALL)', throttle_duration_sec=5.0)
 
     def _retry_command(self) -> None:
         if (self._pending_cmd is not None
                 and self._cmd_pub.get_subscription_count() >= self.command_subscribers):
             msg, self._pending_cmd = self._pending_cmd, None
-            self._cmd_pub.publish(msg)
-            self.commands_sent += 1
+            self._send(msg)
 
     def _after_episode(self, learner: OnlineLearner) -> None:
         rec = learner.last_record
@@ -527,6 +664,11 @@ class LearnerNode(Node):
                          f'{learner.config.algo} starts in d={learner.current_dim}')
         elif learner.current_dim != rec.dim:
             parts.append(f'moving to d={learner.current_dim}')
+        if self.feedback_installed is not None:
+            fb = self.feedback_installed
+            rej = dict(sorted(fb.rejected.items())) or 'none'
+            parts.append(f'shaped return {rec.shaped_return:g}; feedback held: '
+                         f'{fb.annotations} annotations, {fb.samples} samples, rejected {rej}')
         new_drops = self.drops - self._drops_logged
         if new_drops:
             parts.append(f'dropped since the last episode: {dict(sorted(new_drops.items()))}')
@@ -570,6 +712,11 @@ class LearnerNode(Node):
                 except (OSError, IdrrlError) as err:
                     log.error(f'final checkpoint failed: {err}')
             learner.close()
+            if self.feedback is not None:
+                self.feedback.close()
+                fb_drops = dict(sorted(self.feedback.drops.items())) or 'none'
+                log.info(f'feedback: {self.feedback.applied} snapshot(s) applied; dropped '
+                         f'snapshots: {fb_drops}')
             summary = dict(sorted(self.drops.items())) or 'none'
             where = learner.run_dir.path if learner.run_dir is not None else '(no run directory)'
             log.info(f'{learner.episodes_done} episodes in {where}; dropped messages: {summary}')
@@ -629,7 +776,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.duration_s is not None:
             node.stop_after(args.duration_s)
-        spin_until_shutdown(node, node.done)
+        spin_node(node, node.executor_kind, node.done)
+        if node.context.ok():  # a normal end: the recorder still gets the last commands
+            wait_for_acks([node._cmd_pub], COMMAND_ACK_TIMEOUT_S)
     finally:
         node.destroy_node()
         rclpy.try_shutdown()

@@ -67,6 +67,7 @@ import csv
 import hashlib
 import io
 import json
+import math
 import os
 import re
 import shutil
@@ -109,8 +110,14 @@ PHASE_LEARN = 'learn'
 SIDECAR_FORMAT = 'idrrl-online-run'
 SIDECAR_VERSION = 1
 
-CSV_COLUMNS = ('episode', 'segment', 'phase', 'algo', 'source_episode', 'return', 'steps',
-               'dim', 'unchanged_fraction', 'reason', 'wall_s', 'sim_s', 'total_steps')
+# 'return' is the domain (unshaped) return; 'shaped_return' the return learned from (r plus
+# the human feedback, equal to 'return' without feedback) and 'feedback_samples' the feedback
+# samples held at the episode's end. Both were appended later: a run whose CSV has the older
+# header (LEGACY_CSV_COLUMNS) keeps it, and its rows, when resumed.
+LEGACY_CSV_COLUMNS = ('episode', 'segment', 'phase', 'algo', 'source_episode', 'return',
+                      'steps', 'dim', 'unchanged_fraction', 'reason', 'wall_s', 'sim_s',
+                      'total_steps')
+CSV_COLUMNS = LEGACY_CSV_COLUMNS + ('shaped_return', 'feedback_samples')
 
 REASON_TERMINATED = 'terminated'
 REASON_TRUNCATED = 'truncated'
@@ -215,6 +222,8 @@ class EpisodeRecord(NamedTuple):
     wall_s: float
     sim_s: float | None          # from the stamps given, if any
     total_steps: int             # steps of the whole run so far
+    shaped_return: float | None = None  # return learned from (None: not recorded)
+    feedback_samples: int = 0    # human-feedback samples held at the episode's end
 
     def csv_row(self) -> list[str]:
         def opt(v: object) -> str:
@@ -222,7 +231,9 @@ class EpisodeRecord(NamedTuple):
         return [str(self.episode), str(self.segment), self.phase, self.algo,
                 opt(self.source_episode), repr(float(self.episode_return)), str(self.steps),
                 str(self.dim), repr(float(self.unchanged_fraction)), self.reason,
-                repr(float(self.wall_s)), opt(self.sim_s), str(self.total_steps)]
+                repr(float(self.wall_s)), opt(self.sim_s), str(self.total_steps),
+                repr(float(self.episode_return if self.shaped_return is None
+                           else self.shaped_return)), str(self.feedback_samples)]
 
 
 def new_run_id(now: datetime | None = None) -> str:
@@ -333,6 +344,8 @@ class EpisodeLog:
     def __init__(self, path: Path) -> None:
         self.path = path
         header = ','.join(CSV_COLUMNS)
+        legacy = ','.join(LEGACY_CSV_COLUMNS)
+        self._width = len(CSV_COLUMNS)
         first, last = b'', b''
         if path.exists():
             with path.open('rb') as fh:
@@ -346,7 +359,9 @@ class EpisodeLog:
                 self._write(header + '\n')
                 return
             got = first.decode('utf-8', 'replace').rstrip('\r\n')
-            if got != header:
+            if got == legacy:
+                self._width = len(LEGACY_CSV_COLUMNS)  # a run from before the new columns
+            elif got != header:
                 msg = f'{path} has header {got!r}, expected {header!r}'
                 raise CheckpointError(msg)
             if last != b'\n':
@@ -363,7 +378,7 @@ class EpisodeLog:
 
     def append(self, record: EpisodeRecord) -> None:
         buf = io.StringIO()
-        csv.writer(buf, lineterminator='\n').writerow(record.csv_row())
+        csv.writer(buf, lineterminator='\n').writerow(record.csv_row()[:self._width])
         self._write(buf.getvalue())
 
     def close(self) -> None:
@@ -473,6 +488,13 @@ class OnlineLearner:
         self.orphan_rows = 0
         self._log: EpisodeLog | None = None
         self._unsaved = False
+        # Human feedback (Sec 5.2): shaping(s, a, r, s') -> the reward learned from, e.g.
+        # feedback.ShapedReward(...).one; None learns from r. Set by the owner (the node swaps
+        # it when new feedback is ready); feedback_samples is logged per episode in the CSV.
+        self.shaping: Callable[[np.ndarray, int, float, np.ndarray], float] | None = None
+        self.feedback_samples = 0
+        self._s = np.zeros(spec.n_states)
+        self._ep_shaped_return = 0.0
         # Demonstrations collected in phase 'demo'.
         self._demo_chunks: list[np.ndarray] = []
         self._demo_returns: list[float] = []
@@ -545,7 +567,9 @@ class OnlineLearner:
         self._q = self.agent.q_values(self._feats)
         self._action = int(self.agent.select(self._q)[0])
         self._in_episode = True
+        self._s = s[0].copy()
         self._ep_return = 0.0
+        self._ep_shaped_return = 0.0
         self._ep_len = 0
         self._ep_unchanged = 0
         self._ep_states = [s[0].copy()] if self.phase == PHASE_DEMO else []
@@ -581,13 +605,21 @@ class OnlineLearner:
             raise StateError(msg)
         s2 = as_states(next_state, self.spec.n_states, 'next_state').reshape(1, -1)
         term = bool(terminated)
+        r_learn = r
+        if self.shaping is not None:
+            r_learn = float(self.shaping(self._s, self._action, r, s2[0]))
+            if not math.isfinite(r_learn):
+                msg = f'the shaping hook returned {r_learn} for reward {r}: expected finite'
+                raise StateError(msg)
         agent = self.agent
         feats2 = agent.features(s2)
         q2 = agent.q_values(feats2)
         # Terminated only, never terminated | truncated: a truncated s2 is bootstrapped from.
-        res = agent.update(self._feats, self._q, np.array([self._action]), np.array([r]),
+        res = agent.update(self._feats, self._q, np.array([self._action]), np.array([r_learn]),
                            feats2, q2, np.array([term]))
+        self._s = s2[0].copy()
         self._ep_return += r
+        self._ep_shaped_return += r_learn
         self._ep_len += 1
         self._ep_unchanged += int(res.greedy_unchanged[0])
         self.total_steps += 1
@@ -646,7 +678,8 @@ class OnlineLearner:
                else (self._ep_stamp - self._ep_stamp0) * 1e-9)
         record = EpisodeRecord(self.episodes_done, self.segment, self.phase, self.agent.kind,
                                self._ep_source, self._ep_return, self._ep_len, dim, frac, reason,
-                               wall, sim, self.total_steps)
+                               wall, sim, self.total_steps, self._ep_shaped_return,
+                               int(self.feedback_samples))
         self.last_record = record
         self.episodes_done += 1
         self._unsaved = True

@@ -28,7 +28,7 @@ can store it with ``np.savez`` and load it with ``allow_pickle=False``;
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any, ClassVar, Self
 
 import numpy as np
@@ -215,6 +215,14 @@ class Reducer(ABC):
         Lets a batch of learners with one fitted reducer each project all their states in
         one batched product. Non-linear reducers return None.
         """
+        return None
+
+    @classmethod
+    def stacked_transform(cls, reducers: Sequence[Reducer]) -> Callable[[np.ndarray],
+                                                                        np.ndarray] | None:
+        """For non-affine reducers: one function mapping states (B, n) to all n code components
+        (B, n), row b through ``reducers[b]``, or None if this kind has no such batched path
+        (the caller then loops over ``transform_unchecked``)."""
         return None
 
     def _check_d(self, d: object) -> int:
@@ -729,3 +737,10 @@ def make_reducer(kind: str, **kw: Any) -> Reducer:
     except TypeError as err:
         msg = f'bad arguments for reducer {kind!r}: {err}'
         raise ReducerError(msg) from err
+
+
+# Kinds that live in their own modules join the registry when this module is imported, so that
+# REDUCERS and make_reducer know them (a checkpoint naming 'cae' loads without further imports).
+# Neither imports torch or scipy at import time (fitting a CAE imports torch, a Kernel PCA scipy).
+from idrrl_learner import reducers_cae as _reducers_cae  # noqa: E402, F401
+from idrrl_learner import reducers_kpca as _reducers_kpca  # noqa: E402, F401

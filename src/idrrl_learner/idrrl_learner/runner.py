@@ -26,6 +26,8 @@ class TrainingLog:
     reached: np.ndarray      # episode ended by termination (goal), not truncation
     dims: np.ndarray         # dimension learned in during the episode
     unchanged: np.ndarray    # fraction of steps whose greedy action the update left alone
+    # Return of the rewards learned from (with a ``shaping`` hook); None without one.
+    shaped_returns: np.ndarray | None = None
 
     @property
     def total_steps(self) -> int:
@@ -34,11 +36,13 @@ class TrainingLog:
 
 Observer = Callable[[np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray | None,
                      np.ndarray], bool]
+# shaping(states, actions, rewards, next_states) -> the rewards to learn from, shape (B,).
+Shaping = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 
 
 def train(agent: ReuseAgent, env: VectorEnv, episodes: int, *, seed: int,
           progress: Callable[[int], None] | None = None,
-          observer: Observer | None = None) -> TrainingLog:
+          observer: Observer | None = None, shaping: Shaping | None = None) -> TrainingLog:
     """Run ``episodes`` episodes for each of the agent's learners in ``env``.
 
     ``progress`` is called with the number of newly finished episodes (summed over learners).
@@ -46,6 +50,10 @@ def train(agent: ReuseAgent, env: VectorEnv, episodes: int, *, seed: int,
     then after every step as ``observer(next_obs, rewards, terminated, truncated, obs)``
     where ``obs`` is ``next_obs`` with ended copies already restarted; returning True stops
     training early (the log then holds zeros for episodes not run).
+
+    ``shaping`` (e.g. :class:`idrrl_learner.feedback.ShapedReward`) turns each step's domain
+    rewards into the rewards the agent learns from; ``log.returns`` stays the domain return and
+    ``log.shaped_returns`` holds the return of the learned-from rewards.
     """
     b = agent.num_learners
     if env.num_envs != b:
@@ -56,9 +64,11 @@ def train(agent: ReuseAgent, env: VectorEnv, episodes: int, *, seed: int,
         raise ConfigError(msg)
     log = TrainingLog(np.zeros((b, episodes)), np.zeros((b, episodes), dtype=np.int64),
                       np.zeros((b, episodes), dtype=bool), np.zeros((b, episodes), dtype=np.int64),
-                      np.zeros((b, episodes)))
+                      np.zeros((b, episodes)),
+                      None if shaping is None else np.zeros((b, episodes)))
     done_eps = np.zeros(b, dtype=np.int64)
     ep_return = np.zeros(b)
+    ep_shaped = np.zeros(b)
     ep_len = np.zeros(b, dtype=np.int64)
     ep_unchanged = np.zeros(b, dtype=np.int64)
     obs = env.reset(seed=seed)
@@ -74,8 +84,10 @@ def train(agent: ReuseAgent, env: VectorEnv, episodes: int, *, seed: int,
         obs2, rewards, terminated, truncated = env.step(actions)
         feats2 = agent.features(obs2)
         q2 = agent.q_values(feats2)
-        res = agent.update(feats, q, actions, rewards, feats2, q2, terminated, active)
+        learned = rewards if shaping is None else shaping(obs, actions, rewards, obs2)
+        res = agent.update(feats, q, actions, learned, feats2, q2, terminated, active)
         ep_return += rewards
+        ep_shaped += learned
         ep_len += 1
         ep_unchanged += res.greedy_unchanged
         ended = (terminated | truncated) & active
@@ -84,6 +96,8 @@ def train(agent: ReuseAgent, env: VectorEnv, episodes: int, *, seed: int,
             k = done_eps[idx]
             frac = ep_unchanged / np.maximum(ep_len, 1)
             log.returns[idx, k] = ep_return[idx]
+            if log.shaped_returns is not None:
+                log.shaped_returns[idx, k] = ep_shaped[idx]
             log.lengths[idx, k] = ep_len[idx]
             log.reached[idx, k] = terminated[idx]
             log.dims[idx, k] = agent.current_dim[idx]
@@ -91,6 +105,7 @@ def train(agent: ReuseAgent, env: VectorEnv, episodes: int, *, seed: int,
             agent.end_episodes(ended, frac)
             done_eps[idx] += 1
             ep_return[idx] = 0.0
+            ep_shaped[idx] = 0.0
             ep_len[idx] = 0
             ep_unchanged[idx] = 0
             if progress is not None:
@@ -104,6 +119,7 @@ def train(agent: ReuseAgent, env: VectorEnv, episodes: int, *, seed: int,
         else:
             q = res.q_next
         feats = feats2
+        obs = obs2  # the state the next action is taken in (restarted copies: their start)
         if observer is not None and observer(stepped, rewards, terminated, truncated, obs2):
             break
     return log

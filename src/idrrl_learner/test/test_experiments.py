@@ -170,7 +170,7 @@ def test_unknown_claim_kind_raises() -> None:
 
 def test_registry_is_consistent() -> None:
     assert 'main' in EXPERIMENTS
-    kinds = {'faster', 'slower', 'same_final', 'worse_final', 'no_difference'}
+    kinds = {'faster', 'slower', 'same_final', 'worse_final', 'no_difference', 'fewer_states'}
     for name, exp in EXPERIMENTS.items():
         assert exp.name == name
         labels = [c.label for c in exp.conditions]

@@ -376,6 +376,6 @@ def test_factories() -> None:
     with pytest.raises(ConfigError, match=r"unknown domain 'mc5d'; known domains: .*mc2d, mc3d"):
         make_env('mc5d')
     with pytest.raises(ConfigError, match='unknown domain'):
-        make_vector_env('swimmer9', 2)
+        make_vector_env('submarine', 2)
     with pytest.raises(ConfigError, match='fixes n_axes=2, got n_axes=1'):
         make_env('mc3d', n_axes=1)

@@ -62,10 +62,10 @@ def test_registry_has_the_three_kinds() -> None:
 def test_unknown_kind_lists_the_known() -> None:
     with pytest.raises(
         ReducerError,
-        match=r"unknown reducer kind 'cae'; known kinds: identity, "
+        match=r"unknown reducer kind 'umap'; known kinds: cae, identity, kpca, "
         r'pca, random',
     ):
-        make_reducer('cae')
+        make_reducer('umap')
     with pytest.raises(ReducerError, match="bad arguments for reducer 'pca'"):
         make_reducer('pca', seed=1)
 
@@ -402,7 +402,7 @@ def test_state_dict_is_checked_on_load() -> None:
         Reducer.from_state_dict({k: v for k, v in state.items() if k != 'components'})
     with pytest.raises(ReducerError, match='version 2, expected 1'):
         Reducer.from_state_dict({**state, 'format_version': 2})
-    with pytest.raises(ReducerError, match="unknown reducer kind 'cae'"):
-        Reducer.from_state_dict({**state, 'kind': 'cae'})
+    with pytest.raises(ReducerError, match="unknown reducer kind 'umap'"):
+        Reducer.from_state_dict({**state, 'kind': 'umap'})
     with pytest.raises(ReducerError, match=r"'mean' must be a numeric array of shape \(5,\)"):
         Reducer.from_state_dict({**state, 'mean': np.zeros(4)})

@@ -10,7 +10,10 @@ from collections.abc import Callable
 from typing import Any, NamedTuple
 
 from idrrl_learner.domains.base import DomainSpec, Env, VectorEnv
+from idrrl_learner.domains.maze import MazeEnv, MazeVectorEnv
 from idrrl_learner.domains.mountain_car import MountainCarEnv, MountainCarVectorEnv
+from idrrl_learner.domains.swimmer import MAX_LINKS as _SWIMMER_MAX_LINKS
+from idrrl_learner.domains.swimmer import SwimmerEnv, SwimmerVectorEnv, swimmer_domain_name
 from idrrl_learner.errors import ConfigError
 
 __all__ = [
@@ -93,3 +96,18 @@ for _n_axes in (1, 2, 3):
         fixed={'n_axes': _n_axes},
     )
 del _n_axes
+
+# Any n-link swimmer (Sec 3.3) is 'swimmer<n>' (2n + 2 states) and 'swimmer<n>-body' (2n
+# states: without the centre's velocity, as in the thesis's Fig 4.8-4.10); the thesis uses 3 and 6.
+for _n_links in range(2, _SWIMMER_MAX_LINKS + 1):
+    for _center_velocity in (True, False):
+        register_domain(
+            swimmer_domain_name(_n_links, _center_velocity),
+            SwimmerEnv,
+            SwimmerVectorEnv,
+            fixed={'n_links': _n_links, 'center_velocity': _center_velocity},
+        )
+del _n_links, _center_velocity
+
+# The deceptive maze of Sec 5.3.1 (Fig 5.3).
+register_domain('maze', MazeEnv, MazeVectorEnv)

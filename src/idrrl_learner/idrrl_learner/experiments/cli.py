@@ -17,6 +17,12 @@ ANALYSES = {
     'table4.1': ('Table 4.1, Fig 4.12-4.13',
                  'Ball balancing: PCA spectrum of the learned Q-learning demonstrations '
                  '(standardised and raw); --demo-sets sets, --demo-states states each'),
+    'fig5.4': ('Fig 5.4', 'Deceptive maze with and without human feedback (a virtual user '
+               'annotating recorded bags at episodes 10, 50, 100); --with-direct-q adds the '
+               'direct-Q-update integration'),
+    'fig5.5': ('Fig 5.5', 'Personalized path planning: negative feedback on a recorded '
+               'traversal near the stairs and the corner, then re-planning'),
+    'maze-layout': ('Fig 5.3', 'Draw the deceptive maze (maze-layout.png in --out)'),
 }
 
 
@@ -41,6 +47,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--demo-states', type=int, default=None,
                    help='table4.1 only: states per demonstration set (default: 10000, '
                         '2000 with --quick)')
+    p.add_argument('--with-direct-q', action='store_true',
+                   help='fig5.4 only: also run the direct-Q-update integration of the feedback')
     p.add_argument('--jobs', type=int, default=default_jobs(),
                    help='conditions run in parallel processes (default: %(default)s)')
     group = p.add_argument_group('IDRRL settings (dotted names as in ROS parameters)')
@@ -57,6 +65,9 @@ def main(argv: list[str] | None = None) -> int:
         for name, (figure, title) in ANALYSES.items():
             print(f'{name:8s} {figure:16s} {title}')
         return 0 if args.list else 2
+    if args.name in ('fig5.4', 'fig5.5', 'maze-layout'):
+        from idrrl_learner.experiments.maze_feedback import run_from_cli
+        return run_from_cli(args)
     if args.name in ANALYSES:
         return _run_table41(parser, args)
     if args.name not in EXPERIMENTS:

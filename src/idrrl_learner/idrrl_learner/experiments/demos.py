@@ -8,6 +8,13 @@
   Q-learning run; several sets are collected in one vectorised batch.
 - ``learned``: every episode of those Q-learning runs, recorded while they learn, whatever its
   outcome (ball balancing, Sec 4.2.1.3: "learned trajectories from Q-Learning").
+- ``best``: for domains without a goal (the swimmers, Sec 4.2.1.2: "we gather demonstrations
+  by learning in the domain with Q-Learning ... These demonstrations represent the best
+  policies found with Q-Learning"): the highest-return episodes among the first
+  :data:`BEST_DEMO_EPISODES` episodes of a learning Q-learning run, best first, until the set
+  is full (10,000 states are the best 20 of 200 swimmer episodes of 500 steps). In quick mode
+  (``quick=True``) the pool is only :data:`QUICK_BEST_DEMO_EPISODES` episodes and a set holds
+  what they hold if that is fewer than asked; such sets are cached apart ('best-quick').
 
 Domains that live in another package ('arm', from ``arm_sim``, a declared dependency) are
 registered on first use by :func:`ensure_domain`, so importing the core never imports them.
@@ -19,7 +26,9 @@ spread over runs includes the spread over demonstrations. Sets are cached as ``.
 
 from __future__ import annotations
 
+import hashlib
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -44,6 +53,8 @@ from idrrl_learner.runner import train
 
 RANDOM_DEMO_STEPS = 2000
 LEARNING_DEMO_MAX_EPISODES = 5000
+BEST_DEMO_EPISODES = 200
+QUICK_BEST_DEMO_EPISODES = 4
 LEARNED = AcceptRule('learned')
 """Every episode of a learning Q-learner, accepted whatever its length or outcome."""
 _RULES: dict[str, AcceptRule] = {'good': GOOD, 'bad': BAD, 'learned': LEARNED}
@@ -68,49 +79,125 @@ def ensure_domain(domain: str) -> None:
     register_domain(DOMAIN_NAME, ArmBalanceEnv, ArmBalanceVectorEnv)
 
 
+def domain_kwargs(domain: str, pairs: tuple[tuple[str, Any], ...]) -> dict[str, Any]:
+    """Environment keyword arguments from an experiment's ``env_kwargs`` pairs.
+
+    For 'arm', a 'params' entry given as ``((field, value), ...)`` becomes an
+    ``arm_sim.physics.ArmParams`` (imported here, on use, like :func:`ensure_domain`).
+    """
+    kw = dict(pairs)
+    if domain == 'arm' and isinstance(kw.get('params'), tuple):
+        ensure_domain(domain)
+        from arm_sim.physics import ArmParams
+        try:
+            kw['params'] = ArmParams(**dict(kw['params']))
+        except (TypeError, ValueError) as err:
+            msg = f"env_kwargs params = {kw['params']!r} is not a valid ArmParams: {err}"
+            raise ConfigError(msg) from err
+    return kw
+
+
+def _env_tag(env_kwargs: dict[str, Any] | None) -> str:
+    """Cache-name suffix for non-default environment arguments ('' for none)."""
+    if not env_kwargs:
+        return ''
+    text = repr(sorted(env_kwargs.items()))
+    return '-env' + hashlib.sha256(text.encode()).hexdigest()[:10]
+
+
 def _cache_path(cache_dir: Path, domain: str, quality: str, n_states: int, seed: int) -> Path:
     return Path(cache_dir) / f'{domain}-{quality}-{n_states}-seed{seed}.npz'
 
 
 def make_demonstration_sets(domain: str, quality: str, n_states: int, seeds: list[int], *,
-                            q_cfg: QLearningConfig,
-                            cache_dir: Path | None = None) -> list[Demonstrations]:
-    """One set of ``n_states`` demonstration states per seed (loaded from the cache if there)."""
-    if quality not in ('random', *_RULES):
-        msg = (f'unknown demonstration quality {quality!r}: expected good, bad, learned or '
-               'random')
+                            q_cfg: QLearningConfig, cache_dir: Path | None = None,
+                            quick: bool = False,
+                            env_kwargs: dict[str, Any] | None = None) -> list[Demonstrations]:
+    """One set of ``n_states`` demonstration states per seed (loaded from the cache if there).
+
+    ``quick`` only changes 'best' sets (a smaller pool of Q-learning episodes, see above).
+    ``env_kwargs`` go to every environment built (e.g. other arm physics); sets collected
+    with them are cached under their own names.
+    """
+    env_kw = dict(env_kwargs or {})
+    if quality not in ('random', 'best', *_RULES):
+        msg = (f'unknown demonstration quality {quality!r}: expected good, bad, learned, '
+               'best or random')
         raise DemonstrationError(msg)
     ensure_domain(domain)
+    label = 'best-quick' if quality == 'best' and quick else quality   # cache file name only
+    label += _env_tag(env_kw)
     found: dict[int, Demonstrations] = {}
     if cache_dir is not None:
         for s in seeds:
-            path = _cache_path(cache_dir, domain, quality, n_states, s)
+            path = _cache_path(cache_dir, domain, label, n_states, s)
             if path.is_file():
                 found[s] = Demonstrations.load(path)
     missing = [s for s in seeds if s not in found]
     if missing:
         if quality == 'random':
-            env = make_env(domain, max_episode_steps=RANDOM_DEMO_STEPS)
+            env = make_env(domain, max_episode_steps=RANDOM_DEMO_STEPS, **env_kw)
             fresh = {s: collect(env, random_policy(env.spec.n_actions), n_states, seed=s,
                                 quality='random') for s in missing}
+        elif quality == 'best':
+            pool = QUICK_BEST_DEMO_EPISODES if quick else BEST_DEMO_EPISODES
+            fresh = dict(zip(missing, _best_of_learning(domain, n_states, missing, q_cfg, pool,
+                                                        strict=not quick, env_kw=env_kw),
+                             strict=True))
         else:
             fresh = dict(zip(missing, _from_learning(domain, _RULES[quality], n_states,
-                                                     missing, q_cfg), strict=True))
+                                                     missing, q_cfg, env_kw), strict=True))
         for s, demos in fresh.items():
             if cache_dir is not None:
-                path = _cache_path(cache_dir, domain, quality, n_states, s)
+                path = _cache_path(cache_dir, domain, label, n_states, s)
                 path.parent.mkdir(parents=True, exist_ok=True)
                 demos.save(path, overwrite=True)
             found[s] = demos
     return [found[s] for s in seeds]
 
 
+def _best_of_learning(domain: str, n_states: int, seeds: list[int], q_cfg: QLearningConfig,
+                      pool: int, *, strict: bool = True,
+                      env_kw: dict[str, Any] | None = None) -> list[Demonstrations]:
+    """The best episodes (by return) of the first ``pool`` episodes of each Q-learning run;
+    with ``strict=False`` a pool too small for ``n_states`` gives all it has."""
+    env_kw = env_kw or {}
+    steps = make_env(domain, **env_kw).spec.max_episode_steps
+    everything = _from_learning(domain, LEARNED, pool * (steps + 1), seeds, q_cfg, env_kw)
+    out = []
+    for demos in everything:
+        # Only whole episodes compete (the set gathered for "learned" may end mid-episode).
+        complete = [e for e in range(demos.n_episodes)
+                    if len(demos.episode_states(e)) == demos.episode_length[e] + 1]
+        order = sorted(complete, key=lambda e: -demos.episode_return[e])
+        chosen, total = [], 0
+        for e in order:
+            if total >= n_states:
+                break
+            chosen.append(e)
+            total += demos.episode_length[e] + 1
+        if total < n_states and strict:
+            msg = (f'best demonstrations: {len(complete)} Q-learning episodes on {domain} hold '
+                   f'only {total} states, {n_states} wanted')
+            raise DemonstrationError(msg)
+        states = np.concatenate([demos.episode_states(e) for e in chosen])[:n_states]
+        index = np.concatenate([np.full(len(demos.episode_states(e)), k)
+                                for k, e in enumerate(chosen)])[:n_states]
+        out.append(Demonstrations(
+            states=states, episode_index=index,
+            episode_return=demos.episode_return[chosen],
+            episode_length=demos.episode_length[chosen],
+            reached_goal=demos.reached_goal[chosen], quality='best', domain=domain))
+    return out
+
+
 def _from_learning(domain: str, rule: AcceptRule, n_states: int, seeds: list[int],
-                   q_cfg: QLearningConfig) -> list[Demonstrations]:
+                   q_cfg: QLearningConfig,
+                   env_kw: dict[str, Any] | None = None) -> list[Demonstrations]:
     """Record the accepted episodes of len(seeds) Q-learning runs while they learn."""
     ensure_domain(domain)
     b = len(seeds)
-    env = make_vector_env(domain, b)
+    env = make_vector_env(domain, b, **(env_kw or {}))
     agent = QLearningAgent(env.spec, q_cfg, num_learners=b, seed=seeds[0])
     current: list[list[np.ndarray]] = [[] for _ in range(b)]
     kept: list[list[np.ndarray]] = [[] for _ in range(b)]

@@ -17,9 +17,13 @@ import numpy as np
 from idrrl_learner.agents import DRRLAgent, IDRRLAgent, QLearningAgent, ReuseAgent
 from idrrl_learner.atomic import atomic_open
 from idrrl_learner.config import DRRLConfig, IDRRLConfig, to_flat_dict
-from idrrl_learner.domains import make_vector_env
+from idrrl_learner.domains import DomainSpec, make_vector_env
 from idrrl_learner.experiments import stats
-from idrrl_learner.experiments.demos import ensure_domain, make_demonstration_sets
+from idrrl_learner.experiments.demos import (
+    domain_kwargs,
+    ensure_domain,
+    make_demonstration_sets,
+)
 from idrrl_learner.experiments.registry import Claim, Condition, Experiment
 from idrrl_learner.experiments.report import experiment_markdown
 from idrrl_learner.reducers import make_reducer
@@ -43,10 +47,32 @@ def demo_seeds(settings: RunSettings, n_sets: int) -> list[int]:
     return [settings.seed * 1000 + k for k in range(n_sets)]
 
 
+# CAE training budget in --quick mode: a few epochs per autoencoder, enough for a first look
+# and for the quick tests, not for the reported figures (which use the reducer's defaults).
+QUICK_CAE = {'max_epochs': 8, 'patience': 3, 'min_epochs': 2}
+
+
+def reducer_kwargs(kind: str, seed: int, spec: DomainSpec, quick: bool) -> dict[str, Any]:
+    """Constructor arguments of reducer ``kind`` for a demonstration set with seed ``seed``.
+
+    Seeded kinds ('random', 'cae', 'kpca') take the demonstration set's seed; the cascade of
+    autoencoders validates on a grid over the domain's state box (Sec 4.4.2), and trains on
+    a small budget in quick mode (:data:`QUICK_CAE`).
+    """
+    if kind == 'random' or kind == 'kpca':
+        return {'seed': seed}
+    if kind == 'cae':
+        return {'seed': seed, 'low': spec.state_low, 'high': spec.state_high,
+                **(QUICK_CAE if quick else {})}
+    return {}
+
+
 def build_agent(exp: Experiment, cond: Condition, settings: RunSettings,
                 cache_dir: Path) -> tuple[ReuseAgent, Any]:
     ensure_domain(exp.domain)
-    venv = make_vector_env(exp.domain, settings.runs, max_episode_steps=exp.max_episode_steps)
+    env_kw = domain_kwargs(exp.domain, exp.env_kwargs)
+    venv = make_vector_env(exp.domain, settings.runs, max_episode_steps=exp.max_episode_steps,
+                           **env_kw)
     spec = venv.spec
     seed = settings.seed
     if cond.algo == 'q':
@@ -54,10 +80,11 @@ def build_agent(exp: Experiment, cond: Condition, settings: RunSettings,
     n_sets = max(1, min(settings.runs, settings.demo_sets))
     seeds = demo_seeds(settings, n_sets)
     sets = make_demonstration_sets(exp.domain, cond.demos, cond.n_demo_states, seeds,
-                                   q_cfg=exp.q, cache_dir=cache_dir)
+                                   q_cfg=exp.q, cache_dir=cache_dir, quick=settings.quick,
+                                   env_kwargs=env_kw)
     fitted = []
     for s, demos in zip(seeds, sets, strict=True):
-        kw = {'seed': s} if cond.reducer == 'random' else {}
+        kw = reducer_kwargs(cond.reducer, s, spec, settings.quick)
         fitted.append(make_reducer(cond.reducer, **kw).fit(demos.states))
     reducers = [fitted[b % n_sets] for b in range(settings.runs)]
     if cond.algo == 'drrl':
@@ -78,12 +105,21 @@ def run_condition(exp: Experiment, cond: Condition, settings: RunSettings,
         from tqdm import tqdm
         bar = tqdm(total=settings.runs * settings.episodes, desc=f'{exp.name} {cond.label}',
                    unit='ep', leave=False, mininterval=1.0)
+    counter = None
+    if exp.count_states:
+        from idrrl_learner.experiments.visits import VisitCounter
+        counter = VisitCounter(agent, venv.spec, exp.q.tiles, settings.episodes)
     t0 = time.perf_counter()
     log = train(agent, venv, settings.episodes, seed=settings.seed,
-                progress=None if bar is None else bar.update)
+                progress=None if bar is None else bar.update,
+                observer=None if counter is None else counter.observe)
     if bar is not None:
         bar.close()
-    return log, time.perf_counter() - t0
+    seconds = time.perf_counter() - t0
+    if counter is not None:
+        from idrrl_learner.experiments.visits import with_visits
+        log = with_visits(log, counter)
+    return log, seconds
 
 
 def _worker(args: tuple[Experiment, Condition, RunSettings]) -> tuple[TrainingLog, float]:
@@ -105,6 +141,11 @@ def run_experiment(exp: Experiment, settings: RunSettings) -> dict[str, Any]:
     summary = summarise(exp, settings, logs, seconds)
     _write_curves(out / 'curves.csv', logs)
     save_logs(out / 'runs.npz', logs)
+    if exp.count_states:
+        from idrrl_learner.experiments.visits import plot_visits, save_visits
+        save_visits(out / 'visits.npz', logs)
+        plot_visits(f'{exp.figure}: distinct states visited, {exp.title}', logs,
+                    out / 'states.png', quick=settings.quick)
     _write_json(out / 'summary.json', summary)
     from idrrl_learner.experiments.plotting import plot_balance, plot_experiment
     plot_experiment(exp, logs, out / 'plot.png', quick=settings.quick)
@@ -119,7 +160,9 @@ def run_experiment(exp: Experiment, settings: RunSettings) -> dict[str, Any]:
 
 def summarise(exp: Experiment, settings: RunSettings, logs: dict[str, TrainingLog],
               seconds: dict[str, float]) -> dict[str, Any]:
-    metrics = {label: stats.per_run_metrics(log.returns) for label, log in logs.items()}
+    from idrrl_learner.experiments.visits import visits_metrics
+    metrics = {label: {**stats.per_run_metrics(log.returns), **visits_metrics(log)}
+               for label, log in logs.items()}
     conds: dict[str, Any] = {}
     for label, log in logs.items():
         m = metrics[label]
@@ -147,6 +190,7 @@ def summarise(exp: Experiment, settings: RunSettings, logs: dict[str, TrainingLo
         'seed': settings.seed, 'quick': settings.quick,
         'demo_sets': max(1, min(settings.runs, settings.demo_sets)),
         'max_episode_steps': exp.max_episode_steps,
+        'env_kwargs': {k: repr(v) for k, v in exp.env_kwargs},
         'q_config': to_flat_dict(exp.q),
         # What build_agent actually ran: the experiment's Q settings inside the IDRRL config.
         'idrrl_config': to_flat_dict(dataclasses.replace(settings.idrrl or IDRRLConfig(),
@@ -226,7 +270,12 @@ def _episodes_to_full(log: TrainingLog) -> float | None:
 def evaluate_claim(claim: Claim, metrics: dict[str, dict[str, np.ndarray]]) -> dict[str, Any]:
     """Check one claim on per-run metrics; ``holds`` is a bool with the numbers beside it."""
     a, b = metrics[claim.a], metrics[claim.b]
-    key = 'final' if claim.kind in ('same_final', 'worse_final') else 'auc'
+    key = ('final' if claim.kind in ('same_final', 'worse_final')
+           else 'states' if claim.kind == 'fewer_states' else 'auc')
+    if key not in a or key not in b:
+        msg = (f'claim {claim.text!r} needs the {key!r} metric of both conditions: set '
+               'count_states=True on its experiment')
+        raise ValueError(msg)
     t, p = stats.welch_t(a[key], b[key])
     diff = float(a[key].mean() - b[key].mean())
     if claim.kind == 'faster':
@@ -239,6 +288,8 @@ def evaluate_claim(claim: Claim, metrics: dict[str, dict[str, np.ndarray]]) -> d
         holds = diff < 0 and p < 0.05
     elif claim.kind == 'no_difference':
         holds = p >= 0.05
+    elif claim.kind == 'fewer_states':
+        holds = diff < 0 and p < 0.05
     else:
         msg = f'unknown claim kind {claim.kind!r}'
         raise ValueError(msg)

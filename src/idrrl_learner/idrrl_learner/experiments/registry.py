@@ -34,7 +34,9 @@ class Claim:
     ``same_final`` (final performance not significantly different, or within ``tol``),
     ``worse_final`` (a's final performance significantly below b's),
     ``no_difference`` (area under the curve not significantly different),
-    ``slower`` (a's area under the curve below b's; 'slightly' allows p >= 0.05).
+    ``slower`` (a's area under the curve below b's; 'slightly' allows p >= 0.05),
+    ``fewer_states`` (a visited significantly fewer distinct full-space tiles than b, p < 0.05;
+    needs ``Experiment.count_states``).
     """
 
     text: str
@@ -60,6 +62,13 @@ class Experiment:
     q: QLearningConfig = field(default_factory=QLearningConfig)
     # The thesis's own numbers for this figure, (what, value) pairs copied into summary.json.
     thesis: tuple[tuple[str, Any], ...] = ()
+    # Count the distinct tiles each run visits (Fig 4.9; experiments/visits.py): adds the
+    # 'states' metrics, visits.npz and states.png.
+    count_states: bool = False
+    # Keyword arguments of the domain's environments (learners and demonstrations alike), as
+    # (name, value) pairs. For 'arm', ('params', ((field, value), ...)) builds an
+    # arm_sim.physics.ArmParams (demos.domain_kwargs), so this module need not import arm_sim.
+    env_kwargs: tuple[tuple[str, Any], ...] = ()
 
 
 _Q = Condition('Q-learning', 'q')
@@ -180,3 +189,179 @@ _register(Experiment(
     episodes=4000, runs=10, quick_episodes=3, quick_runs=2, max_episode_steps=6000, q=_ARM_Q,
     thesis=(('IDRRL', 'balances the ball for the full 60 s (quickly converged to the optimum)'),
             ('Q-learning', 'improved, but never balanced the ball longer than ~8 s'))))
+
+# Fig 4.11 with the two IDRRL settings our investigation found to matter (docs/reproduction.md,
+# "Ball balancing"). Rewards here are +1 per step, so each update raises the value of the
+# action just taken: with epsilon = 0.1 the greedy action survives ~99% of updates and the
+# thesis's 90% test passes after every episode (d = 12 after 11 episodes). A guard of 200
+# episodes per dimension lets each level learn first. The R_max optimism is off: on the arm it
+# only adds r_max * (d - 1) to every action alike, biasing the TD targets without changing any
+# greedy choice. Everything else (tiles, alpha, gamma, epsilon, physics) is the thesis's.
+_register(Experiment(
+    name='fig4.11-tuned', figure='Fig 4.11 (tuned)', domain='arm',
+    title='Ball balancing: IDRRL with >= 200 episodes per dimension and no R_max vs Q-learning',
+    conditions=(_Q, Condition('IDRRL, 200 episodes per d, no R_max', 'idrrl', demos='learned',
+                              idrrl_overrides=(('min_episodes_per_dim', 200),
+                                               ('r_max', 0.0)))),
+    claims=(
+        Claim('IDRRL balances the ball longer than Q-learning (mean return over all '
+              'episodes)', 'faster', 'IDRRL, 200 episodes per d, no R_max', 'Q-learning'),
+        Claim('Q-learning ends with a worse policy than IDRRL (mean return, last 10% of '
+              'episodes)', 'worse_final', 'Q-learning', 'IDRRL, 200 episodes per d, no R_max'),
+    ),
+    episodes=2000, runs=5, quick_episodes=3, quick_runs=2, max_episode_steps=6000, q=_ARM_Q,
+    thesis=(('IDRRL', 'balances the ball for the full 60 s (quickly converged to the optimum)'),
+            ('Q-learning', 'improved, but never balanced the ball longer than ~8 s'))))
+
+# Fig 4.11 with the thesis's action printed as "0.5 theta/s^2" read as 0.5 deg/s^2 (0.008727
+# rad/s^2) instead of rad/s^2: the arm moves 57x more slowly, and uniformly random actions keep
+# the ball on for 5.8 s (docs/reproduction.md, "Ball balancing"), close to the thesis's
+# "Q-learning never above ~8 s". IDRRL keeps fig4.11-tuned's guard and no R_max, with a
+# shorter guard of 100 episodes per dimension (the small studies: d = 4-6 learned best).
+_DEG_IDRRL = 'IDRRL, 100 episodes per d, no R_max'
+_register(Experiment(
+    name='fig4.11-deg', figure='Fig 4.11 (0.5 deg/s^2)', domain='arm',
+    title='Ball balancing with actions of 0.5 deg/s^2: IDRRL (>= 100 episodes per dimension, '
+          'no R_max) vs Q-learning',
+    conditions=(_Q, Condition(_DEG_IDRRL, 'idrrl', demos='learned',
+                              idrrl_overrides=(('min_episodes_per_dim', 100),
+                                               ('r_max', 0.0)))),
+    claims=(
+        Claim('IDRRL balances the ball longer than Q-learning (mean return over all '
+              'episodes)', 'faster', _DEG_IDRRL, 'Q-learning'),
+        Claim('Q-learning ends with a worse policy than IDRRL (mean return, last 10% of '
+              'episodes)', 'worse_final', 'Q-learning', _DEG_IDRRL),
+    ),
+    episodes=2000, runs=5, quick_episodes=3, quick_runs=2, max_episode_steps=6000, q=_ARM_Q,
+    env_kwargs=(('params', (('accel_rad_s2', 0.008727),)),),
+    thesis=(('IDRRL', 'balances the ball for the full 60 s (quickly converged to the optimum)'),
+            ('Q-learning', 'improved, but never balanced the ball longer than ~8 s'))))
+
+
+# Swimmers (Sec 4.2.1.2): "32 tiles and a 10^n tiling" = 32 tilings of 10 intervals per state
+# variable. "6 state variables and 9 actions in the 3-link swimmer and 12 state variables and 243
+# actions per state in the 6-link swimmer": the links' angles and angular velocities without the
+# centre's velocity (the '-body' domains; Sec 3.3's 2n + 2 = 8 variables are Sec 4.4.3's).
+# Demonstrations "by learning in the domain with Q-Learning ... the best policies found with
+# Q-Learning": 'best' (experiments/demos.py). The thesis gives no episode, step or run counts
+# for these figures: 400 episodes of 500 steps (10 s), 20 runs as in Sec 4.4.3 (what ~30 min of
+# CPU affords here; the 6-link swimmer 150 episodes). Levels of 4+ dimensions
+# (11^4 tiles per tiling and more) are hashed into 2^18 rows of 9 float32 weights (9 MiB per
+# level and run).
+_SWIM3_Q = QLearningConfig(alpha=0.1, gamma=0.99, epsilon=0.1,
+                           tiles=TileCodingConfig(n_tilings=32, intervals=10, memory_size=2**18,
+                                                  weight_dtype='float32'))
+_SWIM_FASTER = Claim('IDRRL learns faster than Q-learning (mean distance swum per episode)',
+                     'faster', 'IDRRL', 'Q-learning')
+_SWIM_STATES = Claim('IDRRL explores fewer states than Q-learning (distinct full-space tiles '
+                     'visited per run; thesis: about half)', 'fewer_states', 'IDRRL',
+                     'Q-learning')
+_SWIM3_THESIS = (('IDRRL vs Q-learning', 'IDRRL converges faster (Fig 4.8)'),
+                 ('states explored', 'IDRRL explored half as many states as Q-learning (Fig 4.9)'))
+
+
+def _swimmer3(name: str, figure: str, claims: tuple[Claim, ...]) -> Experiment:
+    """Fig 4.8 and Fig 4.9 are one experiment (the same runs); each name checks its claims."""
+    return Experiment(
+        name=name, figure=figure, domain='swimmer3-body',
+        title='3-link swimmer (6 states, 9 actions): IDRRL (PCA, best Q-learning demos) vs '
+              'Q-learning',
+        conditions=(_Q, Condition('IDRRL', 'idrrl', demos='best')), claims=claims,
+        episodes=400, runs=20, quick_episodes=6, quick_runs=4, max_episode_steps=500,
+        q=_SWIM3_Q, count_states=True, thesis=_SWIM3_THESIS)
+
+
+_register(_swimmer3('fig4.8', 'Fig 4.8-4.9', (_SWIM_FASTER, _SWIM_STATES)))
+_register(_swimmer3('fig4.9', 'Fig 4.9', (_SWIM_STATES,)))
+
+# 6-link swimmer (Fig 4.10): 12 states, 243 actions. A row holds 243 weights, so every level
+# with more than 2^15 / 32 tiles per tiling (d >= 3) is hashed into 2^15 rows of float32
+# (32 MiB per level and run: IDRRL's 12 levels take ~330 MiB per run, 6.5 GB for the 20 runs).
+_SWIM6_Q = QLearningConfig(alpha=0.1, gamma=0.99, epsilon=0.1,
+                           tiles=TileCodingConfig(n_tilings=32, intervals=10, memory_size=2**15,
+                                                  weight_dtype='float32'))
+
+_register(Experiment(
+    name='fig4.10', figure='Fig 4.10', domain='swimmer6-body',
+    title='6-link swimmer (12 states, 243 actions): IDRRL (PCA, best Q-learning demos) vs '
+          'Q-learning',
+    conditions=(_Q, Condition('IDRRL', 'idrrl', demos='best')),
+    claims=(_SWIM_FASTER, _SWIM_STATES),
+    episodes=150, runs=20, quick_episodes=2, quick_runs=2, max_episode_steps=500, q=_SWIM6_Q,
+    count_states=True,
+    thesis=(('IDRRL', 'learns a control policy quickly in 12 state dimensions and 243 actions'),
+            ('policies', 'highly suboptimal due to the large state and action space'))))
+
+# Cascade of autoencoders (Sec 4.4.3): "16 tiles and a 8^n tiling" on Mountain Car (8, not the
+# 10 intervals of Sec 4.1), alpha 0.1, gamma 0.99, 20 runs; demonstrations "by learning in the
+# domain with Q-Learning" (the good ones, as in Fig 4.4). IDRRL-CAE fits one cascade per
+# demonstration set, validated on the 4^4 grid over the MC3D state box.
+_MC_CAE_Q = QLearningConfig(alpha=0.1, gamma=0.99, epsilon=0.1,
+                            tiles=TileCodingConfig(n_tilings=16, intervals=8))
+
+_register(Experiment(
+    name='fig4.16', figure='Fig 4.16', domain='mc3d',
+    title='MC3D: IDRRL-CAE vs IDRRL-PCA vs Q-learning vs IDRRL with sparse random projection',
+    conditions=(_Q, Condition('IDRRL-CAE', 'idrrl', reducer='cae'),
+                Condition('IDRRL-PCA', 'idrrl', reducer='pca'),
+                Condition('IDRRL random projection', 'idrrl', reducer='random')),
+    claims=(
+        Claim('IDRRL-CAE converges faster than IDRRL-PCA', 'faster', 'IDRRL-CAE', 'IDRRL-PCA'),
+        Claim('IDRRL-CAE converges faster than Q-learning', 'faster', 'IDRRL-CAE',
+              'Q-learning'),
+        Claim('IDRRL with sparse random projection learns slower than IDRRL-CAE', 'slower',
+              'IDRRL random projection', 'IDRRL-CAE'),
+        Claim('IDRRL with sparse random projection learns slower than IDRRL-PCA', 'slower',
+              'IDRRL random projection', 'IDRRL-PCA'),
+    ),
+    episodes=1000, runs=20, quick_episodes=30, quick_runs=4, q=_MC_CAE_Q,
+    thesis=(('IDRRL-CAE', 'learns an optimal policy faster than IDRRL-PCA and Q-learning'),
+            ('IDRRL random projection', 'a baseline showing the use of an accurate projection'))))
+
+
+# Fig 4.18 (Sec 4.4.3): the 3-link swimmer with its "8 state variables and 9 actions" (the
+# 2n + 2 state of Sec 3.3, with the centre's velocity: domain 'swimmer3'), "32 tiles and a 2^n
+# tiling" = 32 tilings of 2 intervals per variable (dense: 32 x 3^8 rows), demonstrations "the
+# best policies found with Q-Learning" ('best'), 20 runs. Episode counts are not given: 500
+# episodes of 500 steps as for Fig 4.8. "71% better than Q-learning, 26% better than IDRRL-PCA"
+# is read as the final distance per episode (last 10% of episodes) relative to the other's.
+_SWIM3_CAE_Q = QLearningConfig(alpha=0.1, gamma=0.99, epsilon=0.1,
+                               tiles=TileCodingConfig(n_tilings=32, intervals=2))
+
+_register(Experiment(
+    name='fig4.18', figure='Fig 4.18', domain='swimmer3',
+    title='3-link swimmer (8 states, 9 actions): IDRRL-CAE vs IDRRL-PCA vs Q-learning',
+    conditions=(_Q, Condition('IDRRL-CAE', 'idrrl', reducer='cae', demos='best'),
+                Condition('IDRRL-PCA', 'idrrl', reducer='pca', demos='best')),
+    claims=(
+        Claim('IDRRL-CAE learns faster than Q-learning (mean distance per episode)', 'faster',
+              'IDRRL-CAE', 'Q-learning'),
+        Claim('IDRRL-CAE learns faster than IDRRL-PCA', 'faster', 'IDRRL-CAE', 'IDRRL-PCA'),
+        Claim('Q-learning ends with a worse policy than IDRRL-CAE (last 10% of episodes)',
+              'worse_final', 'Q-learning', 'IDRRL-CAE'),
+        Claim('IDRRL-PCA ends with a worse policy than IDRRL-CAE (last 10% of episodes)',
+              'worse_final', 'IDRRL-PCA', 'IDRRL-CAE'),
+    ),
+    episodes=500, runs=20, quick_episodes=4, quick_runs=2, max_episode_steps=500,
+    q=_SWIM3_CAE_Q,
+    thesis=(('IDRRL-CAE vs Q-learning', 'a 71% better policy, at a faster rate'),
+            ('IDRRL-CAE vs IDRRL-PCA', 'a 26% better policy'))))
+
+
+# Beyond the thesis: does IDRRL-CAE's top level keep the whole state? PCA's n codes are a
+# rotation of the (standardised) state, but the cascade's n codes reconstruct it only to an
+# RMS of ~0.2 (Fig 4.17), so learning "in the full space" at d = n over CAE codes may alias
+# states. DRRL at d = n over each reducer's codes, beside Q-learning on the raw state, with
+# Fig 4.16's settings.
+_register(Experiment(
+    name='ablation-cae-top', figure='Sec 4.4 ablation', domain='mc3d',
+    title='MC3D: learning at d = n over CAE codes vs PCA codes vs the raw state (good demos)',
+    conditions=(_Q, Condition('DRRL-CAE d=4', 'drrl', reducer='cae', d=4),
+                Condition('DRRL-PCA d=4', 'drrl', reducer='pca', d=4)),
+    claims=(
+        Claim('learning over the 4 CAE codes ends worse than over the 4 PCA codes (ours)',
+              'worse_final', 'DRRL-CAE d=4', 'DRRL-PCA d=4'),
+        Claim('learning over the 4 CAE codes ends worse than Q-learning on the state (ours)',
+              'worse_final', 'DRRL-CAE d=4', 'Q-learning'),
+    ),
+    episodes=1000, runs=10, quick_episodes=30, quick_runs=4, q=_MC_CAE_Q))

@@ -1,0 +1,162 @@
+"""Feedback from real episode bags: maze bags written and read back, arm bags, broken bags."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from arm_sim import interfaces as ifc
+from arm_sim.recording import EpisodeBagWriter, FlushPolicy, TopicInfo, default_typestore, open_run
+from idrrl_learner.annotations import Annotation, AnnotationSet
+from idrrl_learner.domains.maze import MazeEnv, maze_spec
+from idrrl_learner.feedback import FeedbackConfig, FeedbackSourceError, HumanFeedback
+from idrrl_learner.feedback_bags import (
+    MAZE_CMD,
+    MAZE_POSE,
+    ArmDecoder,
+    BagEpisodeSource,
+    MazeDecoder,
+    _Serializer,
+    read_episode_states,
+    write_maze_episode,
+)
+
+DT = 250_000_000
+
+
+def record(tmp_path, run_id: str = 'run1', number: int = 0, steps: int = 40, seed: int = 0):
+    env = MazeEnv(max_episode_steps=steps)
+    obs, _ = env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    states, actions, rewards = [obs], [], []
+    while True:
+        a = int(rng.integers(9))
+        obs, r, term, trunc, _ = env.step(a)
+        states.append(obs)
+        actions.append(a)
+        rewards.append(r)
+        if term or trunc:
+            break
+    run = open_run(tmp_path, run_id)
+    stamps = 5 * 10**9 + DT * np.arange(len(states))
+    rec = write_maze_episode(run, number, stamps_ns=stamps, states=np.array(states),
+                             actions=np.array(actions), rewards=np.array(rewards),
+                             terminated=term, sim_episode=number + 1)
+    return run, rec, np.array(states), np.array(actions), stamps
+
+
+def test_packed_cdr_equals_the_typestore_encoding() -> None:
+    ser = _Serializer()
+    assert ser.fast and ser.check()
+
+
+def test_maze_bag_round_trip(tmp_path) -> None:
+    run, rec, states, actions, stamps = record(tmp_path)
+    assert rec.steps == 40 and rec.end_reason == 'time_limit'
+    assert rec.message_counts[MAZE_POSE] == 41 and rec.message_counts[MAZE_CMD] == 40
+    ep = read_episode_states(run.episode_path(0), MazeDecoder())
+    np.testing.assert_allclose(ep.states, states, atol=1e-12)
+    np.testing.assert_array_equal(ep.stamps_ns, stamps)
+    np.testing.assert_array_equal(ep.actions[:-1], actions)
+    assert ep.actions[-1] == -1  # no action in the last state
+    assert (ep.start_ns, ep.end_ns) == (int(stamps[0]), int(stamps[-1]))
+
+
+def test_annotations_resolve_through_the_bags(tmp_path) -> None:
+    run, _, states, _, stamps = record(tmp_path)
+    source = BagEpisodeSource(tmp_path, MazeDecoder())
+    fb = HumanFeedback(maze_spec(), FeedbackConfig(variables='0,1'), source)
+    a = Annotation('x1', 'run1', 0, int(stamps[10]), int(stamps[19]), -1.0, 1, 1)
+    rep = fb.apply(AnnotationSet('run1', 1, (a,)))
+    assert rep.accepted == 1 and rep.samples == 10
+    np.testing.assert_allclose(fb.samples().states, states[10:20], atol=1e-12)
+    # Read once, then served from the cache.
+    fb.apply(AnnotationSet('run1', 2, (a, Annotation('x2', 'run1', 0, int(stamps[0]),
+                                                     int(stamps[1]), 1.0, 1, 1))))
+    assert source.reads == 1
+    unknown = fb.apply(AnnotationSet('run1', 3, (Annotation('x3', 'run1', 4, 0, 1, 1.0, 1, 1),)))
+    assert unknown.rejected == {'unknown_episode': 1}
+    other = fb.apply(AnnotationSet('ghost', 1, (Annotation('x5', 'ghost', 0, 0, 1, 1.0, 1, 1),)))
+    assert other.rejected == {'unknown_episode': 1}
+    assert 'no run directory' in other.rejections[0].message
+
+
+def test_unindexed_and_unclosed_bags_are_read_broken_ones_rejected(tmp_path) -> None:
+    run, _, states, _, stamps = record(tmp_path)
+    # An episode directory the index does not list (a recorder that crashed), whose writer
+    # flushed but never closed it: what was flushed is read.
+    ser = _Serializer()
+    path = run.episode_path(7)
+    writer = EpisodeBagWriter(path, [TopicInfo(MAZE_POSE, 'geometry_msgs/msg/PoseStamped')],
+                              flush=FlushPolicy(fsync=False))
+    for i in range(5):
+        writer.write(MAZE_POSE, 'geometry_msgs/msg/PoseStamped', int(stamps[i]),
+                     ser.pose(int(stamps[i]), *states[i]))
+    writer.flush()
+    writer.abort()
+    source = BagEpisodeSource(tmp_path, MazeDecoder())
+    ep = source('run1', 7)
+    assert ep.states.shape == (5, 3) and ep.actions.tolist() == [-1] * 5
+    # A corrupt bag: garbage where the MCAP should be.
+    bad = run.episode_path(8)
+    bad.mkdir()
+    (bad / '00008_0.mcap').write_bytes(b'not an mcap file at all')
+    with pytest.raises(FeedbackSourceError) as err:
+        source('run1', 8)
+    assert err.value.reason == 'unreadable_bag'
+    fb = HumanFeedback(maze_spec(), FeedbackConfig(variables='0,1'), source)
+    rep = fb.apply(AnnotationSet('run1', 1, (Annotation('y', 'run1', 8, 0, 1, 1.0, 1, 1),)))
+    assert rep.rejected == {'unreadable_bag': 1}
+    # A bag without the decoder's topics.
+    empty = run.episode_path(9)
+    with EpisodeBagWriter(empty, [TopicInfo(ifc.EPISODE_EVENTS, 'std_msgs/msg/String')],
+                          flush=FlushPolicy(fsync=False)) as w:
+        w.write(ifc.EPISODE_EVENTS, 'std_msgs/msg/String', 5,
+                ser.string('{"event": "start"}'))
+    with pytest.raises(FeedbackSourceError, match='holds no state on'):
+        source('run1', 9)
+
+
+def test_arm_bags_are_read_as_the_12_dim_state(tmp_path) -> None:
+    store = default_typestore()
+    t = store.types
+    from arm_sim.physics import JOINT_NAMES
+
+    def header(ns):
+        return t['std_msgs/msg/Header'](t['builtin_interfaces/msg/Time'](ns // 10**9,
+                                                                          ns % 10**9), 'x')
+
+    path = tmp_path / 'arm' / '00000'
+    topics = [TopicInfo.from_spec(s) for s in ifc.TOPICS]
+    rng = np.random.default_rng(0)
+    expected = []
+    with EpisodeBagWriter(path, topics, flush=FlushPolicy(fsync=False)) as w:
+        for k in range(3):
+            ns = 10**9 + k * 10**7
+            pos, vel = rng.normal(size=6), rng.normal(size=6)
+            js = t['sensor_msgs/msg/JointState'](header(ns), list(JOINT_NAMES), pos, vel,
+                                                 np.zeros(0))
+            vec = t['geometry_msgs/msg/Vector3']
+            point = t['geometry_msgs/msg/Point'](0.1 * k, -0.05, 0.0)
+            pose = t['geometry_msgs/msg/PoseWithCovariance'](
+                t['geometry_msgs/msg/Pose'](point, t['geometry_msgs/msg/Quaternion'](0, 0, 0, 1)),
+                np.zeros(36))
+            twist = t['geometry_msgs/msg/TwistWithCovariance'](
+                t['geometry_msgs/msg/Twist'](vec(0.3, -0.2 * k, 0), vec(0, 0, 0)), np.zeros(36))
+            odom = t['nav_msgs/msg/Odometry'](header(ns), 'ball', pose, twist)
+            w.write(ifc.JOINT_STATES, 'sensor_msgs/msg/JointState', ns,
+                    bytes(store.serialize_cdr(js, 'sensor_msgs/msg/JointState')))
+            w.write(ifc.BALL_ODOM, 'nav_msgs/msg/Odometry', ns + 1,
+                    bytes(store.serialize_cdr(odom, 'nav_msgs/msg/Odometry')))
+            cmd = np.zeros(4)
+            cmd[k] = -0.5
+            layout = t['std_msgs/msg/MultiArrayLayout']([], 0)
+            w.write(ifc.COMMANDS, 'std_msgs/msg/Float64MultiArray', ns + 2, bytes(
+                store.serialize_cdr(t['std_msgs/msg/Float64MultiArray'](layout, cmd),
+                                    'std_msgs/msg/Float64MultiArray')))
+            expected.append(np.concatenate([pos[1:5], vel[1:5], [0.1 * k, -0.05, 0.3, -0.2 * k]]))
+    ep = read_episode_states(path, ArmDecoder())
+    np.testing.assert_allclose(ep.states, np.array(expected))
+    np.testing.assert_array_equal(ep.stamps_ns, [10**9 + k * 10**7 + 1 for k in range(3)])
+    # Entry k = -0.5: action 2k + 1.
+    assert ep.actions.tolist() == [1, 3, 5]
