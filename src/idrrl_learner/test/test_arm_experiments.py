@@ -6,6 +6,7 @@ the table4.1 PCA spectrum and a fig4.11 --quick run with its output files.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -76,7 +77,8 @@ def test_learned_demonstrations_are_every_episode_of_learning_q(tmp_path: Path) 
         assert (d.episode_return == d.episode_length - 1 - 1000).all()
     assert not np.array_equal(sets[0].states, sets[1].states)
     cached = sorted(p.name for p in tmp_path.iterdir())
-    assert cached == ['arm-learned-600-seed11.npz', 'arm-learned-600-seed12.npz']
+    assert len(cached) == 2 and cached[0].startswith('arm-learned-q')
+    assert [c.split('-')[-1] for c in cached] == ['seed11.npz', 'seed12.npz']
     again = make_demonstration_sets('arm', 'learned', 600, [11, 12], q_cfg=ARM_Q,
                                     cache_dir=tmp_path)
     assert all(np.array_equal(a.states, b.states) for a, b in zip(sets, again, strict=True))
@@ -137,3 +139,10 @@ def test_fig411_quick_run_writes_its_files(tmp_path: Path,
             assert c['auc_mean'] == pytest.approx(c['length_mean'] - 1001)
     assert len(summary['claims']) == 2
     assert 'Balance time' in (out / 'table.md').read_text()
+
+
+def test_demonstrations_learned_with_other_q_settings_are_cached_apart() -> None:
+    other = dataclasses.replace(ARM_Q, tiles=dataclasses.replace(ARM_Q.tiles, intervals=10))
+    assert demos._q_tag('learned', ARM_Q) != demos._q_tag('learned', other)
+    assert demos._q_tag('learned', ARM_Q) == demos._q_tag('learned', dataclasses.replace(ARM_Q))
+    assert demos._q_tag('random', ARM_Q) == ''

@@ -23,6 +23,9 @@ ANALYSES = {
     'fig5.5': ('Fig 5.5', 'Personalized path planning: negative feedback on a recorded '
                'traversal near the stairs and the corner, then re-planning'),
     'maze-layout': ('Fig 5.3', 'Draw the deceptive maze (maze-layout.png in --out)'),
+    'fig4.17': ('Fig 4.17',
+                "MC3D: reconstruction RMS per dimension, PCA vs CAE, on fig4.16's "
+                'demonstrations; --demo-sets sets (2 with --quick), --demo-states states each'),
 }
 
 
@@ -68,6 +71,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.name in ('fig5.4', 'fig5.5', 'maze-layout'):
         from idrrl_learner.experiments.maze_feedback import run_from_cli
         return run_from_cli(args)
+    if args.name == 'fig4.17':
+        from idrrl_learner.experiments.reconstruction import run as run_fig417
+        return run_fig417(out=args.out or Path('results') / 'fig4.17', seed=args.seed,
+                          demo_sets=min(args.demo_sets, 2) if args.quick else args.demo_sets,
+                          demo_states=args.demo_states, quick=args.quick)
     if args.name in ANALYSES:
         return _run_table41(parser, args)
     if args.name not in EXPERIMENTS:

@@ -105,6 +105,17 @@ def _env_tag(env_kwargs: dict[str, Any] | None) -> str:
     return '-env' + hashlib.sha256(text.encode()).hexdigest()[:10]
 
 
+def _q_tag(quality: str, q_cfg: QLearningConfig) -> str:
+    """Cache-name suffix naming the Q-learning settings that learned-from demonstrations used.
+
+    Sets of the same quality learned with other settings (e.g. 8 instead of 10 intervals) are
+    other data and must not be found under the same name; random sets do not depend on them.
+    """
+    if quality == 'random':
+        return ''
+    return '-q' + hashlib.sha256(repr(q_cfg).encode()).hexdigest()[:10]
+
+
 def _cache_path(cache_dir: Path, domain: str, quality: str, n_states: int, seed: int) -> Path:
     return Path(cache_dir) / f'{domain}-{quality}-{n_states}-seed{seed}.npz'
 
@@ -126,7 +137,7 @@ def make_demonstration_sets(domain: str, quality: str, n_states: int, seeds: lis
         raise DemonstrationError(msg)
     ensure_domain(domain)
     label = 'best-quick' if quality == 'best' and quick else quality   # cache file name only
-    label += _env_tag(env_kw)
+    label += _env_tag(env_kw) + _q_tag(quality, q_cfg)
     found: dict[int, Demonstrations] = {}
     if cache_dir is not None:
         for s in seeds:
