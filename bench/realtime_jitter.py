@@ -113,7 +113,8 @@ def role_sim(args: argparse.Namespace) -> int:
         pass
     finally:
         pub = np.array(node.publish_ns, dtype=np.int64).reshape(-1, 4)
-        np.savez(args.out, tick_ns=np.array(node.tick_ns, dtype=np.int64), publish=pub)
+        np.savez(args.out, tick_ns=np.array(node.tick_ns, dtype=np.int64), publish=pub,
+                 publish_retries=np.array([node.publish_retries]))
         node.destroy_node()
         rclpy.try_shutdown()
     return 0
@@ -336,6 +337,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     hi = min(lo + int(duration * 1e9), int(ticks[-1]))
     res = analyse(sim_data, ctl_data, (lo, hi))
     res['window_s'] = round((hi - lo) / 1e9, 2)
+    # Publishes that waited for a subscriber's acknowledgements (KEEP_ALL history full).
+    res['sim_publish_retries'] = int(sim_data.get('publish_retries', np.array([0]))[0])
     bare_w = bare_ticks[bare_ticks >= (bare_ticks[0] + WARMUP_S * 1e9)] if len(bare_ticks) else []
     res['bare_timer'] = period_stats(np.asarray(bare_w, dtype=np.int64))
 

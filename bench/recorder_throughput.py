@@ -41,6 +41,10 @@ history makes the publisher wait (backpressure: the loop slows down to the recor
 ``--graph-sim-depth N`` (diagnostics) sets the simulator's state writers' KEEP_LAST depth N
 instead of KEEP_ALL, to show the old behaviour.
 
+Diagnostics: with ``BENCH_RECORDER_TRACE=PATH`` every recorder writes each arrival its
+episode splitter gets (JSON lines, the bytes left out) to ``PATH.<run_id>.<pid>``, to replay
+the attribution offline.
+
 "Written" is what the recorder's bags hold: the MCAP summaries of every episode bag of the run
 (checked against the recorder's own ``written`` counters). Rates are messages per second of
 receipt time (first to last message in the bags). Prints one JSON line at the end;
