@@ -265,6 +265,22 @@ def test_one_bag_per_episode_listed_in_the_index(run: Run) -> None:
         assert e['late_messages'] == 0, e
 
 
+def test_no_partial_episode_before_the_last_episode(run: Run) -> None:
+    # The simulator began its first episode only once the recorder's subscriptions were
+    # matched (start_subscribers 1, set by bringup), so the recorder got the first start event
+    # and start state as they were published. Before, a recorder matched after the first
+    # publication got the transient-local start event at once and the volatile start state
+    # only from a re-publication seconds later, and opened a partial episode for the event.
+    assert run.code == 0, run.describe()
+    assert 'subscriber(s) matched after' in run.out and 'starting episode 1' in run.out, run.out
+    entries = run.index['episodes']
+    last = max(e['number'] for e in _episodes(run))
+    early = [e for e in entries if e['partial'] and e['number'] < last]
+    assert early == [], entries
+    assert min(e['number'] for e in entries) == _episodes(run)[0]['number'] == 0, entries
+    assert _episodes(run)[0]['sim_episode'] == 1, entries
+
+
 @pytest.mark.parametrize('number', range(EPISODES))
 def test_bag_reads_the_same_with_rosbags_and_mcap(run: Run, number: int) -> None:
     assert run.code == 0, run.describe()
@@ -345,6 +361,17 @@ def test_bag_content_follows_the_contract(run: Run, number: int) -> None:
         assert data.shape == (4,) and np.count_nonzero(data) == 1, data
         assert np.isclose(np.abs(data).max(), ACCEL)
     assert abs(len(by_topic[COMMANDS]) - steps) <= 1, (len(by_topic[COMMANDS]), steps)
+
+    # Bag time is sim time (the default config records with use_sim_time): a message is
+    # logged at the latest /clock the recorder had taken, close to its state's stamp (the
+    # recorder takes its topics in its own order, so a few steps either way), and the bag
+    # spans the episode's sim time (wall time would span a fraction of it in lockstep).
+    slack = 10 * STEP_NS
+    for m in by_topic[REWARD]:
+        assert abs(_stamp(m.value) - m.log_time_ns) <= 5 * slack, (m.log_time_ns, m.value)
+    log_times = [m.log_time_ns for m in msgs]
+    assert abs(min(log_times) - entry['start_ns']) <= slack, (min(log_times), entry)
+    assert abs(max(log_times) - entry['end_ns']) <= slack, (max(log_times), entry)
 
     # /clock (best effort): sim time of this episode's states, never backwards.
     clocks = [_clock(m.value) for m in by_topic[CLOCK]]

@@ -24,11 +24,24 @@ node publishes the end event, then at once the next episode's start event and it
 (status START), until ``max_episodes`` episodes have ended; then it publishes the end event and
 idles, or with ``shutdown_when_done`` shuts down its context (the process exits 0).
 
+The first episode starts when the node is up, or, with ``start_subscribers`` N > 0, once at
+least N subscriptions are matched on each of /joint_states, /ball/odom, /reward and
+/episode/events (:data:`START_TOPICS`; the node logs that it waits, and warns every
+``START_WAIT_LOG_S``). The state topics are volatile: a subscriber matched after the first
+publication misses the start state and gets it only from a lockstep re-publication (or never,
+in realtime), while the transient-local start event reaches it at once: a recorder then waits
+for a start state that comes seconds later, if at all, and once its wait runs out opens a
+spurious partial episode for the event.
+idrrl-bringup starts the recorder first and sets ``start_subscribers`` 1, so that the recorder
+gets the first episode's start event and start state as they are published.
+
 Subscribes to ``/acceleration_controller/commands`` (std_msgs/Float64MultiArray): 4 joint
 accelerations that must be one of the 8 actions (exactly one entry +-``accel_rad_s2``, within
 1e-9, the others 0). Everything else is dropped and counted per reason (``wrong_length``,
 ``non_finite``, ``neutral``, ``not_an_action``; :attr:`ArmSimNode.rejects`) with a warning at
 most every 5 s per reason. The all-zero command is refused: the thesis has no neutral action.
+A valid command before the first episode started or after the last one ended is ignored
+(counted).
 
 Modes (parameter ``mode``):
 
@@ -46,7 +59,7 @@ Modes (parameter ``mode``):
 
 Service ``/arm_sim/reset`` (std_srvs/Trigger): ends the current episode (reason ``reset``; no
 state carries a terminal status for it) and starts the next; fails (``success`` false) once
-``max_episodes`` is reached.
+``max_episodes`` is reached, and before the first episode started.
 
 Parameters are those of :class:`arm_sim.sim_core.SimConfig` (read-only: read at start; load
 them with ``--ros-args --params-file config/arm_sim.yaml`` or ``-p name:=value``). An invalid
@@ -150,6 +163,12 @@ SHUTDOWN_ACK_TIMEOUT_S = 10.0
 EVENTS_ACK_WINDOW = EVENTS_QOS.depth // 2
 EVENTS_ACK_POLL_S = 1.0
 BLOCKED_LOG_INTERVAL_S = 5.0
+# start_subscribers: the topics whose matched subscriptions are counted (the reliable ones of a
+# state and its events; /clock is best effort and may drop anyway), how often, and how often
+# the node says that it still waits.
+START_TOPICS = (JOINT_STATES, BALL_ODOM, REWARD, EPISODE_EVENTS)
+START_POLL_S = 0.02
+START_WAIT_LOG_S = 5.0
 _STRING_CHOICES = {'mode': MODES, 'executor': EXECUTORS}
 
 
@@ -316,9 +335,10 @@ class ArmSimNode(Node):
     """The simulator node (see the module docstring).
 
     Diagnostics for tests and the shutdown log: :attr:`rejects` (count per reject reason),
-    :attr:`commands_accepted`, :attr:`commands_ignored` (valid commands after the run was
-    done), :attr:`republished` (lockstep re-publications), :attr:`core` (the SimCore) and
-    :attr:`finished` (a future that completes when ``max_episodes`` is reached).
+    :attr:`commands_accepted`, :attr:`commands_ignored` (valid commands before the first
+    episode or after the run was done), :attr:`republished` (lockstep re-publications),
+    :attr:`core` (the SimCore) and :attr:`finished` (a future that completes when
+    ``max_episodes`` is reached).
 
     Raises:
         ConfigError: a parameter has a wrong type or an invalid value (the message names it).
@@ -383,7 +403,17 @@ class ArmSimNode(Node):
             f'{c.mode}, ball_start {c.ball_start}, seed {c.seed}, max_episode_steps '
             f'{c.max_episode_steps}, max_episodes {c.max_episodes or "unlimited"}; commands on '
             f'{COMMANDS}')
-        self._publish(self.core.begin())
+        self._start_timer: Any = None
+        self._start_wait_since = time.monotonic()
+        self._start_wait_logged = self._start_wait_since
+        if self.unmatched_start_topics():
+            self.get_logger().info(
+                f'waiting for {c.start_subscribers} subscriber(s) on each of '
+                f'{", ".join(START_TOPICS)} before episode 1 (start_subscribers)')
+            self._start_timer = self.create_timer(START_POLL_S, self._on_start_poll,
+                                                  clock=self._steady)
+        else:
+            self._publish(self.core.begin())
 
     # --- parameters ---------------------------------------------------------------------
 
@@ -413,6 +443,33 @@ class ArmSimNode(Node):
             self.get_logger().warning(
                 f'ignoring unknown parameters {unknown}; known: {sorted(known)}')
         return SimConfig(**values)
+
+    # --- the first episode ----------------------------------------------------------------
+
+    def unmatched_start_topics(self) -> list[str]:
+        """The START_TOPICS with fewer than ``start_subscribers`` matched subscriptions."""
+        pubs = {JOINT_STATES: self._joint_pub, BALL_ODOM: self._odom_pub,
+                REWARD: self._reward_pub, EPISODE_EVENTS: self._events_pub}
+        return [t for t in START_TOPICS
+                if pubs[t].get_subscription_count() < self.config.start_subscribers]
+
+    def _on_start_poll(self) -> None:
+        missing = self.unmatched_start_topics()
+        if not missing:
+            self._start_timer.cancel()
+            waited = time.monotonic() - self._start_wait_since
+            self.get_logger().info(
+                f'{self.config.start_subscribers} subscriber(s) matched after {waited:.1f} s: '
+                'starting episode 1')
+            self._publish(self.core.begin())
+            return
+        now = time.monotonic()
+        if now - self._start_wait_logged >= START_WAIT_LOG_S:
+            self._start_wait_logged = now
+            self.get_logger().warning(
+                f'still waiting after {now - self._start_wait_since:.0f} s for '
+                f'{self.config.start_subscribers} subscriber(s) on {", ".join(missing)} before '
+                'episode 1')
 
     # --- publishing -----------------------------------------------------------------------
 
@@ -483,7 +540,7 @@ class ArmSimNode(Node):
                     f'dropped a command ({err.reason}, {self._rejects.counts[err.reason]} so '
                     f'far): {err}')
             return
-        if self.core.done:
+        if self.core.done or not self.core.started:
             self.commands_ignored += 1
             return
         self.commands_accepted += 1
@@ -493,7 +550,7 @@ class ArmSimNode(Node):
             self._held_action = action
 
     def _on_tick(self) -> None:
-        if not self.core.done:
+        if self.core.started and not self.core.done:
             self._publish(self.core.step(self._held_action))
 
     def _on_republish(self) -> None:
@@ -512,6 +569,12 @@ class ArmSimNode(Node):
             response.message = (f'max_episodes = {self.config.max_episodes} episodes have '
                                 'ended; there is no episode to reset')
             return response
+        if not self.core.started:
+            response.success = False
+            response.message = ('episode 1 has not started yet: waiting for '
+                                f'{self.config.start_subscribers} subscriber(s) on '
+                                f'{", ".join(self.unmatched_start_topics())}')
+            return response
         ended, steps = self.core.episode, self.core.steps
         self._publish(self.core.reset())
         response.success = True
@@ -521,7 +584,7 @@ class ArmSimNode(Node):
         return response
 
     def _on_done(self) -> None:
-        for timer in (self._tick_timer, self._republish_timer):
+        for timer in (self._tick_timer, self._republish_timer, self._start_timer):
             if timer is not None:
                 timer.cancel()
         self.get_logger().info(

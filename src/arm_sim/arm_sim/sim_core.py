@@ -174,6 +174,14 @@ class SimConfig:
         default=1.0, low=0.0, high=3600.0,
     )
     publish_clock: bool = _doc('Publish sim time on /clock.', default=True)
+    start_subscribers: int = _doc(
+        'Begin the first episode only once at least this many subscriptions are matched on '
+        'each of /joint_states, /ball/odom, /reward and /episode/events; 0: at once. A '
+        'subscriber matched later misses the start state (volatile) and gets the start event '
+        '(transient local) long before it; idrrl-bringup sets 1, the recorder it started '
+        'first, so that the recorder gets the first episode from its start.',
+        default=0, low=0, high=_INT64_MAX,
+    )
     executor: str = _doc(
         "Executor spinning the node: 'events' (rclpy's EventsExecutor: several times less CPU "
         "per callback, the lockstep loop runs faster) or 'single' (SingleThreadedExecutor).",
@@ -194,6 +202,8 @@ class SimConfig:
         for name in ('shutdown_when_done', 'publish_clock'):
             value = getattr(self, name)
             _require(isinstance(value, bool), name, value, 'true or false')
+        _require(_is_int(self.start_subscribers) and self.start_subscribers >= 0,
+                 'start_subscribers', self.start_subscribers, 'an integer >= 0 (0: at once)')
         _require(_is_real(self.lockstep_republish_s)
                  and math.isfinite(self.lockstep_republish_s)
                  and self.lockstep_republish_s >= 0.0,

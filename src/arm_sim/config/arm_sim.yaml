@@ -32,6 +32,10 @@ arm_sim:
     # 0: never.
     lockstep_republish_s: 1.0
     publish_clock: true
+    # Begin the first episode only once this many subscriptions are matched on each of
+    # /joint_states, /ball/odom, /reward and /episode/events (idrrl-bringup: 1, the recorder);
+    # 0: at once.
+    start_subscribers: 0
     # 'events': rclpy's EventsExecutor (several times less CPU per callback); 'single': the
     # SingleThreadedExecutor that rclpy.spin uses.
     executor: events

@@ -67,8 +67,8 @@ def qos(topic: str) -> object:
 class Probe(Node):
     """The test side of the graph: records every topic, sends commands, calls reset."""
 
-    def __init__(self, context: Context) -> None:
-        super().__init__('arm_sim_probe', context=context)
+    def __init__(self, context: Context, name: str = 'arm_sim_probe') -> None:
+        super().__init__(name, context=context)
         self.joint: dict[int, JointState] = {}
         self.odom: dict[int, Odometry] = {}
         self.reward: dict[int, Vector3Stamped] = {}
@@ -274,6 +274,45 @@ def test_lockstep_republishes_the_latest_state_with_its_stamp(graph: Graph) -> N
     graph.spin_until(lambda: graph.probe.reward_arrivals.count(0) >= 2, 'a republished state')
     assert sim.republished >= 1
     assert set(graph.probe.reward) == {0}  # nothing advanced without a command
+
+
+def test_start_subscribers_holds_the_first_episode_until_they_are_matched(
+        graph: Graph) -> None:
+    # The state topics are volatile and the events transient local: a subscriber matched after
+    # the first publication got the start event alone, and the start state only from a
+    # re-publication (a recorder, giving up on it, opened a spurious partial episode).
+    sim = graph.start(start_subscribers=2, lockstep_republish_s=0.0)
+    assert sim.unmatched_start_topics() == list(arm_sim_node.START_TOPICS)
+    deadline = time.monotonic() + 0.5  # the probe (one subscriber) matches within ms
+    while time.monotonic() < deadline:
+        graph.spin_once()
+    assert not sim.core.started and sim.core.latest is None
+    assert graph.probe.reward == {} and graph.probe.events == []
+    graph.probe.send(action_to_command(0, 0.5))  # a command before episode 1: ignored
+    graph.spin_until(lambda: sim.commands_ignored == 1, 'the early command')
+    client = graph.probe.reset_client
+    graph.spin_until(client.service_is_ready, 'the reset service')
+    future = client.call_async(Trigger.Request())
+    graph.spin_until(future.done, 'the reset response')
+    assert not future.result().success
+    assert 'episode 1 has not started yet' in future.result().message
+
+    late = Probe(graph.probe_ctx, 'late_probe')
+    graph.probe_exec.add_node(late)
+    try:
+        # No re-publication (0): both get the first publication of the start state.
+        for probe in (graph.probe, late):
+            graph.spin_until(lambda p=probe: p.complete(0) and len(p.events) == 1,
+                             'the start event and state')
+            assert probe.reward[0].vector.y == STATUS_START
+            assert probe.events[0]['event'] == 'start' and probe.events[0]['episode'] == 1
+        assert sim.core.started and sim.republished == 0
+        assert sim.unmatched_start_topics() == []
+        assert graph.command(0) == DT_NS
+        assert sim.commands_accepted == 1 and sim.commands_ignored == 1
+    finally:
+        graph.probe_exec.remove_node(late)
+        late.destroy_node()
 
 
 def test_malformed_commands_are_counted_and_the_node_keeps_going(graph: Graph) -> None:

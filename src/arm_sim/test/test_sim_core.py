@@ -73,6 +73,8 @@ def test_lists_become_tuples() -> None:
         ('shutdown_when_done', 1, r'parameter shutdown_when_done'),
         ('lockstep_republish_s', math.nan, r'parameter lockstep_republish_s'),
         ('lockstep_republish_s', -1.0, r'parameter lockstep_republish_s'),
+        ('start_subscribers', -1, r'parameter start_subscribers'),
+        ('start_subscribers', True, r'parameter start_subscribers'),
         ('accel_rad_s2', 0.0, r'invalid parameter: accel_rad_s2'),
         ('plate_size_y_m', -0.25, r'invalid parameter: plate_size_y_m'),
         ('position_upper_rad', (1.0,) * 5, r'invalid parameter: position_upper_rad'),

@@ -51,9 +51,14 @@ learner:
 recorder:
   ros__parameters:
     bags_root: bags
-    # Longer than arm_sim's lockstep_republish_s: the recorder usually misses the simulator's
-    # very first state (published before discovery completes) and gets it from the
-    # re-publication up to 1 s later, while the transient-local start event arrives at once.
-    # With the recorder's default 0.5 s the start event would give up waiting and open a
-    # spurious partial episode.
+    # Bag time (MCAP log time) on the simulator's clock (/clock), as `ros2 bag record
+    # --use-sim-time` does: a lockstep run goes several times faster than real time, and the
+    # reel then shows and plays an episode at the pace it had in the simulation (98 steps =
+    # 0.98 s), not compressed to the wall time it took. Header stamps are sim time either way.
+    use_sim_time: true
+    # How long a start event waits for its start state before it opens a partial episode.
+    # idrrl-bringup makes the simulator begin only once the recorder is matched
+    # (arm_sim start_subscribers), so both arrive together; 2 s also covers a simulator run
+    # without it, whose first state the recorder may get only from the re-publication
+    # (lockstep_republish_s) while the transient-local start event arrives at once.
     grace_s: 2.0

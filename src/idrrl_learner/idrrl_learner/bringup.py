@@ -8,12 +8,20 @@ imported here), and gives all three ONE ROS 2 parameters file:
 | node | ``ros2 run`` | section | set by bringup (``-p`` after the file: they win) |
 |---|---|---|---|
 | ``recorder`` | ``arm_sim recorder`` | ``recorder:`` | ``run_id``, ``bags_root`` |
-| ``arm_sim`` | ``arm_sim arm_sim`` | ``arm_sim:`` | ``max_episodes`` (1) |
+| ``arm_sim`` | ``arm_sim arm_sim`` | ``arm_sim:`` | ``max_episodes`` (1), |
+| | | | ``start_subscribers`` (3) |
 | ``learner`` | ``idrrl_learner learner`` | ``learner:`` | ``run_id``, ``runs_root``, |
-| | | | ``max_episodes`` (1), ``command_subscribers`` (2) |
+| | | | ``max_episodes`` (1), ``command_subscribers`` (2), |
+| | | | ``feedback.bags_root`` (4) |
 
 (1) Only with ``--episodes``. (2) 2 (the simulator and the recorder: the learner holds its first
 command until both are matched, so that the recorder has it too), unless the file sets it.
+(3) 1 (the recorder: the simulator begins its first episode only once the recorder's
+subscriptions are matched, so that the recorder gets the first start event and start state as
+they are published, not the event alone from the transient-local history and the state seconds
+later from a re-publication: that opened a spurious partial episode), unless the file sets it
+or gives the recorder ``topics`` without all of :data:`SIM_START_TOPICS`. (4) The recorder's bags
+root, unless the file sets it: annotations are resolved against the bags this bringup records.
 
 Each child runs ``EXE --ros-args --params-file FILE [-p name:=value ...]``. The file is checked
 before anything starts (:func:`parse_params`): it must exist and parse as YAML, every top-level
@@ -32,10 +40,11 @@ and ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` unless the caller set the variab
 it is ``SUBNET``: DDS discovery then multicasts on the lab network), plus ``PYTHONUNBUFFERED=1``.
 
 Start order (:data:`NODES`): the recorder; once it logs that it records (its subscriptions
-exist), the simulator; once the simulator logs its settings (its publishers exist) and the
-recorder logs that it opened the first episode's bag (it receives the simulator's states), the
-learner -- in lockstep nothing moves before the learner's first command, so the recorder misses
-nothing however long DDS discovery takes. A log line that does not come within
+exist), the simulator, which waits until they are matched before it publishes its first episode
+(``start_subscribers``, (3) above); once the simulator logs its settings (its publishers exist)
+and the recorder logs that it opened the first episode's bag (it receives the simulator's
+states), the learner -- in lockstep nothing moves before the learner's first command, so the
+recorder misses nothing however long DDS discovery takes. A log line that does not come within
 ``--ready-timeout-s`` is not waited for longer (a warning); a node that exits during the start
 is a failure. Every line a child writes
 (stdout and stderr) is printed on bringup's stdout prefixed with ``[node]``. The children run in
@@ -171,7 +180,8 @@ LEARNER = 'learner'
 # The nodes' own log lines: the recorder logs 'recording N topic(s) into DIR' once its
 # subscriptions exist, and '[partial ]episode K (sim episode E) -> DIR' when it opens a bag,
 # i.e. once it receives the simulator's states; the simulator logs its settings ('...; commands
-# on TOPIC') after creating its publishers, just before its first state.
+# on TOPIC') after creating its publishers, before its first state (which, with
+# start_subscribers, waits until the recorder is matched).
 RECORDER_SUBSCRIBED = StartCondition(
     RECORDER, re.compile(r'recording \d+ topic\(s\) into '), 'subscribed to the topics')
 SIM_PUBLISHING = StartCondition(SIM, re.compile(r'; commands on /'), 'publishing')
@@ -179,11 +189,14 @@ RECORDER_RECEIVING = StartCondition(
     RECORDER, re.compile(r'episode \d+ \(sim episode (\d+|None)\) -> '),
     "recording the simulator's first episode")
 
-# In start order. The learner starts only once the recorder receives the simulator's states:
-# DDS discovery between two processes can take a second or more on a loaded machine, and in
-# lockstep nothing moves before the learner's first command, so nothing is missed. (The sim
-# re-publishes its first state every lockstep_republish_s until a command comes, so the
-# recorder gets it even if it missed the first publication.)
+# In start order. The simulator publishes its first episode only once the recorder is matched
+# (start_subscribers, set by make_plan): DDS discovery between two processes can take a second
+# or more on a loaded machine, and a recorder matched after the first publication got the
+# transient-local start event at once but the volatile start state only from a re-publication
+# seconds later, and gave up waiting for it (a spurious partial episode). The learner starts
+# only once the recorder receives the simulator's states; in lockstep nothing moves before the
+# learner's first command, so nothing is missed. (The learner, matched after the first
+# publication, gets the first state from the sim's re-publication every lockstep_republish_s.)
 # With shutdown_when_done both announce their end ('max_episodes = N episodes ended; shutting
 # down', 'reached max_episodes = N (...): shutting down'); a node that did is left to finish:
 # a SIGINT during its exit, after rclpy's handlers are gone, would kill it mid-way.
@@ -198,6 +211,9 @@ NODES: tuple[NodeSpec, ...] = (
              LEARNER_FINISHING),
 )
 KNOWN_SECTIONS = tuple(n.name for n in NODES)
+# The topics on which the simulator counts matched subscriptions for start_subscribers
+# (arm_sim.node.START_TOPICS).
+SIM_START_TOPICS = ('/joint_states', '/ball/odom', '/reward', '/episode/events')
 
 
 def stop_groups(nodes: Sequence[NodeSpec] = NODES) -> list[tuple[str, ...]]:
@@ -515,6 +531,17 @@ def make_plan(params: ParamsFile, *, run_id: str | None = None,
         # The simulator and the recorder: otherwise the learner's first commands can go out
         # while only the simulator is matched, and the recorder misses them.
         overrides[LEARNER]['command_subscribers'] = 2
+    recorded = params.value(RECORDER, 'topics')
+    if params.value(SIM, 'start_subscribers') is None and (
+            not isinstance(recorded, list) or set(SIM_START_TOPICS) <= set(recorded)):
+        # The recorder, started first: otherwise the simulator's first start state can go out
+        # before the recorder is matched, and the recorder opens a partial episode instead.
+        # (A recorder that leaves one of these topics out would never be counted.)
+        overrides[SIM]['start_subscribers'] = 1
+    if params.value(LEARNER, 'feedback.bags_root') is None:
+        # The learner resolves annotations against the bags this run's recorder writes (and
+        # its earlier runs under the same root), wherever bringup was started from.
+        overrides[LEARNER]['feedback.bags_root'] = str(bags)
     if episodes is not None:
         overrides[SIM]['max_episodes'] = episodes
         overrides[LEARNER]['max_episodes'] = episodes

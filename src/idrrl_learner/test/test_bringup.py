@@ -207,9 +207,10 @@ def test_plan_defaults_run_id_roots_and_overrides() -> None:
     assert p.episodes_csv == p.run_dir / 'episodes.csv'
     assert p.bag_dir == Path('/work/bags/20250131T235958Z')
     assert p.overrides[RECORDER] == {'run_id': p.run_id, 'bags_root': '/work/bags'}
-    assert p.overrides[SIM] == {}
+    assert p.overrides[SIM] == {'start_subscribers': 1}
     assert p.overrides[LEARNER] == {'run_id': p.run_id, 'runs_root': '/work/runs',
-                                    'command_subscribers': 2}
+                                    'command_subscribers': 2,
+                                    'feedback.bags_root': '/work/bags'}
     assert p.warnings == ()
 
 
@@ -230,7 +231,7 @@ def test_plan_options_win_over_the_file() -> None:
     text = edited(recorder={'bags_root': '/data/bags', 'run_id': 'file_id'})
     p = plan(text, run_id='cli', runs_root='r', bags_root='/b', episodes=3)
     assert p.run_id == 'cli' and p.runs_root == Path('/work/r') and p.bags_root == Path('/b')
-    assert p.overrides[SIM] == {'max_episodes': 3}
+    assert p.overrides[SIM] == {'max_episodes': 3, 'start_subscribers': 1}
     assert p.overrides[LEARNER]['max_episodes'] == 3
     assert p.overrides[RECORDER]['run_id'] == p.overrides[LEARNER]['run_id'] == 'cli'
     # Without options the file's values are the defaults.
@@ -250,6 +251,32 @@ def test_plan_refuses_different_run_ids_in_the_file() -> None:
 def test_plan_keeps_an_explicit_command_subscribers() -> None:
     assert 'command_subscribers' not in plan(
         edited(learner={'command_subscribers': 1})).overrides[LEARNER]
+
+
+def test_the_learner_resolves_feedback_against_the_recorded_bags() -> None:
+    assert plan(GOOD, bags_root='/data/b').overrides[LEARNER]['feedback.bags_root'] == '/data/b'
+    # The file's own choice (flat or nested) is kept.
+    for learner in ({'feedback.bags_root': '/elsewhere'}, {'feedback': {'bags_root': '/x'}}):
+        assert 'feedback.bags_root' not in plan(edited(learner=learner)).overrides[LEARNER]
+
+
+def test_plan_keeps_an_explicit_start_subscribers() -> None:
+    assert 'start_subscribers' not in plan(
+        edited(arm_sim={'start_subscribers': 0})).overrides[SIM]
+
+
+def test_the_start_topics_are_those_the_simulator_counts() -> None:
+    sim_node = pytest.importorskip('arm_sim.node')
+    assert bringup.SIM_START_TOPICS == sim_node.START_TOPICS
+
+
+def test_plan_holds_the_first_episode_only_for_a_recorder_of_the_start_topics() -> None:
+    # The simulator counts subscriptions on these topics: one the recorder leaves out would
+    # never be matched, and the simulator would wait for ever.
+    recorded = list(bringup.SIM_START_TOPICS)
+    assert plan(edited(recorder={'topics': [*recorded, '/other']})).overrides[SIM] == {
+        'start_subscribers': 1}
+    assert plan(edited(recorder={'topics': recorded[1:]})).overrides[SIM] == {}
 
 
 @pytest.mark.parametrize('run_id', ['', '-x', 'a/b', 'a b', '..', 'x' * 129])
