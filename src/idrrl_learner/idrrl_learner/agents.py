@@ -266,6 +266,13 @@ class ReuseAgent:
 
     # --- persistence ------------------------------------------------------------------------
 
+    def extra_state(self) -> dict[str, np.ndarray]:
+        """Arrays besides the weights that a checkpoint must keep (none here)."""
+        return {}
+
+    def load_extra_state(self, state: dict[str, np.ndarray]) -> None:
+        """Restore :meth:`extra_state` from a checkpoint (nothing here)."""
+
     def tiles_visited(self) -> np.ndarray:
         """Per learner, number of weight rows (tiles) of the current level ever updated."""
         counts = np.zeros(self.num_learners, dtype=np.int64)
@@ -318,12 +325,30 @@ class IDRRLAgent(ReuseAgent):
         # Plateau rule state (cfg.plateau_window > 0), per learner, reset at each rise: the
         # running episode return (the rewards the agent learned from), the last window of
         # returns in this level, the best windowed mean and the episodes since it improved.
-        # Not saved in checkpoints: a resumed learner restarts its plateau bookkeeping.
+        # Saved in checkpoints (:meth:`extra_state`), so a resumed run switches when the
+        # uninterrupted one would.
         b, w = self.num_learners, max(cfg.plateau_window, 1)
         self._ep_return = np.zeros(b)
         self._window = np.zeros((b, w))
         self._best_window_mean = np.full(b, -np.inf)
         self._since_best = np.zeros(b, dtype=np.int64)
+
+    def extra_state(self) -> dict[str, np.ndarray]:
+        """The plateau rule's bookkeeping, for checkpoints."""
+        return {'plateau.ep_return': self._ep_return, 'plateau.window': self._window,
+                'plateau.best_window_mean': self._best_window_mean,
+                'plateau.since_best': self._since_best}
+
+    def load_extra_state(self, state: dict[str, np.ndarray]) -> None:
+        """Restore :meth:`extra_state`; keys it lacks keep their fresh values."""
+        for key, current in self.extra_state().items():
+            if key not in state:
+                continue  # a checkpoint written before the plateau state was saved
+            value = np.asarray(state[key])
+            if value.shape != current.shape:
+                msg = f'{key} has shape {value.shape}, expected {current.shape}'
+                raise ValueError(msg)
+            current[...] = value
 
     def update(self, feats: Features, q_s: np.ndarray, actions: np.ndarray,
                rewards: np.ndarray, feats_next: Features, q_next: np.ndarray,

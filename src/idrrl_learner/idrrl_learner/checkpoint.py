@@ -81,6 +81,8 @@ def save_agent(agent: ReuseAgent, path: str | Path, *, overwrite: bool = True) -
     for i, reducer in enumerate(agent.reducers):
         for key, value in reducer.state_dict().items():
             arrays[f'reducer{i}.{key}'] = np.asarray(value)
+    for key, value in agent.extra_state().items():
+        arrays[f'state.{key}'] = np.asarray(value)
     path = Path(path)
     with atomic_open(path, 'wb', overwrite=overwrite) as fh:
         np.savez(fh, **arrays)
@@ -165,4 +167,6 @@ def _rebuild(meta: dict[str, Any], arrays: dict[str, np.ndarray], path: Path,
     agent.level_of[...] = np.asarray(meta['level_of'], dtype=np.int64)
     agent.episodes_in_level[...] = np.asarray(meta['episodes_in_level'], dtype=np.int64)
     agent.rng.bit_generator.state = meta['rng_state']
+    agent.load_extra_state({k[len('state.'):]: v for k, v in arrays.items()
+                            if k.startswith('state.')})
     return agent

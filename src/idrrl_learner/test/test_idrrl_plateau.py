@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from idrrl_learner.agents import IDRRLAgent
+from idrrl_learner.checkpoint import load_agent, save_agent
 from idrrl_learner.config import IDRRLConfig, QLearningConfig, TileCodingConfig
 from idrrl_learner.domains import make_vector_env
 from idrrl_learner.errors import ConfigError
@@ -89,6 +90,30 @@ def test_negative_returns_use_the_tolerance_of_their_magnitude() -> None:
     # below the 10% tolerance for `patience` episodes after the first full window (episode 1).
     first = first_rise(agent, lambda e: np.full(LEARNERS, -1000.0 + 20.0 * e), 10)
     assert first == [4, 4]
+
+
+def test_a_resumed_checkpoint_keeps_the_plateau_bookkeeping(tmp_path) -> None:  # noqa: ANN001
+    """A run stopped mid-level and resumed from its checkpoint rises when the whole run does."""
+    def returns(e: int) -> np.ndarray:
+        return np.array([100.0 * 1.2 ** min(e, 12), 100.0 + e % 3])
+
+    kw = {'plateau_window': 4, 'plateau_patience': 3, 'plateau_tolerance': 0.05}
+    whole = make_agent(**kw)
+    rises_whole = [run_episode(whole, returns(e)).tolist() for e in range(30)]
+    first = make_agent(**kw)
+    rises = [run_episode(first, returns(e)).tolist() for e in range(6)]
+    path = save_agent(first, tmp_path / 'ck.npz')
+    resumed = load_agent(path)
+    assert resumed._since_best.tolist() == first._since_best.tolist()  # noqa: SLF001
+    rises += [run_episode(resumed, returns(e)).tolist() for e in range(6, 30)]
+    assert rises == rises_whole
+    assert any(any(r) for r in rises_whole[6:])  # the test covers a rise after the resume
+    # A fresh agent resumed at episode 6 would restart the windows and rise later.
+    fresh = make_agent(**kw)
+    fresh.level_of[...] = first.level_of
+    fresh.episodes_in_level[...] = first.episodes_in_level
+    late = [run_episode(fresh, returns(e)).tolist() for e in range(6, 30)]
+    assert late != rises_whole[6:]
 
 
 @pytest.mark.parametrize(('field', 'value'), [
