@@ -141,7 +141,7 @@ def test_reel_annotations_reach_the_live_learner_and_shape_its_reward(
     with qtbot.waitSignal(window.loadFinished, timeout=30_000) as blocker:
         window.open_path(bags / 'A')
     assert blocker.args[0], blocker.args
-    # Complete episodes only: the recorder may open a spurious partial one at the start.
+    # Complete episodes only (a partial one after the last episode may hold late commands).
     complete = [r.number for r in RunIndex.load(bags / 'A').episodes if not r.partial]
     assert len(complete) == EPISODES
     for episode in complete:
