@@ -67,6 +67,26 @@ def format_bag_time(t_ns: int) -> str:
     return f'{sign}{sec}.{nsec:09d} s'
 
 
+_GUI_GC: Any = None
+
+
+def collect_garbage_in_the_gui_thread() -> None:
+    """Run Python's cyclic garbage collection only in the GUI thread, from a 1 s timer.
+
+    Automatic collection runs in whichever thread happens to allocate, e.g. the bag loader's
+    worker: the widgets of views the window replaced (and of closed windows) are then destroyed
+    in that thread while the GUI thread paints, which hangs the process (measured: about 2 of 5
+    runs of test_bad_paths_give_an_error_dialog, both threads stuck, the worker in its YAML
+    parse). pyqtgraph's GarbageCollector disables automatic collection and collects on a
+    QTimer in the GUI thread; one per process.
+    """
+    global _GUI_GC  # noqa: PLW0603 (one collector per process)
+    if _GUI_GC is None:
+        from pyqtgraph.util.garbage_collector import GarbageCollector
+
+        _GUI_GC = GarbageCollector(interval=1.0)
+
+
 class MainWindow(QMainWindow):
     """See the module docstring.
 
@@ -88,6 +108,7 @@ class MainWindow(QMainWindow):
                  sender_factory: Callable[[], Any] | None = None,
                  publisher_factory: Callable[[Any, Sequence[str]], Any] | None = None) -> None:
         super().__init__()
+        collect_garbage_in_the_gui_thread()
         self.setWindowTitle(WINDOW_TITLE)
         self.resize(1280, 820)
         self._debounce_s = autosave_debounce_s
