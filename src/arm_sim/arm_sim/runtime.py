@@ -82,8 +82,8 @@ def spin_node(node: Node, kind: str = DEFAULT_EXECUTOR, future: Future | None = 
     (Ctrl-C, SIGTERM, ``context.try_shutdown()``) returns. The executor is shut down after.
 
     As :func:`idrrl_common.spin.spin_until_shutdown`: an error raised while the context is
-    still valid propagates, one raised because it was shut down under the executor is a clean
-    stop.
+    still valid and ``future`` not done propagates; one raised because the context was shut
+    down under the executor, or once ``future`` is done, is a clean stop.
     """
     if executor is None:
         executor = make_executor(kind, node.context, node.get_logger().warning)
@@ -95,7 +95,10 @@ def spin_node(node: Node, kind: str = DEFAULT_EXECUTOR, future: Future | None = 
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:
-        if node.context.ok():
+        # Raised by a context shut down under the executor, or by the executor's last call
+        # after the node finished (a Ctrl-C during a run: rclpy then fails to convert a handle
+        # the shutdown released): a clean stop. Anything else propagates.
+        if node.context.ok() and not wait_for.done():
             raise
     finally:
         if node.context.ok():
