@@ -95,15 +95,26 @@ def spin_node(node: Node, kind: str = DEFAULT_EXECUTOR, future: Future | None = 
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:
-        # Raised by a context shut down under the executor, or by the executor's last call
-        # after the node finished (a Ctrl-C during a run: rclpy then fails to convert a handle
-        # the shutdown released): a clean stop. Anything else propagates.
-        if node.context.ok() and not wait_for.done():
+        # Raised because the context is being shut down under the executor (a Ctrl-C during a
+        # run: rclpy's signal handler releases the wait set's handles, and the executor's call
+        # fails converting one, a moment before context.ok() turns false) or after the node
+        # finished: a clean stop. Anything else propagates.
+        if not wait_for.done() and not _shut_down_soon(node.context):
             raise
     finally:
         if node.context.ok():
             executor.remove_node(node)
         executor.shutdown()
+
+
+def _shut_down_soon(context: Context, within_s: float = 1.0) -> bool:
+    """Whether ``context`` is shut down now or within ``within_s`` (polled every 10 ms)."""
+    deadline = time.monotonic() + within_s
+    while context.ok():
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(0.01)
+    return True
 
 
 def publish_reliably(publisher: Any, msg: Any, context: Context,
