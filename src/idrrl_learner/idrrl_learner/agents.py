@@ -18,6 +18,7 @@ uses.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from typing import NamedTuple
 
@@ -46,11 +47,19 @@ class StepResult(NamedTuple):
 
 
 class Level:
-    """One tile-coded Q-function for B learners over a ``dim``-dimensional input box."""
+    """One tile-coded Q-function for B learners over a ``dim``-dimensional input box.
+
+    ``raw`` marks a level fed the raw state instead of reducer codes (the author's top level).
+    With ``init_high > 0`` every weight starts uniform in [0, init_high] (drawn from ``rng``),
+    and ``touched`` records which rows each learner has looked up, so that the rows it never
+    saw can be emptied when the level is frozen (:meth:`ReuseAgent.freeze`).
+    """
 
     def __init__(self, dim: int, low: np.ndarray, high: np.ndarray, n_actions: int,
-                 cfg: TileCodingConfig, num_learners: int) -> None:
+                 cfg: TileCodingConfig, num_learners: int, *, raw: bool = False,
+                 init_high: float = 0.0, rng: np.random.Generator | None = None) -> None:
         self.dim = dim
+        self.raw = raw
         self.coder = TileCoder(low, high, cfg)
         self.n_actions = n_actions
         self.weights = np.empty((num_learners, self.coder.n_rows, n_actions),
@@ -58,11 +67,35 @@ class Level:
         # Write every page now: np.zeros maps pages lazily, and the first touch of each page
         # during learning then costs a page fault inside the hot loop (measured: ~20x slower
         # updates in the first episodes).
-        self.weights.fill(0.0)
+        self.init_high = float(init_high)
+        self.touched: np.ndarray | None = None
+        if self.init_high > 0.0:
+            # The author's table draws a tile's values when the tile is first seen; drawing
+            # every row now gives each tile the same independent U[0, init_high] values.
+            gen = rng if rng is not None else np.random.default_rng(0)
+            for b in range(num_learners):  # per learner: no (B, rows, A) float64 temporary
+                self.weights[b] = gen.random((self.coder.n_rows, n_actions),
+                                             dtype=np.float64) * self.init_high
+            self.touched = np.zeros((num_learners, self.coder.n_rows), dtype=bool)
+        else:
+            self.weights.fill(0.0)
         # Flat view: row r of learner b is flat row b * n_rows + r.
         self._flat = self.weights.reshape(-1, n_actions)
         self._flat1d = self.weights.reshape(-1)
         self._row_base = (np.arange(num_learners, dtype=np.int64) * self.coder.n_rows)[:, None]
+
+    def touch(self, learners: np.ndarray, tiles: np.ndarray) -> None:
+        """Record that ``learners`` looked up rows ``tiles`` (B', T) (only with init_high)."""
+        if self.touched is not None and learners.size:
+            self.touched.reshape(-1)[(tiles + self._row_base[learners]).reshape(-1)] = True
+
+    def forget_untouched(self, learners: np.ndarray) -> None:
+        """Zero the rows ``learners`` never looked up: a frozen level of the author's code
+        creates no new tiles, so a tile it never saw adds nothing to Q-Value Reuse."""
+        if self.touched is None:
+            return
+        for b in learners:
+            self.weights[b][~self.touched[b]] = 0.0
 
     def q(self, tiles: np.ndarray, learners: np.ndarray | None = None) -> np.ndarray:
         """Q-values (B', A) of the learners ``learners`` (all if None) at their tiles."""
@@ -82,6 +115,35 @@ class Level:
             np.add.at(self._flat1d, flat, vals)
         else:
             self._flat1d[flat] += vals
+
+
+def corner_box(reducer: Reducer, spec: DomainSpec, d: int) -> tuple[np.ndarray, np.ndarray]:
+    """Bounding box (low (d,), high (d,)) of the codes of the 2^n corners of the state box.
+
+    The author's code tiles each level d < n over this box, so no state of the box is ever
+    clipped by an affine reducer (its codes of the box lie within the corners' hull). For an
+    affine reducer the box is computed in closed form, otherwise from the 2^n corners (n <= 20).
+    """
+    lo = np.asarray(spec.state_low, dtype=np.float64)
+    hi = np.asarray(spec.state_high, dtype=np.float64)
+    affine = reducer.affine()
+    if affine is not None:
+        offset, matrix = affine
+        m = matrix[:, :d]
+        a = (lo - offset)[:, None] * m
+        c = (hi - offset)[:, None] * m
+        low, high = np.minimum(a, c).sum(axis=0), np.maximum(a, c).sum(axis=0)
+    else:
+        n = lo.shape[0]
+        if n > 20:
+            msg = f'corner_box of a non-affine reducer needs n <= 20 state variables, got {n}'
+            raise ConfigError(msg)
+        bits = (np.arange(2 ** n)[:, None] >> np.arange(n)) & 1
+        codes = reducer.transform_unchecked(np.where(bits == 1, hi, lo), d)
+        low, high = codes.min(axis=0), codes.max(axis=0)
+    # A component constant over the box (a zero column) still needs a box of positive width.
+    flat = high - low <= 1e-12 * np.maximum(1.0, np.abs(high))
+    return np.where(flat, low - 0.5, low), np.where(flat, high + 0.5, high)
 
 
 def _overlap(tiles_a: np.ndarray, tiles_b: np.ndarray, hashed: bool) -> np.ndarray:
@@ -113,7 +175,8 @@ class ReuseAgent:
 
     def __init__(self, spec: DomainSpec, q_cfg: QLearningConfig,
                  reducer: Reducer | Sequence[Reducer], dims: list[int], num_learners: int = 1,
-                 seed: int = 0, r_max: float = 0.0) -> None:
+                 seed: int = 0, r_max: float = 0.0, *, raw_top: bool = False,
+                 level_box: str = 'demos', level_intervals: int = 0) -> None:
         n = spec.n_states
         if num_learners < 1:
             msg = f'num_learners = {num_learners} is invalid: expected >= 1'
@@ -153,11 +216,29 @@ class ReuseAgent:
         self.r_max = float(r_max)
         self.seed = seed
         self.rng = np.random.default_rng(seed)
-        bounds = [r.code_bounds(self.dims[-1]) for r in reducers]
-        low = np.stack([b[0] for b in bounds]) if len(bounds) > 1 else bounds[0][0]
-        high = np.stack([b[1] for b in bounds]) if len(bounds) > 1 else bounds[0][1]
-        self.levels = [Level(d, low[..., :d], high[..., :d], spec.n_actions, q_cfg.tiles,
-                             num_learners) for d in self.dims]
+        if level_box not in ('demos', 'corners'):
+            msg = f"level_box = {level_box!r} is invalid: expected 'demos' or 'corners'"
+            raise ConfigError(msg)
+        # The author's code learns d = n on the raw state with the domain's own tiling.
+        self.raw_top = bool(raw_top) and self.dims[-1] == n
+        reduced = self.dims[:-1] if self.raw_top else self.dims
+        lower_tiles = (dataclasses.replace(q_cfg.tiles, intervals=level_intervals)
+                       if level_intervals > 0 else q_cfg.tiles)
+        init_rng = np.random.default_rng(np.random.SeedSequence([seed, 0x1D77]))
+        self.levels = []
+        if reduced:
+            top_d = reduced[-1]
+            bounds = [corner_box(r, spec, top_d) if level_box == 'corners'
+                      else r.code_bounds(top_d) for r in reducers]
+            low = np.stack([b[0] for b in bounds]) if len(bounds) > 1 else bounds[0][0]
+            high = np.stack([b[1] for b in bounds]) if len(bounds) > 1 else bounds[0][1]
+            self.levels = [Level(d, low[..., :d], high[..., :d], spec.n_actions, lower_tiles,
+                                 num_learners, init_high=q_cfg.init_high, rng=init_rng)
+                           for d in reduced]
+        if self.raw_top:
+            self.levels.append(Level(n, np.asarray(spec.state_low), np.asarray(spec.state_high),
+                                     spec.n_actions, q_cfg.tiles, num_learners, raw=True,
+                                     init_high=q_cfg.init_high, rng=init_rng))
         self.level_of = np.zeros(num_learners, dtype=np.int64)
         self.episodes_in_level = np.zeros(num_learners, dtype=np.int64)
         self._step = q_cfg.alpha / q_cfg.tiles.n_tilings
@@ -187,9 +268,16 @@ class ReuseAgent:
     def features(self, states: np.ndarray) -> Features:
         """Tiles of every level up to the highest current one; ``states`` is (B, n), trusted."""
         top = int(self.level_of.max())
-        codes = self.codes(states, self.dims[top])
-        return Features(tuple(self.levels[j].coder.indices(codes[:, :self.dims[j]])
-                              for j in range(top + 1)))
+        n_coded = top if self.levels[top].raw else top + 1
+        codes = self.codes(states, self.dims[n_coded - 1]) if n_coded else states
+        tiles = tuple(self.levels[j].coder.indices(states if self.levels[j].raw
+                                                   else codes[:, :self.dims[j]])
+                      for j in range(top + 1))
+        if self.q_cfg.init_high > 0.0:
+            for j in range(top + 1):
+                sel = np.flatnonzero(self.level_of == j)
+                self.levels[j].touch(sel, tiles[j][sel])
+        return Features(tiles)
 
     def q_values(self, feats: Features) -> np.ndarray:
         """Combined Q(s, .) of Eq. 4.1 for every learner, shape (B, A)."""
@@ -236,7 +324,9 @@ class ReuseAgent:
         ``terminated`` only, never ``terminated | truncated``.
         """
         b = self._all
-        future = np.where(terminated, 0.0, q_next.max(axis=1))
+        # The text: a terminal s' has no future. The author's code bootstraps from it anyway.
+        future = (q_next.max(axis=1) if self.q_cfg.bootstrap_terminal
+                  else np.where(terminated, 0.0, q_next.max(axis=1)))
         delta = rewards + self.q_cfg.gamma * future - q_s[b, actions]
         if active is not None:
             delta = np.where(active, delta, 0.0)
@@ -273,12 +363,21 @@ class ReuseAgent:
     def load_extra_state(self, state: dict[str, np.ndarray]) -> None:
         """Restore :meth:`extra_state` from a checkpoint (nothing here)."""
 
+    def freeze(self, learners: np.ndarray, j: int) -> None:
+        """Level ``j`` of ``learners`` becomes a frozen source (the learners moved above it)."""
+        self.levels[j].forget_untouched(learners)
+
     def tiles_visited(self) -> np.ndarray:
-        """Per learner, number of weight rows (tiles) of the current level ever updated."""
+        """Per learner, number of weight rows (tiles) of the current level ever updated (with
+        random initial weights: ever looked up)."""
         counts = np.zeros(self.num_learners, dtype=np.int64)
         for j, level in enumerate(self.levels):
             sel = self.level_of == j
-            if sel.any():
+            if not sel.any():
+                continue
+            if level.touched is not None:
+                counts[sel] = np.count_nonzero(level.touched[sel], axis=1)
+            else:
                 counts[sel] = np.count_nonzero(np.any(level.weights[sel] != 0, axis=2), axis=1)
         return counts
 
@@ -303,7 +402,8 @@ class DRRLAgent(ReuseAgent):
 
     def __init__(self, spec: DomainSpec, cfg: DRRLConfig, reducer: Reducer | Sequence[Reducer],
                  num_learners: int = 1, seed: int = 0) -> None:
-        super().__init__(spec, cfg.q, reducer, [cfg.d], num_learners, seed)
+        super().__init__(spec, cfg.q, reducer, [cfg.d], num_learners, seed,
+                         level_box=cfg.level_box, level_intervals=cfg.level_intervals)
         self.cfg = cfg
 
 
@@ -320,8 +420,11 @@ class IDRRLAgent(ReuseAgent):
             raise ConfigError(msg)
         r_max = spec.r_max if cfg.r_max is None else cfg.r_max
         super().__init__(spec, cfg.q, reducer, list(range(cfg.start_dim, n + 1)),
-                         num_learners, seed, r_max)
+                         num_learners, seed, r_max, raw_top=cfg.top_level == 'raw',
+                         level_box=cfg.level_box, level_intervals=cfg.level_intervals)
         self.cfg = cfg
+        # Consecutive counting episodes in the current level (the switching test's streak).
+        self._streak = np.zeros(num_learners, dtype=np.int64)
         # Plateau rule state (cfg.plateau_window > 0), per learner, reset at each rise: the
         # running episode return (the rewards the agent learned from), the last window of
         # returns in this level, the best windowed mean and the episodes since it improved.
@@ -335,15 +438,19 @@ class IDRRLAgent(ReuseAgent):
 
     def extra_state(self) -> dict[str, np.ndarray]:
         """The plateau rule's bookkeeping, for checkpoints."""
-        return {'plateau.ep_return': self._ep_return, 'plateau.window': self._window,
-                'plateau.best_window_mean': self._best_window_mean,
-                'plateau.since_best': self._since_best}
+        out = {'plateau.ep_return': self._ep_return, 'plateau.window': self._window,
+               'plateau.best_window_mean': self._best_window_mean,
+               'plateau.since_best': self._since_best, 'switch.streak': self._streak}
+        for j, level in enumerate(self.levels):
+            if level.touched is not None:
+                out[f'init.touched{j}'] = level.touched
+        return out
 
     def load_extra_state(self, state: dict[str, np.ndarray]) -> None:
         """Restore :meth:`extra_state`; keys it lacks keep their fresh values."""
         for key, current in self.extra_state().items():
             if key not in state:
-                continue  # a checkpoint written before the plateau state was saved
+                continue  # a checkpoint written before this state was saved
             value = np.asarray(state[key])
             if value.shape != current.shape:
                 msg = f'{key} has shape {value.shape}, expected {current.shape}'
@@ -387,17 +494,25 @@ class IDRRLAgent(ReuseAgent):
         With ``cfg.plateau_window > 0`` the convergence test also needs the plateau rule
         (:class:`~idrrl_learner.config.IDRRLConfig`); ``max_episodes_per_dim`` still forces.
         """
+        cfg = self.cfg
         self.episodes_in_level[mask] += 1
-        enough = self.episodes_in_level >= self.cfg.min_episodes_per_dim
-        converged = unchanged_fraction >= self.cfg.convergence_threshold
-        if self.cfg.plateau_window > 0:
-            converged = converged & self._plateaued(mask)
-        forced = (self.cfg.max_episodes_per_dim > 0) & (
-            self.episodes_in_level >= self.cfg.max_episodes_per_dim)
+        k = self.episodes_in_level
+        d = self.current_dim
+        passed = (unchanged_fraction > cfg.convergence_threshold if cfg.convergence_strict
+                  else unchanged_fraction >= cfg.convergence_threshold)
+        if cfg.plateau_window > 0:
+            passed = passed & self._plateaued(mask)
+        counts = passed | ((cfg.count_cap > 0) & (k > cfg.count_cap))
+        counts &= (k > cfg.min_episodes_factor * d) & (k >= cfg.min_episodes_per_dim)
+        self._streak[mask] = np.where(counts[mask], self._streak[mask] + 1, 0)
+        forced = (cfg.max_episodes_per_dim > 0) & (k >= cfg.max_episodes_per_dim)
         can_rise = self.level_of < len(self.levels) - 1
-        rise = mask & can_rise & ((enough & converged) | forced)
+        rise = mask & can_rise & ((self._streak >= cfg.streak) | forced)
+        for j in np.unique(self.level_of[rise]):
+            self.freeze(np.flatnonzero(rise & (self.level_of == j)), int(j))
         self.level_of[rise] += 1
         self.episodes_in_level[rise] = 0
+        self._streak[rise] = 0
         self._best_window_mean[rise] = -np.inf
         self._since_best[rise] = 0
         return rise

@@ -67,9 +67,31 @@ class TileCodingConfig:
                  self.weight_dtype, "'float64' or 'float32'")
 
 
+READINGS = ('text', 'code')
+TOP_LEVELS = ('codes', 'raw')
+LEVEL_BOXES = ('demos', 'corners')
+"""The two readings of the thesis: ``'text'`` (what the thesis's text says, the project's
+defaults) and ``'code'`` (what the thesis author's public code, GitHub ``curranw/Core``, does
+where it differs from the text). A config class with a ``reading`` field lists in
+``READING_BUNDLES`` the fields the ``'code'`` reading sets; :func:`from_flat_dict` applies the
+bundle first and then every value given explicitly, so each field stays overridable."""
+
+
+def _check_reading(reading: object) -> None:
+    _require(isinstance(reading, str) and reading in READINGS, 'reading', reading,
+             f'one of {", ".join(READINGS)}')
+
+
 @dataclass(frozen=True)
 class QLearningConfig:
     """Q-learning with epsilon-greedy exploration (Eq. 2.5, Alg. 1)."""
+
+    READING_BUNDLES: typing.ClassVar[dict[str, dict[str, Any]]] = {
+        'text': {},
+        # QTiles.cpp of the author's code: a tile seen for the first time gets U[0, 1/32] per
+        # action, and the TD target bootstraps from s' also after a terminal transition.
+        'code': {'init_high': 1.0 / 32.0, 'bootstrap_terminal': True},
+    }
 
     alpha: float = _doc('Learning rate (thesis Sec 4.4.3: 0.1).', default=0.1)
     gamma: float = _doc('Discount factor (thesis: 0.99).', default=0.99)
@@ -77,8 +99,24 @@ class QLearningConfig:
                           'these domains).', default=0.1)
     tiles: TileCodingConfig = _doc('Tile coding of the value function.',
                                    default_factory=TileCodingConfig)
+    init_high: float = _doc(
+        'Initial weights: every weight of a tile starts uniform in [0, init_high] (the '
+        "author's code: 1/32, drawn when the tile is first seen); 0 starts every weight at 0 "
+        '(the text).', default=0.0)
+    bootstrap_terminal: bool = _doc(
+        'Bootstrap the TD target from s\' also after a terminal transition (the author\'s '
+        'code); False gives a terminal s\' no future (the text, Alg. 1).', default=False)
+    reading: str = _doc("Which reading's bundle of defaults this config was built from: "
+                        "'text' (the thesis's text) or 'code' (the author's code: init_high "
+                        '1/32, bootstrap_terminal). Fields given explicitly override it.',
+                        default='text')
 
     def __post_init__(self) -> None:
+        _check_reading(self.reading)
+        _require(_is_real(self.init_high) and math.isfinite(self.init_high)
+                 and self.init_high >= 0.0, 'init_high', self.init_high, 'a finite value >= 0')
+        _require(isinstance(self.bootstrap_terminal, bool), 'bootstrap_terminal',
+                 self.bootstrap_terminal, 'a bool')
         _require(_is_real(self.alpha) and 0.0 < self.alpha <= 1.0, 'alpha', self.alpha,
                  'a value in (0, 1]')
         _require(_is_real(self.gamma) and 0.0 <= self.gamma <= 1.0, 'gamma', self.gamma,
@@ -94,14 +132,54 @@ class DRRLConfig:
     q: QLearningConfig = _doc('The Q-learner run in the projected space.',
                               default_factory=QLearningConfig)
     d: int = _doc('Dimension of the projection, 1..n.', default=2)
+    level_box: str = _doc("Box tiled in the projection: 'demos' or 'corners' (see "
+                          'IDRRLConfig.level_box).', default='demos')
+    level_intervals: int = _doc("Intervals per code component; 0 takes the Q-learning "
+                                "tiling's (the author's code: 4).", default=0)
+    standardize: bool = _doc('Standardise the states before fitting the reducer (see '
+                             'IDRRLConfig.standardize).', default=True)
+    reading: str = _doc("'text' or 'code' (corner box, 4 intervals, unstandardised, and "
+                        'q.reading); fields given explicitly override it.', default='text')
+
+    READING_BUNDLES: typing.ClassVar[dict[str, dict[str, Any]]] = {
+        'text': {},
+        'code': {'level_box': 'corners', 'level_intervals': 4, 'standardize': False,
+                 'q.reading': 'code'},
+    }
 
     def __post_init__(self) -> None:
         _require(_is_int(self.d) and self.d >= 1, 'd', self.d, 'a dimension >= 1')
+        _check_reading(self.reading)
+        _require(self.level_box in LEVEL_BOXES, 'level_box', self.level_box,
+                 f'one of {", ".join(LEVEL_BOXES)}')
+        _require(_is_int(self.level_intervals) and self.level_intervals >= 0,
+                 'level_intervals', self.level_intervals, 'an integer >= 0')
+        _require(isinstance(self.standardize, bool), 'standardize', self.standardize, 'a bool')
 
 
 @dataclass(frozen=True)
 class IDRRLConfig:
-    """Iterative DRRL with Q-Value Reuse (Alg. 4, Eq. 4.1, Sec 4.3.3)."""
+    """Iterative DRRL with Q-Value Reuse (Alg. 4, Eq. 4.1, Sec 4.3.3).
+
+    The switching test, once per episode in a level with ``d`` dimensions, after ``k``
+    episodes in it (``k`` counts the episode just ended): the episode *passes* when its
+    fraction f of unchanged greedy actions is ``>= convergence_threshold`` (``>`` with
+    ``convergence_strict``); it *counts* when it passes or ``k > count_cap`` (a cap of 0 is
+    off), and only if ``k > min_episodes_factor * d`` and ``k >= min_episodes_per_dim``. The
+    learner moves to d + 1 after ``streak`` consecutive counting episodes, or when
+    ``k >= max_episodes_per_dim`` (0 is off); ``k`` and the streak restart at 0 in the new
+    level. The text's rule (Alg. 4) is f >= 0.9 once; the author's code at HEAD is f > 0.9 for 5
+    consecutive episodes, counted only after 50 d episodes and regardless of f after 250.
+    """
+
+    READING_BUNDLES: typing.ClassVar[dict[str, dict[str, Any]]] = {
+        'text': {},
+        # LearningAlgorithms/QTilesReuse/src/QTilesReuse.cpp at the repository's HEAD
+        # (2017-04-14); PCAInterface for the unstandardised PCA.
+        'code': {'convergence_strict': True, 'min_episodes_factor': 50, 'count_cap': 250,
+                 'streak': 5, 'r_max': 0.0, 'top_level': 'raw', 'level_box': 'corners',
+                 'level_intervals': 4, 'standardize': False, 'q.reading': 'code'},
+    }
 
     q: QLearningConfig = _doc('The Q-learner run in each dimension.',
                               default_factory=QLearningConfig)
@@ -128,8 +206,58 @@ class IDRRLConfig:
     plateau_tolerance: float = _doc(
         'Plateau rule: an improvement counts if the windowed mean return beats its best so '
         'far by more than this fraction of |best|.', default=0.05)
+    convergence_strict: bool = _doc(
+        'Pass the test only when the unchanged fraction is strictly above the threshold '
+        "(the author's code: > 0.90); False: at or above it (the text).", default=False)
+    min_episodes_factor: int = _doc(
+        "An episode counts only when the level's episode counter k exceeds this times d "
+        "(the author's code: 50; 0 = off).", default=0)
+    count_cap: int = _doc(
+        "An episode also counts, whatever its fraction, when k exceeds this (the author's "
+        'code: 250; 0 = off).', default=0)
+    streak: int = _doc(
+        "Consecutive counting episodes needed to move up (the author's code: 5; the text: 1).",
+        default=1)
+    top_level: str = _doc(
+        "Input of the level d = n: 'codes' (the reducer's n codes, tiled like the lower "
+        "levels; the text) or 'raw' (the raw state over the domain's state box with the "
+        "Q-learning tiling; the author's code).", default='codes')
+    level_box: str = _doc(
+        "Box tiled by the levels d < n: 'demos' (the codes of the demonstrations plus the "
+        "reducer's margin; states outside are clipped) or 'corners' (the bounding box of the "
+        "codes of the 2^n corners of the domain's state box; the author's code).",
+        default='demos')
+    level_intervals: int = _doc(
+        "Intervals per code component of the levels d < n; 0 takes the Q-learning tiling's "
+        "(the author's code: 4). The number of tilings is always the Q-learning tiling's.",
+        default=0)
+    standardize: bool = _doc(
+        'Standardise each state variable before fitting PCA or the random projection (the '
+        "project's reading of the text); False fits them on the raw states (the author's "
+        'code).', default=True)
+    reading: str = _doc("Which reading's bundle of defaults this config was built from: "
+                        "'text' or 'code' (the author's code: the switching rule "
+                        '> 0.9 x 5 after 50 d, forced after 250; no R_max; raw top level; '
+                        'corner boxes of 4 intervals; unstandardised PCA; and q.reading). '
+                        'Fields given explicitly override it.', default='text')
 
     def __post_init__(self) -> None:
+        _check_reading(self.reading)
+        _require(isinstance(self.convergence_strict, bool), 'convergence_strict',
+                 self.convergence_strict, 'a bool')
+        _require(_is_int(self.min_episodes_factor) and self.min_episodes_factor >= 0,
+                 'min_episodes_factor', self.min_episodes_factor, 'an integer >= 0 (0: off)')
+        _require(_is_int(self.count_cap) and self.count_cap >= 0, 'count_cap',
+                 self.count_cap, 'an integer >= 0 (0: off)')
+        _require(_is_int(self.streak) and self.streak >= 1, 'streak', self.streak,
+                 'an integer >= 1')
+        _require(self.top_level in TOP_LEVELS, 'top_level', self.top_level,
+                 f'one of {", ".join(TOP_LEVELS)}')
+        _require(self.level_box in LEVEL_BOXES, 'level_box', self.level_box,
+                 f'one of {", ".join(LEVEL_BOXES)}')
+        _require(_is_int(self.level_intervals) and self.level_intervals >= 0,
+                 'level_intervals', self.level_intervals, 'an integer >= 0 (0: the Q tiling\'s)')
+        _require(isinstance(self.standardize, bool), 'standardize', self.standardize, 'a bool')
         _require(_is_int(self.plateau_window) and self.plateau_window >= 0, 'plateau_window',
                  self.plateau_window, 'an integer >= 0 (0: off)')
         _require(_is_int(self.plateau_patience) and self.plateau_patience >= 1,
@@ -180,6 +308,7 @@ def from_flat_dict(cls: type, values: dict[str, Any], prefix: str = '') -> Any:
     if prefix == '' and unknown:
         msg = f'unknown {cls.__name__} field(s): {", ".join(unknown)}'
         raise ConfigError(msg)
+    values = _with_reading_bundle(cls, values, prefix)
     kwargs: dict[str, Any] = {}
     types = _field_types(cls)
     for f in dataclasses.fields(cls):
@@ -194,6 +323,36 @@ def from_flat_dict(cls: type, values: dict[str, Any], prefix: str = '') -> Any:
     except TypeError as err:
         msg = f'cannot build {cls.__name__} from {kwargs!r}: {err}'
         raise ConfigError(msg) from err
+
+
+def _with_reading_bundle(cls: type, values: dict[str, Any], prefix: str) -> dict[str, Any]:
+    """``values`` under the defaults of the reading they name (``prefix + 'reading'``), if any.
+
+    The bundle comes first and every value given explicitly after it, so a field of the bundle
+    stays overridable one by one. An unknown reading is refused by the class itself.
+    """
+    bundles = getattr(cls, 'READING_BUNDLES', None)
+    reading = values.get(prefix + 'reading')
+    if not bundles or reading not in bundles:
+        return values
+    return {**{prefix + k: v for k, v in bundles[reading].items()}, **values}
+
+
+def for_reading(cls: type, reading: str, **overrides: Any) -> Any:
+    """``cls`` with the defaults of ``reading`` ('text' or 'code'), then dotted ``overrides``.
+
+    ``for_reading(IDRRLConfig, 'code', r_max=100.0)`` is the author's-code IDRRL with the
+    text's optimism put back; nested fields are given as ``**{'q.alpha': 0.2}``.
+    """
+    _check_reading(reading)
+    flat: dict[str, Any] = {'reading': reading}
+    for key, value in overrides.items():
+        # A nested config given whole (tiles=TileCodingConfig(...)) is all its fields.
+        if dataclasses.is_dataclass(value) and not isinstance(value, type):
+            flat.update(to_flat_dict(value, key + '.'))
+        else:
+            flat[key] = value
+    return from_flat_dict(cls, flat)
 
 
 def flat_fields(cls: type, prefix: str = '') -> dict[str, tuple[Any, Any, str]]:

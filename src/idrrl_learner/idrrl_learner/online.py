@@ -404,7 +404,11 @@ def _build_learning_agent(spec: DomainSpec, config: OnlineConfig, states: np.nda
                           ) -> ReuseAgent:
     if config.algo == 'q':
         return QLearningAgent(spec, config.q, 1, config.seed)
-    kw = {'seed': config.seed} if config.reducer == 'random' else {}
+    kw: dict[str, Any] = {'seed': config.seed} if config.reducer == 'random' else {}
+    if config.reducer in ('pca', 'random'):
+        # The author's code fits PCA / the projection on the raw states (standardize False).
+        family = config.drrl if config.algo == 'drrl' else config.idrrl
+        kw['standardize'] = family.standardize
     try:
         reducer: Reducer = make_reducer(config.reducer, **kw).fit(states)
     except ReducerError as err:

@@ -1,7 +1,8 @@
 """Cascade of autoencoders (CAE, thesis Sec 4.4): a non-linear reducer with nested codes.
 
 The cascade is n small autoencoders, one per code dimension, each encoding the *whole*
-(standardised) state z = (x - mean) / std to a single code unit:
+(preprocessed) state z = (x - mean) / std to a single code unit (mean 0 and std 1, i.e. the
+raw state, in the ``'code'`` architecture by default; see below):
 
     c_i = enc_i(z),   AE_i(z) = dec_i(c_i),   i = 1..n
 
@@ -16,16 +17,40 @@ lower ones (``transform(x, d)[..., :d-1] == transform(x, d-1)`` exactly) and the
 carries as much as one number can. The reconstruction from d codes is the sum of the first d
 decoders' outputs, mapped back to the state's units.
 
-Architecture. The thesis does not give hidden sizes, activations or the optimiser (it shows
-one hidden layer in Fig 2.2 and names sigmoid, tanh and Gaussian activations). Chosen here,
-small on purpose: encoder n -> ``hidden`` (tanh) -> 1 (linear), decoder 1 -> ``hidden``
-(tanh) -> n (linear), ``hidden`` = 16 by default; Glorot-uniform weights, zero biases; Adam
-(``learning_rate``) on the mean squared error, minibatches of ``batch_size``; float64
-throughout (the networks are tiny, so double precision costs little and lets the numpy and
-torch encoders agree to ~1e-15).
+Architectures. Two are selectable with ``architecture``; both use Glorot-uniform weights, zero
+biases, the mean squared error, minibatches of ``batch_size`` reshuffled every epoch, and
+float64 throughout (the networks are tiny, so double precision costs little and lets the numpy
+and torch encoders agree to ~1e-15).
 
-Validation and early stopping (Sec 4.4.2). The validation set is a uniform grid of
-``grid_points`` (4) values per variable over the state box, ``grid_points ** n`` states
+``'text'`` (the default) is built from the thesis text alone, which does not give hidden
+sizes, activations or the optimiser (it shows one hidden layer in Fig 2.2 and names sigmoid,
+tanh and Gaussian activations). Chosen here, small on purpose: encoder n -> ``hidden`` (tanh)
+-> 1 (linear), decoder 1 -> ``hidden`` (tanh) -> n (linear), ``hidden`` = 16; Adam with
+``learning_rate`` 5e-3, ``batch_size`` 128, at most 200 epochs with early stopping on the
+validation grid (below); standardised inputs.
+
+``'code'`` is the network as the thesis author coded it (``PCAInterface/autoencoder_api.py``
+of the author's ``Core`` repository, Keras 1): encoder n -> n // 2 (sigmoid) -> n // 4
+(sigmoid) -> 1 (sigmoid), decoder one linear layer 1 -> n, so the code unit lies in (0, 1) and
+the reconstruction from d codes is affine in them. The widths are the file's ``n / 2`` and
+``int(n / 4)`` under Python 2 integer division (n = 4: 2, 1; n = 8: 4, 2); where that gives 0
+units (n < 4) the layer has 1 (:func:`code_layer_sizes`). Training follows the file: RMSprop
+as Keras's ``'RMSprop'`` string sets it (learning rate 1e-3, rho 0.9, epsilon 1e-8 added
+outside the square root, which is torch's ``RMSprop(alpha=0.9)``), 1,000 epochs, batch 2,048,
+``validation_split=.2`` (``validation='split'``: the *last* 20% of the fit states in the order
+given, split off before any shuffling, never trained on; only the other 80% are shuffled, each
+epoch), no early stopping (the weights after the last epoch are kept; the validation loss is
+only reported), and the states fed raw, neither centred nor scaled. Each of these is a default,
+overridable by its own keyword (``max_epochs``, ``batch_size``, ``learning_rate``,
+``optimizer``, ``validation``, ``early_stopping``, ``standardize``); the layer sizes are not
+(``hidden`` is refused). :data:`ARCHITECTURE_DEFAULTS` lists both sets of defaults. Not
+reproduced: Keras's float32, and its own random streams (seeding is ours, below). Cost: one
+``'code'`` fit at these defaults on 10,000 4-variable states (4 autoencoders x 1,000 epochs x
+4 minibatches) took 25 s on one core (measured once, on a shared machine).
+
+Validation and early stopping (Sec 4.4.2; ``'text'``'s defaults). The validation set is a
+uniform grid of ``grid_points`` (4) values per variable over the state box, ``grid_points ** n``
+states
 (``np.linspace`` from low to high on each axis, corners included). Above
 ``max_validation_points`` (4,096, i.e. beyond n = 6) a seeded subsample of that grid is used:
 ``max_validation_points`` distinct grid points drawn without replacement (a generator seeded
@@ -37,6 +62,11 @@ the best epoch are kept.
 
 ``validation='holdout'`` replaces the grid by a seeded 10% of the fit states (not trained
 on); it is not the thesis's rule, and exists to measure what the grid costs (Fig 4.17).
+``validation='split'`` (``'code'``'s default) holds out the last 20% of the fit states in
+their given order, as Keras's ``validation_split=.2`` does: the first ``int(N * 0.8)`` train
+(:func:`split_index`). With ``early_stopping=False`` (``'code'``'s default) every autoencoder
+trains for ``max_epochs`` epochs, the final weights are kept, and the validation loss is
+measured once, at those weights (``patience`` and ``min_epochs`` are then unused).
 
 State box: the constructor's ``low`` / ``high`` (the domain's ``DomainSpec.state_low`` /
 ``state_high``); when they are not given, the bounding box of the fit data is used instead,
@@ -51,7 +81,7 @@ generator. Two fits with the same data, seed and settings give bit-identical wei
 machine.
 
 Per-step encoding never touches torch. After training the weights are exported to numpy and
-the n encoders are fused into two matrix products::
+the n encoders are fused. For ``'text'``, into two matrix products::
 
     codes = tanh(x @ A + b1) @ B
 
@@ -59,7 +89,18 @@ where A (n, n * hidden + 1) holds every encoder's first layer with the standardi
 in and B (n * hidden + 1, n) is block-diagonal with each encoder's output layer, its last row
 the output biases (read through one constant hidden unit). That costs four numpy calls per
 state, whatever n (``bench/encode_cost.py`` measures it against PCA and
-against the torch encoder, :meth:`CAEReducer.transform_torch`). torch is imported only by
+against the torch encoder, :meth:`CAEReducer.transform_torch`). For ``'code'``, into three,
+the sigmoids written as ``sigmoid(u) = (1 + tanh(u / 2)) / 2`` so that each layer's halving,
+scale and offset fold into the next layer's weights::
+
+    codes = 0.5 + 0.5 * tanh(tanh(tanh(x @ A + b1) @ B) @ C)
+
+with A (n, n * h1 + 1), B (n * h1 + 1, n * h2 + 1) block-diagonal plus a bias row and a
+constant unit, and C (n * h2 + 1, n) block-diagonal plus a bias row (h1, h2 the widths of
+:func:`code_layer_sizes`): nine numpy calls per state, whatever n. The two formulas of the
+sigmoid differ by rounding only (the tests hold the numpy and torch encoders to 1e-12).
+:meth:`CAEReducer.stacked_transform` stacks the same matrices for a batch of learners, one
+batched product per layer. torch is imported only by
 :meth:`~idrrl_learner.reducers.Reducer.fit`, :meth:`CAEReducer.transform_torch`,
 :meth:`CAEReducer.save_torch` and :meth:`CAEReducer.load_torch`: a fitted CAE loaded from a
 checkpoint encodes without it.
@@ -67,7 +108,9 @@ checkpoint encodes without it.
 Persistence: :meth:`~idrrl_learner.reducers.Reducer.state_dict` stores the weights as numpy
 arrays (the learner's ``.npz`` checkpoints hold it without pickle), and :meth:`save_torch` /
 :meth:`load_torch` write and read the same content as a torch file, loaded with
-``torch.load(..., weights_only=True)``.
+``torch.load(..., weights_only=True)``. The architecture, optimiser and early-stopping switch
+are stored with them; a state dict written before they existed (no ``architecture`` entry)
+loads as ``'text'`` with Adam and early stopping, which is what it was trained as.
 """
 
 from __future__ import annotations
@@ -109,15 +152,39 @@ _MIN_REL_IMPROVEMENT = 1e-4
 # (n > 31 at 4 points per axis) grid points are drawn digit by digit.
 _MAX_ENUMERABLE = 2**62
 
-VALIDATION_KINDS = ('grid', 'holdout')
-"""Early-stopping sets: the thesis's grid over the state box, or held-out fit states."""
+VALIDATION_KINDS = ('grid', 'holdout', 'split')
+"""Validation sets: the thesis's grid over the state box, a seeded share of the fit states, or
+the last share of them in their given order (Keras's ``validation_split``)."""
 HOLDOUT_FRACTION = 0.1
 """Share of the fit states held out for early stopping with ``validation='holdout'``."""
+SPLIT_FRACTION = 0.2
+"""Share of the fit states (the last ones) held out with ``validation='split'``."""
+
+ARCHITECTURES = ('text', 'code')
+"""``'text'``: the network chosen from the thesis text; ``'code'``: the author's (module doc)."""
+OPTIMIZERS = ('adam', 'rmsprop')
+
+ARCHITECTURE_DEFAULTS: dict[str, dict[str, Any]] = {
+    'text': {'hidden': 16, 'max_epochs': 200, 'batch_size': 128, 'learning_rate': 5e-3,
+             'optimizer': 'adam', 'validation': 'grid', 'early_stopping': True,
+             'standardize': True},
+    'code': {'hidden': None, 'max_epochs': 1000, 'batch_size': 2048, 'learning_rate': 1e-3,
+             'optimizer': 'rmsprop', 'validation': 'split', 'early_stopping': False,
+             'standardize': False},
+}
+"""What each architecture sets the keywords left at None to."""
+
+# Keras 1's RMSprop defaults (rho, epsilon); torch's RMSprop applies epsilon as Keras does,
+# outside the square root of the running mean square.
+_RMSPROP_ALPHA = 0.9
+_RMSPROP_EPS = 1e-8
 
 # Pre-activation of the encoder's constant hidden unit: tanh(40.0) == 1.0 exactly in float64.
 _SATURATE = 40.0
 
 _WEIGHT_NAMES = ('enc_w1', 'enc_b1', 'enc_w2', 'enc_b2', 'dec_w1', 'dec_b1', 'dec_w2', 'dec_b2')
+_CODE_WEIGHT_NAMES = ('enc_w1', 'enc_b1', 'enc_w2', 'enc_b2', 'enc_w3', 'enc_b3', 'dec_w',
+                      'dec_b')
 
 
 def _weight_shapes(n: int, h: int) -> dict[str, tuple[int, ...]]:
@@ -126,6 +193,31 @@ def _weight_shapes(n: int, h: int) -> dict[str, tuple[int, ...]]:
         'enc_w1': (n, h, n), 'enc_b1': (n, h), 'enc_w2': (n, h), 'enc_b2': (n,),
         'dec_w1': (n, h), 'dec_b1': (n, h), 'dec_w2': (n, n, h), 'dec_b2': (n, n),
     }
+
+
+def code_layer_sizes(n: int) -> tuple[int, int]:
+    """The two hidden widths (h1, h2) of a ``'code'`` encoder for n state variables.
+
+    The author's file sizes them ``n / 2`` and ``int(n / 4)``, integer division under the
+    Python 2 it ran on: n = 4 gives (2, 1), n = 8 gives (4, 2), n = 6 gives (3, 1). Where that
+    is 0 (n < 4, a layer Keras could not build) the width is 1.
+    """
+    return max(1, n // 2), max(1, n // 4)
+
+
+def _code_weight_shapes(n: int) -> dict[str, tuple[int, ...]]:
+    """Shapes of the exported weights of n ``'code'`` autoencoders for n variables."""
+    h1, h2 = code_layer_sizes(n)
+    return {
+        'enc_w1': (n, h1, n), 'enc_b1': (n, h1), 'enc_w2': (n, h2, h1), 'enc_b2': (n, h2),
+        'enc_w3': (n, h2), 'enc_b3': (n,), 'dec_w': (n, n), 'dec_b': (n, n),
+    }
+
+
+def split_index(n_states: int) -> int:
+    """How many of ``n_states`` fit states train with ``validation='split'``: the first
+    ``int(n_states * (1 - SPLIT_FRACTION))``, as Keras 1 computes ``split_at``."""
+    return int(n_states * (1.0 - SPLIT_FRACTION))
 
 
 def _int_param(name: str, value: object, minimum: int) -> int:
@@ -199,13 +291,16 @@ class _TrainSettings:
     """The training hyper-parameters, in one place for :func:`_train_cascade`."""
 
     def __init__(self, r: CAEReducer) -> None:
+        self.architecture = r.architecture
         self.hidden = r.hidden
         self.seed = r.seed
         self.max_epochs = r.max_epochs
         self.min_epochs = r.min_epochs
         self.patience = r.patience
+        self.early_stopping = r.early_stopping
         self.batch_size = r.batch_size
         self.learning_rate = r.learning_rate
+        self.optimizer = r.optimizer
         self.num_threads = r.num_threads
 
 
@@ -218,41 +313,88 @@ def _glorot(fan_out: int, fan_in: int, gen: torch.Generator) -> torch.Tensor:
     return w
 
 
+def _param_shapes(s: _TrainSettings, n: int) -> tuple[list[tuple[int, ...]],
+                                                      dict[str, tuple[int, ...]]]:
+    """One autoencoder's parameter shapes (torch layout, in packing order) and the shapes of
+    the cascade's exported arrays."""
+    if s.architecture == 'text':
+        h = int(s.hidden or 0)
+        return ([(h, n), (h,), (1, h), (1,), (h, 1), (h,), (n, h), (n,)],
+                _weight_shapes(n, h))
+    h1, h2 = code_layer_sizes(n)
+    return ([(h1, n), (h1,), (h2, h1), (h2,), (1, h2), (1,), (n, 1), (n,)],
+            _code_weight_shapes(n))
+
+
+def _export(architecture: str, params: list[np.ndarray], i: int,
+            out: dict[str, np.ndarray]) -> None:
+    """Copy autoencoder i's parameters (torch layout, as numpy) into the exported arrays."""
+    if architecture == 'text':
+        w1, b1, w2, b2, v1, c1, v2, c2 = params
+        out['enc_w1'][i] = w1
+        out['enc_b1'][i] = b1
+        out['enc_w2'][i] = w2[0]
+        out['enc_b2'][i] = b2[0]
+        out['dec_w1'][i] = v1[:, 0]
+        out['dec_b1'][i] = c1
+        out['dec_w2'][i] = v2
+        out['dec_b2'][i] = c2
+        return
+    w1, b1, w2, b2, w3, b3, v, c = params
+    out['enc_w1'][i] = w1
+    out['enc_b1'][i] = b1
+    out['enc_w2'][i] = w2
+    out['enc_b2'][i] = b2
+    out['enc_w3'][i] = w3[0]
+    out['enc_b3'][i] = b3[0]
+    out['dec_w'][i] = v[:, 0]
+    out['dec_b'][i] = c
+
+
 def _train_cascade(z_train: np.ndarray, z_val: np.ndarray,
                    s: _TrainSettings) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
     """Train the n autoencoders in turn on the residuals (Eq. 4.4); numpy weights + history."""
     n = z_train.shape[1]
-    h = s.hidden
     # One autoencoder's parameters, in the order they are packed into one flat vector (Adam
     # over one tensor costs a fraction of Adam over eight; torch's per-call overhead, not the
-    # arithmetic, dominates at these sizes).
-    shapes = [(h, n), (h,), (1, h), (1,), (h, 1), (h,), (n, h), (n,)]
+    # arithmetic, dominates at these sizes). Matrices (fan_out, fan_in) are Glorot-drawn from
+    # the generator in this order, vectors (the biases) start at 0.
+    shapes, out_shapes = _param_shapes(s, n)
     sizes = [int(np.prod(sh)) for sh in shapes]
-    out = {k: np.zeros(v) for k, v in _weight_shapes(n, h).items()}
+    out = {k: np.zeros(v) for k, v in out_shapes.items()}
     hist = {k: np.zeros(n) for k in ('val_loss', 'train_loss', 'epochs', 'best_epoch')}
     with _torch_session(s.seed, s.num_threads) as torch:
         gen = torch.Generator().manual_seed(s.seed)
         xt = torch.from_numpy(np.ascontiguousarray(z_train))
         xv = torch.from_numpy(np.ascontiguousarray(z_val))
         rt = xt.clone()  # residual targets y_d on the fit data
-        rv = xv.clone()  # ... and on the validation grid
+        rv = xv.clone()  # ... and on the validation set
         n_fit = xt.shape[0]
 
         def unpack(theta: torch.Tensor) -> list[torch.Tensor]:
             return [p.view(sh) for p, sh in zip(torch.split(theta, sizes), shapes, strict=True)]
 
-        def ae(theta: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        def ae_text(theta: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
             w1, b1, w2, b2, v1, c1, v2, c2 = unpack(theta)
             code = torch.addmm(b2, torch.tanh(torch.addmm(b1, x, w1.T)), w2.T)   # (B, 1)
             return torch.addmm(c2, torch.tanh(torch.addmm(c1, code, v1.T)), v2.T)  # (B, n)
 
+        def ae_code(theta: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+            w1, b1, w2, b2, w3, b3, v, c = unpack(theta)
+            hid = torch.sigmoid(torch.addmm(b2, torch.sigmoid(torch.addmm(b1, x, w1.T)), w2.T))
+            code = torch.sigmoid(torch.addmm(b3, hid, w3.T))  # (B, 1), in (0, 1)
+            return torch.addmm(c, code, v.T)  # (B, n): the one linear decoder layer
+
+        ae = ae_text if s.architecture == 'text' else ae_code
         for i in range(n):
-            init = [_glorot(h, n, gen), torch.zeros(h, dtype=torch.float64),
-                    _glorot(1, h, gen), torch.zeros(1, dtype=torch.float64),
-                    _glorot(h, 1, gen), torch.zeros(h, dtype=torch.float64),
-                    _glorot(n, h, gen), torch.zeros(n, dtype=torch.float64)]
+            init = [_glorot(sh[0], sh[1], gen) if len(sh) == 2
+                    else torch.zeros(sh[0], dtype=torch.float64) for sh in shapes]
             theta = torch.cat([p.reshape(-1) for p in init]).requires_grad_(True)
-            opt = torch.optim.Adam([theta], lr=s.learning_rate)
+            if s.optimizer == 'adam':
+                opt: torch.optim.Optimizer = torch.optim.Adam([theta], lr=s.learning_rate)
+            else:
+                opt = torch.optim.RMSprop([theta], lr=s.learning_rate, alpha=_RMSPROP_ALPHA,
+                                          eps=_RMSPROP_EPS)
             best = float('inf')
             best_theta = theta.detach().clone()
             best_epoch = 0
@@ -266,6 +408,8 @@ def _train_cascade(z_train: np.ndarray, z_val: np.ndarray,
                     loss = torch.nn.functional.mse_loss(ae(theta, xt[idx]), rt[idx])
                     loss.backward()
                     opt.step()
+                if not s.early_stopping:
+                    continue
                 with torch.no_grad():
                     val = float(torch.nn.functional.mse_loss(ae(theta, xv), rv))
                 if val < best * (1.0 - _MIN_REL_IMPROVEMENT):
@@ -275,6 +419,12 @@ def _train_cascade(z_train: np.ndarray, z_val: np.ndarray,
                     stale += 1
                     if stale >= s.patience and epoch >= s.min_epochs:
                         break
+            if not s.early_stopping:
+                # As Keras fits without callbacks: the last epoch's weights, validated once.
+                best_theta = theta.detach().clone()
+                best_epoch = epoch
+                with torch.no_grad():
+                    best = float(torch.nn.functional.mse_loss(ae(best_theta, xv), rv))
             with torch.no_grad():
                 recon_t = ae(best_theta, xt)
                 hist['train_loss'][i] = float(torch.nn.functional.mse_loss(recon_t, rt))
@@ -284,43 +434,48 @@ def _train_cascade(z_train: np.ndarray, z_val: np.ndarray,
             hist['val_loss'][i] = best
             hist['epochs'][i] = epoch
             hist['best_epoch'][i] = best_epoch
-            w1, b1, w2, b2, v1, c1, v2, c2 = (p.numpy() for p in unpack(best_theta))
-            out['enc_w1'][i] = w1
-            out['enc_b1'][i] = b1
-            out['enc_w2'][i] = w2[0]
-            out['enc_b2'][i] = b2[0]
-            out['dec_w1'][i] = v1[:, 0]
-            out['dec_b1'][i] = c1
-            out['dec_w2'][i] = v2
-            out['dec_b2'][i] = c2
+            _export(s.architecture, [p.numpy() for p in unpack(best_theta)], i, out)
     return out, hist
 
 
 class CAEReducer(Reducer):
     """Cascade of n single-code autoencoders (thesis Sec 4.4, Eq. 4.4); see the module doc.
 
+    Keywords left at None take the architecture's value (:data:`ARCHITECTURE_DEFAULTS`).
+
     Args:
         low, high: The state box the validation grid covers (both or neither), normally the
             domain's ``state_low`` / ``state_high``; without them, the fit data's bounding box.
-        hidden: Hidden units in each encoder's and each decoder's one hidden layer.
+        architecture: ``'text'`` (default: the network chosen from the thesis text) or
+            ``'code'`` (the thesis author's network and training; module doc).
+        hidden: Hidden units in each ``'text'`` encoder's and decoder's one hidden layer
+            (16); refused for ``'code'``, whose widths follow n (:func:`code_layer_sizes`).
         seed: Seed of the weight initialisation, minibatch order and grid subsample.
-        max_epochs, min_epochs, patience: Early stopping on the validation grid, per
-            autoencoder (module doc).
-        batch_size: Minibatch size of Adam.
-        learning_rate: Adam's step size.
+        max_epochs: Epochs per autoencoder (at most, with early stopping): 200 / 1000.
+        min_epochs, patience: Early stopping on the validation set, per autoencoder (module
+            doc); unused without it.
+        early_stopping: Stop on the validation set and keep the best epoch's weights (True
+            for ``'text'``), or train ``max_epochs`` and keep the last (False for ``'code'``).
+        batch_size: Minibatch size (128 / 2048).
+        learning_rate: The optimiser's step size (5e-3 / 1e-3).
+        optimizer: ``'adam'`` (``'text'``) or ``'rmsprop'`` (``'code'``; Keras's rho 0.9 and
+            epsilon 1e-8).
         grid_points: Grid values per state variable of the validation set (thesis: 4).
         max_validation_points: Cap on the validation set; above it a seeded subsample.
         standardize: Standardise each variable by the demonstrations' mean and std before the
-            autoencoders (as :class:`~idrrl_learner.reducers.PCAReducer` does); otherwise only
-            centre it.
+            autoencoders (as :class:`~idrrl_learner.reducers.PCAReducer` does; ``'text'``'s
+            default); otherwise ``'text'`` only centres it and ``'code'`` feeds the raw state
+            (``'code'``'s default, as the author's code does).
         bounds_margin: Margin of the code bounds (see :mod:`idrrl_learner.reducers`).
         num_threads: torch threads used for training.
-        validation: ``'grid'`` (the thesis's uniform grid over the state box, default) or
-            ``'holdout'``: early stopping on a seeded 10% of the fit states, which are then not
-            trained on. The grid penalises any fit that maps the box's off-demonstration
-            corners badly, so it stops early and keeps the cascade close to linear on data
-            that fill little of their box; 'holdout' is the ordinary alternative, reported
-            beside the thesis's choice in Fig 4.17.
+        validation: ``'grid'`` (the thesis's uniform grid over the state box, ``'text'``'s
+            default), ``'holdout'``: a seeded 10% of the fit states, which are then not
+            trained on, or ``'split'``: the last 20% of the fit states in their given order,
+            not trained on either (Keras's ``validation_split=.2``, ``'code'``'s default).
+            The grid penalises any fit that maps the box's off-demonstration corners badly,
+            so it stops early and keeps the cascade close to linear on data that fill little
+            of their box; 'holdout' is the ordinary alternative, reported beside the thesis's
+            choice in Fig 4.17.
 
     Fitting needs at least ``min_distinct_states`` (10) distinct states.
     """
@@ -333,40 +488,64 @@ class CAEReducer(Reducer):
         low: object | None = None,
         high: object | None = None,
         *,
-        hidden: int = 16,
+        architecture: str = 'text',
+        hidden: int | None = None,
         seed: int = 0,
-        max_epochs: int = 200,
+        max_epochs: int | None = None,
         min_epochs: int = 5,
         patience: int = 10,
-        batch_size: int = 128,
-        learning_rate: float = 5e-3,
+        early_stopping: bool | None = None,
+        batch_size: int | None = None,
+        learning_rate: float | None = None,
+        optimizer: str | None = None,
         grid_points: int = 4,
         max_validation_points: int = 4096,
-        standardize: bool = True,
+        standardize: bool | None = None,
         bounds_margin: float = 0.1,
         num_threads: int = 1,
-        validation: str = 'grid',
+        validation: str | None = None,
     ) -> None:
         super().__init__(bounds_margin=bounds_margin)
+        if architecture not in ARCHITECTURES:
+            msg = f'architecture must be one of {ARCHITECTURES}, got {architecture!r}'
+            raise ConfigError(msg)
+        self.architecture = str(architecture)
+        defaults = ARCHITECTURE_DEFAULTS[self.architecture]
+        if self.architecture == 'code' and hidden is not None:
+            msg = ("hidden does not apply to architecture 'code' (its encoders are "
+                   'n -> n // 2 -> n // 4 -> 1)')
+            raise ConfigError(msg)
+        validation = defaults['validation'] if validation is None else validation
         if validation not in VALIDATION_KINDS:
             msg = f'validation must be one of {VALIDATION_KINDS}, got {validation!r}'
             raise ConfigError(msg)
         self.validation = str(validation)
-        self.hidden = _int_param('hidden', hidden, 1)
+        optimizer = defaults['optimizer'] if optimizer is None else optimizer
+        if optimizer not in OPTIMIZERS:
+            msg = f'optimizer must be one of {OPTIMIZERS}, got {optimizer!r}'
+            raise ConfigError(msg)
+        self.optimizer = str(optimizer)
+        self.hidden: int | None = (None if self.architecture == 'code' else _int_param(
+            'hidden', defaults['hidden'] if hidden is None else hidden, 1))
         self.seed = _int_param('seed', seed, 0)
-        self.max_epochs = _int_param('max_epochs', max_epochs, 1)
+        self.max_epochs = _int_param(
+            'max_epochs', defaults['max_epochs'] if max_epochs is None else max_epochs, 1)
         self.min_epochs = _int_param('min_epochs', min_epochs, 0)
         self.patience = _int_param('patience', patience, 1)
-        self.batch_size = _int_param('batch_size', batch_size, 1)
-        self.learning_rate = _positive_float('learning_rate', learning_rate)
+        self.batch_size = _int_param(
+            'batch_size', defaults['batch_size'] if batch_size is None else batch_size, 1)
+        self.learning_rate = _positive_float(
+            'learning_rate', defaults['learning_rate'] if learning_rate is None
+            else learning_rate)
         self.grid_points = _int_param('grid_points', grid_points, 2)
         self.max_validation_points = _int_param('max_validation_points',
                                                 max_validation_points, 1)
         self.num_threads = _int_param('num_threads', num_threads, 1)
-        if not isinstance(standardize, (bool, np.bool_)):
-            msg = f'standardize must be a bool, got {standardize!r}'
-            raise ConfigError(msg)
-        self.standardize = bool(standardize)
+        self.standardize = self._bool_param(
+            'standardize', defaults['standardize'] if standardize is None else standardize)
+        self.early_stopping = self._bool_param(
+            'early_stopping',
+            defaults['early_stopping'] if early_stopping is None else early_stopping)
         self._box = self._check_box(low, high)
         self._box_used = (np.empty(0), np.empty(0))
         self._mean = np.empty(0)
@@ -377,7 +556,15 @@ class CAEReducer(Reducer):
         self._fwd1 = np.empty((0, 0))
         self._b1 = np.empty(0)
         self._fwd2 = np.empty((0, 0))
+        self._fwd3: np.ndarray | None = None  # 'code' only: the third fused layer
         self._torch_cache: Any = None
+
+    @staticmethod
+    def _bool_param(name: str, value: object) -> bool:
+        if not isinstance(value, (bool, np.bool_)):
+            msg = f'{name} must be a bool, got {value!r}'
+            raise ConfigError(msg)
+        return bool(value)
 
     @staticmethod
     def _check_box(low: object | None, high: object | None) -> tuple[np.ndarray,
@@ -411,8 +598,9 @@ class CAEReducer(Reducer):
 
     @property
     def training_history(self) -> dict[str, np.ndarray]:
-        """Per autoencoder (n,): best validation MSE, training MSE at the kept weights, epochs
-        run and the epoch whose weights were kept (standardised units)."""
+        """Per autoencoder (n,): validation MSE and training MSE at the kept weights, epochs
+        run and the epoch whose weights were kept (in the units the autoencoders saw:
+        standardised, centred or raw)."""
         self._require_fitted()
         return {k: v.copy() for k, v in self._history.items()}
 
@@ -439,6 +627,8 @@ class CAEReducer(Reducer):
     def _fit(self, states: np.ndarray) -> None:
         t0 = time.perf_counter()
         mean, scale = _safe_scale(states, self.standardize)
+        if self.architecture == 'code' and not self.standardize:
+            mean = np.zeros_like(mean)  # the raw states, as the author's code feeds them
         if self._box is not None:
             low, high = self._box
         else:
@@ -448,6 +638,10 @@ class CAEReducer(Reducer):
             grid = validation_grid(low, high, self.grid_points, self.max_validation_points,
                                    self.seed)
             z_fit, z_val = z, (grid - mean) / scale
+        elif self.validation == 'split':
+            # Keras's validation_split: the last SPLIT_FRACTION, in the given order, validates.
+            split_at = split_index(z.shape[0])
+            z_fit, z_val = z[:split_at], z[split_at:]
         else:
             # 'holdout': a seeded HOLDOUT_FRACTION of the fit states validates, the rest trains.
             order = np.random.default_rng(self.seed).permutation(z.shape[0])
@@ -461,7 +655,10 @@ class CAEReducer(Reducer):
 
     def _set_weights(self, mean: np.ndarray, scale: np.ndarray,
                      weights: dict[str, np.ndarray]) -> None:
-        """Store the weights and fuse the n encoders into the two-matmul numpy encoder."""
+        """Store the weights and fuse the n encoders into the numpy encoder (module doc)."""
+        if self.architecture == 'code':
+            self._set_code_weights(mean, scale, weights)
+            return
         n, h = weights['enc_w1'].shape[0], weights['enc_w1'].shape[1]
         self._mean, self._scale, self._w = mean, scale, weights
         # pre-activations = W1 ((x - mean) / scale) + b1 = (W1 / scale) x + (b1 - (W1/scale) mean)
@@ -477,6 +674,41 @@ class CAEReducer(Reducer):
             fwd2[i * h:(i + 1) * h, i] = weights['enc_w2'][i]
         fwd2[-1] = weights['enc_b2']
         self._fwd2 = fwd2
+        self._fwd3 = None
+        self._torch_cache = None
+
+    def _set_code_weights(self, mean: np.ndarray, scale: np.ndarray,
+                          weights: dict[str, np.ndarray]) -> None:
+        """The ``'code'`` fusion: three tanh layers for the three sigmoid layers.
+
+        With ``sigmoid(u) = (1 + tanh(u / 2)) / 2``, a sigmoid layer's output h = (1 + T) / 2
+        feeds the next pre-activation as ``W h + b = (W / 2) T + (b + W 1 / 2)``; halving that
+        again for the next tanh gives the matrices below (T the tanh of each layer).
+        """
+        n, h1, h2 = weights['enc_w1'].shape[0], weights['enc_w1'].shape[1], \
+            weights['enc_w2'].shape[1]
+        self._mean, self._scale, self._w = mean, scale, weights
+        # Layer 1 on the preprocessed state, (W1 / scale) x - (W1 / scale) mean + b1, halved;
+        # plus the constant unit (tanh(_SATURATE) == 1.0) that carries the next biases.
+        w1 = (weights['enc_w1'] / scale).reshape(n * h1, n)
+        self._fwd1 = np.ascontiguousarray(np.vstack([0.5 * w1, np.zeros((1, n))]).T)
+        self._b1 = np.append(0.5 * (weights['enc_b1'].reshape(n * h1) - w1 @ mean), _SATURATE)
+        # Layer 2: block-diagonal (encoder i's h2 units read only its h1 units), biases in the
+        # last row, and again a constant unit in the last column.
+        fwd2 = np.zeros((n * h1 + 1, n * h2 + 1))
+        for i in range(n):
+            w2 = weights['enc_w2'][i]  # (h2, h1)
+            fwd2[i * h1:(i + 1) * h1, i * h2:(i + 1) * h2] = 0.25 * w2.T
+            fwd2[-1, i * h2:(i + 1) * h2] = 0.5 * (weights['enc_b2'][i] + 0.5 * w2.sum(axis=1))
+        fwd2[-1, -1] = _SATURATE
+        self._fwd2 = fwd2
+        # Layer 3, the code unit: block-diagonal, biases in the last row.
+        fwd3 = np.zeros((n * h2 + 1, n))
+        for i in range(n):
+            w3 = weights['enc_w3'][i]  # (h2,)
+            fwd3[i * h2:(i + 1) * h2, i] = 0.25 * w3
+            fwd3[-1, i] = 0.5 * (weights['enc_b3'][i] + 0.5 * w3.sum())
+        self._fwd3 = fwd3
         self._torch_cache = None
 
     # -- mapping -----------------------------------------------------------------------------
@@ -485,11 +717,24 @@ class CAEReducer(Reducer):
         t = states @ self._fwd1
         t += self._b1
         np.tanh(t, out=t)
-        codes: np.ndarray = t @ self._fwd2
-        return codes
+        if self._fwd3 is None:
+            codes: np.ndarray = t @ self._fwd2
+            return codes
+        t = t @ self._fwd2
+        np.tanh(t, out=t)
+        t = t @ self._fwd3
+        np.tanh(t, out=t)
+        t *= 0.5
+        t += 0.5
+        return t
 
     def _inverse_unchecked(self, codes: np.ndarray) -> np.ndarray:
         d = codes.shape[-1]
+        if self.architecture == 'code':
+            # One linear layer per decoder: the sum of the d decoders is affine in the codes.
+            zc = codes @ self._w['dec_w'][:d] + self._w['dec_b'][:d].sum(axis=0)
+            out: np.ndarray = self._mean + zc * self._scale
+            return out
         hid = np.tanh(codes[..., :, None] * self._w['dec_w1'][:d] + self._w['dec_b1'][:d])
         z = np.einsum('...ih,ioh->...o', hid, self._w['dec_w2'][:d])
         z = z + self._w['dec_b2'][:d].sum(axis=0)
@@ -501,28 +746,46 @@ class CAEReducer(Reducer):
                                                                         np.ndarray] | None:
         """One function encoding state b with reducer b, for B fitted CAEs of equal shape.
 
-        The per-learner matrices are stacked, so B learners cost two batched products per
-        step instead of B Python calls. Returns None unless every reducer is a fitted
-        CAEReducer with the same n and hidden size.
+        The per-learner matrices are stacked, so B learners cost one batched product per
+        fused layer and step (two for ``'text'``, three for ``'code'``) instead of B Python
+        calls. Returns None unless every reducer is a fitted CAEReducer of the same
+        architecture, n and hidden size.
         """
         if not reducers or not all(isinstance(r, CAEReducer) and r.is_fitted
                                    for r in reducers):
             return None
         caes = [r for r in reducers if isinstance(r, CAEReducer)]
-        if len({r._fwd1.shape for r in caes}) != 1:
+        if len({(r.architecture, r._fwd1.shape, r._fwd2.shape) for r in caes}) != 1:
             return None
         a1 = np.stack([r._fwd1 for r in caes])               # (B, n, n h + 1)
         b1 = np.stack([r._b1 for r in caes])[:, None, :]     # (B, 1, n h + 1)
-        a2 = np.stack([r._fwd2 for r in caes])               # (B, n h + 1, n)
+        a2 = np.stack([r._fwd2 for r in caes])               # (B, n h + 1, n) for 'text'
+        fwd3 = [r._fwd3 for r in caes if r._fwd3 is not None]
+        if not fwd3:
+            def encode(states: np.ndarray) -> np.ndarray:
+                t = np.matmul(states[:, None, :], a1)
+                t += b1
+                np.tanh(t, out=t)
+                out: np.ndarray = np.matmul(t, a2)[:, 0, :]
+                return out
 
-        def encode(states: np.ndarray) -> np.ndarray:
+            return encode
+        a3 = np.stack(fwd3)                                  # (B, n h2 + 1, n)
+
+        def encode_code(states: np.ndarray) -> np.ndarray:
             t = np.matmul(states[:, None, :], a1)
             t += b1
             np.tanh(t, out=t)
-            out: np.ndarray = np.matmul(t, a2)[:, 0, :]
+            t = np.matmul(t, a2)
+            np.tanh(t, out=t)
+            t = np.matmul(t, a3)
+            np.tanh(t, out=t)
+            t *= 0.5
+            t += 0.5
+            out: np.ndarray = t[:, 0, :]
             return out
 
-        return encode
+        return encode_code
 
     # -- the torch encoder (measurement and cross-check) --------------------------------------
 
@@ -535,6 +798,8 @@ class CAEReducer(Reducer):
         measures.
         """
         self._require_fitted()
+        if self._torch_cache is None and self.architecture == 'code':
+            self._torch_cache = self._torch_code_encoder()
         if self._torch_cache is None:
             import torch
 
@@ -555,6 +820,29 @@ class CAEReducer(Reducer):
             self._torch_cache = _Encoder().eval()
         return self._torch_cache
 
+    def _torch_code_encoder(self) -> Any:
+        """The ``'code'`` encoders as torch runs them: three sigmoid layers per encoder."""
+        import torch
+
+        n, h1 = self._w['enc_w1'].shape[:2]
+        w1 = torch.from_numpy(self._w['enc_w1'].reshape(n * h1, n).T.copy())
+        b1 = torch.from_numpy(self._w['enc_b1'].reshape(n * h1).copy())
+        w2 = torch.from_numpy(self._w['enc_w2'].copy())  # (n, h2, h1)
+        b2 = torch.from_numpy(self._w['enc_b2'].copy())  # (n, h2)
+        w3 = torch.from_numpy(self._w['enc_w3'].copy())  # (n, h2)
+        b3 = torch.from_numpy(self._w['enc_b3'].copy())  # (n,)
+        mean = torch.from_numpy(self._mean.copy())
+        scale = torch.from_numpy(self._scale.copy())
+
+        class _CodeEncoder(torch.nn.Module):
+            def forward(self, x: torch.Tensor) -> torch.Tensor:
+                z = (x - mean) / scale
+                hid1 = torch.sigmoid(torch.addmm(b1, z, w1)).view(-1, n, h1)
+                hid2 = torch.sigmoid(torch.einsum('bni,nji->bnj', hid1, w2) + b2)
+                return torch.sigmoid((hid2 * w3).sum(dim=-1) + b3)
+
+        return _CodeEncoder().eval()
+
     def transform_torch(self, states: object, d: int) -> np.ndarray:
         """Like :meth:`transform`, but through :meth:`torch_encoder` (slow per call)."""
         import torch
@@ -572,7 +860,9 @@ class CAEReducer(Reducer):
     def _extra_state(self) -> StateDict:
         has_box = self._box is not None
         out: StateDict = {
-            'hidden': self.hidden, 'seed': self.seed, 'max_epochs': self.max_epochs,
+            'architecture': self.architecture, 'optimizer': self.optimizer,
+            'early_stopping': int(self.early_stopping),
+            'seed': self.seed, 'max_epochs': self.max_epochs,
             'min_epochs': self.min_epochs, 'patience': self.patience,
             'batch_size': self.batch_size, 'learning_rate': self.learning_rate,
             'grid_points': self.grid_points, 'max_validation_points': self.max_validation_points,
@@ -581,7 +871,9 @@ class CAEReducer(Reducer):
             'box_low': self._box_used[0].copy(), 'box_high': self._box_used[1].copy(),
             'mean': self._mean.copy(), 'scale': self._scale.copy(),
         }
-        for key in _WEIGHT_NAMES:
+        if self.hidden is not None:  # 'code' has no such setting
+            out['hidden'] = self.hidden
+        for key in (_WEIGHT_NAMES if self.architecture == 'text' else _CODE_WEIGHT_NAMES):
             out[key] = self._w[key].copy()
         for key, value in self._history.items():
             out[f'history_{key}'] = value.copy()
@@ -592,10 +884,17 @@ class CAEReducer(Reducer):
         box_low = _get_array(d, 'box_low', (n,))
         box_high = _get_array(d, 'box_high', (n,))
         has_box = bool(_get_int(d, 'has_box'))
+        # A state dict from before the architectures has none of these three: it is 'text',
+        # trained with Adam and early stopping.
+        architecture = _get_str(d, 'architecture') if 'architecture' in d else 'text'
+        optimizer = _get_str(d, 'optimizer') if 'optimizer' in d else 'adam'
+        early_stopping = bool(_get_int(d, 'early_stopping')) if 'early_stopping' in d else True
         try:
             obj = cls(
                 box_low if has_box else None, box_high if has_box else None,
-                hidden=_get_int(d, 'hidden'), seed=_get_int(d, 'seed'),
+                architecture=architecture, optimizer=optimizer, early_stopping=early_stopping,
+                hidden=_get_int(d, 'hidden') if architecture == 'text' else None,
+                seed=_get_int(d, 'seed'),
                 max_epochs=_get_int(d, 'max_epochs'), min_epochs=_get_int(d, 'min_epochs'),
                 patience=_get_int(d, 'patience'), batch_size=_get_int(d, 'batch_size'),
                 learning_rate=_get_float(d, 'learning_rate'),
@@ -611,8 +910,11 @@ class CAEReducer(Reducer):
         if np.any(scale <= 0.0):
             msg = f'CAE reducer state dict has a non-positive scale: {scale}'
             raise ReducerError(msg)
-        shapes = _weight_shapes(n, obj.hidden)
-        weights = {k: _get_array(d, k, shapes[k]) for k in _WEIGHT_NAMES}
+        if obj.hidden is not None:
+            shapes, names = _weight_shapes(n, obj.hidden), _WEIGHT_NAMES
+        else:
+            shapes, names = _code_weight_shapes(n), _CODE_WEIGHT_NAMES
+        weights = {k: _get_array(d, k, shapes[k]) for k in names}
         obj._box_used = (box_low, box_high)
         obj._set_weights(_get_array(d, 'mean', (n,)), scale, weights)
         obj._history = {k: _get_array(d, f'history_{k}', (n,))

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -28,6 +29,8 @@ class TrainingLog:
     unchanged: np.ndarray    # fraction of steps whose greedy action the update left alone
     # Return of the rewards learned from (with a ``shaping`` hook); None without one.
     shaped_returns: np.ndarray | None = None
+    # Hash-table collision metrics of the run (experiments/collisions.py), if measured.
+    collisions: dict[str, Any] | None = None
 
     @property
     def total_steps(self) -> int:

@@ -67,6 +67,20 @@ class TileCoder:
             self._strides = side ** np.arange(self.dims, dtype=np.int64)
             self._tiling_base = np.arange(cfg.n_tilings, dtype=np.int64) * tiles_per_tiling
 
+    def tile_keys(self, states: np.ndarray) -> np.ndarray:
+        """The exact tiles of states (..., D): ``(..., T, D + 1)`` int64 rows (tiling, coords).
+
+        Two states share a tile of a tiling exactly when these rows are equal; a hashed coder
+        maps distinct rows to one weight row when they collide (:func:`collision_rate`).
+        """
+        u = (states - self.low) * self.scale
+        np.clip(u, 0.0, float(self.cfg.intervals), out=u)
+        q = np.floor(u * self.cfg.n_tilings).astype(np.int64)
+        coords = (q[..., None, :] + self._offsets) // self.cfg.n_tilings
+        t = np.broadcast_to(np.arange(self.cfg.n_tilings, dtype=np.int64)[:, None],
+                            coords.shape[:-1] + (1,))
+        return np.concatenate([t, coords], axis=-1)
+
     def indices(self, states: np.ndarray) -> np.ndarray:
         """Row index of the active tile in each tiling: shape ``states.shape[:-1] + (T,)``.
 
@@ -87,3 +101,28 @@ class TileCoder:
         h *= np.uint64(0x94D049BB133111EB)
         h ^= h >> np.uint64(31)
         return (h % np.uint64(self.n_rows)).astype(np.int64)
+
+
+def collision_rate(coder: TileCoder, states: np.ndarray) -> tuple[float, int]:
+    """Share of the distinct tiles of ``states`` (N, D) that share a weight row with another.
+
+    Returns ``(rate, distinct tiles)``; a densely numbered coder has rate 0 by construction.
+    Measured on the tiles the states touch, i.e. on what a learner that visited them stored.
+    """
+    keys = coder.tile_keys(np.asarray(states, dtype=np.float64)).reshape(-1, coder.dims + 1)
+    uniq = np.unique(keys, axis=0)
+    if not coder.hashed or uniq.shape[0] == 0:
+        return 0.0, int(uniq.shape[0])
+    tiles = uniq[:, 0]
+    coords = uniq[:, 1:]
+    h = coords.astype(np.uint64) * coder._hash_mult
+    h = h.sum(axis=-1, dtype=np.uint64) + coder._tiling_salt[tiles]
+    h ^= h >> np.uint64(30)
+    h *= np.uint64(0xBF58476D1CE4E5B9)
+    h ^= h >> np.uint64(27)
+    h *= np.uint64(0x94D049BB133111EB)
+    h ^= h >> np.uint64(31)
+    rows = (h % np.uint64(coder.n_rows)).astype(np.int64)
+    _, inverse, counts = np.unique(rows, return_inverse=True, return_counts=True)
+    shared = counts[inverse] > 1
+    return float(shared.mean()), int(uniq.shape[0])

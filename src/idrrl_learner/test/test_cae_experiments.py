@@ -50,8 +50,9 @@ def test_cae_reducers_get_the_domain_box_the_set_seed_and_the_quick_budget() -> 
     np.testing.assert_array_equal(kw['high'], spec.state_high)
     assert kw['seed'] == 7 and kw['max_epochs'] == QUICK_CAE['max_epochs']
     assert 'max_epochs' not in reducer_kwargs('cae', 7, spec, quick=False)
-    assert reducer_kwargs('random', 3, spec, quick=False) == {'seed': 3}
-    assert reducer_kwargs('pca', 3, spec, quick=True) == {}
+    assert reducer_kwargs('random', 3, spec, quick=False) == {'seed': 3, 'standardize': True}
+    assert reducer_kwargs('pca', 3, spec, quick=True) == {'standardize': True}
+    assert reducer_kwargs('pca', 3, spec, quick=True, standardize=False) == {'standardize': False}
 
 
 def _tiny_fig416() -> Experiment:

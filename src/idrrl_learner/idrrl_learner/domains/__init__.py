@@ -1,7 +1,9 @@
 """Benchmark domains behind one Gymnasium-style protocol, built by name.
 
 ``make_env('mc3d')`` and ``make_vector_env('mc3d', 16)`` look the name up in one registry;
-later domains (swimmer, arm, maze) join it with :func:`register_domain`.
+later domains (swimmer, arm, maze) join it with :func:`register_domain`. A name with
+``-code`` ('mc3d-code', 'swimmer3-code', 'swimmer3-code-full', ...) is the domain as the
+author's code has it rather than as the thesis's text reads (docs/domains-as-coded.md).
 """
 
 from __future__ import annotations
@@ -9,6 +11,8 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
+from idrrl_learner.domains import mountain_car as _mountain_car
+from idrrl_learner.domains import swimmer as _swimmer
 from idrrl_learner.domains.base import DomainSpec, Env, VectorEnv
 from idrrl_learner.domains.maze import MazeEnv, MazeVectorEnv
 from idrrl_learner.domains.mountain_car import MountainCarEnv, MountainCarVectorEnv
@@ -36,11 +40,14 @@ class DomainEntry(NamedTuple):
         make_vector_env: ``make_vector_env(num_envs, **kw) -> VectorEnv``.
         fixed: Keyword arguments the name fixes (e.g. ``n_axes=2`` for 'mc3d'); a caller may
             not pass them with another value.
+        defaults: Keyword arguments the name only defaults (e.g. ``max_episode_steps=2000``
+            for 'mc3d-code'); a caller may pass them with another value.
     """
 
     make_env: Callable[..., Env]
     make_vector_env: Callable[..., VectorEnv]
     fixed: dict[str, Any]
+    defaults: dict[str, Any] = {}  # shared but never mutated: register_domain passes a copy
 
 
 _REGISTRY: dict[str, DomainEntry] = {}
@@ -51,12 +58,20 @@ def register_domain(
     make_env: Callable[..., Env],
     make_vector_env: Callable[..., VectorEnv],
     fixed: dict[str, Any] | None = None,
+    defaults: dict[str, Any] | None = None,
 ) -> None:
-    """Add a domain to the registry; refuses a name that is already taken."""
+    """Add a domain to the registry; refuses a name that is already taken, and a keyword that
+    is both fixed and defaulted."""
     if name in _REGISTRY:
         msg = f'domain {name!r} is already registered'
         raise ConfigError(msg)
-    _REGISTRY[name] = DomainEntry(make_env, make_vector_env, dict(fixed or {}))
+    both = sorted(set(fixed or {}) & set(defaults or {}))
+    if both:
+        msg = f'domain {name!r}: keywords {both} are both fixed and defaulted'
+        raise ConfigError(msg)
+    _REGISTRY[name] = DomainEntry(
+        make_env, make_vector_env, dict(fixed or {}), dict(defaults or {})
+    )
 
 
 def known_domains() -> tuple[str, ...]:
@@ -67,7 +82,13 @@ def known_domains() -> tuple[str, ...]:
 def _entry(name: str, kw: dict[str, Any]) -> DomainEntry:
     entry = _REGISTRY.get(name)
     if entry is None:
-        msg = f'unknown domain {name!r}; known domains: {", ".join(known_domains())}'
+        # The author's-code variants are listed after the others (a shorter first list).
+        names = known_domains()
+        text = [n for n in names if '-code' not in n]
+        code = [n for n in names if '-code' in n]
+        msg = f'unknown domain {name!r}; known domains: {", ".join(text)}'
+        if code:
+            msg += f"; as in the author's code: {', '.join(code)}"
         raise ConfigError(msg)
     for key, value in entry.fixed.items():
         if key in kw and kw[key] != value:
@@ -79,23 +100,48 @@ def _entry(name: str, kw: dict[str, Any]) -> DomainEntry:
 def make_env(name: str, **kw: Any) -> Env:
     """Build one environment of domain ``name`` (e.g. 'mc3d'); ``kw`` go to its constructor."""
     entry = _entry(name, kw)
-    return entry.make_env(**{**kw, **entry.fixed})
+    return entry.make_env(**{**entry.defaults, **kw, **entry.fixed})
 
 
 def make_vector_env(name: str, num_envs: int, **kw: Any) -> VectorEnv:
     """Build ``num_envs`` copies of domain ``name`` stepped together."""
     entry = _entry(name, kw)
-    return entry.make_vector_env(num_envs, **{**kw, **entry.fixed})
+    return entry.make_vector_env(num_envs, **{**entry.defaults, **kw, **entry.fixed})
 
 
 for _n_axes in (1, 2, 3):
+    # The thesis's reading: the keywords that tell it from the author's code are fixed too.
+    _left_wall, _goal_reward, _goal_position = _mountain_car.TEXT_VARIANT
     register_domain(
         f'mc{_n_axes + 1}d',
         MountainCarEnv,
         MountainCarVectorEnv,
-        fixed={'n_axes': _n_axes},
+        fixed={
+            'n_axes': _n_axes,
+            'left_wall': _left_wall,
+            'goal_reward': _goal_reward,
+            'goal_position': _goal_position,
+        },
     )
-del _n_axes
+    # Mountain Car as the author coded it (docs/domains-as-coded.md): the dynamics, goal and
+    # goal reward are fixed, the start and the episode length only defaulted.
+    _left_wall, _goal_reward, _goal_position = _mountain_car.CODE_VARIANTS[_n_axes]
+    register_domain(
+        f'mc{_n_axes + 1}d-code',
+        MountainCarEnv,
+        MountainCarVectorEnv,
+        fixed={
+            'n_axes': _n_axes,
+            'left_wall': _left_wall,
+            'goal_reward': _goal_reward,
+            'goal_position': _goal_position,
+        },
+        defaults={
+            'start': _mountain_car.CODE_START,
+            'max_episode_steps': _mountain_car.CODE_MAX_EPISODE_STEPS,
+        },
+    )
+del _n_axes, _left_wall, _goal_reward, _goal_position
 
 # Any n-link swimmer (Sec 3.3) is 'swimmer<n>' (2n + 2 states) and 'swimmer<n>-body' (2n
 # states: without the centre's velocity, as in the thesis's Fig 4.8-4.10); the thesis uses 3 and 6.
@@ -105,9 +151,40 @@ for _n_links in range(2, _SWIMMER_MAX_LINKS + 1):
             swimmer_domain_name(_n_links, _center_velocity),
             SwimmerEnv,
             SwimmerVectorEnv,
-            fixed={'n_links': _n_links, 'center_velocity': _center_velocity},
+            fixed={
+                'n_links': _n_links,
+                'center_velocity': _center_velocity,
+                'layout': 'text',
+                'reward': 'displacement',
+                'actions': 'full',
+            },
         )
-del _n_links, _center_velocity
+# The swimmers as the author coded them (docs/domains-as-coded.md): 'swimmer<n>-code' with
+# 2(n - 1) + 1 actions (no torque, or +-torque at one joint) and 'swimmer<n>-code-full' with
+# the 3^(n - 1) of the text; the observation order and the reward are fixed, the state box,
+# the start and the episode length only defaulted.
+for _n_links in range(2, _SWIMMER_MAX_LINKS + 1):
+    for _actions in ('small', 'full'):
+        _fixed = {
+            'n_links': _n_links,
+            'center_velocity': True,
+            'layout': 'code',
+            'reward': 'velocity',
+            'actions': _actions,
+        }
+        register_domain(
+            swimmer_domain_name(_n_links, layout='code', reward='velocity', actions=_actions),
+            SwimmerEnv,
+            SwimmerVectorEnv,
+            fixed=_fixed,
+            defaults={
+                'angle_bound': _swimmer.CODE_ANGLE_BOUND,
+                'omega_bound': _swimmer.CODE_OMEGA_BOUND,
+                'start_angle': _swimmer.CODE_START_ANGLE,
+                'max_episode_steps': _swimmer.CODE_MAX_EPISODE_STEPS,
+            },
+        )
+del _n_links, _center_velocity, _actions, _fixed
 
 # The deceptive maze of Sec 5.3.1 (Fig 5.3).
 register_domain('maze', MazeEnv, MazeVectorEnv)

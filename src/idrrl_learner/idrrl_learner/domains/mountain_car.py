@@ -1,5 +1,9 @@
 """Mountain Car in one, two or three spatial axes (MC2D, MC3D, MC4D; thesis Sec 3.1, 4.2.1.1).
 
+Two readings: the thesis's text (the defaults; domains ``'mc2d'``, ``'mc3d'``, ``'mc4d'``) and
+the author's code (domains ``'mc2d-code'``, ``'mc3d-code'``, ``'mc4d-code'``), which differ in
+the left wall, the goal, the goal reward, the start and the episode length (see below).
+
 An under-powered car sits in a valley and must reach the top of the hill on the right. On each
 axis the engine is weaker than gravity, so the car has to swing back and forth to build up
 momentum. With more than one axis the valley is the sum of one 1-D valley per axis and the car
@@ -31,23 +35,40 @@ Dynamics, per axis ``k`` with ``a_k`` in {-1, 0, +1} (non-zero only on the actua
 The thesis prints the velocity bound as +-.007; that is a typo for the standard +-0.07 used by
 Gymnasium's MountainCar and Taylor et al.'s Mountain Car 3D, which is what this module uses
 (with +-0.007 the car could never leave the valley). Only the left wall stops the car; at the
-right edge the position is clipped and the velocity kept, as in Gymnasium.
+right edge the position is clipped and the velocity kept, as in Gymnasium. With
+``left_wall='keep'`` (the author's code) the left wall only clips the position: the last line
+is skipped and the car keeps its negative velocity at -1.2 until gravity turns it round.
 
-Reward: -1 on every step, except the step that reaches the goal, which gives +100 (not
--1 + 100 = 99). ``spec.r_max`` is therefore 100.
+Reward: -1 on every step, except the step that reaches the goal, which gives ``goal_reward``
+(default +100; not -1 + 100 = 99). ``spec.r_max`` is ``max(goal_reward, -1)``: 100 by default.
 
 Start state (parameter ``start``):
 
 * ``'random'`` (the thesis's "random position at a random velocity"): each position uniform in
   [-1.2, 0.5), each velocity uniform in [-0.07, 0.07]. No start is already at the goal.
 * ``'valley'`` (the published MC3D variants): each position uniform in [-0.6, -0.4], velocity 0.
+* ``'box'`` (the author's code): each position uniform in [-1.2, 0.6), each velocity uniform in
+  [-0.07, 0.07]: the whole state box, so a start can already be at a goal of 0.5 (see below;
+  never at MC2D's goal of 0.6, which a drawn position does not reach).
 
 Episode end:
 
-* Termination: every position is >= 0.5 (the goal); ``terminated=True``.
+* Termination: every position is >= ``goal_position`` (default 0.5, the goal) after a step;
+  ``terminated=True``.
 * Truncation: ``max_episode_steps`` steps (default 1000) have passed without reaching the goal;
   ``truncated=True``, ``terminated=False``. A goal reached on the last allowed step counts as
   termination only, so that a learner never bootstraps from a goal state.
+* A start already at the goal is not an ended episode (``reset`` ends nothing): the first step is
+  taken as usual and the episode terminates, with ``goal_reward``, if every position is still at
+  the goal after it; a car that rolls out of the goal gets -1 and drives on. This is what the
+  author's loop does (it steps, then tests the goal).
+
+The author's code (domains ``'mc2d-code'``, ``'mc3d-code'``, ``'mc4d-code'``; curranw/Core,
+``Domains/MountainCar``): ``left_wall='keep'``, ``start='box'``, 2,000-step episodes, and
+(:data:`CODE_VARIANTS`) goal ``x >= 0.6`` with goal reward 0 for MC2D, every position >= 0.5
+with goal reward 0 for MC3D and +100 for MC4D. Actions keep this module's order (the author
+numbers MC3D's and MC4D's as neutral, then + on each axis, then - on each axis).
+docs/domains-as-coded.md compares the two readings item by item.
 
 Stepping an ended episode is an error (:class:`~idrrl_learner.errors.IdrrlError`): call
 ``reset`` (single env) or ``reset_where`` (vector env) first.
@@ -81,9 +102,21 @@ STEP_REWARD = -1.0
 RANDOM_START_POSITION = (POSITION_MIN, GOAL_POSITION)
 VALLEY_START_POSITION = (-0.6, -0.4)
 
-START_MODES = ('random', 'valley')
+START_MODES = ('random', 'valley', 'box')
+LEFT_WALLS = ('stop', 'keep')
 AXIS_NAMES = ('x', 'y', 'z')
 MAX_AXES = len(AXIS_NAMES)
+
+# The thesis's reading (the keyword defaults) and the author's code, per number of axes:
+# (left_wall, goal_reward, goal_position). The '-code' domains use CODE_VARIANTS.
+TEXT_VARIANT = ('stop', GOAL_REWARD, GOAL_POSITION)
+CODE_VARIANTS = {
+    1: ('keep', 0.0, 0.6),
+    2: ('keep', 0.0, GOAL_POSITION),
+    3: ('keep', GOAL_REWARD, GOAL_POSITION),
+}
+CODE_START = 'box'
+CODE_MAX_EPISODE_STEPS = 2000
 
 
 def n_actions_for(n_axes: int) -> int:
@@ -92,7 +125,13 @@ def n_actions_for(n_axes: int) -> int:
 
 
 def step_dynamics(
-    pos: np.ndarray, vel: np.ndarray, action_idx: np.ndarray | int, n_axes: int
+    pos: np.ndarray,
+    vel: np.ndarray,
+    action_idx: np.ndarray | int,
+    n_axes: int,
+    *,
+    left_wall: str = 'stop',
+    goal_position: float = GOAL_POSITION,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Advance Mountain Car by one step; pure and vectorised over leading batch axes.
 
@@ -102,10 +141,14 @@ def step_dynamics(
         action_idx: Action indices, shape (...) (broadcast against the batch axes). Must be valid
             (0 .. 2*n_axes); this hot-path function does not check, the environments do.
         n_axes: Number of spatial axes.
+        left_wall: ``'stop'`` (the car stops at the left wall) or ``'keep'`` (its velocity is
+            kept, as in the author's code). Not checked here, the environments do.
+        goal_position: Every position must be at least this for the goal (0.5; 0.6 in the
+            author's MC2D).
 
     Returns:
         ``(pos, vel, reached)``: new arrays of the input shapes and a bool array of shape (...)
-        that is True where every position is at the goal (>= 0.5).
+        that is True where every position is at the goal (>= ``goal_position``).
     """
     pos = np.asarray(pos, dtype=np.float64)
     vel = np.asarray(vel, dtype=np.float64)
@@ -118,9 +161,10 @@ def step_dynamics(
     vel = vel + FORCE * push - GRAVITY * np.cos(3.0 * pos)
     vel = np.clip(vel, -VELOCITY_LIMIT, VELOCITY_LIMIT)
     pos = np.clip(pos + vel, POSITION_MIN, POSITION_MAX)
-    # Inelastic left wall: the car stops there instead of pushing into the wall.
-    vel = np.where((pos <= POSITION_MIN) & (vel < 0.0), 0.0, vel)
-    reached = np.all(pos >= GOAL_POSITION, axis=-1)
+    if left_wall == 'stop':
+        # Inelastic left wall: the car stops there instead of pushing into the wall.
+        vel = np.where((pos <= POSITION_MIN) & (vel < 0.0), 0.0, vel)
+    reached = np.all(pos >= goal_position, axis=-1)
     return pos, vel, reached
 
 
@@ -142,6 +186,10 @@ def sample_start(
         lo, hi = VALLEY_START_POSITION
         pos = lo + (hi - lo) * u
         vel = np.zeros((count, n_axes))
+    elif start == 'box':
+        u = rng.random((count, 2, n_axes))
+        pos = POSITION_MIN + (POSITION_MAX - POSITION_MIN) * u[:, 0]
+        vel = -VELOCITY_LIMIT + 2.0 * VELOCITY_LIMIT * u[:, 1]
     else:
         msg = f'start must be one of {START_MODES}, got {start!r}'
         raise ConfigError(msg)
@@ -166,10 +214,72 @@ def _check_start(start: object) -> str:
     return str(start)
 
 
-def mountain_car_spec(n_axes: int, max_episode_steps: int = 1000) -> DomainSpec:
-    """The DomainSpec of the variant with ``n_axes`` axes ('mc2d', 'mc3d' or 'mc4d')."""
+def _check_left_wall(left_wall: object) -> str:
+    if left_wall not in LEFT_WALLS:
+        msg = f'left_wall must be one of {LEFT_WALLS}, got {left_wall!r}'
+        raise ConfigError(msg)
+    return str(left_wall)
+
+
+def _check_real(name: str, value: object) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        msg = f'{name} must be a number, got {value!r} ({type(value).__name__})'
+        raise ConfigError(msg)
+    if not np.isfinite(value):
+        msg = f'{name} must be finite, got {value!r}'
+        raise ConfigError(msg)
+    return float(value)
+
+
+def _check_goal_position(goal_position: object) -> float:
+    goal = _check_real('goal_position', goal_position)
+    if not POSITION_MIN < goal <= POSITION_MAX:
+        msg = f'goal_position must be in ({POSITION_MIN}, {POSITION_MAX}], got {goal_position!r}'
+        raise ConfigError(msg)
+    return goal
+
+
+def variant_name(
+    n_axes: int,
+    left_wall: str = 'stop',
+    goal_reward: float = GOAL_REWARD,
+    goal_position: float = GOAL_POSITION,
+) -> str:
+    """The domain name of a variant: ``'mc<n_axes + 1>d'`` for the thesis's reading,
+    ``'mc<n_axes + 1>d-code'`` for the author's code (:data:`CODE_VARIANTS`), otherwise the
+    base name with the keywords that differ from the thesis's, e.g. ``'mc2d[left_wall=keep]'``.
+    The start mode and the episode length are not part of the name (as for ``'valley'``)."""
+    n_axes = _check_int('n_axes', n_axes, 1, MAX_AXES)
+    base = f'mc{n_axes + 1}d'
+    variant = (left_wall, float(goal_reward), float(goal_position))
+    if variant == TEXT_VARIANT:
+        return base
+    if variant == CODE_VARIANTS[n_axes]:
+        return f'{base}-code'
+    keys = ('left_wall', 'goal_reward', 'goal_position')
+    diff = [
+        f'{k}={v:g}' if isinstance(v, float) else f'{k}={v}'
+        for k, v, t in zip(keys, variant, TEXT_VARIANT, strict=True)
+        if v != t
+    ]
+    return f'{base}[{",".join(diff)}]'
+
+
+def mountain_car_spec(
+    n_axes: int,
+    max_episode_steps: int = 1000,
+    *,
+    left_wall: str = 'stop',
+    goal_reward: float = GOAL_REWARD,
+    goal_position: float = GOAL_POSITION,
+) -> DomainSpec:
+    """The DomainSpec of the variant with ``n_axes`` axes ('mc2d', 'mc3d' or 'mc4d'; the name
+    follows :func:`variant_name`); ``r_max`` is the larger of ``goal_reward`` and -1."""
     n_axes = _check_int('n_axes', n_axes, 1, MAX_AXES)
     max_episode_steps = _check_int('max_episode_steps', max_episode_steps, 1)
+    left_wall = _check_left_wall(left_wall)
+    goal_reward = _check_real('goal_reward', goal_reward)
+    goal_position = _check_goal_position(goal_position)
     low = np.array([POSITION_MIN] * n_axes + [-VELOCITY_LIMIT] * n_axes)
     high = np.array([POSITION_MAX] * n_axes + [VELOCITY_LIMIT] * n_axes)
     low.flags.writeable = False
@@ -179,19 +289,23 @@ def mountain_car_spec(n_axes: int, max_episode_steps: int = 1000) -> DomainSpec:
     for ax in axes:
         action_names += [f'-{ax}', f'+{ax}']
     return DomainSpec(
-        name=f'mc{n_axes + 1}d',
+        name=variant_name(n_axes, left_wall, goal_reward, goal_position),
         state_low=low,
         state_high=high,
         state_names=tuple(axes) + tuple(f'v{ax}' for ax in axes),
         n_actions=n_actions_for(n_axes),
         action_names=tuple(action_names),
         max_episode_steps=max_episode_steps,
-        r_max=GOAL_REWARD,
+        r_max=max(goal_reward, STEP_REWARD),
     )
 
 
 class MountainCarEnv:
-    """One Mountain Car episode at a time, Gymnasium-style (see the module docstring)."""
+    """One Mountain Car episode at a time, Gymnasium-style (see the module docstring).
+
+    ``left_wall``, ``goal_reward`` and ``goal_position`` select the thesis's reading (the
+    defaults) or the author's code (see the module docstring).
+    """
 
     def __init__(
         self,
@@ -199,12 +313,24 @@ class MountainCarEnv:
         start: str = 'random',
         max_episode_steps: int = 1000,
         *,
+        left_wall: str = 'stop',
+        goal_reward: float = GOAL_REWARD,
+        goal_position: float = GOAL_POSITION,
         rng: np.random.Generator | None = None,
     ) -> None:
-        self.spec = mountain_car_spec(n_axes, max_episode_steps)
+        self.spec = mountain_car_spec(
+            n_axes,
+            max_episode_steps,
+            left_wall=left_wall,
+            goal_reward=goal_reward,
+            goal_position=goal_position,
+        )
         self.n_axes = self.spec.n_states // 2
         self.start = _check_start(start)
         self.max_episode_steps = self.spec.max_episode_steps
+        self.left_wall = str(left_wall)
+        self.goal_reward = float(goal_reward)
+        self.goal_position = float(goal_position)
         self._rng = rng
         # Batch of one, so that the arithmetic is that of copy 0 of the vector env.
         self._pos = np.zeros((1, self.n_axes))
@@ -256,7 +382,12 @@ class MountainCarEnv:
             msg = f'action must be an int in 0..{n_actions - 1}, got {action!r}'
             raise ConfigError(msg)
         pos, vel, reached = step_dynamics(
-            self._pos, self._vel, np.array([action], dtype=np.int64), self.n_axes
+            self._pos,
+            self._vel,
+            np.array([action], dtype=np.int64),
+            self.n_axes,
+            left_wall=self.left_wall,
+            goal_position=self.goal_position,
         )
         self._pos, self._vel = pos, vel
         self._steps += 1
@@ -264,7 +395,7 @@ class MountainCarEnv:
         # The time limit only truncates an episode that did not also reach the goal.
         truncated = not terminated and self._steps >= self.max_episode_steps
         self._done = terminated or truncated
-        reward = GOAL_REWARD if terminated else STEP_REWARD
+        reward = self.goal_reward if terminated else STEP_REWARD
         info = {'elapsed_steps': self._steps, 'reached_goal': terminated}
         return self._obs(), reward, terminated, truncated, info
 
@@ -285,13 +416,25 @@ class MountainCarVectorEnv:
         start: str = 'random',
         max_episode_steps: int = 1000,
         *,
+        left_wall: str = 'stop',
+        goal_reward: float = GOAL_REWARD,
+        goal_position: float = GOAL_POSITION,
         rng: np.random.Generator | None = None,
     ) -> None:
         self.num_envs = _check_int('num_envs', num_envs, 1)
-        self.spec = mountain_car_spec(n_axes, max_episode_steps)
+        self.spec = mountain_car_spec(
+            n_axes,
+            max_episode_steps,
+            left_wall=left_wall,
+            goal_reward=goal_reward,
+            goal_position=goal_position,
+        )
         self.n_axes = self.spec.n_states // 2
         self.start = _check_start(start)
         self.max_episode_steps = self.spec.max_episode_steps
+        self.left_wall = str(left_wall)
+        self.goal_reward = float(goal_reward)
+        self.goal_position = float(goal_position)
         self._rng = rng
         self._pos = np.zeros((self.num_envs, self.n_axes))
         self._vel = np.zeros((self.num_envs, self.n_axes))
@@ -370,11 +513,18 @@ class MountainCarVectorEnv:
             i = int(np.flatnonzero(bad)[0])
             msg = f'actions must be in 0..{n_actions - 1}, got {int(acts[i])} for copy {i}'
             raise ConfigError(msg)
-        self._pos, self._vel, reached = step_dynamics(self._pos, self._vel, acts, self.n_axes)
+        self._pos, self._vel, reached = step_dynamics(
+            self._pos,
+            self._vel,
+            acts,
+            self.n_axes,
+            left_wall=self.left_wall,
+            goal_position=self.goal_position,
+        )
         self._steps += 1
         terminated = reached
         # The time limit only truncates copies that did not also reach the goal.
         truncated = ~terminated & (self._steps >= self.max_episode_steps)
         self._done = terminated | truncated
-        reward = np.where(terminated, GOAL_REWARD, STEP_REWARD)
+        reward = np.where(terminated, self.goal_reward, STEP_REWARD)
         return self._obs(), reward, terminated.copy(), truncated

@@ -4,6 +4,11 @@ A chain of ``n`` rigid links (lengths ``l_i``, masses ``m_i``) joined by ``n - 1
 joints moves in a two-dimensional pool. The fluid resists each link's motion normal to it; the
 swimmer has to use that resistance to swim as fast as possible to the right (+x).
 
+Two readings share the physics: the thesis's text (the defaults; domains ``'swimmer<n>'`` and
+``'swimmer<n>-body'``) and the author's code (``'swimmer<n>-code'``, ``'swimmer<n>-code-full'``),
+which differ in the observation order, the reward, the actions, the state box, the start and
+the episode length (see the end).
+
 Geometry: link ``i`` (1..n) runs from end point ``A_{i-1}`` to ``A_i`` at the absolute angle
 ``theta_i`` (radians, counter-clockwise from +x), with mid point ``G_i`` (its centre of mass)::
 
@@ -27,10 +32,15 @@ as Sec 4.4.3 counts), while Sec 4.2.1.2 and the captions of Fig 4.8 and 4.10 cou
 and 12 for 6 links, i.e. the body alone. ``center_velocity=False`` (domains
 ``'swimmer<n>-body'``) gives that 2n-variable reading.
 
-Angles are wrapped to [-pi, pi) (the physics keeps them unwrapped). The box of the angular
-velocities (``W = omega_bound``, default 5 rad/s) and of the centre's velocity
-(``V = velocity_bound``, default 1 m/s) bounds what the swimmer reaches rather than limiting
-it; it was set from the default swimmers' motion over 10 s episodes from the default start:
+With ``layout='code'`` (the author's code) the same ``2n + 2`` values come in another order:
+``[vx, vy, theta_1, omega_1, ..., theta_n, omega_n]``, the centre's velocity first, then each
+link's angle and angular velocity (without the first two with ``center_velocity=False``).
+
+Angles are wrapped to [-pi, pi) (the physics keeps them unwrapped). The box of the angles
+(``angle_bound``, default pi), of the angular velocities (``W = omega_bound``, default 5 rad/s)
+and of the centre's velocity (``V = velocity_bound``, default 1 m/s) bounds what the swimmer
+reaches rather than limiting it; it was set from the default swimmers' motion over 10 s
+episodes from the default start:
 
     ======================================  =====  ===========  =============  =========
     policy (50 episodes of 500 steps)       links  max |omega|  99.9% |omega|  99.9% |v|
@@ -56,6 +66,11 @@ links action 5 = 2 + 1 * 3 is (+3, -3) N m. :func:`action_torques` gives the who
 positive torque at joint ``j`` turns link ``j + 1`` counter-clockwise relative to link ``j``
 (it acts with ``+u_j`` on link ``j + 1`` and ``-u_j`` on link ``j``).
 
+With ``actions='small'`` (the author's code) there are ``2 (n - 1) + 1`` actions (5 for 3
+links, 11 for 6): action 0 applies no torque, actions ``2 j - 1`` and ``2 j`` apply ``-torque``
+and ``+torque`` at joint ``j`` alone (:func:`small_action_torques`). ``spec.action_names`` name
+every action by its torques either way, e.g. ``'u=(0,+3)'``.
+
 Dynamics (Sec 3.3, after Coulom 2002). With ``f_i`` the force link ``i + 1`` exerts on link
 ``i`` at ``A_i`` (``f_0 = f_n = 0``: the ends are free), ``F_i`` the fluid force on link ``i``,
 ``omega_i`` the fluid moment about ``G_i`` and ``u_i`` the joint torques (``u_0 = u_n = 0``)::
@@ -75,7 +90,10 @@ at every integration sub-step. Integration as in Coulom's reference: explicit Eu
 
 Reward: the distance (m) the centre of mass moved in +x during the step (negative when it moved
 left). ``spec.r_max`` (the R_max of IDRRL's optimism, Sec 4.3.3) is ``velocity_bound * dt_s``
-(0.02 m by default): the largest one-step reward of a swimmer inside the state box.
+(0.02 m by default): the largest one-step reward of a swimmer inside the state box. With
+``reward='velocity'`` (the author's code) the reward is instead the x velocity (m/s) of the
+centre of mass at the end of the step (observation index 0 with ``layout='code'``), and
+``spec.r_max`` is ``velocity_bound``.
 
 Start state (seeded): the swimmer at rest (all velocities 0), its centre of mass at the origin,
 each link angle drawn uniformly from [-``start_angle``, ``start_angle``] (default pi/8 rad:
@@ -98,9 +116,18 @@ the physics code, so with the same seed and actions their first episodes are bit
 Parameters (both environments): ``n_links`` (>= 1), ``k`` (viscous friction, default 10),
 ``lengths`` and ``masses`` (one value for all links or one per link; default 1 m and 1 kg),
 ``dt_s``, ``substeps``, ``torque`` (default 3 N m), ``omega_bound``, ``velocity_bound``,
-``start_angle``, ``max_episode_steps``, ``center_velocity`` (default True). Domain names:
-``'swimmer3'``, ``'swimmer6'`` and in general ``'swimmer<n>'`` for 2 <= n <= 10, and
-``'swimmer<n>-body'`` without the centre's velocity (see :func:`swimmer_domain_name`).
+``start_angle``, ``max_episode_steps``, ``center_velocity`` (default True), ``layout``
+(``'text'`` or ``'code'``), ``reward`` (``'displacement'`` or ``'velocity'``), ``actions``
+(``'full'`` or ``'small'``), ``angle_bound`` (default pi). Domain names: ``'swimmer3'``,
+``'swimmer6'`` and in general ``'swimmer<n>'`` for 2 <= n <= 10, and ``'swimmer<n>-body'``
+without the centre's velocity (see :func:`swimmer_domain_name`).
+
+The author's code (curranw/Core, ``Domains/Swimmers``, Coulom's swimmer; domains
+``'swimmer<n>-code'`` with the small action set and ``'swimmer<n>-code-full'`` with the
+``3 ** (n - 1)`` set): ``layout='code'``, ``reward='velocity'``, ``center_velocity=True``, the
+box ``angle_bound=3.2`` rad, ``omega_bound=8`` rad/s, ``velocity_bound=1`` m/s, starts with
+``start_angle=1.0`` rad (at rest, each angle uniform in [-1, 1]) and 1,500-step (30 s)
+episodes; the physics is this module's. docs/domains-as-coded.md compares the two readings.
 """
 
 from __future__ import annotations
@@ -124,6 +151,15 @@ DEFAULT_VELOCITY_BOUND = 1.0
 DEFAULT_START_ANGLE = math.pi / 8
 DEFAULT_MAX_EPISODE_STEPS = 500
 MAX_LINKS = 10  # 3^9 = 19,683 actions: beyond that one weight row per state is unwieldy
+
+LAYOUTS = ('text', 'code')
+REWARDS = ('displacement', 'velocity')
+ACTION_SETS = ('full', 'small')
+# The author's code (the '-code' domains): its state box, start and episode length.
+CODE_ANGLE_BOUND = 3.2
+CODE_OMEGA_BOUND = 8.0
+CODE_START_ANGLE = 1.0
+CODE_MAX_EPISODE_STEPS = 1500
 
 
 def _check_int(name: str, value: object, low: int, high: int | None = None) -> int:
@@ -262,6 +298,38 @@ def action_torques(n_links: int, torque: float = DEFAULT_TORQUE) -> np.ndarray:
     return np.array([0.0, -1.0, 1.0])[digits] * float(torque)
 
 
+def small_action_torques(n_links: int, torque: float = DEFAULT_TORQUE) -> np.ndarray:
+    """Joint torques (N m) of the small action set: shape (2 (n_links - 1) + 1, n_links - 1).
+
+    Row 0 applies no torque; rows ``2 j - 1`` and ``2 j`` apply ``-torque`` and ``+torque`` at
+    joint ``j`` (1 .. n_links - 1) and none at the other joints.
+    """
+    n = _check_int('n_links', n_links, 1, MAX_LINKS)
+    j = n - 1
+    table = np.zeros((2 * j + 1, j))
+    joint = np.arange(j)
+    table[2 * joint + 1, joint] = -float(torque)
+    table[2 * joint + 2, joint] = float(torque)
+    return table
+
+
+def _check_choice(name: str, value: object, choices: tuple[str, ...]) -> str:
+    if value not in choices:
+        msg = f'{name} must be one of {choices}, got {value!r}'
+        raise ConfigError(msg)
+    return str(value)
+
+
+def action_table(n_links: int, torque: float = DEFAULT_TORQUE,
+                 actions: str = 'full') -> np.ndarray:
+    """The torques of every action of the set ``actions``: :func:`action_torques` for
+    ``'full'``, :func:`small_action_torques` for ``'small'``."""
+    actions = _check_choice('actions', actions, ACTION_SETS)
+    if actions == 'small':
+        return small_action_torques(n_links, torque)
+    return action_torques(n_links, torque)
+
+
 def torques_to_action(signs: Sequence[int]) -> int:
     """Action index of per-joint torque signs (each -1, 0 or +1), the inverse of the table."""
     digit = {0: 0, -1: 1, 1: 2}
@@ -366,11 +434,26 @@ def wrap_angle(theta: np.ndarray) -> np.ndarray:
     return (theta + math.pi) % (2.0 * math.pi) - math.pi
 
 
-def swimmer_domain_name(n_links: int, center_velocity: bool = True) -> str:
+def swimmer_domain_name(n_links: int, center_velocity: bool = True, *, layout: str = 'text',
+                        reward: str = 'displacement', actions: str = 'full') -> str:
     """The registered name: ``'swimmer<n>'``, or ``'swimmer<n>-body'`` without the centre's
-    velocity in the observation."""
+    velocity in the observation; ``'swimmer<n>-code'`` (small action set) and
+    ``'swimmer<n>-code-full'`` for the author's code (``layout='code'``,
+    ``reward='velocity'``). Another mix of the three keywords is named by the ones that
+    differ from the thesis's reading, e.g. ``'swimmer3[reward=velocity]'``."""
     n = _check_int('n_links', n_links, 1, MAX_LINKS)
-    return f'swimmer{n}' if center_velocity else f'swimmer{n}-body'
+    variant = (_check_choice('layout', layout, LAYOUTS),
+               _check_choice('reward', reward, REWARDS),
+               _check_choice('actions', actions, ACTION_SETS))
+    body = '' if center_velocity else '-body'
+    if variant == ('text', 'displacement', 'full'):
+        return f'swimmer{n}{body}'
+    if variant[:2] == ('code', 'velocity'):
+        return f'swimmer{n}-code{"-full" if actions == "full" else ""}{body}'
+    diff = [f'{k}={v}' for k, v, t in zip(('layout', 'reward', 'actions'), variant,
+                                          ('text', 'displacement', 'full'), strict=True)
+            if v != t]
+    return f'swimmer{n}{body}[{",".join(diff)}]'
 
 
 def _action_name(row: np.ndarray) -> str:
@@ -380,33 +463,49 @@ def _action_name(row: np.ndarray) -> str:
 def swimmer_spec(params: SwimmerParams, max_episode_steps: int = DEFAULT_MAX_EPISODE_STEPS,
                  omega_bound: float = DEFAULT_OMEGA_BOUND,
                  velocity_bound: float = DEFAULT_VELOCITY_BOUND,
-                 center_velocity: bool = True) -> DomainSpec:
+                 center_velocity: bool = True, *, layout: str = 'text',
+                 reward: str = 'displacement', actions: str = 'full',
+                 angle_bound: float = math.pi) -> DomainSpec:
     """The DomainSpec of a swimmer: the state box, the action names and r_max."""
     n = params.n_links
     if not isinstance(center_velocity, (bool, np.bool_)):
         msg = f'center_velocity must be a bool, got {center_velocity!r}'
         raise ConfigError(msg)
+    name = swimmer_domain_name(n, bool(center_velocity), layout=layout, reward=reward,
+                               actions=actions)
     width = 2 * n + 2 if center_velocity else 2 * n
     max_episode_steps = _check_int('max_episode_steps', max_episode_steps, 1)
     omega_bound = _check_real('omega_bound', omega_bound)
     velocity_bound = _check_real('velocity_bound', velocity_bound)
-    low = np.array([-math.pi] * n + [-omega_bound] * n + [-velocity_bound] * 2)[:width]
-    high = np.array([math.pi] * n + [omega_bound] * n + [velocity_bound] * 2)[:width]
+    angle_bound = _check_real('angle_bound', angle_bound)
+    if layout == 'text':
+        low = np.array([-angle_bound] * n + [-omega_bound] * n + [-velocity_bound] * 2)[:width]
+        high = np.array([angle_bound] * n + [omega_bound] * n + [velocity_bound] * 2)[:width]
+        names = (tuple(f'theta{i + 1}_rad' for i in range(n))
+                 + tuple(f'omega{i + 1}_rad_s' for i in range(n))
+                 + ('vx_m_s', 'vy_m_s'))[:width]
+    else:
+        # The author's order: the centre's velocity, then (theta_i, omega_i) link by link.
+        skip = 2 * n + 2 - width
+        high = np.array([velocity_bound] * 2 + [angle_bound, omega_bound] * n)[skip:]
+        low = -high
+        names = (('vx_m_s', 'vy_m_s')
+                 + tuple(v for i in range(n) for v in (f'theta{i + 1}_rad',
+                                                       f'omega{i + 1}_rad_s')))[skip:]
     low.flags.writeable = False
     high.flags.writeable = False
-    names = (tuple(f'theta{i + 1}_rad' for i in range(n))
-             + tuple(f'omega{i + 1}_rad_s' for i in range(n)) + ('vx_m_s', 'vy_m_s'))[:width]
-    table = action_torques(n, params.torque)
+    table = action_table(n, params.torque, actions)
     return DomainSpec(
-        name=swimmer_domain_name(n, bool(center_velocity)),
+        name=name,
         state_low=low,
         state_high=high,
         state_names=names,
-        n_actions=params.n_actions,
+        n_actions=len(table),
         action_names=tuple(_action_name(row) for row in table),
         max_episode_steps=max_episode_steps,
-        # A centre inside the speed box moves at most this far in one step.
-        r_max=velocity_bound * params.dt_s,
+        # A centre inside the speed box moves at most this far in one step, and at most this
+        # fast.
+        r_max=velocity_bound * params.dt_s if reward == 'displacement' else velocity_bound,
     )
 
 
@@ -428,12 +527,18 @@ class _Batch:
                  lengths: float | Sequence[float], masses: float | Sequence[float], dt_s: float,
                  substeps: int, torque: float, omega_bound: float, velocity_bound: float,
                  start_angle: float, max_episode_steps: int, center_velocity: bool,
-                 rng: np.random.Generator | None) -> None:
+                 rng: np.random.Generator | None, *, layout: str = 'text',
+                 reward: str = 'displacement', actions: str = 'full',
+                 angle_bound: float = math.pi) -> None:
         self.params = SwimmerParams.make(n_links, k=k, lengths=lengths, masses=masses,
                                          dt_s=dt_s, substeps=substeps, torque=torque)
         self.spec = swimmer_spec(self.params, max_episode_steps, omega_bound, velocity_bound,
-                                 center_velocity)
+                                 center_velocity, layout=layout, reward=reward,
+                                 actions=actions, angle_bound=angle_bound)
         self.center_velocity = bool(center_velocity)
+        self.layout = layout
+        self.reward = reward
+        self.actions = actions
         self.start_angle = _check_real('start_angle', start_angle, allow_zero=True)
         if self.start_angle > math.pi:
             msg = f'start_angle must be in [0, pi], got {start_angle!r}'
@@ -441,7 +546,7 @@ class _Batch:
         self.max_episode_steps = self.spec.max_episode_steps
         self.n_links = self.params.n_links
         self._consts = _Consts(self.params)
-        self._table = action_torques(self.n_links, self.params.torque)
+        self._table = action_table(self.n_links, self.params.torque, actions)
         self._rng = rng
         b, n = num_envs, self.n_links
         self.pos0 = np.zeros((b, 2))
@@ -476,6 +581,13 @@ class _Batch:
         self.done[sel] = False
 
     def obs(self) -> np.ndarray:
+        if self.layout == 'code':
+            b, n = self.theta.shape
+            links = np.stack([wrap_angle(self.theta), self.omega], axis=2).reshape(b, 2 * n)
+            if not self.center_velocity:
+                return links
+            vel = center_velocity(self._consts, self.v0, self.theta, self.omega)
+            return np.concatenate([vel, links], axis=1)
         parts = [wrap_angle(self.theta), self.omega]
         if self.center_velocity:
             parts.append(center_velocity(self._consts, self.v0, self.theta, self.omega))
@@ -486,6 +598,11 @@ class _Batch:
 
     def step(self, actions: np.ndarray) -> np.ndarray:
         """Advance every copy by one control step; returns the reward (B,)."""
+        if self.reward == 'velocity':
+            control_step(self._consts, self.params, self.pos0, self.v0, self.theta,
+                         self.omega, self._table[actions])
+            self.steps += 1
+            return center_velocity(self._consts, self.v0, self.theta, self.omega)[:, 0]
         x_before = self.com()[:, 0]
         control_step(self._consts, self.params, self.pos0, self.v0, self.theta, self.omega,
                      self._table[actions])
@@ -514,11 +631,14 @@ class SwimmerEnv:
                  velocity_bound: float = DEFAULT_VELOCITY_BOUND,
                  start_angle: float = DEFAULT_START_ANGLE,
                  max_episode_steps: int = DEFAULT_MAX_EPISODE_STEPS,
-                 center_velocity: bool = True,
+                 center_velocity: bool = True, layout: str = 'text',
+                 reward: str = 'displacement', actions: str = 'full',
+                 angle_bound: float = math.pi,
                  rng: np.random.Generator | None = None) -> None:
         # A batch of one, so that the arithmetic is that of copy 0 of the vector env.
         self._b = _Batch(1, n_links, k, lengths, masses, dt_s, substeps, torque, omega_bound,
-                         velocity_bound, start_angle, max_episode_steps, center_velocity, rng)
+                         velocity_bound, start_angle, max_episode_steps, center_velocity, rng,
+                         layout=layout, reward=reward, actions=actions, angle_bound=angle_bound)
         self.spec = self._b.spec
         self.params = self._b.params
         self.max_episode_steps = self._b.max_episode_steps
@@ -583,12 +703,15 @@ class SwimmerVectorEnv:
                  velocity_bound: float = DEFAULT_VELOCITY_BOUND,
                  start_angle: float = DEFAULT_START_ANGLE,
                  max_episode_steps: int = DEFAULT_MAX_EPISODE_STEPS,
-                 center_velocity: bool = True,
+                 center_velocity: bool = True, layout: str = 'text',
+                 reward: str = 'displacement', actions: str = 'full',
+                 angle_bound: float = math.pi,
                  rng: np.random.Generator | None = None) -> None:
         self.num_envs = _check_int('num_envs', num_envs, 1)
         self._b = _Batch(self.num_envs, n_links, k, lengths, masses, dt_s, substeps, torque,
                          omega_bound, velocity_bound, start_angle, max_episode_steps,
-                         center_velocity, rng)
+                         center_velocity, rng, layout=layout, reward=reward, actions=actions,
+                         angle_bound=angle_bound)
         self.spec = self._b.spec
         self.params = self._b.params
         self.max_episode_steps = self._b.max_episode_steps

@@ -57,7 +57,12 @@ BEST_DEMO_EPISODES = 200
 QUICK_BEST_DEMO_EPISODES = 4
 LEARNED = AcceptRule('learned')
 """Every episode of a learning Q-learner, accepted whatever its length or outcome."""
-_RULES: dict[str, AcceptRule] = {'good': GOOD, 'bad': BAD, 'learned': LEARNED}
+GOOD_CODE = AcceptRule('good-code', need_goal=True, min_steps=100, max_steps=300)
+"""The author's code (AAAI2015.cpp): good = return > -300 from episodes of >= 100 states; with
+-1 per step and 0 at the goal that is a goal reached in 100-300 steps. (Its bad rule, -1000 <
+return < -500, is the text's 500-1000 steps.)"""
+_RULES: dict[str, AcceptRule] = {'good': GOOD, 'bad': BAD, 'learned': LEARNED,
+                                 'good-code': GOOD_CODE}
 
 
 def ensure_domain(domain: str) -> None:
@@ -132,8 +137,8 @@ def make_demonstration_sets(domain: str, quality: str, n_states: int, seeds: lis
     """
     env_kw = dict(env_kwargs or {})
     if quality not in ('random', 'best', *_RULES):
-        msg = (f'unknown demonstration quality {quality!r}: expected good, bad, learned, '
-               'best or random')
+        msg = (f'unknown demonstration quality {quality!r}: expected good, good-code, bad, '
+               'learned, best or random')
         raise DemonstrationError(msg)
     ensure_domain(domain)
     label = 'best-quick' if quality == 'best' and quick else quality   # cache file name only

@@ -6,10 +6,13 @@ per-run metrics into statements beside the thesis's own words (see ``report.py``
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
 from idrrl_learner.config import QLearningConfig, TileCodingConfig
+from idrrl_learner.config import for_reading as cfg_for_reading
+from idrrl_learner.errors import ConfigError
 
 
 @dataclass(frozen=True)
@@ -69,6 +72,73 @@ class Experiment:
     # (name, value) pairs. For 'arm', ('params', ((field, value), ...)) builds an
     # arm_sim.physics.ArmParams (demos.domain_kwargs), so this module need not import arm_sim.
     env_kwargs: tuple[tuple[str, Any], ...] = ()
+    # 'text' (the thesis's text, the registered default) or 'code' (as the author coded it:
+    # see CodeReading and for_reading).
+    reading: str = 'text'
+    # How this figure runs in the code reading; None: it has no code reading here.
+    code: CodeReading | None = None
+
+
+@dataclass(frozen=True)
+class CodeReading:
+    """A figure as the thesis author's code (GitHub curranw/Core) runs it.
+
+    The learners get the 'code' bundles of IDRRLConfig / DRRLConfig / QLearningConfig
+    (config.for_reading); this holds what is the domain's: its '-code' variant, the
+    Q-learning tiling, the episode length and budget, and per-figure IDRRL settings.
+    """
+
+    domain: str
+    q: QLearningConfig
+    max_episode_steps: int
+    episodes: int
+    runs: int = 20
+    # IDRRLConfig fields the figure sets differently from the code bundle (e.g. MC4D's 20
+    # intervals for the lower levels).
+    idrrl: tuple[tuple[str, Any], ...] = ()
+    # Demonstration qualities renamed for the code's rules (e.g. good -> good-code).
+    demos: tuple[tuple[str, str], ...] = ()
+    note: str = ''
+
+
+def for_reading(exp: Experiment, reading: str) -> Experiment:
+    """``exp`` in ``reading``: itself for 'text'; its code reading for 'code'."""
+    if reading == 'text':
+        return exp
+    if reading != 'code':
+        msg = f"reading = {reading!r} is invalid: expected 'text' or 'code'"
+        raise ConfigError(msg)
+    if exp.code is None:
+        msg = f'experiment {exp.name!r} has no code reading here'
+        raise ConfigError(msg)
+    c = exp.code
+    renames = dict(c.demos)
+    conditions = tuple(
+        dataclasses.replace(cond, demos=renames.get(cond.demos, cond.demos),
+                            idrrl_overrides=(*c.idrrl, *cond.idrrl_overrides))
+        for cond in exp.conditions)
+    return dataclasses.replace(exp, name=exp.name, domain=c.domain, q=c.q,
+                               max_episode_steps=c.max_episode_steps, episodes=c.episodes,
+                               runs=c.runs, conditions=conditions, reading='code',
+                               title=exp.title + ' [code reading]')
+
+
+def _code_q(n_tilings: int, intervals: int, **tiles: Any) -> QLearningConfig:
+    """The author's Q-learning (alpha 0.1, gamma 0.99, epsilon 0.1, U[0, 1/32] initial
+    tiles, bootstrapping through terminals) on a tiling of ``intervals`` over the box."""
+    return cfg_for_reading(QLearningConfig, 'code', alpha=0.1, gamma=0.99, epsilon=0.1,
+                           tiles=TileCodingConfig(n_tilings=n_tilings, intervals=intervals,
+                                                  **tiles))
+
+
+# Mountain Car 3D in the author's code (AAAI2015.cpp): 32 tilings of widths 0.45 (position)
+# and 0.035 (velocity) = 4 intervals over the box; 2,000-step episodes; 5,000 episodes there.
+# 400 episodes here: IDRRL reaches d = 4 after at least 315 under the code's switching rule.
+_MC3D_CODE = CodeReading(
+    domain='mc3d-code', q=_code_q(32, 4), max_episode_steps=2000, episodes=400,
+    demos=(('good', 'good-code'),),
+    note='mc3d-code; 32 tilings x 4 intervals; 2,000-step episodes; 400 of the code\'s 5,000 '
+         'episodes')
 
 
 _Q = Condition('Q-learning', 'q')
@@ -365,3 +435,80 @@ _register(Experiment(
               'worse_final', 'DRRL-CAE d=4', 'Q-learning'),
     ),
     episodes=1000, runs=10, quick_episodes=30, quick_runs=4, q=_MC_CAE_Q))
+
+
+# --- The figures as the thesis author's code runs them (``--reading code``) ----------------
+# Budgets: the author ran 5,000 (MC3D), 200,000 (MC4D), 50,000 / 100,000 (3- / 6-link
+# swimmer) episodes; here each figure gets just enough episodes for IDRRL to reach d = n under
+# the code's switching rule (25 n (n - 1) + 5 (n - 1) episodes at least), as two cores allow.
+
+# Mountain Car 4D (AAAI2015.cpp): 10 tilings; the lower IDRRL levels 20 intervals; Q-learning
+# "0.1 in every variable", read here as 10 intervals over the box (the author's states are
+# normalised there). 11^6 tiles per tiling cannot be stored for 20 runs: every level is hashed
+# into 2^20 rows of float32 weights (summary.json reports the measured collision rate).
+_MC4D_CODE = CodeReading(
+    domain='mc4d-code', q=_code_q(10, 10, memory_size=2**20, weight_dtype='float32'),
+    max_episode_steps=2000, episodes=800, idrrl=(('level_intervals', 20),),
+    note='mc4d-code; 10 tilings, 10 intervals (Q, top level) and 20 (lower levels); '
+         '800 of the code\'s 200,000 episodes')
+
+# Swimmers (IROS2015.cpp): 32 tilings, 4 intervals over the box vG +-1, theta +-3.2,
+# theta_dot +-8; 1,500-step episodes; the 2(n-1)+1 "small" actions. The 3-link swimmer's
+# 5^8 x 32 = 12.5M tiles are stored densely (float32: 250 MB per run and level d = 8).
+_SWIM3_CODE = CodeReading(
+    domain='swimmer3-code', q=_code_q(32, 4, memory_size=2**24, weight_dtype='float32'),
+    max_episode_steps=1500, episodes=1500,
+    note='swimmer3-code (8 states, 5 actions); 32 tilings x 4 intervals; 1,500-step '
+         'episodes; 1,500 of the code\'s 50,000 episodes')
+_SWIM6_CODE = CodeReading(
+    domain='swimmer6-code', q=_code_q(32, 4, memory_size=2**20, weight_dtype='float32'),
+    max_episode_steps=1500, episodes=4700,
+    note='swimmer6-code (14 states, 11 actions); 32 tilings x 4 intervals hashed into 2^20 '
+         'rows; 4,700 of the code\'s 100,000 episodes')
+
+for _name, _code in (('fig4.4', _MC3D_CODE), ('fig4.5', _MC3D_CODE), ('fig4.6', _MC3D_CODE),
+                     ('main', dataclasses.replace(_MC3D_CODE, runs=10)),
+                     ('fig4.16', _MC3D_CODE), ('ablation-cae-top', _MC3D_CODE),
+                     ('fig4.7', _MC4D_CODE), ('fig4.8', _SWIM3_CODE), ('fig4.9', _SWIM3_CODE),
+                     ('fig4.18', _SWIM3_CODE), ('fig4.10', _SWIM6_CODE)):
+    EXPERIMENTS[_name] = dataclasses.replace(EXPERIMENTS[_name], code=_code)
+del _name, _code
+
+
+# The switching rule alone (the minimum ablation of the code reading): MC3D in the code
+# reading, IDRRL with each rule of the author's code history, everything else the code's.
+def _rule(streak: int, threshold: float, factor: int = 0, cap: int = 0) -> tuple[
+        tuple[str, Any], ...]:
+    return (('streak', streak), ('convergence_threshold', threshold),
+            ('min_episodes_factor', factor), ('count_cap', cap), ('convergence_strict', True))
+
+
+_SWITCH_CONDITIONS = (
+    _Q,
+    Condition('HEAD: > 0.90 x 5 after 50 d, forced after 250', 'idrrl', demos='random'),
+    Condition('text: >= 0.90 once', 'idrrl', demos='random',
+              idrrl_overrides=(('streak', 1), ('min_episodes_factor', 0), ('count_cap', 0),
+                               ('convergence_strict', False))),
+    Condition('2015-09-09: > 0.95 x 5', 'idrrl', demos='random',
+              idrrl_overrides=_rule(5, 0.95)),
+    Condition('2015-09-23: > 0.99 x 25', 'idrrl', demos='random',
+              idrrl_overrides=_rule(25, 0.99)),
+    Condition('2016-01-07: > 0.99 x 5', 'idrrl', demos='random',
+              idrrl_overrides=_rule(5, 0.99)),
+    Condition('2016-04-26: > 0.95 x 50', 'idrrl', demos='random',
+              idrrl_overrides=_rule(50, 0.95)),
+)
+_register(Experiment(
+    name='ablation-switch', figure='Switching-rule ablation', domain='mc3d',
+    title='MC3D: IDRRL (PCA, random demos) under each switching rule of the author\'s code '
+          'history, vs Q-learning',
+    conditions=_SWITCH_CONDITIONS,
+    claims=(
+        Claim("IDRRL with the code's HEAD rule converges faster than Q-learning", 'faster',
+              'HEAD: > 0.90 x 5 after 50 d, forced after 250', 'Q-learning'),
+        Claim("IDRRL with the text's rule converges faster than Q-learning", 'faster',
+              'text: >= 0.90 once', 'Q-learning'),
+        Claim("the HEAD rule converges faster than the text's rule (ours)", 'faster',
+              'HEAD: > 0.90 x 5 after 50 d, forced after 250', 'text: >= 0.90 once'),
+    ),
+    episodes=1000, runs=20, quick_episodes=20, quick_runs=2, q=_MC_Q, code=_MC3D_CODE))
