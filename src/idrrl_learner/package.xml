@@ -29,7 +29,9 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
   <!-- torch, rosbags, mcap and mcap-ros2-support have no rosdep keys: they come from pip
-       (requirements.txt at the repository root). -->
+       (requirements.txt at the repository root). So do numba (the swimmer kernel;
+       optional) and ray (ray[client], for
+       the Ray backend of idrrl-experiment only; imported lazily, nothing else needs it). -->
 
   <test_depend>python3-pytest</test_depend>
 

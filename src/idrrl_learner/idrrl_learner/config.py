@@ -338,6 +338,21 @@ def _with_reading_bundle(cls: type, values: dict[str, Any], prefix: str) -> dict
     return {**{prefix + k: v for k, v in bundles[reading].items()}, **values}
 
 
+def reading_keys(cls: type, values: dict[str, Any], prefix: str = '') -> set[str]:
+    """Dotted names that the readings named in ``values`` set (nested bundles included)."""
+    out: set[str] = set()
+    merged = _with_reading_bundle(cls, values, prefix)
+    bundles = getattr(cls, 'READING_BUNDLES', None)
+    reading = merged.get(prefix + 'reading')
+    if bundles and reading in bundles:
+        out |= {prefix + k for k in bundles[reading]}
+    types = _field_types(cls)
+    for f in dataclasses.fields(cls):
+        if dataclasses.is_dataclass(types[f.name]):
+            out |= reading_keys(types[f.name], merged, prefix + f.name + '.')
+    return out
+
+
 def for_reading(cls: type, reading: str, **overrides: Any) -> Any:
     """``cls`` with the defaults of ``reading`` ('text' or 'code'), then dotted ``overrides``.
 

@@ -115,6 +115,7 @@ from idrrl_learner.online import (
     OnlineLearner,
     RunDirectory,
     config_conflicts,
+    config_from_parameters,
     new_run_id,
 )
 
@@ -435,12 +436,7 @@ class LearnerNode(Node):
                 log.warning(f'{self.learner.orphan_rows} CSV row(s) follow the last checkpoint '
                             '(a crash before their commit); those episodes run again')
         else:
-            # Only what differs from the declared defaults: a ROS parameter cannot say whether
-            # it was set, and a value at its default must not undo the bundle that
-            # ``idrrl.reading: code`` selects (so a field can be set back to the text's
-            # default only by leaving the reading at 'text').
-            config = from_flat_dict(OnlineConfig, {k: v for k, v in requested.items()
-                                                   if v != defaults[k]})
+            config = config_from_parameters(requested, defaults)
             run_dir = RunDirectory.of(runs_root, run_id or new_run_id(), keep_checkpoints=keep)
             demos = None
             if values['demo_file'] and config.needs_demonstrations:

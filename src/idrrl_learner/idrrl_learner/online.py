@@ -88,6 +88,7 @@ from idrrl_learner.config import (
     IDRRLConfig,
     QLearningConfig,
     from_flat_dict,
+    reading_keys,
     to_flat_dict,
 )
 from idrrl_learner.demonstrations import Demonstrations
@@ -190,6 +191,24 @@ class OnlineConfig:
     @property
     def needs_demonstrations(self) -> bool:
         return self.algo != 'q'
+
+
+def config_from_parameters(requested: dict[str, Any], defaults: dict[str, Any]) -> OnlineConfig:
+    """The run's config from ROS parameters: dotted name -> value, with their declared defaults.
+
+    A ROS parameter cannot say whether it was set, so a field of a selected reading's bundle
+    (``idrrl.reading: code``) left at its declared default is taken from the bundle; every
+    other value is applied as given. Under the code reading a bundle field can therefore be
+    set to its text default only by leaving that reading at 'text'.
+    """
+    kept = dict(requested)
+    while True:  # a bundle may name a nested reading (q.reading), whose bundle then counts too
+        keys = reading_keys(OnlineConfig, kept)
+        narrowed = {k: v for k, v in kept.items()
+                    if k not in keys or k not in defaults or v != defaults[k]}
+        if narrowed == kept:
+            return from_flat_dict(OnlineConfig, kept)
+        kept = narrowed
 
 
 def config_conflicts(saved: OnlineConfig, requested: dict[str, Any],

@@ -290,3 +290,90 @@ def test_terminal_transitions_bootstrap_only_when_asked(bootstrap: bool) -> None
     res = agent.update(f, q_s, np.array([1]), np.array([1.0]), f2, q_next,
                        np.array([True]))
     assert res.td_error[0] == pytest.approx(1.0 + (0.5 * 4.0 if bootstrap else 0.0))
+
+
+# --- the reading through the learner node's parameters -------------------------------------
+
+def test_the_reading_is_selected_by_one_ros_parameter_and_fields_still_override() -> None:
+    from idrrl_learner.config import flat_fields
+    from idrrl_learner.online import OnlineConfig, config_from_parameters
+
+    defaults = {k: d for k, (_, d, _) in flat_fields(OnlineConfig).items()}
+    # The node passes every declared parameter, set or not.
+    requested = {**defaults, 'idrrl.reading': 'code', 'idrrl.streak': 3}
+    cfg = config_from_parameters(requested, defaults)
+    assert cfg.idrrl.reading == 'code' and cfg.idrrl.streak == 3
+    assert cfg.idrrl.count_cap == 250 and cfg.idrrl.top_level == 'raw'
+    assert cfg.idrrl.q.init_high == pytest.approx(1 / 32)
+    # Left at 'text', the same parameters give the text's settings.
+    assert config_from_parameters(defaults, defaults).idrrl == IDRRLConfig()
+
+
+def test_node_defaults_outside_the_bundle_are_kept() -> None:
+    """The node declares its own defaults (the arm's tiling): they must not fall back to the
+    config classes' defaults when a reading is selected."""
+    from idrrl_learner.config import flat_fields
+    from idrrl_learner.online import OnlineConfig, config_from_parameters
+
+    defaults = {k: d for k, (_, d, _) in flat_fields(OnlineConfig).items()}
+    defaults['idrrl.q.tiles.n_tilings'] = 64
+    requested = {**defaults, 'idrrl.reading': 'code'}
+    cfg = config_from_parameters(requested, defaults)
+    assert cfg.idrrl.q.tiles.n_tilings == 64 and cfg.idrrl.streak == 5
+
+
+# --- the experiments in the code reading ----------------------------------------------------
+
+def test_every_chapter4_figure_but_fig411_has_a_code_reading() -> None:
+    from idrrl_learner.experiments.registry import EXPERIMENTS
+    from idrrl_learner.experiments.registry import for_reading as exp_reading
+
+    for name in ('fig4.4', 'fig4.5', 'fig4.6', 'fig4.7', 'fig4.8', 'fig4.9', 'fig4.10',
+                 'fig4.16', 'fig4.18', 'ablation-switch'):
+        exp = exp_reading(EXPERIMENTS[name], 'code')
+        assert exp.reading == 'code' and exp.domain.endswith('-code'), name
+        assert exp.q.reading == 'code' and exp.q.init_high == pytest.approx(1 / 32), name
+        n = make_vector_env(exp.domain, 1).spec.n_states
+        # Enough episodes for IDRRL to reach d = n under the code's rule.
+        assert exp.episodes >= 25 * n * (n - 1) + 5 * (n - 1), name
+    with pytest.raises(ConfigError, match='no code reading'):
+        exp_reading(EXPERIMENTS['fig4.11'], 'code')
+
+
+def test_build_agent_gives_idrrl_the_code_bundle_and_unstandardised_pca(tmp_path) -> None:
+    from idrrl_learner.experiments.execute import RunSettings, build_agent
+    from idrrl_learner.experiments.registry import EXPERIMENTS
+    from idrrl_learner.experiments.registry import for_reading as exp_reading
+
+    exp = exp_reading(EXPERIMENTS['ablation-switch'], 'code')
+    settings = RunSettings(runs=2, episodes=1, seed=0, out=tmp_path / 'x', quick=True,
+                           demo_sets=1, idrrl=for_reading(IDRRLConfig, 'code'))
+    head = exp.conditions[1]
+    agent, venv = build_agent(exp, head, settings, tmp_path / '_demos')
+    assert venv.spec.name == 'mc3d-code' and venv.max_episode_steps == 2000
+    assert isinstance(agent, IDRRLAgent) and agent.cfg.streak == 5 and agent.r_max == 0.0
+    assert agent.levels[-1].raw and agent.levels[0].coder.cfg.intervals == 4
+    assert agent.reducers[0].standardize is False
+    text_rule = exp.conditions[2]
+    agent2, _ = build_agent(exp, text_rule, settings, tmp_path / '_demos')
+    assert agent2.cfg.streak == 1 and agent2.cfg.convergence_strict is False
+    assert agent2.levels[-1].raw  # only the switching rule differs
+
+
+def test_the_cli_runs_a_figure_in_the_code_reading(tmp_path, capsys) -> None:
+    import json
+
+    from idrrl_learner.experiments.cli import main
+
+    out = tmp_path / 'main'
+    assert main(['main', '--reading', 'code', '--runs', '2', '--episodes', '2',
+                 '--jobs', '1', '--demo-sets', '1', '--out', str(out),
+                 '--idrrl.streak', '2', '--q.epsilon', '0.2']) == 0
+    summary = json.loads((out / 'summary.json').read_text())
+    assert summary['reading'] == 'code' and summary['domain'] == 'mc3d-code'
+    assert summary['idrrl_config']['streak'] == 2
+    assert summary['idrrl_config']['top_level'] == 'raw'
+    assert summary['q_config']['init_high'] == pytest.approx(1 / 32)
+    assert summary['q_config']['epsilon'] == 0.2  # --q.* reaches every condition
+    assert main(['fig4.11', '--reading', 'code', '--out', str(tmp_path / 'n')]) == 1
+    assert 'no code reading' in capsys.readouterr().err

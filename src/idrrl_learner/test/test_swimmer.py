@@ -131,8 +131,10 @@ def _swim(n: int, stroke, steps: int = 500, **kw: float) -> tuple[np.ndarray, _S
 # --- the dynamics ------------------------------------------------------------------------------
 
 
+@pytest.mark.parametrize('physics', [None, 'numpy'])  # the default, and the numpy reference
 @pytest.mark.parametrize('n', [1, 2, 3, 6])
-def test_the_n_plus_2_equations_agree_with_a_lagrangian_formulation(n: int) -> None:
+def test_the_n_plus_2_equations_agree_with_a_lagrangian_formulation(n: int,
+                                                                    physics: str | None) -> None:
     rng = np.random.default_rng(n)
     p = SwimmerParams.make(n, lengths=rng.uniform(0.5, 1.5, n).tolist(),
                            masses=rng.uniform(0.5, 2.0, n).tolist(), k=7.0)
@@ -141,7 +143,7 @@ def test_the_n_plus_2_equations_agree_with_a_lagrangian_formulation(n: int) -> N
     omega = rng.normal(0.0, 2.0, (b, n))
     v0 = rng.normal(0.0, 1.0, (b, 2))
     tau = rng.choice([-3.0, 0.0, 3.0], (b, n - 1))
-    a0, alpha = accelerations(_Consts(p), theta, omega, v0, tau)
+    a0, alpha = accelerations(_Consts(p), theta, omega, v0, tau, physics=physics)
     for i in range(b):
         ref = _lagrangian_accelerations(p, theta[i], omega[i], v0[i], tau[i])
         np.testing.assert_allclose(np.concatenate([a0[i], alpha[i]]), ref, rtol=1e-9,

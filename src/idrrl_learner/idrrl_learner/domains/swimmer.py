@@ -88,6 +88,16 @@ at every integration sub-step. Integration as in Coulom's reference: explicit Eu
 ``substeps`` (default 8) sub-steps of ``dt_s / substeps`` (0.0025 s) per control step of
 ``dt_s`` (default 0.02 s); the action is held during the control step.
 
+Two implementations of the control step exist (keyword ``physics``): ``'numpy'``, the reference
+(:func:`control_step_numpy`: batched array operations and LAPACK's solve, bound by numpy's
+per-call overhead: ~1.2 ms per step of 20 3-link swimmers), and ``'numba'``, a compiled kernel
+of the same equations that loops over the copies and the sub-steps and solves the n + 2
+equations by Gaussian elimination with partial pivoting (~15-30x faster; compiled on first use,
+then loaded from numba's on-disk cache). The default is ``'numba'`` when numba imports, else
+``'numpy'``. They round differently, so they agree to ~1e-13 (absolute) rather than bit for bit
+(test_swimmer_kernel.py holds them to 1e-9 relative, from identical states and along 500-step
+trajectories); within one implementation every copy's arithmetic is independent of the batch.
+
 Reward: the distance (m) the centre of mass moved in +x during the step (negative when it moved
 left). ``spec.r_max`` (the R_max of IDRRL's optimism, Sec 4.3.3) is ``velocity_bound * dt_s``
 (0.02 m by default): the largest one-step reward of a swimmer inside the state box. With
@@ -111,14 +121,16 @@ Seeding: ``reset(seed=s)`` reseeds one :class:`numpy.random.Generator`; ``reset(
 seed continues the current generator (one from fresh OS entropy is made if there is none). A
 generator can also be injected through the constructor's ``rng``. :class:`SwimmerEnv` and copy 0
 of :class:`SwimmerVectorEnv` draw start states from the same sampler in the same order and share
-the physics code, so with the same seed and actions their first episodes are bit-identical.
+the physics code, so with the same seed, actions and ``physics`` their first episodes are
+bit-identical.
 
 Parameters (both environments): ``n_links`` (>= 1), ``k`` (viscous friction, default 10),
 ``lengths`` and ``masses`` (one value for all links or one per link; default 1 m and 1 kg),
 ``dt_s``, ``substeps``, ``torque`` (default 3 N m), ``omega_bound``, ``velocity_bound``,
 ``start_angle``, ``max_episode_steps``, ``center_velocity`` (default True), ``layout``
 (``'text'`` or ``'code'``), ``reward`` (``'displacement'`` or ``'velocity'``), ``actions``
-(``'full'`` or ``'small'``), ``angle_bound`` (default pi). Domain names: ``'swimmer3'``,
+(``'full'`` or ``'small'``), ``angle_bound`` (default pi), ``physics`` (``'numba'``,
+``'numpy'`` or None for the default, see Integration above). Domain names: ``'swimmer3'``,
 ``'swimmer6'`` and in general ``'swimmer<n>'`` for 2 <= n <= 10, and ``'swimmer<n>-body'``
 without the centre's velocity (see :func:`swimmer_domain_name`).
 
@@ -132,8 +144,9 @@ episodes; the physics is this module's. docs/domains-as-coded.md compares the tw
 
 from __future__ import annotations
 
+import functools
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -155,6 +168,7 @@ MAX_LINKS = 10  # 3^9 = 19,683 actions: beyond that one weight row per state is 
 LAYOUTS = ('text', 'code')
 REWARDS = ('displacement', 'velocity')
 ACTION_SETS = ('full', 'small')
+PHYSICS = ('numba', 'numpy')  # the compiled kernel, the numpy reference
 # The author's code (the '-code' domains): its state box, start and episode length.
 CODE_ANGLE_BOUND = 3.2
 CODE_OMEGA_BOUND = 8.0
@@ -273,6 +287,9 @@ class _Consts:
         self.drag_rot = p.k * lk**3 / 12.0        # omega_i = -k l_i^3 / 12 theta_i'
         self.mass_frac = m / self.m_total
         self.eye_inertia = np.diag(self.inertia)
+        # The arguments of the compiled kernel that follow the state and the torques.
+        self.kernel_args = (self.lengths, self.m, self.inertia, self.s_mat, self.k_last,
+                            self.m_sum, self.m_total, self.drag_l, self.drag_rot)
 
     def along(self, x: np.ndarray) -> np.ndarray:
         """``sum_j W[i, j] x_j`` for every link i, batched: the part of a quantity at ``G_i``
@@ -342,9 +359,10 @@ def torques_to_action(signs: Sequence[int]) -> int:
     return total
 
 
-def accelerations(consts: _Consts, theta: np.ndarray, omega: np.ndarray, v0: np.ndarray,
-                  torques: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Solve the n + 2 linear equations of Sec 3.3 for a batch of swimmers.
+def accelerations_numpy(consts: _Consts, theta: np.ndarray, omega: np.ndarray,
+                        v0: np.ndarray, torques: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Solve the n + 2 linear equations of Sec 3.3 for a batch of swimmers (the numpy
+    reference; :func:`accelerations` chooses the implementation).
 
     Args:
         consts: Precomputed matrices of the swimmer.
@@ -400,16 +418,220 @@ def accelerations(consts: _Consts, theta: np.ndarray, omega: np.ndarray, v0: np.
     return x[:, :2], x[:, 2:]
 
 
-def control_step(consts: _Consts, p: SwimmerParams, pos0: np.ndarray, v0: np.ndarray,
-                 theta: np.ndarray, omega: np.ndarray, torques: np.ndarray) -> None:
-    """Advance a batch by one control step (``p.substeps`` explicit-Euler sub-steps), in place."""
+def control_step_numpy(consts: _Consts, p: SwimmerParams, pos0: np.ndarray, v0: np.ndarray,
+                       theta: np.ndarray, omega: np.ndarray, torques: np.ndarray) -> None:
+    """Advance a batch by one control step (``p.substeps`` explicit-Euler sub-steps), in place
+    (the numpy reference; :func:`control_step` chooses the implementation)."""
     h = p.dt_s / p.substeps
     for _ in range(p.substeps):
-        a0, alpha = accelerations(consts, theta, omega, v0, torques)
+        a0, alpha = accelerations_numpy(consts, theta, omega, v0, torques)
         pos0 += h * v0
         theta += h * omega
         v0 += h * a0
         omega += h * alpha
+
+
+def _control_step_kernel(pos0: np.ndarray, v0: np.ndarray, theta: np.ndarray,
+                         omega: np.ndarray, torques: np.ndarray, lengths: np.ndarray,
+                         masses: np.ndarray, inertia: np.ndarray, s_mat: np.ndarray,
+                         k_last: np.ndarray, m_sum: np.ndarray, m_total: float,
+                         drag_l: np.ndarray, drag_rot: np.ndarray, h: float, substeps: int,
+                         last: np.ndarray) -> None:
+    """:func:`control_step_numpy` as loops, for numba (:func:`_numba_kernel` compiles it).
+
+    The same equations in the same order, one copy at a time: a copy's arithmetic does not
+    depend on the batch, so copy 0 of a batch is bit-identical to a batch of one. The n + 2
+    equations are solved by Gaussian elimination with partial pivoting (LAPACK's LU rounds
+    differently: the two implementations agree to ~1e-13, not bit for bit). ``last`` (B, n + 2)
+    receives the solution ``(A_0'', theta'')`` of the last sub-step. Plain Python without
+    numba (slow, but the same numbers).
+    """
+    b, n = theta.shape
+    size = n + 2
+    c = np.empty(n)
+    s = np.empty(n)
+    gdx = np.empty(n)
+    gdy = np.empty(n)
+    cx = np.empty(n)
+    cy = np.empty(n)
+    qx = np.empty(n)
+    qy = np.empty(n)
+    joint = np.zeros(n + 1)
+    mat = np.empty((size, size))
+    rhs = np.empty(size)
+    x = np.empty(size)
+    for e in range(b):
+        for j in range(n - 1):
+            joint[j + 1] = torques[e, j]
+        for _ in range(substeps):
+            for i in range(n):
+                c[i] = math.cos(theta[e, i])
+                s[i] = math.sin(theta[e, i])
+            # The running sums of _Consts.along: sum_{j < i} l_j x_j + l_i x_i / 2.
+            acc_gx = 0.0
+            acc_gy = 0.0
+            acc_cx = 0.0
+            acc_cy = 0.0
+            for i in range(n):
+                w = omega[e, i]
+                lx = lengths[i] * (w * s[i])
+                acc_gx += lx
+                gdx[i] = v0[e, 0] - (acc_gx - 0.5 * lx)
+                lx = lengths[i] * (w * c[i])
+                acc_gy += lx
+                gdy[i] = v0[e, 1] + (acc_gy - 0.5 * lx)
+                w2 = w * w
+                lx = lengths[i] * (w2 * c[i])
+                acc_cx += lx
+                cx[i] = -(acc_cx - 0.5 * lx)
+                lx = lengths[i] * (w2 * s[i])
+                acc_cy += lx
+                cy[i] = -(acc_cy - 0.5 * lx)
+            # f_i's known part q_i = sum_{k <= i} (m_k G_k'' - F_k), F_k = -k l_k vn_k n_k.
+            sum_x = 0.0
+            sum_y = 0.0
+            for i in range(n):
+                drag = drag_l[i] * (c[i] * gdy[i] - s[i] * gdx[i])
+                sum_x += masses[i] * cx[i] - drag * s[i]
+                sum_y += masses[i] * cy[i] - (-drag * c[i])
+                qx[i] = sum_x
+                qy[i] = sum_y
+            mat[0, 0] = m_total
+            mat[0, 1] = 0.0
+            mat[1, 0] = 0.0
+            mat[1, 1] = m_total
+            for j in range(n):
+                mat[0, 2 + j] = -k_last[j] * s[j]
+                mat[1, 2 + j] = k_last[j] * c[j]
+            rhs[0] = -qx[n - 1]
+            rhs[1] = -qy[n - 1]
+            for i in range(n):
+                lh = 0.5 * lengths[i]
+                mat[2 + i, 0] = lh * m_sum[i] * s[i]
+                mat[2 + i, 1] = -lh * m_sum[i] * c[i]
+                for j in range(n):
+                    cos_diff = c[i] * c[j] + s[i] * s[j]
+                    diag = inertia[i] if i == j else 0.0
+                    mat[2 + i, 2 + j] = diag - (lh * s_mat[i, j]) * cos_diff
+                qsx = qx[i] + qx[i - 1] if i > 0 else qx[i]
+                qsy = qy[i] + qy[i - 1] if i > 0 else qy[i]
+                rhs[2 + i] = (-drag_rot[i] * omega[e, i] - joint[i + 1] + joint[i]
+                              + lh * (c[i] * qsy - s[i] * qsx))
+            # Gaussian elimination with partial pivoting, then back substitution.
+            for k in range(size):
+                p = k
+                best = abs(mat[k, k])
+                for r in range(k + 1, size):
+                    if abs(mat[r, k]) > best:
+                        best = abs(mat[r, k])
+                        p = r
+                if p != k:
+                    for col in range(k, size):
+                        tmp = mat[k, col]
+                        mat[k, col] = mat[p, col]
+                        mat[p, col] = tmp
+                    tmp = rhs[k]
+                    rhs[k] = rhs[p]
+                    rhs[p] = tmp
+                for r in range(k + 1, size):
+                    f = mat[r, k] / mat[k, k]
+                    if f != 0.0:
+                        for col in range(k + 1, size):
+                            mat[r, col] -= f * mat[k, col]
+                        rhs[r] -= f * rhs[k]
+            for k in range(size - 1, -1, -1):
+                acc = rhs[k]
+                for col in range(k + 1, size):
+                    acc -= mat[k, col] * x[col]
+                x[k] = acc / mat[k, k]
+            pos0[e, 0] += h * v0[e, 0]
+            pos0[e, 1] += h * v0[e, 1]
+            for i in range(n):
+                theta[e, i] += h * omega[e, i]
+            v0[e, 0] += h * x[0]
+            v0[e, 1] += h * x[1]
+            for i in range(n):
+                omega[e, i] += h * x[2 + i]
+        for k in range(size):
+            last[e, k] = x[k]
+
+
+@functools.cache
+def _numba_kernel() -> Callable[..., None] | None:
+    """The compiled :func:`_control_step_kernel`, or None when numba does not import.
+
+    numba is optional: imported here, on first use, not with the module. The first call of
+    the kernel compiles it (a few seconds) or loads it from numba's on-disk cache.
+    """
+    try:
+        import numba
+    except ImportError:
+        return None
+    return numba.njit(cache=True)(_control_step_kernel)
+
+
+def default_physics() -> str:
+    """``'numba'`` when numba imports, else ``'numpy'``: the default of ``physics``."""
+    return 'numba' if _numba_kernel() is not None else 'numpy'
+
+
+def resolve_physics(physics: str | None) -> str:
+    """``physics`` checked (``'numba'`` or ``'numpy'``; None for :func:`default_physics`)."""
+    if physics is None:
+        return default_physics()
+    physics = _check_choice('physics', physics, PHYSICS)
+    if physics == 'numba' and _numba_kernel() is None:
+        msg = "physics='numba' needs the numba package; install it or use physics='numpy'"
+        raise ConfigError(msg)
+    return physics
+
+
+def control_step(consts: _Consts, p: SwimmerParams, pos0: np.ndarray, v0: np.ndarray,
+                 theta: np.ndarray, omega: np.ndarray, torques: np.ndarray, *,
+                 physics: str | None = None) -> None:
+    """Advance a batch by one control step (``p.substeps`` explicit-Euler sub-steps), in place.
+
+    ``physics``: ``'numba'`` (the compiled kernel), ``'numpy'`` (:func:`control_step_numpy`)
+    or None for :func:`default_physics`. ``pos0``, ``v0``, ``theta``, ``omega`` are float64
+    arrays (B, 2) / (B, n), ``torques`` (B, n - 1).
+    """
+    if resolve_physics(physics) == 'numpy':
+        control_step_numpy(consts, p, pos0, v0, theta, omega, torques)
+        return
+    kernel = _numba_kernel()
+    assert kernel is not None  # resolve_physics checked it
+    last = np.empty((theta.shape[0], p.n_links + 2))
+    kernel(pos0, v0, theta, omega, np.asarray(torques, dtype=np.float64), *consts.kernel_args,
+           p.dt_s / p.substeps, p.substeps, last)
+
+
+def accelerations(consts: _Consts, theta: np.ndarray, omega: np.ndarray, v0: np.ndarray,
+                  torques: np.ndarray, *,
+                  physics: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Solve the n + 2 linear equations of Sec 3.3 for a batch of swimmers.
+
+    Args:
+        consts: Precomputed matrices of the swimmer.
+        theta, omega: Link angles and angular velocities, shape (B, n).
+        v0: Velocity of the end point A_0, shape (B, 2).
+        torques: Joint torques u_1..u_{n-1}, shape (B, n - 1).
+        physics: ``'numba'``, ``'numpy'`` or None for :func:`default_physics`, as in
+            :func:`control_step`.
+
+    Returns:
+        ``(a0, alpha)``: the acceleration of A_0 (B, 2) and the angular accelerations (B, n).
+    """
+    if resolve_physics(physics) == 'numpy':
+        return accelerations_numpy(consts, theta, omega, v0, torques)
+    kernel = _numba_kernel()
+    assert kernel is not None
+    b, n = theta.shape
+    last = np.empty((b, n + 2))
+    # One sub-step of length 0 on copies: the state stays, ``last`` gets its accelerations.
+    kernel(np.zeros((b, 2)), np.array(v0, dtype=np.float64), np.array(theta, dtype=np.float64),
+           np.array(omega, dtype=np.float64), np.asarray(torques, dtype=np.float64),
+           *consts.kernel_args, 0.0, 1, last)
+    return last[:, :2], last[:, 2:]
 
 
 def center_of_mass(consts: _Consts, pos0: np.ndarray, theta: np.ndarray) -> np.ndarray:
@@ -529,7 +751,8 @@ class _Batch:
                  start_angle: float, max_episode_steps: int, center_velocity: bool,
                  rng: np.random.Generator | None, *, layout: str = 'text',
                  reward: str = 'displacement', actions: str = 'full',
-                 angle_bound: float = math.pi) -> None:
+                 angle_bound: float = math.pi, physics: str | None = None) -> None:
+        self.physics = resolve_physics(physics)
         self.params = SwimmerParams.make(n_links, k=k, lengths=lengths, masses=masses,
                                          dt_s=dt_s, substeps=substeps, torque=torque)
         self.spec = swimmer_spec(self.params, max_episode_steps, omega_bound, velocity_bound,
@@ -600,12 +823,12 @@ class _Batch:
         """Advance every copy by one control step; returns the reward (B,)."""
         if self.reward == 'velocity':
             control_step(self._consts, self.params, self.pos0, self.v0, self.theta,
-                         self.omega, self._table[actions])
+                         self.omega, self._table[actions], physics=self.physics)
             self.steps += 1
             return center_velocity(self._consts, self.v0, self.theta, self.omega)[:, 0]
         x_before = self.com()[:, 0]
         control_step(self._consts, self.params, self.pos0, self.v0, self.theta, self.omega,
-                     self._table[actions])
+                     self._table[actions], physics=self.physics)
         self.steps += 1
         return self.com()[:, 0] - x_before
 
@@ -633,14 +856,16 @@ class SwimmerEnv:
                  max_episode_steps: int = DEFAULT_MAX_EPISODE_STEPS,
                  center_velocity: bool = True, layout: str = 'text',
                  reward: str = 'displacement', actions: str = 'full',
-                 angle_bound: float = math.pi,
+                 angle_bound: float = math.pi, physics: str | None = None,
                  rng: np.random.Generator | None = None) -> None:
         # A batch of one, so that the arithmetic is that of copy 0 of the vector env.
         self._b = _Batch(1, n_links, k, lengths, masses, dt_s, substeps, torque, omega_bound,
                          velocity_bound, start_angle, max_episode_steps, center_velocity, rng,
-                         layout=layout, reward=reward, actions=actions, angle_bound=angle_bound)
+                         layout=layout, reward=reward, actions=actions, angle_bound=angle_bound,
+                         physics=physics)
         self.spec = self._b.spec
         self.params = self._b.params
+        self.physics = self._b.physics
         self.max_episode_steps = self._b.max_episode_steps
 
     @property
@@ -705,15 +930,16 @@ class SwimmerVectorEnv:
                  max_episode_steps: int = DEFAULT_MAX_EPISODE_STEPS,
                  center_velocity: bool = True, layout: str = 'text',
                  reward: str = 'displacement', actions: str = 'full',
-                 angle_bound: float = math.pi,
+                 angle_bound: float = math.pi, physics: str | None = None,
                  rng: np.random.Generator | None = None) -> None:
         self.num_envs = _check_int('num_envs', num_envs, 1)
         self._b = _Batch(self.num_envs, n_links, k, lengths, masses, dt_s, substeps, torque,
                          omega_bound, velocity_bound, start_angle, max_episode_steps,
                          center_velocity, rng, layout=layout, reward=reward, actions=actions,
-                         angle_bound=angle_bound)
+                         angle_bound=angle_bound, physics=physics)
         self.spec = self._b.spec
         self.params = self._b.params
+        self.physics = self._b.physics
         self.max_episode_steps = self._b.max_episode_steps
 
     @property

@@ -3,14 +3,15 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 
 from idrrl_learner import config as cfgmod
-from idrrl_learner.config import IDRRLConfig
+from idrrl_learner.config import IDRRLConfig, QLearningConfig
 from idrrl_learner.errors import IdrrlError
 from idrrl_learner.experiments.execute import RunSettings, default_jobs, run_experiment
-from idrrl_learner.experiments.registry import EXPERIMENTS
+from idrrl_learner.experiments.registry import EXPERIMENTS, Experiment, for_reading
 
 # Not learning-curve experiments: name -> (figure, title); run by their own function.
 ANALYSES = {
@@ -54,8 +55,21 @@ def build_parser() -> argparse.ArgumentParser:
                    help='fig5.4 only: also run the direct-Q-update integration of the feedback')
     p.add_argument('--jobs', type=int, default=default_jobs(),
                    help='conditions run in parallel processes (default: %(default)s)')
-    group = p.add_argument_group('IDRRL settings (dotted names as in ROS parameters)')
+    p.add_argument('--ray', nargs='?', const='', default=None, metavar='ADDRESS',
+                   help='run one Ray task per condition: alone, on a local loopback-only '
+                        'instance of --jobs CPUs; with ADDRESS (auto, HOST:PORT, '
+                        'ray://HOST:PORT) on that cluster (docs/setup.md, "Sweeps on Ray")')
+    p.add_argument('--reading', choices=cfgmod.READINGS, default='text',
+                   help="'text': the figure as the thesis's text describes it (default); "
+                        "'code': as the thesis author's public code runs it (its domain "
+                        'variant, tiling, episode budget and the code bundles of the IDRRL, '
+                        'DRRL and Q-learning settings; docs/reproduction.md)')
+    group = p.add_argument_group('IDRRL settings (dotted names as in ROS parameters; they '
+                                 'override the --reading bundle one by one)')
     cfgmod.add_arguments(group, IDRRLConfig, prefix='idrrl.')
+    qgroup = p.add_argument_group('Q-learning settings shared by every condition of the '
+                                  'experiment (override the experiment\'s own)')
+    cfgmod.add_arguments(qgroup, QLearningConfig, prefix='q.')
     return p
 
 
@@ -81,7 +95,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.name not in EXPERIMENTS:
         parser.error(f'unknown experiment {args.name!r}; known: '
                      f'{", ".join([*EXPERIMENTS, *ANALYSES])}')
-    exp = EXPERIMENTS[args.name]
+    try:
+        exp = _with_q_flags(for_reading(EXPERIMENTS[args.name], args.reading), args)
+    except IdrrlError as err:
+        print(f'idrrl-experiment: error: {err}', file=sys.stderr)
+        return 1
     # `is None`, not `or`: an explicit --runs 0 must be refused below, not replaced by the default.
     runs = args.runs if args.runs is not None else (exp.quick_runs if args.quick else exp.runs)
     episodes = (args.episodes if args.episodes is not None
@@ -95,15 +113,18 @@ def main(argv: list[str] | None = None) -> int:
         # build_agent gives every condition the experiment's own Q-learning settings (a fair
         # comparison), so these flags would be silently ignored.
         parser.error(f'{", ".join("--" + k for k in shared_q)}: the Q-learning settings of an '
-                     f'experiment are shared by all its conditions and cannot be overridden')
-    out = args.out or Path('results') / exp.name
+                     f'experiment are shared by all its conditions: set them with --q.* '
+                     f'(e.g. --{shared_q[0][len("idrrl."):]})')
+    default_out = exp.name if exp.reading == 'text' else f'{exp.name}-{exp.reading}'
+    out = args.out or Path('results') / default_out
     try:
         overrides = {k[len('idrrl.'):]: v for k, v in vars(args).items()
                      if k.startswith('idrrl.') and v is not None}
-        idrrl = cfgmod.from_flat_dict(IDRRLConfig, overrides)
+        idrrl = cfgmod.from_flat_dict(IDRRLConfig, {'reading': exp.reading, **overrides})
         settings = RunSettings(runs=runs, episodes=episodes, seed=args.seed, out=out,
                                quick=args.quick, jobs=args.jobs, demo_sets=args.demo_sets,
-                               idrrl=idrrl)
+                               idrrl=idrrl, use_ray=args.ray is not None,
+                               ray_address=args.ray or None)
         summary = run_experiment(exp, settings)
     except IdrrlError as err:
         print(f'idrrl-experiment: error: {err}', file=sys.stderr)
@@ -123,6 +144,16 @@ def main(argv: list[str] | None = None) -> int:
     print(f'runs:    {out / "runs.npz"}')
     print(f'plot:    {out / "plot.png"}')
     return 0
+
+
+def _with_q_flags(exp: Experiment, args: argparse.Namespace) -> Experiment:
+    """``exp`` with the ``--q.*`` flags applied to the Q-learning settings of all conditions."""
+    given = {k[len('q.'):]: v for k, v in vars(args).items()
+             if k.startswith('q.') and v is not None}
+    if not given:
+        return exp
+    q = cfgmod.from_flat_dict(QLearningConfig, {**cfgmod.to_flat_dict(exp.q), **given})
+    return dataclasses.replace(exp, q=q)
 
 
 def _run_table41(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:

@@ -17,6 +17,7 @@ import numpy as np
 from idrrl_learner.agents import DRRLAgent, IDRRLAgent, QLearningAgent, ReuseAgent
 from idrrl_learner.atomic import atomic_open
 from idrrl_learner.config import DRRLConfig, IDRRLConfig, to_flat_dict
+from idrrl_learner.config import for_reading as cfg_for_reading
 from idrrl_learner.domains import DomainSpec, make_vector_env
 from idrrl_learner.experiments import stats
 from idrrl_learner.experiments.demos import (
@@ -40,6 +41,10 @@ class RunSettings:
     jobs: int = 1
     demo_sets: int = 5          # demonstration sets (and fitted reducers) per condition
     idrrl: IDRRLConfig | None = None  # overrides of the IDRRL settings (CLI flags)
+    # Ray backend (experiments/backends.py): one task per condition, on a local instance of
+    # `jobs` CPUs, or on the cluster at `ray_address` ('auto', 'HOST:PORT', 'ray://HOST:PORT').
+    use_ray: bool = False
+    ray_address: str | None = None
 
 
 def demo_seeds(settings: RunSettings, n_sets: int) -> list[int]:
@@ -52,18 +57,26 @@ def demo_seeds(settings: RunSettings, n_sets: int) -> list[int]:
 QUICK_CAE = {'max_epochs': 8, 'patience': 3, 'min_epochs': 2}
 
 
-def reducer_kwargs(kind: str, seed: int, spec: DomainSpec, quick: bool) -> dict[str, Any]:
+def reducer_kwargs(kind: str, seed: int, spec: DomainSpec, quick: bool, *,
+                   standardize: bool = True, reading: str = 'text') -> dict[str, Any]:
     """Constructor arguments of reducer ``kind`` for a demonstration set with seed ``seed``.
 
     Seeded kinds ('random', 'cae', 'kpca') take the demonstration set's seed; the cascade of
     autoencoders validates on a grid over the domain's state box (Sec 4.4.2), and trains on
-    a small budget in quick mode (:data:`QUICK_CAE`).
+    a small budget in quick mode (:data:`QUICK_CAE`). PCA and the random projection are
+    fitted on standardised states unless ``standardize`` is False (the author's code). In
+    the 'code' reading the cascade is the author's network (``architecture='code'``).
     """
-    if kind == 'random' or kind == 'kpca':
+    if kind == 'random':
+        return {'seed': seed, 'standardize': standardize}
+    if kind == 'pca':
+        return {'standardize': standardize}
+    if kind == 'kpca':
         return {'seed': seed}
     if kind == 'cae':
+        extra = {'architecture': 'code'} if reading == 'code' else {}
         return {'seed': seed, 'low': spec.state_low, 'high': spec.state_high,
-                **(QUICK_CAE if quick else {})}
+                **extra, **(QUICK_CAE if quick else {})}
     return {}
 
 
@@ -77,6 +90,14 @@ def build_agent(exp: Experiment, cond: Condition, settings: RunSettings,
     seed = settings.seed
     if cond.algo == 'q':
         return QLearningAgent(spec, exp.q, settings.runs, seed), venv
+    # The IDRRL / DRRL settings of the experiment's reading, the CLI's flags over them, the
+    # condition's own over those, and the experiment's Q-learning settings shared by all.
+    if cond.algo == 'drrl':
+        family: DRRLConfig | IDRRLConfig = dataclasses.replace(
+            cfg_for_reading(DRRLConfig, exp.reading, d=cond.d), q=exp.q)
+    else:
+        base = settings.idrrl or cfg_for_reading(IDRRLConfig, exp.reading)
+        family = dataclasses.replace(base, q=exp.q, **dict(cond.idrrl_overrides))
     n_sets = max(1, min(settings.runs, settings.demo_sets))
     seeds = demo_seeds(settings, n_sets)
     sets = make_demonstration_sets(exp.domain, cond.demos, cond.n_demo_states, seeds,
@@ -84,15 +105,13 @@ def build_agent(exp: Experiment, cond: Condition, settings: RunSettings,
                                    env_kwargs=env_kw)
     fitted = []
     for s, demos in zip(seeds, sets, strict=True):
-        kw = reducer_kwargs(cond.reducer, s, spec, settings.quick)
+        kw = reducer_kwargs(cond.reducer, s, spec, settings.quick,
+                            standardize=family.standardize, reading=exp.reading)
         fitted.append(make_reducer(cond.reducer, **kw).fit(demos.states))
     reducers = [fitted[b % n_sets] for b in range(settings.runs)]
-    if cond.algo == 'drrl':
-        return DRRLAgent(spec, DRRLConfig(q=exp.q, d=cond.d), reducers, settings.runs,
-                         seed), venv
-    cfg = dataclasses.replace(settings.idrrl or IDRRLConfig(), q=exp.q,
-                              **dict(cond.idrrl_overrides))
-    return IDRRLAgent(spec, cfg, reducers, settings.runs, seed), venv
+    if isinstance(family, DRRLConfig):
+        return DRRLAgent(spec, family, reducers, settings.runs, seed), venv
+    return IDRRLAgent(spec, family, reducers, settings.runs, seed), venv
 
 
 def run_condition(exp: Experiment, cond: Condition, settings: RunSettings,
@@ -109,10 +128,18 @@ def run_condition(exp: Experiment, cond: Condition, settings: RunSettings,
     if exp.count_states:
         from idrrl_learner.experiments.visits import VisitCounter
         counter = VisitCounter(agent, venv.spec, exp.q.tiles, settings.episodes)
+    from idrrl_learner.experiments.collisions import CollisionProbe
+    probe = CollisionProbe(agent)
+    observers = [o.observe for o in (counter, probe if probe.active else None) if o is not None]
+
+    def observe(*args: Any) -> bool:
+        return any([o(*args) for o in observers])  # a list: every observer sees every step
+
     t0 = time.perf_counter()
     log = train(agent, venv, settings.episodes, seed=settings.seed,
                 progress=None if bar is None else bar.update,
-                observer=None if counter is None else counter.observe)
+                observer=observe if observers else None)
+    log.collisions = probe.metrics() if probe.active else {'collision_rate_max': 0.0}
     if bar is not None:
         bar.close()
     seconds = time.perf_counter() - t0
@@ -122,18 +149,19 @@ def run_condition(exp: Experiment, cond: Condition, settings: RunSettings,
     return log, seconds
 
 
-def _worker(args: tuple[Experiment, Condition, RunSettings]) -> tuple[TrainingLog, float]:
-    return run_condition(*args, show_progress=False)
-
-
 def run_experiment(exp: Experiment, settings: RunSettings) -> dict[str, Any]:
-    """Run every condition (in ``settings.jobs`` processes) and write the three outputs."""
+    """Run every condition (in ``settings.jobs`` processes, or as Ray tasks with
+    ``settings.use_ray``) and write the three outputs."""
     out = settings.out
     out.mkdir(parents=True, exist_ok=True)
     tasks = [(exp, c, settings) for c in exp.conditions]
-    if settings.jobs > 1:
+    if settings.use_ray:
+        from idrrl_learner.experiments.backends import run_on_ray
+        results = run_on_ray(tasks, settings)
+    elif settings.jobs > 1:
+        from idrrl_learner.experiments.backends import run_in_processes
         with ProcessPoolExecutor(max_workers=settings.jobs) as pool:
-            results = list(pool.map(_worker, tasks))
+            results = run_in_processes(pool, tasks)
     else:
         results = [run_condition(*t) for t in tasks]
     logs = {c.label: r[0] for c, r in zip(exp.conditions, results, strict=True)}
@@ -179,6 +207,7 @@ def summarise(exp: Experiment, settings: RunSettings, logs: dict[str, TrainingLo
             'episodes_to_full_dim_mean': _episodes_to_full(log),
             'agent_steps': log.total_steps,
             'seconds': seconds[label],
+            **(log.collisions or {}),
             'steps_per_second': log.total_steps / max(seconds[label], 1e-9),
             **_length_metrics(log, k_final),
             **(_balance_metrics(log, k_final) if exp.domain == 'arm' else {}),
@@ -193,8 +222,9 @@ def summarise(exp: Experiment, settings: RunSettings, logs: dict[str, TrainingLo
         'env_kwargs': {k: repr(v) for k, v in exp.env_kwargs},
         'q_config': to_flat_dict(exp.q),
         # What build_agent actually ran: the experiment's Q settings inside the IDRRL config.
-        'idrrl_config': to_flat_dict(dataclasses.replace(settings.idrrl or IDRRLConfig(),
-                                                         q=exp.q)),
+        'reading': exp.reading,
+        'idrrl_config': to_flat_dict(dataclasses.replace(
+            settings.idrrl or cfg_for_reading(IDRRLConfig, exp.reading), q=exp.q)),
         'conditions': conds,
         'claims': [evaluate_claim(c, metrics) for c in exp.claims],
         **extra,
