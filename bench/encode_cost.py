@@ -133,6 +133,12 @@ def main() -> None:
     table: dict[str, Callable[[], object]] = {}
     for k, v in fitted.items():
         table[k] = lambda r=v[0]: r.transform_unchecked(one, N)
+    # scikit-learn's PCA, the library the thesis author used, fitted on the same states: its
+    # transform() validates and converts every call, which is why the learner keeps its own
+    # precomputed (x - mean) @ W product (the components agree: test_reducers_sklearn.py).
+    from sklearn.decomposition import PCA as SkPCA
+    sk_pca = SkPCA(n_components=N).fit(states)
+    table['sklearn_pca'] = lambda: sk_pca.transform(one[None])
     for k, ag in agents_b1.items():
         table[f'{k}_agent_b1'] = lambda ag=ag: ag.codes(one[None], N)
     for k, ag in agents_b20.items():
@@ -157,6 +163,7 @@ def main() -> None:
         return res[key] / res[base]
 
     rows = [('identity', 'identity', 'pca'), ('PCA', 'pca', 'pca'),
+            ('scikit-learn PCA.transform', 'sklearn_pca', 'pca'),
             ('sparse random projection', 'random', 'pca'), ('CAE, numpy', 'cae', 'pca'),
             ('CAE, torch', 'cae_torch', 'pca'), (f'Kernel PCA (N = {kpca_states})', 'kpca',
                                                  'pca')]
@@ -189,6 +196,7 @@ def main() -> None:
                                                     f'pca_agent_b{BATCH}'), 2),
            'cae_torch_x_cae': round(ratio('cae_torch', 'cae'), 2),
            'kpca_x_pca': round(ratio('kpca', 'pca'), 1),
+           'sklearn_pca_x_pca': round(ratio('sklearn_pca', 'pca'), 1),
            'fit_seconds': {k: round(v, 2) for k, v in fit_s.items()},
            'target_cae_x_pca': 3.0, 'meets_target': bool(meets),
            f'meets_target_agent_b{BATCH}': bool(meets_b20)}

@@ -165,12 +165,16 @@ def test_learners_of_a_batch_switch_independently() -> None:
 
 def test_the_streak_is_kept_in_checkpoints(tmp_path) -> None:
     a = _agent(4)
+    a.features(np.random.default_rng(0).uniform(-1, 1, (1, 4)))  # touches some tiles
     mask = np.ones(1, dtype=bool)
     for _ in range(53):
         a.end_episodes(mask, np.ones(1))
     assert int(a._streak[0]) == 3
     b = load_agent(save_agent(a, tmp_path / 'ck.npz'))
     assert int(b._streak[0]) == 3 and int(b.episodes_in_level[0]) == 53
+    assert a.levels[0].touched.any()
+    np.testing.assert_array_equal(a.levels[0].touched, b.levels[0].touched)
+    np.testing.assert_array_equal(a.levels[0].weights, b.levels[0].weights)
     assert _switch_points(b, 1.0, 2) == [2]  # episode 55 of the level, as uninterrupted
 
 
