@@ -512,3 +512,39 @@ _register(Experiment(
               'HEAD: > 0.90 x 5 after 50 d, forced after 250', 'text: >= 0.90 once'),
     ),
     episodes=1000, runs=20, quick_episodes=20, quick_runs=2, q=_MC_Q, code=_MC3D_CODE))
+
+
+# Which field of the code reading decides (beyond the switching rule): MC3D in the code
+# reading, IDRRL with random demonstrations, each condition putting back one field of the
+# text reading (the code reading's own IDRRL is ablation-switch's HEAD condition, same seeds).
+_HEAD = 'IDRRL, code reading'
+_register(Experiment(
+    name='ablation-fields', figure='Code-reading ablation', domain='mc3d',
+    title="MC3D: IDRRL (PCA, random demos) in the code reading with one field of the text's "
+          'reading put back, vs Q-learning',
+    conditions=(
+        _Q,
+        Condition(_HEAD, 'idrrl', demos='random'),
+        Condition("levels tiled over the demonstrations' box", 'idrrl', demos='random',
+                  idrrl_overrides=(('level_box', 'demos'),)),
+        Condition('levels with 10 intervals', 'idrrl', demos='random',
+                  idrrl_overrides=(('level_intervals', 10),)),
+        Condition('top level over the PCA codes', 'idrrl', demos='random',
+                  idrrl_overrides=(('top_level', 'codes'),)),
+        Condition('standardised PCA', 'idrrl', demos='random',
+                  idrrl_overrides=(('standardize', True),)),
+        Condition('R_max = 100', 'idrrl', demos='random', idrrl_overrides=(('r_max', 100.0),)),
+    ),
+    claims=(
+        Claim("IDRRL in the code reading converges faster than Q-learning", 'faster', _HEAD,
+              'Q-learning'),
+        Claim("tiling the levels over the demonstrations' box is faster (ours)", 'faster',
+              "levels tiled over the demonstrations' box", _HEAD),
+        Claim('10 intervals in the levels is faster (ours)', 'faster',
+              'levels with 10 intervals', _HEAD),
+        Claim('the top level over the PCA codes is faster (ours)', 'faster',
+              'top level over the PCA codes', _HEAD),
+        Claim('standardised PCA is faster (ours)', 'faster', 'standardised PCA', _HEAD),
+        Claim('R_max = 100 is faster (ours)', 'faster', 'R_max = 100', _HEAD),
+    ),
+    episodes=1000, runs=20, quick_episodes=20, quick_runs=2, q=_MC_Q, code=_MC3D_CODE))
