@@ -58,6 +58,23 @@ def test_ray_gives_the_local_backends_per_episode_arrays(
     assert not list((tmp_path / 'ray' / '_demos').glob('*.tmp'))
 
 
+def test_a_figure_in_the_code_reading_gives_the_same_arrays_on_ray(
+        ray_local: Any, tmp_path: Path) -> None:
+    """``idrrl-experiment NAME --reading code --ray`` equals the local run, episode by episode."""
+    argv = ['main', '--reading', 'code', '--runs', '2', '--episodes', '1', '--seed', '1',
+            '--demo-sets', '1']
+    ray_out, local_out = tmp_path / 'ray' / 'out', tmp_path / 'local' / 'out'
+    assert main([*argv, '--ray', '--out', str(ray_out)]) == 0
+    assert main([*argv, '--jobs', '1', '--out', str(local_out)]) == 0
+    ray_logs, local_logs = load_logs(ray_out / 'runs.npz'), load_logs(local_out / 'runs.npz')
+    assert list(ray_logs) == list(local_logs) == ['Q-learning', 'IDRRL']
+    for label, log in ray_logs.items():
+        for name in ARRAYS:
+            np.testing.assert_array_equal(getattr(log, name), getattr(local_logs[label], name),
+                                          err_msg=f'{label} {name}')
+    assert ray_logs['Q-learning'].lengths.max() > 1000   # the code's 2,000-step episodes
+
+
 def test_an_idrrl_error_in_a_task_is_raised_as_itself(ray_local: Any, tmp_path: Path) -> None:
     exp = dataclasses.replace(EXPERIMENTS['main'], name='bad-demos', claims=(),
                               conditions=(Condition('bad', 'idrrl', demos='nonsense'),))
