@@ -186,7 +186,20 @@ def test_reel_annotations_reach_the_live_learner_and_shape_its_reward(
     assert len(rows) == EPISODES
     held = [r for r in rows if int(r['feedback_samples']) > 0]
     assert held, rows
-    assert all(int(r['feedback_samples']) == expected_samples for r in held)
+    # The learner may start on the reel's older autosaved revision (loaded from
+    # bags/A/annotations.json) and hold its samples until the topic's newest revision
+    # arrives; from then on it holds exactly the newest revision's samples.
+    allowed = {expected_samples}
+    if saved_revision >= 0:
+        h_old = HumanFeedback(arm_spec(), FeedbackConfig(variables=str(BALL_Y), width=0.1,
+                                                     shaping_weight=2.0), source)
+        assert h_old.apply(load_annotations(saved)).status == 'applied'
+        allowed.add(h_old.samples_held())
+    counts = [int(r['feedback_samples']) for r in held]
+    assert set(counts) <= allowed, (counts, allowed)
+    assert counts[-1] == expected_samples, counts
+    newest = counts.index(expected_samples)
+    assert all(c == expected_samples for c in counts[newest:]), counts
     # Rows before the feedback arrived (if any) learned from the domain reward alone.
     for r in rows[:rows.index(held[0])]:
         assert float(r['shaped_return']) == float(r['return'])

@@ -303,11 +303,49 @@ def agent_differences(a: ReuseAgent, b: ReuseAgent) -> list[str]:
     if a.rng.bit_generator.state != b.rng.bit_generator.state:
         out.append('the exploration generator states differ')
     for i, (ra, rb) in enumerate(zip(a.reducers, b.reducers, strict=True)):
-        sa, sb = ra.state_dict(), rb.state_dict()
-        if sa.keys() != sb.keys() or not all(np.array_equal(np.asarray(sa[k]),
-                                                            np.asarray(sb[k])) for k in sa):
+        if not _same_reducer(ra.state_dict(), rb.state_dict()):
             out.append(f'reducer {i} ({ra.kind}) differs')
     return out
+
+
+def _same_reducer(sa: dict[str, Any], sb: dict[str, Any]) -> bool:
+    """Two fitted reducers are the same fit (see :func:`_same_fit`).
+
+    PCA's eigenvectors of a zero eigenvalue (a variable constant in the demonstrations, such
+    as the arm's fixed joint) are defined only up to a rotation of their subspace, which
+    another machine's rounding picks differently; the codes along them are 0 for every state
+    that keeps those variables constant. Only the eigenvectors of non-zero eigenvalues are
+    compared, to 1e-8.
+    """
+    if sa.keys() != sb.keys():
+        return False
+    skip: set[str] = set()
+    if str(np.asarray(sa.get('kind'))) == 'pca' and 'eigenvalues' in sa:
+        ev = np.asarray(sa['eigenvalues'], dtype=np.float64)
+        defined = ev > 1e-9 * max(float(ev.max()), 1e-300)
+        ca, cb = np.asarray(sa['components']), np.asarray(sb['components'])
+        # An eigenvector is only as precise as the gaps around its eigenvalue make it: the
+        # fixture run differs by 5e-10 between two machines; 1e-8 allows for that, nothing
+        # of a different fit would come that close.
+        if ca.shape != cb.shape or not np.allclose(ca[defined], cb[defined], rtol=0.0,
+                                                   atol=1e-8):
+            return False
+        skip.add('components')
+    return all(_same_fit(sa[k], sb[k]) for k in sa if k not in skip)
+
+
+def _same_fit(x: object, y: object) -> bool:
+    """Equal reducer entries; float arrays to rounding (1e-9 relative, 1e-12 absolute).
+
+    A reducer is refitted on the replayed demonstrations, and an eigendecomposition of the
+    same data rounds differently on another CPU (numpy's and OpenBLAS's SIMD kernels): a run
+    recorded on one machine and checked on another differs there in the last bits. Its
+    weights and every replayed action must still be exactly equal.
+    """
+    ax, ay = np.asarray(x), np.asarray(y)
+    if ax.dtype.kind == 'f' and ay.dtype.kind == 'f' and ax.shape == ay.shape:
+        return bool(np.allclose(ax, ay, rtol=1e-9, atol=1e-12))
+    return bool(np.array_equal(ax, ay))
 
 
 def _csv_rows(run: RunDirectory) -> dict[int, dict[str, str]]:
