@@ -92,8 +92,12 @@ class TileCoder:
         coords = (q[..., None, :] + self._offsets) // self.cfg.n_tilings  # (..., T, D)
         if not self.hashed:
             return coords @ self._strides + self._tiling_base
+        return self._hashed_rows(coords, self._tiling_salt)
+
+    def _hashed_rows(self, coords: np.ndarray, salt: np.ndarray) -> np.ndarray:
+        """Row of each tile (coords (..., D), salt of its tiling broadcast to (...))."""
         h = coords.astype(np.uint64) * self._hash_mult
-        h = h.sum(axis=-1, dtype=np.uint64) + self._tiling_salt
+        h = h.sum(axis=-1, dtype=np.uint64) + salt
         # splitmix64-style finaliser: spreads nearby tile coordinates over the table
         h ^= h >> np.uint64(30)
         h *= np.uint64(0xBF58476D1CE4E5B9)
@@ -113,16 +117,8 @@ def collision_rate(coder: TileCoder, states: np.ndarray) -> tuple[float, int]:
     uniq = np.unique(keys, axis=0)
     if not coder.hashed or uniq.shape[0] == 0:
         return 0.0, int(uniq.shape[0])
-    tiles = uniq[:, 0]
-    coords = uniq[:, 1:]
-    h = coords.astype(np.uint64) * coder._hash_mult
-    h = h.sum(axis=-1, dtype=np.uint64) + coder._tiling_salt[tiles]
-    h ^= h >> np.uint64(30)
-    h *= np.uint64(0xBF58476D1CE4E5B9)
-    h ^= h >> np.uint64(27)
-    h *= np.uint64(0x94D049BB133111EB)
-    h ^= h >> np.uint64(31)
-    rows = (h % np.uint64(coder.n_rows)).astype(np.int64)
+    # The coder's own hash, so the rows are exactly those indices() gives these tiles.
+    rows = coder._hashed_rows(uniq[:, 1:], coder._tiling_salt[uniq[:, 0]])
     _, inverse, counts = np.unique(rows, return_inverse=True, return_counts=True)
     shared = counts[inverse] > 1
     return float(shared.mean()), int(uniq.shape[0])

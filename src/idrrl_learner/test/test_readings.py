@@ -381,3 +381,25 @@ def test_the_cli_runs_a_figure_in_the_code_reading(tmp_path, capsys) -> None:
     assert summary['q_config']['epsilon'] == 0.2  # --q.* reaches every condition
     assert main(['fig4.11', '--reading', 'code', '--out', str(tmp_path / 'n')]) == 1
     assert 'no code reading' in capsys.readouterr().err
+
+
+def test_collision_rate_counts_the_tiles_that_share_a_row_with_another() -> None:
+    from idrrl_learner.tilecoding import TileCoder, collision_rate
+
+    cfg = TileCodingConfig(n_tilings=10, intervals=10, memory_size=2**16)
+    coder = TileCoder(np.zeros(6), np.ones(6), cfg)
+    x = np.random.default_rng(0).random((3000, 6))
+    rate, distinct = collision_rate(coder, x)
+    # Brute force over the coder's own rows.
+    keys = coder.tile_keys(x).reshape(-1, 7)
+    rows = coder.indices(x).reshape(-1)
+    by_row: dict[int, set[tuple[int, ...]]] = {}
+    for k, r in zip(map(tuple, keys), rows.tolist(), strict=True):
+        by_row.setdefault(r, set()).add(k)
+    shared = {k: len(ks) > 1 for ks in by_row.values() for k in ks}
+    assert distinct == len(shared)
+    assert rate == pytest.approx(np.mean(list(shared.values())))
+    assert 0.1 < rate < 0.9
+    dense = TileCoder(np.zeros(2), np.ones(2), cfg)
+    assert collision_rate(dense, x[:, :2]) == (0.0, len(np.unique(
+        dense.tile_keys(x[:, :2]).reshape(-1, 3), axis=0)))
