@@ -153,7 +153,9 @@ def test_reel_annotations_reach_the_live_learner_and_shape_its_reward(
     assert len(snapshot) >= 1, 'the ball never entered the strip in run A: choose another'
     assert window.send_to_learner()
     saved = bags / 'A' / ANNOTATIONS_FILE
-    saved_revision = load_annotations(saved).revision if saved.exists() else -1
+    # Read now: closing the window below flushes the newest revision into this file.
+    saved_set = load_annotations(saved) if saved.exists() else None
+    saved_revision = saved_set.revision if saved_set is not None else -1
     try:
         out = _run(tmp_path, 'B', {**FEEDBACK, 'feedback.bags_root': str(bags)})
     finally:
@@ -190,10 +192,10 @@ def test_reel_annotations_reach_the_live_learner_and_shape_its_reward(
     # bags/A/annotations.json) and hold its samples until the topic's newest revision
     # arrives; from then on it holds exactly the newest revision's samples.
     allowed = {expected_samples}
-    if saved_revision >= 0:
+    if saved_set is not None:
         h_old = HumanFeedback(arm_spec(), FeedbackConfig(variables=str(BALL_Y), width=0.1,
                                                      shaping_weight=2.0), source)
-        assert h_old.apply(load_annotations(saved)).status == 'applied'
+        assert h_old.apply(saved_set).status == 'applied'
         allowed.add(h_old.samples_held())
     counts = [int(r['feedback_samples']) for r in held]
     assert set(counts) <= allowed, (counts, allowed)
