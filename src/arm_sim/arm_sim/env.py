@@ -144,6 +144,15 @@ def _joint_info(state: np.ndarray) -> dict[str, Any]:
     }
 
 
+def eval_starts(params: ArmParams | None = None) -> np.ndarray:
+    """The thesis's three starts (ball at rest left, middle, right; the arm level), (3, 12):
+    the fixed start set for evaluating greedy policies."""
+    params = check_params(params)
+    rng = np.random.default_rng(0)  # unused by the fixed starts
+    return np.concatenate([sample_start(rng, 1, params, start)
+                           for start in ('left', 'middle', 'right')])
+
+
 class ArmBalanceEnv:
     """One ball-balancing episode at a time, Gymnasium-style (see the module docstring)."""
 
@@ -290,6 +299,22 @@ class ArmBalanceVectorEnv:
         elif self._rng is None:
             self._rng = np.random.default_rng()
         self._state = sample_start(self._rng, self.num_envs, self.params, self.ball_start)
+        self._steps[:] = 0
+        self._done[:] = False
+        self._started = True
+        return self._obs()
+
+    def reset_to(self, states: np.ndarray) -> np.ndarray:
+        """Restart every copy at the given states (num_envs, 12) (e.g. :func:`eval_starts`);
+        returns the obs. Later ``reset_where`` calls draw starts as ``ball_start`` says."""
+        st = np.asarray(states, dtype=np.float64)
+        if st.shape != (self.num_envs, len(STATE_NAMES)) or not np.all(np.isfinite(st)):
+            msg = (f'states must be finite of shape ({self.num_envs}, {len(STATE_NAMES)}), '
+                   f'got shape {st.shape}')
+            raise ConfigError(msg)
+        if self._rng is None:
+            self._rng = np.random.default_rng()
+        self._state = st.copy()
         self._steps[:] = 0
         self._done[:] = False
         self._started = True

@@ -36,12 +36,20 @@ idrrl-bringup starts the recorder first and sets ``start_subscribers`` 1, so tha
 gets the first episode's start event and start state as they are published.
 
 Subscribes to ``/acceleration_controller/commands`` (std_msgs/Float64MultiArray): 4 joint
-accelerations that must be one of the 8 actions (exactly one entry +-``accel_rad_s2``, within
-1e-9, the others 0). Everything else is dropped and counted per reason (``wrong_length``,
-``non_finite``, ``neutral``, ``not_an_action``; :attr:`ArmSimNode.rejects`) with a warning at
-most every 5 s per reason. The all-zero command is refused: the thesis has no neutral action.
-A valid command before the first episode started or after the last one ended is ignored
-(counted).
+accelerations (``joint_2_l .. joint_5_b``) that must be one of the 8 actions (exactly one entry
++-``accel_rad_s2``, within 1e-9, the others 0). Everything else is dropped and counted per
+reason (``wrong_length``, ``non_finite``, ``neutral``, ``not_an_action``;
+:attr:`ArmSimNode.rejects`) with a warning at most every 5 s per reason. The all-zero command
+is refused: the thesis has no neutral action. A valid command before the first episode started
+or after the last one ended is ignored (counted).
+
+Parameter ``task`` selects the physics (:mod:`arm_sim.sim_core`, section Tasks): ``text`` (the
+default, above) or ``code``, the task as the thesis author's code poses it
+(:mod:`arm_sim.task_code`). With ``code`` the node publishes the same messages (``joint_1_s``
+stays at 0), and a command holds 5 accelerations (``joint_2_l .. joint_6_t``): one entry
++-``accel_rad_s2`` is one of the 10 joint actions, and the all-zero command is the no-op (action
+10), accepted; with ``noop:=false`` it is refused as ``neutral``. Commands of 4 entries are then
+``wrong_length``.
 
 Modes (parameter ``mode``):
 
@@ -136,6 +144,7 @@ from arm_sim.runtime import StopSignals, publish_reliably, spin_node, wait_for_a
 from arm_sim.sim_core import (
     EXECUTORS,
     MODES,
+    TASKS,
     CommandRejected,
     EpisodeEvent,
     Output,
@@ -169,7 +178,7 @@ BLOCKED_LOG_INTERVAL_S = 5.0
 START_TOPICS = (JOINT_STATES, BALL_ODOM, REWARD, EPISODE_EVENTS)
 START_POLL_S = 0.02
 START_WAIT_LOG_S = 5.0
-_STRING_CHOICES = {'mode': MODES, 'executor': EXECUTORS}
+_STRING_CHOICES = {'task': TASKS, 'mode': MODES, 'executor': EXECUTORS}
 
 
 def _positive_seconds(text: str) -> float:
@@ -190,7 +199,7 @@ def build_parser() -> argparse.ArgumentParser:
         description=(
             'Ball-balancing arm simulator node: publishes /joint_states, /ball/odom, /reward, '
             '/clock and /episode/events, takes /acceleration_controller/commands, serves '
-            '/arm_sim/reset. Parameters (mode, ball_start, seed, max_episode_steps, '
+            '/arm_sim/reset. Parameters (task, mode, ball_start, seed, max_episode_steps, '
             'max_episodes, ...) go after --ros-args, e.g. '
             '--ros-args --params-file config/arm_sim.yaml or -p mode:=realtime.'
         ),
@@ -355,6 +364,7 @@ class ArmSimNode(Node):
             super().destroy_node()
             raise
         self.core = SimCore(self.config)
+        self._command_layout = self.config.command_layout
         self._rejects = RejectCounter(REJECT_LOG_INTERVAL_S)
         self.commands_accepted = 0
         self.commands_ignored = 0
@@ -399,10 +409,12 @@ class ArmSimNode(Node):
                 self.config.lockstep_republish_s, self._on_republish, clock=self._steady)
 
         c = self.config
+        layout = c.command_layout
         self.get_logger().info(
-            f'{c.mode}, ball_start {c.ball_start}, seed {c.seed}, max_episode_steps '
-            f'{c.max_episode_steps}, max_episodes {c.max_episodes or "unlimited"}; commands on '
-            f'{COMMANDS}')
+            f'task {c.task}, {c.mode}, ball_start {c.ball_start}, seed {c.seed}, '
+            f'max_episode_steps {c.max_episode_steps}, max_episodes '
+            f'{c.max_episodes or "unlimited"}; commands on {COMMANDS}: {len(layout.joints)} '
+            f'accelerations ({layout.describe()}), {layout.n_actions} actions')
         self._start_timer: Any = None
         self._start_wait_since = time.monotonic()
         self._start_wait_logged = self._start_wait_since
@@ -533,7 +545,8 @@ class ArmSimNode(Node):
 
     def _on_command(self, msg: Float64MultiArray) -> None:
         try:
-            action = command_to_action(msg.data, self.config.accel_rad_s2)
+            action = command_to_action(msg.data, self.config.accel_rad_s2,
+                                       layout=self._command_layout)
         except CommandRejected as err:
             if self._rejects.record(err.reason, time.monotonic()):
                 self.get_logger().warning(

@@ -46,6 +46,7 @@ Parameters (all read once at start):
 | ``flush_max_messages`` | integer | 200 | flush after this many unflushed messages |
 | ``fsync`` | bool | true | fsync each flush (in a background thread of each bag) |
 | ``executor`` | string | ``single`` | ``single`` (2) or ``events`` (attribution by arrival) |
+| ``domain`` | string | empty | written into each bag's metadata (``custom_data``) (4) |
 
 (1) An existing run is continued: new episodes get new numbers, no bag is overwritten.
 (2) :class:`BatchingExecutor`, a SingleThreadedExecutor that takes all a ready subscription
@@ -53,6 +54,9 @@ holds per wake-up; with the message info, so attribution is exact (see above).
 (3) The splitter's clock is the publishers' time (:meth:`RecorderNode._clock_now`), so its
 grace periods hold however far the recorder lags; when the graph stops, nothing moves that
 clock, and after ``quiet_s`` the wall clock does (the last episode closes then, or at the stop).
+(4) The recorded task, under the key ``domain`` (as the maze's bags have it): ``arm-code`` for
+the simulator's ``task:=code`` (the reel then draws that task's plate and tilt), ``arm`` or
+empty (nothing written) for the text's task. The recorder itself is the same for every task.
 
 Shutdown (Ctrl-C, SIGTERM, ``--duration-s``): the node first takes what DDS has already
 delivered to its subscriptions (a recorder that fell behind has a backlog there, and its
@@ -296,6 +300,10 @@ class RecorderNode(Node):
             "'single' (SingleThreadedExecutor: commands attributed by source timestamp) or "
             "'events' (EventsExecutor: cheaper, commands attributed by arrival)",
             ParameterType.PARAMETER_STRING)).value
+        self.domain = str(self.declare_parameter('domain', '', _descriptor(
+            "the recorded task, written into each bag's custom_data as 'domain' (e.g. "
+            "'arm-code' for the simulator's task:=code); empty: not written",
+            ParameterType.PARAMETER_STRING)).value)
         if not topics or len(set(topics)) != len(topics) or not all(
                 isinstance(t, str) and t.startswith('/') for t in topics):
             msg = f'topics must be distinct absolute topic names, got {topics!r}'
@@ -485,6 +493,8 @@ class RecorderNode(Node):
         custom = {'run_id': self.run.run_id, 'episode': str(action.number),
                   'sim_episode': '' if action.sim_episode is None else str(action.sim_episode),
                   'partial': str(action.partial).lower()}
+        if self.domain:
+            custom['domain'] = self.domain
         try:
             self._writers[action.number] = EpisodeBagWriter(
                 path, [self._topic_info(t) for t in self._types], flush=self.flush_policy,

@@ -34,12 +34,30 @@ The episodes are those of :class:`~arm_sim.env.ArmBalanceEnv`: for the same seed
 the states, rewards and episode ends are bit-identical (the first episode is
 ``env.reset(seed=seed)``, the later ones ``env.reset()``).
 
+Tasks
+-----
+Parameter ``task`` (:data:`TASKS`) selects the physics. ``'text'`` (the default) is the task of
+the thesis's text, :mod:`arm_sim.physics`: 4 controlled joints (``joint_2_l .. joint_5_b``), a
+12-dim state, 8 actions, the MH5F's joint limits, a 0.5 m x 0.25 m plate. ``'code'`` is the
+task as the thesis author's code poses it, :mod:`arm_sim.task_code`: 5 controlled joints
+(``joint_2_l .. joint_6_t``, ``joint_1_s`` held at 0), 14 simulation numbers (the learner
+observes 9 of them), 11 actions (10 without the no-op, parameter ``noop``), no joint limits, a
+0.25 m square plate, the ball at rest at x, y ~ U[-0.05, 0.05] m. Its episodes are those of
+:class:`~arm_sim.task_code.CodeArmEnv` in the same way. Both publish the same messages (all 6
+joints; the code task's ``joint_1_s`` stays at 0). The text-only parameters (``ball_start``
+other than ``'random'``, the joint limits, the plate sizes) must keep their defaults with
+``'code'``; ``max_episode_steps`` is the parameter's value for either task (the author's code
+runs 10,000 steps: set it).
+
 Commands
 --------
-:func:`command_to_action` maps the four accelerations of a command message to an action index
-(see :mod:`arm_sim.physics`) or raises :class:`CommandRejected` with one of
-:data:`REJECT_REASONS`. There is no neutral action (as in the thesis): an all-zero command is
-refused (reason ``'neutral'``), as is anything else outside the 8 actions.
+:func:`command_to_action` maps the accelerations of a command message to an action index
+(see :mod:`arm_sim.physics` and :mod:`arm_sim.task_code`) or raises :class:`CommandRejected`
+with one of :data:`REJECT_REASONS`. A :class:`CommandLayout` says what a command holds: for
+``'text'`` 4 entries (``joint_2_l .. joint_5_b``) and no neutral action (as in the thesis): an
+all-zero command is refused (reason ``'neutral'``), as is anything else outside the 8 actions.
+For ``'code'`` 5 entries (``joint_2_l .. joint_6_t``), and the all-zero command is the no-op
+(action 10) when the task has one, refused as ``'neutral'`` when it has not.
 """
 
 from __future__ import annotations
@@ -53,6 +71,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from arm_sim import task_code
 from arm_sim.interfaces import (
     STATUS_RUNNING,
     STATUS_START,
@@ -71,6 +90,7 @@ from arm_sim.physics import (
     N_STATE,
     N_USED_JOINTS,
     STEP_REWARD,
+    USED_JOINTS,
     ArmParams,
     full_joint_positions,
     full_joint_velocities,
@@ -78,9 +98,18 @@ from arm_sim.physics import (
     step_dynamics,
     step_with_accelerations,
 )
+from arm_sim.task_code import CodeArmParams
 from idrrl_common.errors import ConfigError, IdrrlError
 
 MODES = ('lockstep', 'realtime')
+# 'text': the thesis's text (arm_sim.physics); 'code': its author's code (arm_sim.task_code).
+TASKS = ('text', 'code')
+# The code task's no-op action: action_accelerations gives it zero accelerations (it selects a
+# joint that does not exist), with or without CodeArmParams.noop; realtime mode holds it.
+CODE_NOOP_ACTION = 2 * task_code.N_JOINTS
+# The parameters that only the text's task has: with task 'code' they must keep their defaults.
+TEXT_ONLY_PARAMETERS = ('position_lower_rad', 'position_upper_rad', 'velocity_limit_rad_s',
+                        'plate_size_x_m', 'plate_size_y_m')
 # Executors a node can be spun with (arm_sim.runtime): rclpy's EventsExecutor or the stock one.
 EXECUTORS = ('events', 'single')
 # A command entry counts as +-accel (or as 0) when it is within this of it: a learner that
@@ -116,6 +145,21 @@ def _is_real(value: object) -> bool:
 class SimConfig:
     """The ``arm_sim`` node's parameters (ROS parameter name = field name)."""
 
+    task: str = _doc(
+        "'text': the task of the thesis's text (4 joints joint_2_l .. joint_5_b, 12-dim state, "
+        "8 actions, joint limits, 0.5 m x 0.25 m plate); 'code': the task as the author's code "
+        'poses it (5 joints joint_2_l .. joint_6_t, commands of 5 accelerations, 11 actions '
+        'with the no-op = the all-zero command, no joint limits, 0.25 m square plate, ball at '
+        'x, y ~ U[-0.05, 0.05] m; arm_sim.task_code). With code, ball_start must be random and '
+        'the joint limits and plate sizes keep their defaults.',
+        default='text',
+    )
+    noop: bool = _doc(
+        "Task 'code' only: offer the no-op action 10, an all-zero command (the code: true); "
+        "false: 10 actions, an all-zero command is refused as 'neutral'. The text's task has "
+        'no no-op whatever this says.',
+        default=True,
+    )
     mode: str = _doc(
         "'lockstep': one step per valid command, then wait for the next (learning at any "
         "speed); 'realtime': a 100 Hz wall-clock timer steps the sim, holding the last valid "
@@ -133,7 +177,8 @@ class SimConfig:
         default=0, low=SEED_ENTROPY, high=_INT64_MAX,
     )
     max_episode_steps: int = _doc(
-        'Steps after which an episode is truncated (6000 = 60 s, the thesis).',
+        'Steps after which an episode is truncated (6000 = 60 s, the thesis; the '
+        "author's code runs 10000 with task 'code': set it).",
         default=6000, low=1, high=_INT64_MAX,
     )
     max_episodes: int = _doc(
@@ -189,6 +234,7 @@ class SimConfig:
     )
 
     def __post_init__(self) -> None:
+        _require(self.task in TASKS, 'task', self.task, f'one of {TASKS}')
         _require(self.mode in MODES, 'mode', self.mode, f'one of {MODES}')
         _require(self.executor in EXECUTORS, 'executor', self.executor, f'one of {EXECUTORS}')
         _require(self.ball_start in BALL_STARTS, 'ball_start', self.ball_start,
@@ -199,7 +245,7 @@ class SimConfig:
                  'max_episode_steps', self.max_episode_steps, 'an integer >= 1')
         _require(_is_int(self.max_episodes) and self.max_episodes >= 0, 'max_episodes',
                  self.max_episodes, 'an integer >= 0 (0: unlimited)')
-        for name in ('shutdown_when_done', 'publish_clock'):
+        for name in ('shutdown_when_done', 'publish_clock', 'noop'):
             value = getattr(self, name)
             _require(isinstance(value, bool), name, value, 'true or false')
         _require(_is_int(self.start_subscribers) and self.start_subscribers >= 0,
@@ -227,15 +273,56 @@ class SimConfig:
         for name in ('position_lower_rad', 'position_upper_rad', 'velocity_limit_rad_s'):
             object.__setattr__(self, name, getattr(params, name))
         object.__setattr__(self, '_params', params)
+        code: CodeArmParams | None = None
+        if self.task == 'code':
+            _require(self.ball_start == 'random', 'ball_start', self.ball_start,
+                     "'random' with task 'code' (the code's ball starts at x, y ~ "
+                     f'U[-{CodeArmParams().ball_start_half_width_m:g}, '
+                     f'{CodeArmParams().ball_start_half_width_m:g}] m)')
+            text_defaults = ArmParams()
+            for name in TEXT_ONLY_PARAMETERS:
+                default = getattr(text_defaults, name)
+                _require(getattr(params, name) == default, name, getattr(self, name),
+                         f"its default {_ros_text(default)} with task 'code' (it belongs to the "
+                         "text's task; the code has no joint limits and a "
+                         f'{CodeArmParams().plate_size_m:g} m square plate)')
+            try:
+                code = CodeArmParams(accel_rad_s2=self.accel_rad_s2, noop=self.noop)
+            except ConfigError as err:
+                msg = f'invalid parameter: {err}'
+                raise ConfigError(msg) from err
+        object.__setattr__(self, '_code_params', code)
 
     @property
     def arm_params(self) -> ArmParams:
-        """The physics parameters this configuration describes."""
+        """The text task's physics parameters this configuration describes (validated for
+        either task; the code task's are :attr:`code_params`)."""
         return self._params  # type: ignore[attr-defined, no-any-return]
+
+    @property
+    def code_params(self) -> CodeArmParams | None:
+        """The code task's physics parameters; None with task 'text'."""
+        return self._code_params  # type: ignore[attr-defined, no-any-return]
+
+    @property
+    def task_params(self) -> ArmParams | CodeArmParams:
+        """The physics parameters of the selected task."""
+        code = self.code_params
+        return self.arm_params if code is None else code
+
+    @property
+    def command_layout(self) -> CommandLayout:
+        """What a command message holds for the selected task."""
+        return command_layout(self.task, noop=self.noop)
 
     @classmethod
     def parameter_names(cls) -> tuple[str, ...]:
         return tuple(f.name for f in fields(cls))
+
+
+def _ros_text(value: object) -> str:
+    """A default as a parameters file writes it (a list for a tuple)."""
+    return repr(list(value)) if isinstance(value, tuple) else repr(value)
 
 
 def stamp_parts(stamp_ns: int) -> tuple[int, int]:
@@ -251,27 +338,67 @@ def stamp_parts(stamp_ns: int) -> tuple[int, int]:
 
 
 class CommandRejected(IdrrlError, ValueError):
-    """A command message is not one of the 8 actions; ``reason`` is one of REJECT_REASONS."""
+    """A command message is not one of the task's actions; ``reason`` is one of
+    REJECT_REASONS."""
 
     def __init__(self, reason: str, msg: str) -> None:
         super().__init__(msg)
         self.reason = reason
 
 
+class CommandLayout(NamedTuple):
+    """What the entries of a command message are for one task.
+
+    Entry ``k`` is the acceleration of joint ``joints[k]``; action ``2k`` is ``+accel`` on it,
+    ``2k + 1`` is ``-accel``. ``noop_action`` is the action of the all-zero command, or None
+    when the task has no neutral action (the all-zero command is then refused).
+    """
+
+    joints: tuple[str, ...]
+    noop_action: int | None = None
+
+    @property
+    def n_actions(self) -> int:
+        return 2 * len(self.joints) + (0 if self.noop_action is None else 1)
+
+    def describe(self) -> str:
+        """The joints of the entries, for messages: ``'joint_2_l .. joint_5_b'``."""
+        return f'{self.joints[0]} .. {self.joints[-1]}'
+
+
+# The text's commands: 4 accelerations, no neutral action.
+TEXT_COMMANDS = CommandLayout(USED_JOINTS)
+
+
+def command_layout(task: str, *, noop: bool = True) -> CommandLayout:
+    """The command layout of a task (:data:`TASKS`); ``noop`` matters for ``'code'`` only."""
+    if task == 'text':
+        return TEXT_COMMANDS
+    if task == 'code':
+        return CommandLayout(task_code.JOINTS, CODE_NOOP_ACTION if noop else None)
+    msg = f'task = {task!r} is invalid: expected one of {TASKS}'
+    raise ConfigError(msg)
+
+
 def command_to_action(values: Sequence[float], accel_rad_s2: float,
-                      tol: float = COMMAND_TOLERANCE) -> int:
-    """The action index of a command's 4 joint accelerations (``joint_2_l .. joint_5_b``).
+                      tol: float = COMMAND_TOLERANCE, *,
+                      layout: CommandLayout = TEXT_COMMANDS) -> int:
+    """The action index of a command's joint accelerations, one per joint of ``layout``
+    (default: the text's 4, ``joint_2_l .. joint_5_b``).
 
     Action ``2k`` is ``+accel_rad_s2`` on entry ``k``, ``2k + 1`` is ``-accel_rad_s2``; the
-    other entries must be 0. Every entry may be off by ``tol``.
+    other entries must be 0. Every entry may be off by ``tol``. The all-zero command is
+    ``layout.noop_action`` if the task has one.
 
     Raises:
-        CommandRejected: ``'wrong_length'`` (not 4 entries), ``'non_finite'`` (NaN or inf),
-            ``'neutral'`` (all 0: the thesis has no neutral action) or ``'not_an_action'``.
+        CommandRejected: ``'wrong_length'`` (not one entry per joint), ``'non_finite'`` (NaN
+            or inf), ``'neutral'`` (all 0 and the task has no neutral action, as the thesis's
+            text) or ``'not_an_action'``.
     """
     n = len(values)  # first, and O(1): a huge message is refused without reading it
-    if n != N_USED_JOINTS:
-        msg = f'command has {n} entries, expected {N_USED_JOINTS} (joint_2_l .. joint_5_b)'
+    n_joints = len(layout.joints)
+    if n != n_joints:
+        msg = f'command has {n} entries, expected {n_joints} ({layout.describe()})'
         raise CommandRejected('wrong_length', msg)
     vals = [float(v) for v in values]
     if not all(math.isfinite(v) for v in vals):
@@ -279,6 +406,8 @@ def command_to_action(values: Sequence[float], accel_rad_s2: float,
         raise CommandRejected('non_finite', msg)
     moving = [k for k, v in enumerate(vals) if abs(v) > tol]
     if not moving:
+        if layout.noop_action is not None:
+            return layout.noop_action
         msg = (f'command {vals} is all zero: there is no neutral action (exactly one entry '
                f'must be +-{accel_rad_s2:g})')
         raise CommandRejected('neutral', msg)
@@ -290,13 +419,17 @@ def command_to_action(values: Sequence[float], accel_rad_s2: float,
     return 2 * k + (0 if vals[k] > 0.0 else 1)
 
 
-def action_to_command(action: int, accel_rad_s2: float) -> list[float]:
-    """The 4 joint accelerations of an action index (the inverse of command_to_action)."""
-    if not _is_int(action) or not 0 <= action < N_ACTIONS:
-        msg = f'action must be an int in 0..{N_ACTIONS - 1}, got {action!r}'
+def action_to_command(action: int, accel_rad_s2: float, *,
+                      layout: CommandLayout = TEXT_COMMANDS) -> list[float]:
+    """The joint accelerations of an action index, one per joint of ``layout`` (the inverse
+    of command_to_action; the no-op is all zero)."""
+    n = layout.n_actions
+    if not _is_int(action) or not 0 <= action < n:
+        msg = f'action must be an int in 0..{n - 1}, got {action!r}'
         raise ConfigError(msg)
-    command = [0.0] * N_USED_JOINTS
-    command[action // 2] = accel_rad_s2 if action % 2 == 0 else -accel_rad_s2
+    command = [0.0] * len(layout.joints)
+    if action != layout.noop_action:
+        command[action // 2] = accel_rad_s2 if action % 2 == 0 else -accel_rad_s2
     return command
 
 
@@ -382,11 +515,13 @@ class SimCore:
             msg = f'config must be a SimConfig, got {type(config).__name__}'
             raise ConfigError(msg)
         self.config = config
-        self.params = config.arm_params
+        self.params: ArmParams | CodeArmParams = config.task_params
+        self._code = config.code_params
         if rng is None:
             rng = np.random.default_rng(None if config.seed == SEED_ENTROPY else config.seed)
         self._rng = rng
-        self._state = np.zeros((1, N_STATE))  # a batch of one, as ArmBalanceEnv keeps it
+        # A batch of one, as ArmBalanceEnv and CodeArmVectorEnv keep it.
+        self._state = np.zeros((1, N_STATE if self._code is None else task_code.N_SIM_STATE))
         self.sim_time_ns = 0
         self.episode = 0  # 0 until begin()
         self.steps = 0
@@ -404,8 +539,14 @@ class SimCore:
         return self.episode > 0
 
     @property
+    def n_actions(self) -> int:
+        """Actions of the selected task: 8 (text), 11 or 10 (code)."""
+        return N_ACTIONS if self._code is None else self._code.n_actions
+
+    @property
     def state(self) -> np.ndarray:
-        """The current 12-dim state (a copy)."""
+        """The current simulation state (a copy): the text's 12 numbers, or the code task's
+        14 (``task_code.SIM_STATE_NAMES``; the learner observes 9 of them)."""
         return self._state[0].copy()
 
     def begin(self) -> list[Output]:
@@ -416,30 +557,41 @@ class SimCore:
         return self._start_episode()
 
     def step(self, action: int | None) -> list[Output]:
-        """Advance one step with ``action`` (0..7), or with zero acceleration for ``None``.
+        """Advance one step with ``action`` (0..7; code: 0..10, or 0..9 without the no-op),
+        or with zero acceleration for ``None``.
 
         Returns the new state, followed, if the step ended the episode, by the end event and
         (unless ``max_episodes`` is reached) the next episode's start event and start state.
         """
         self._check_running('step')
-        if action is None:
-            # Realtime mode before the first command: hold the arm (not one of the 8 actions).
-            result = step_with_accelerations(self._state, np.zeros((1, N_USED_JOINTS)),
-                                             self.params)
+        n = self.n_actions
+        if action is not None and (not _is_int(action) or not 0 <= action < n):
+            msg = f'action must be an int in 0..{n - 1} or None, got {action!r}'
+            raise ConfigError(msg)
+        if self._code is not None:
+            # None (realtime mode before the first command) holds the arm: zero acceleration.
+            act = CODE_NOOP_ACTION if action is None else action
+            self._state, rewards, ended = task_code.step_sim(
+                self._state, np.array([act], dtype=np.int64), self._code)
+            terminated = bool(ended[0])
+            reward = float(rewards[0])
         else:
-            if not _is_int(action) or not 0 <= action < N_ACTIONS:
-                msg = f'action must be an int in 0..{N_ACTIONS - 1} or None, got {action!r}'
-                raise ConfigError(msg)
-            result = step_dynamics(self._state, np.array([action], dtype=np.int64),
-                                   self.params)
-        self._state = result.state
+            if action is None:
+                # Realtime mode before the first command: hold the arm (not one of the 8
+                # actions).
+                result = step_with_accelerations(self._state, np.zeros((1, N_USED_JOINTS)),
+                                                 self.params)
+            else:
+                result = step_dynamics(self._state, np.array([action], dtype=np.int64),
+                                       self.params)
+            self._state = result.state
+            terminated = bool(result.terminated[0])
+            reward = FALL_REWARD if terminated else STEP_REWARD
         self.steps += 1
         self.sim_time_ns += self.step_ns
-        terminated = bool(result.terminated[0])
         # As in ArmBalanceEnv: a fall on the last allowed step is a termination, not a
         # truncation, so that a learner never bootstraps from a fallen state.
         truncated = not terminated and self.steps >= self.config.max_episode_steps
-        reward = FALL_REWARD if terminated else STEP_REWARD
         self.episode_return += reward
         status = (STATUS_TERMINATED if terminated
                   else STATUS_TRUNCATED if truncated else STATUS_RUNNING)
@@ -480,22 +632,32 @@ class SimCore:
         self.episode += 1
         self.steps = 0
         self.episode_return = 0.0
-        self._state = sample_start(self._rng, 1, self.params, self.config.ball_start)
+        if self._code is not None:
+            self._state = task_code.sample_start(self._rng, 1, self._code)
+        else:
+            self._state = sample_start(self._rng, 1, self.params, self.config.ball_start)
         start = EpisodeEvent('start', self.episode, self.sim_time_ns, 0, 0.0, 'running')
         return [start, self._snapshot(STATUS_START, 0.0)]
 
     def _snapshot(self, status: int, reward: float) -> Snapshot:
         s = self._state[0]
+        if self._code is not None:
+            positions, velocities = (task_code.full_joint_positions(s),
+                                     task_code.full_joint_velocities(s))
+            ball_p, ball_v = s[task_code.BALL_P], s[task_code.BALL_V]
+        else:
+            positions, velocities = full_joint_positions(s), full_joint_velocities(s)
+            ball_p, ball_v = s[BALL_POS], s[BALL_VEL]
         snap = Snapshot(
             stamp_ns=self.sim_time_ns,
             episode=self.episode,
             steps=self.steps,
             status=status,
             reward=float(reward),
-            joint_positions_rad=tuple(full_joint_positions(s).tolist()),
-            joint_velocities_rad_s=tuple(full_joint_velocities(s).tolist()),
-            ball_position_m=(float(s[BALL_POS][0]), float(s[BALL_POS][1])),
-            ball_velocity_m_s=(float(s[BALL_VEL][0]), float(s[BALL_VEL][1])),
+            joint_positions_rad=tuple(positions.tolist()),
+            joint_velocities_rad_s=tuple(velocities.tolist()),
+            ball_position_m=(float(ball_p[0]), float(ball_p[1])),
+            ball_velocity_m_s=(float(ball_v[0]), float(ball_v[1])),
         )
         self.latest = snap
         return snap

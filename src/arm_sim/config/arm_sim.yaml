@@ -4,6 +4,14 @@
 # Floating-point values need a decimal point (1.0, not 1): ROS parameters are typed.
 arm_sim:
   ros__parameters:
+    # 'text': the task of the thesis's text (4 joints, 12-dim state, 8 actions, joint limits,
+    # 0.5 m x 0.25 m plate); 'code': the task as the author's code poses it (5 joints, commands
+    # of 5 accelerations, the all-zero command is the no-op, no joint limits, 0.25 m square
+    # plate; set max_episode_steps: 10000 for its episodes, and keep the text-only values below
+    # at their defaults).
+    task: text
+    # task 'code' only: offer the no-op action (false: 10 actions, all-zero commands refused).
+    noop: true
     # 'lockstep': one 0.01 s step per valid command; 'realtime': a 100 Hz timer steps the sim
     # holding the last valid command (zero acceleration until an episode's first command).
     mode: lockstep

@@ -47,7 +47,7 @@ from arm_sim.interfaces import (
     qos_profile,
 )
 from arm_sim.physics import JOINT_NAMES
-from arm_sim.sim_core import SimConfig, action_to_command
+from arm_sim.sim_core import SimConfig, action_to_command, command_layout
 from idrrl_common.errors import ConfigError
 
 DT_NS = 10_000_000
@@ -391,6 +391,31 @@ def test_realtime_steps_on_its_own_and_holds_the_last_command(graph: Graph) -> N
     assert sim.commands_accepted == 1 and sim.republished == 0
 
 
+def test_code_task_takes_five_accelerations_and_the_noop(graph: Graph) -> None:
+    sim = graph.start(task='code', max_episode_steps=50, lockstep_republish_s=0.25)
+    graph.connect()
+    probe = graph.probe
+    layout = command_layout('code')
+
+    def send_and_wait(values: list[float]) -> int:
+        before = probe.latest()
+        probe.send(values)
+        graph.spin_until(lambda: any(ns > before and probe.complete(ns) for ns in probe.reward),
+                         f'the state after command {values}')
+        return min(ns for ns in probe.reward if ns > before)
+
+    probe.send(action_to_command(0, 0.5))  # a text command: 4 entries
+    graph.spin_until(lambda: sim.rejects['wrong_length'] == 1, 'the 4-entry command refused')
+    ns = send_and_wait(action_to_command(8, 0.5, layout=layout))  # +accel on joint_6_t
+    js = probe.joint[ns]
+    assert list(js.name) == list(JOINT_NAMES)
+    assert list(js.velocity) == [0.0, 0.0, 0.0, 0.0, 0.0, 0.005]
+    ns = send_and_wait([0.0] * 5)  # the no-op: accepted, one step, the speed kept
+    assert ns == 2 * DT_NS and probe.joint[ns].velocity[5] == 0.005
+    assert probe.reward[ns].vector.y == STATUS_RUNNING
+    assert sim.commands_accepted == 2 and sum(sim.rejects.values()) == 1
+
+
 # --- parameters ------------------------------------------------------------------------------
 
 
@@ -427,6 +452,7 @@ def test_params_file_is_applied_by_main(tmp_path: Path) -> None:
         ('accel_rad_s2', 1, r'invalid parameter accel_rad_s2: .*DOUBLE.*decimal point'),
         ('max_episodes', -1, r'invalid parameter max_episodes: .*out of range'),
         ('plate_size_x_m', 0.0, r'invalid parameter: plate_size_x_m'),
+        ('task', 'maze', r"parameter task = 'maze' is invalid: expected one of"),
     ],
 )
 def test_invalid_parameter_is_a_config_error(graph: Graph, name: str, value: object,

@@ -97,7 +97,8 @@ def test_two_episodes_become_two_bags_with_exact_counts(context: Context,
     executor = SingleThreadedExecutor(context=context)
     recorder = recorder_node.RecorderNode(context=context, parameter_overrides=[
         Parameter('bags_root', value=str(tmp_path)), Parameter('run_id', value='t1'),
-        Parameter('grace_s', value=0.2), Parameter('quiet_s', value=0.3)])
+        Parameter('grace_s', value=0.2), Parameter('quiet_s', value=0.3),
+        Parameter('domain', value='arm-code')])
     sim = FakeSim(context)
     executor.add_node(recorder)
     executor.add_node(sim)
@@ -152,6 +153,10 @@ def test_two_episodes_become_two_bags_with_exact_counts(context: Context,
         assert not record.partial and record.late_messages == 0
         meta = yaml.safe_load((bag / 'metadata.yaml').read_text())
         assert meta['rosbag2_bagfile_information']['version'] == 9
+        # The domain parameter marks the bags (the reel reads the task from it).
+        assert meta['rosbag2_bagfile_information']['custom_data'] == {
+            'run_id': 't1', 'episode': str(record.number), 'sim_episode': str(sim_episode),
+            'partial': 'false', 'domain': 'arm-code'}
         log_times: dict[str, list[int]] = defaultdict(list)
         stamps: dict[str, list[int]] = defaultdict(list)
         with RosbagsReader(bag) as reader:

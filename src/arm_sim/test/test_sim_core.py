@@ -9,6 +9,7 @@ import math
 import numpy as np
 import pytest
 
+from arm_sim import task_code
 from arm_sim.env import ArmBalanceEnv
 from arm_sim.interfaces import (
     STATUS_RUNNING,
@@ -19,6 +20,7 @@ from arm_sim.interfaces import (
 from arm_sim.physics import FALL_REWARD, JOINT_NAMES, N_ACTIONS, ArmParams
 from arm_sim.sim_core import (
     REJECT_REASONS,
+    TEXT_COMMANDS,
     CommandRejected,
     EpisodeEvent,
     RejectCounter,
@@ -26,6 +28,7 @@ from arm_sim.sim_core import (
     SimCore,
     Snapshot,
     action_to_command,
+    command_layout,
     command_to_action,
     stamp_parts,
 )
@@ -340,3 +343,168 @@ def test_episodes_are_those_of_arm_balance_env() -> None:
             assert (snap.status == STATUS_TRUNCATED) == truncated
             if terminated or truncated:
                 break
+
+
+# --- the task as the author's code poses it (task 'code') ---------------------------------
+
+
+def code_config(**values: object) -> SimConfig:
+    return SimConfig(task='code', **values)  # type: ignore[arg-type]
+
+
+def test_the_text_task_stays_the_default() -> None:
+    config = SimConfig()
+    assert config.task == 'text' and config.code_params is None
+    assert config.task_params == ArmParams()
+    assert config.command_layout == TEXT_COMMANDS
+    assert config.command_layout.n_actions == N_ACTIONS == SimCore(config).n_actions
+    # noop belongs to the code task: it changes nothing in the text's.
+    assert SimConfig(noop=False).command_layout == TEXT_COMMANDS
+
+
+def test_code_config_keeps_max_episode_steps_and_takes_accel() -> None:
+    config = code_config(accel_rad_s2=2.0, noop=False)
+    assert config.max_episode_steps == 6000  # the parameter's value, for either task
+    assert config.code_params == task_code.CodeArmParams(accel_rad_s2=2.0, noop=False)
+    assert config.task_params is config.code_params
+    assert SimCore(config).params == config.code_params
+
+
+@pytest.mark.parametrize(
+    ('values', 'match'),
+    [
+        ({'task': 'swimmer'}, r"parameter task = 'swimmer' is invalid: expected one of"),
+        ({'task': 'code', 'noop': 1}, r'parameter noop = 1 is invalid: expected true or false'),
+        ({'task': 'code', 'ball_start': 'left'},
+         r"parameter ball_start = 'left' is invalid: expected 'random' with task 'code'"),
+        ({'task': 'code', 'plate_size_x_m': 0.25},
+         r"parameter plate_size_x_m = 0.25 is invalid: expected its default 0.5 with task "
+         r"'code'"),
+        ({'task': 'code', 'velocity_limit_rad_s': (1.0,) * 6},
+         r'parameter velocity_limit_rad_s = \(1\.0, .*expected its default \[2\.96'),
+        ({'task': 'code', 'accel_rad_s2': math.inf}, r'invalid parameter: accel_rad_s2'),
+    ],
+)
+def test_invalid_code_values_name_the_parameter(values: dict, match: str) -> None:
+    with pytest.raises(ConfigError, match=match):
+        SimConfig(**values)
+
+
+@pytest.mark.parametrize('noop', [True, False])
+def test_code_commands_round_trip_and_the_noop(noop: bool) -> None:
+    layout = command_layout('code', noop=noop)
+    assert layout.joints == task_code.JOINTS
+    assert layout.n_actions == task_code.CodeArmParams(noop=noop).n_actions == 10 + noop
+    for action in range(layout.n_actions):
+        command = action_to_command(action, 0.5, layout=layout)
+        assert len(command) == 5
+        assert sum(v != 0.0 for v in command) == (0 if action == 10 else 1)
+        assert command_to_action(command, 0.5, layout=layout) == action
+    # The joint actions follow task_code: 2k is + on JOINTS[k], 2k + 1 is -.
+    np.testing.assert_array_equal(
+        [action_to_command(a, 0.5, layout=layout) for a in range(10)],
+        task_code.action_accelerations(np.arange(10), task_code.CodeArmParams()))
+    assert command_to_action([0.0, 0.0, 0.0, 0.0, -0.5], 0.5, layout=layout) == 9
+    zero = [0.0] * 5
+    if noop:
+        assert command_to_action(zero, 0.5, layout=layout) == 10
+        assert command_to_action([1e-10] * 5, 0.5, layout=layout) == 10  # within tolerance
+    else:
+        with pytest.raises(CommandRejected, match='no neutral action') as exc_info:
+            command_to_action(zero, 0.5, layout=layout)
+        assert exc_info.value.reason == 'neutral'
+        with pytest.raises(ConfigError, match=r'action must be an int in 0\.\.9, got 10'):
+            action_to_command(10, 0.5, layout=layout)
+
+
+@pytest.mark.parametrize(
+    ('values', 'reason'),
+    [
+        ([0.5, 0.0, 0.0, 0.0], 'wrong_length'),  # a text command
+        ([0.0] * 6, 'wrong_length'),
+        ([0.0, math.nan, 0.0, 0.0, 0.0], 'non_finite'),
+        ([0.5, 0.0, 0.0, 0.0, 0.5], 'not_an_action'),
+        ([0.0, 0.0, 0.0, 0.0, 0.25], 'not_an_action'),
+    ],
+)
+def test_malformed_code_commands_are_rejected_with_a_reason(values: list[float],
+                                                            reason: str) -> None:
+    with pytest.raises(CommandRejected) as exc_info:
+        command_to_action(values, 0.5, layout=command_layout('code'))
+    assert exc_info.value.reason == reason
+    if reason == 'wrong_length':
+        assert 'expected 5 (joint_2_l .. joint_6_t)' in str(exc_info.value)
+
+
+def test_text_commands_are_unchanged() -> None:
+    # Five entries are not a text command, and the text's all-zero command stays refused.
+    with pytest.raises(CommandRejected, match=r'expected 4 \(joint_2_l \.\. joint_5_b\)'):
+        command_to_action([0.5, 0.0, 0.0, 0.0, 0.0], 0.5)
+    with pytest.raises(CommandRejected, match='no neutral action'):
+        command_to_action([0.0] * 4, 0.5, layout=command_layout('text', noop=True))
+
+
+def test_code_core_publishes_six_joints_and_the_plate_of_the_code() -> None:
+    core = SimCore(code_config(seed=2))
+    start = snapshots(core.begin())[0]
+    assert start.joint_positions_rad == (0.0,) * 6 == start.joint_velocities_rad_s
+    assert max(map(abs, start.ball_position_m)) <= 0.05 and start.ball_velocity_m_s == (0, 0)
+    assert core.state.shape == (task_code.N_SIM_STATE,)
+    (snap,) = core.step(8)  # +accel on joint_6_t, the joint the text does not use
+    assert snap.joint_velocities_rad_s == (0.0, 0.0, 0.0, 0.0, 0.0, 0.5 * 0.01)
+    (snap,) = core.step(10)  # the no-op: the speed is kept
+    assert snap.joint_velocities_rad_s[5] == 0.5 * 0.01 and snap.reward == 1.0
+    for action in (11, -1, 2.0):
+        with pytest.raises(ConfigError, match=r'action must be an int in 0\.\.10 or None'):
+            core.step(action)  # type: ignore[arg-type]
+    no_noop = SimCore(code_config(noop=False))
+    no_noop.begin()
+    with pytest.raises(ConfigError, match=r'0\.\.9 or None'):
+        no_noop.step(10)
+    (held,) = no_noop.step(None)  # realtime before a command: zero acceleration all the same
+    assert held.joint_velocities_rad_s == (0.0,) * 6
+
+
+def test_code_ball_falls_off_the_0_25_m_plate() -> None:
+    core = SimCore(code_config(seed=4))
+    core.begin()
+    out = run_until_fall(core, action=2)  # +u tilts pitch = u + b - l: the ball runs along x
+    last = snapshots(out)[0]
+    assert last.reward == task_code.FALL_REWARD
+    assert 0.125 < abs(last.ball_position_m[0]) < 0.25  # off a plate the text's would hold
+    assert events(out)[0].reason == 'fell'
+
+
+@pytest.mark.parametrize('noop', [True, False])
+def test_code_episodes_are_those_of_code_arm_env(noop: bool) -> None:
+    seed, steps = 11, 400
+    params = task_code.CodeArmParams(noop=noop)
+    core = SimCore(code_config(seed=seed, max_episode_steps=steps, noop=noop))
+    env = task_code.CodeArmEnv(params, max_episode_steps=steps)
+    rng = np.random.default_rng(5)
+    core.begin()
+    ends = []
+    for episode in range(4):
+        obs, info = env.reset(seed=seed if episode == 0 else None)
+        np.testing.assert_array_equal(core.state, env.sim_state)
+        np.testing.assert_array_equal(core.state[list(task_code.OBS_INDICES)], obs)
+        for _ in range(steps):
+            # Mostly one joint pushed hard (falls within the 400 steps), else random actions.
+            action = int(rng.integers(params.n_actions)) if rng.random() < 0.3 else 2
+            out = core.step(action)
+            obs, reward, terminated, truncated, info = env.step(action)
+            snap = snapshots(out)[0]
+            if not (terminated or truncated):  # else the core holds the next start already
+                np.testing.assert_array_equal(core.state, env.sim_state)
+            assert snap.reward == reward
+            assert snap.joint_positions_rad == tuple(info['joint_positions_rad'])
+            assert snap.joint_velocities_rad_s == tuple(info['joint_velocities_rad_s'])
+            assert snap.ball_position_m == tuple(obs[5:7])
+            assert snap.ball_velocity_m_s == tuple(obs[7:9])
+            assert (snap.status == STATUS_TERMINATED) == terminated
+            assert (snap.status == STATUS_TRUNCATED) == truncated
+            if terminated or truncated:
+                ends.append('fell' if terminated else 'time_limit')
+                assert events(out)[0].reason == ends[-1]
+                break
+    assert 'fell' in ends

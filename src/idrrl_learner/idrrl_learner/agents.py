@@ -222,8 +222,19 @@ class ReuseAgent:
         # The author's code learns d = n on the raw state with the domain's own tiling.
         self.raw_top = bool(raw_top) and self.dims[-1] == n
         reduced = self.dims[:-1] if self.raw_top else self.dims
-        lower_tiles = (dataclasses.replace(q_cfg.tiles, intervals=level_intervals)
-                       if level_intervals > 0 else q_cfg.tiles)
+        lower_tiles = dataclasses.replace(
+            q_cfg.tiles, widths='',
+            intervals=level_intervals if level_intervals > 0 else q_cfg.tiles.intervals)
+        # Levels over codes tile the codes' box: absolute widths are the raw state's, and
+        # only the identity's codes (Q-learning) are raw variables, its first d.
+        widths = q_cfg.tiles.width_values()
+        identity = bool(widths) and all(isinstance(r, IdentityReducer) for r in reducers)
+
+        def level_tiles(d: int) -> TileCodingConfig:
+            if not identity:
+                return lower_tiles
+            return dataclasses.replace(lower_tiles,
+                                       widths=','.join(repr(w) for w in widths[:d]))
         init_rng = np.random.default_rng(np.random.SeedSequence([seed, 0x1D77]))
         self.levels = []
         if reduced:
@@ -232,7 +243,7 @@ class ReuseAgent:
                       else r.code_bounds(top_d) for r in reducers]
             low = np.stack([b[0] for b in bounds]) if len(bounds) > 1 else bounds[0][0]
             high = np.stack([b[1] for b in bounds]) if len(bounds) > 1 else bounds[0][1]
-            self.levels = [Level(d, low[..., :d], high[..., :d], spec.n_actions, lower_tiles,
+            self.levels = [Level(d, low[..., :d], high[..., :d], spec.n_actions, level_tiles(d),
                                  num_learners, init_high=q_cfg.init_high, rng=init_rng)
                            for d in reduced]
         if self.raw_top:
@@ -265,15 +276,18 @@ class ReuseAgent:
         return np.stack([r.transform_unchecked(states[b], d)
                          for b, r in enumerate(self.reducers)])
 
-    def features(self, states: np.ndarray) -> Features:
-        """Tiles of every level up to the highest current one; ``states`` is (B, n), trusted."""
+    def features(self, states: np.ndarray, *, touch: bool = True) -> Features:
+        """Tiles of every level up to the highest current one; ``states`` is (B, n), trusted.
+
+        ``touch=False`` looks without recording the rows as seen (evaluation: a greedy
+        rollout must leave the learner as it was)."""
         top = int(self.level_of.max())
         n_coded = top if self.levels[top].raw else top + 1
         codes = self.codes(states, self.dims[n_coded - 1]) if n_coded else states
         tiles = tuple(self.levels[j].coder.indices(states if self.levels[j].raw
                                                    else codes[:, :self.dims[j]])
                       for j in range(top + 1))
-        if self.q_cfg.init_high > 0.0:
+        if touch and self.q_cfg.init_high > 0.0:
             for j in range(top + 1):
                 sel = np.flatnonzero(self.level_of == j)
                 self.levels[j].touch(sel, tiles[j][sel])

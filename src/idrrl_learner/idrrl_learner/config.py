@@ -53,6 +53,12 @@ class TileCodingConfig:
                           default=0)
     weight_dtype: str = _doc("Weight precision: 'float64' or 'float32' (halves memory).",
                              default='float64')
+    widths: str = _doc("Absolute tile widths, one per state variable, comma-separated (e.g. "
+                       "'0.025,0.025,0.03125'): tiles of these sizes from the origin, over an "
+                       "unbounded space (nothing clipped), always hashed into memory_size rows, "
+                       "as the thesis author's code tiles its arm ('resolution'). Empty: "
+                       "'intervals' tiles over the state box. Used only by levels fed the raw "
+                       'state (Q-learning, the raw top level of the code reading).', default='')
 
     def __post_init__(self) -> None:
         _require(_is_int(self.n_tilings) and self.n_tilings >= 1, 'n_tilings', self.n_tilings,
@@ -65,6 +71,25 @@ class TileCodingConfig:
                  'a non-negative integer')
         _require(self.weight_dtype in ('float64', 'float32'), 'weight_dtype',
                  self.weight_dtype, "'float64' or 'float32'")
+        _require(isinstance(self.widths, str), 'widths', self.widths,
+                 "a string of comma-separated widths ('' for none)")
+        self.width_values()  # validates
+
+    def width_values(self) -> tuple[float, ...]:
+        """The parsed :attr:`widths` (empty tuple if none); ConfigError names a bad entry."""
+        text = self.widths.strip()
+        if not text:
+            return ()
+        out = []
+        for i, part in enumerate(text.split(',')):
+            try:
+                value = float(part)
+            except ValueError:
+                value = math.nan
+            _require(math.isfinite(value) and value > 0.0, f'widths[{i}]', part.strip(),
+                     'a finite width > 0')
+            out.append(value)
+        return tuple(out)
 
 
 READINGS = ('text', 'code')

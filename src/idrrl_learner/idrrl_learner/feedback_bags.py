@@ -30,10 +30,12 @@ Reading states (:class:`StateDecoder`)
     :class:`~idrrl_learner.feedback.EpisodeStates` (log time and state per step, the action
     taken in it, and the bag's time range). :class:`MazeDecoder` reads ``/maze/pose`` (+ the
     actions from ``/maze/cmd_vel``); :class:`ArmDecoder` joins ``/joint_states`` and
-    ``/ball/odom`` by header stamp into the arm's 12-dim state (+ the actions from the
-    acceleration commands). :class:`BagEpisodeSource` is the feedback source over a bags root:
-    ``source(run_id, episode)`` finds ``<bags_root>/<run_id>/<episode:05d>`` through the run
-    index (or the directory of an unindexed episode) and reads it, with an LRU cache.
+    ``/ball/odom`` by header stamp into the state of an arm task
+    (:mod:`idrrl_learner.arm_tasks`: the text's 12 variables or the code's 9), + the actions
+    from the acceleration commands. :class:`BagEpisodeSource` is the feedback source over a
+    bags root: ``source(run_id, episode)`` finds ``<bags_root>/<run_id>/<episode:05d>``
+    through the run index (or the directory of an unindexed episode) and reads it, with an
+    LRU cache.
 """
 
 from __future__ import annotations
@@ -62,6 +64,7 @@ from arm_sim.recording import (
     qos_profile_dict,
     salvage,
 )
+from idrrl_learner.arm_tasks import ArmTask, arm_task
 from idrrl_learner.domains.maze import action_velocities, wrap_angle
 from idrrl_learner.feedback import EpisodeStates, FeedbackSourceError
 
@@ -349,59 +352,58 @@ class MazeDecoder:
 
 
 class ArmDecoder:
-    """``/joint_states`` + ``/ball/odom`` (equal header stamps) -> the arm's 12-dim state.
+    """``/joint_states`` + ``/ball/odom`` (equal header stamps) -> the state of an arm task.
 
-    State order as ``arm_sim.physics.STATE_NAMES``: the angles of joints 2-5 (by name from the
-    JointState), their velocities, the ball's x, y (odometry pose) and vx, vy (twist). A
-    state's log time is the later of its two messages'. The action of a state is read from
-    the acceleration command following it (entry ``k`` = +a: action ``2k``; -a: ``2k + 1``).
+    The state is the task's declared list of fields (``task.layout``,
+    :class:`idrrl_learner.arm_tasks.StateLayout`; default the text's task, 12 variables as
+    ``arm_sim.physics.STATE_NAMES``: the angles of joints 2-5, their velocities, the ball's x,
+    y and vx, vy; the code's task: the angles of joints 2-6 and the ball, 9). Joints are found
+    by name in the JointState; a message without all of them is skipped. A state's log time is
+    the later of its two messages'. The action of a state is read from the acceleration
+    command following it (entry ``k`` = +a: action ``2k``; -a: ``2k + 1``; all zero: the code
+    task's no-op, none in the text's).
     """
 
-    n_states = 12
-
-    def __init__(self) -> None:
-        from arm_sim.physics import USED_JOINTS
-
-        self.joints = tuple(USED_JOINTS)
+    def __init__(self, task: ArmTask | None = None) -> None:
+        self.task = task if task is not None else arm_task('text')
+        self.layout = self.task.layout
+        self.n_states = self.task.n_states
+        self.joints = self.layout.joints
         self.topics = (ifc.JOINT_STATES, ifc.BALL_ODOM, ifc.COMMANDS)
 
     def decode(self, messages: dict[str, list[Message]], start_ns: int,
                end_ns: int) -> EpisodeStates:
-        joints: dict[int, tuple[int, np.ndarray]] = {}
+        layout = self.layout
+        joints: dict[int, tuple[int, list[float]]] = {}
         for m in messages.get(ifc.JOINT_STATES, []):
             names = list(m.msg.name)
-            try:
-                idx = [names.index(j) for j in self.joints]
-            except ValueError:
+            index = {n: i for i, n in enumerate(names)}
+            if any(j not in index for j in self.joints):
                 continue
             pos = np.asarray(m.msg.position, dtype=np.float64)
             vel = np.asarray(m.msg.velocity, dtype=np.float64)
             if len(pos) < len(names) or len(vel) < len(names):
                 continue
             joints[_stamp_ns(m.msg.header)] = (m.log_time_ns,
-                                               np.concatenate([pos[idx], vel[idx]]))
-        rows: list[tuple[int, np.ndarray]] = []
+                                               layout.joint_values(index, pos, vel))
+        rows: list[tuple[int, list[float]]] = []
         for m in messages.get(ifc.BALL_ODOM, []):
             stamp = _stamp_ns(m.msg.header)
             got = joints.get(stamp)
             if got is None:
                 continue
             p, t = m.msg.pose.pose.position, m.msg.twist.twist.linear
-            ball = np.array([p.x, p.y, t.x, t.y], dtype=np.float64)
-            rows.append((max(got[0], m.log_time_ns), np.concatenate([got[1], ball])))
+            rows.append((max(got[0], m.log_time_ns),
+                         got[1] + layout.ball_values(p.x, p.y, t.x, t.y)))
         rows.sort(key=lambda r: r[0])
         stamps = np.array([r[0] for r in rows], dtype=np.int64)
-        states = np.array([r[1] for r in rows], dtype=np.float64).reshape(-1, 12)
+        states = np.array([r[1] for r in rows], dtype=np.float64).reshape(-1, self.n_states)
         actions = np.full(len(rows), -1, dtype=np.int64)
         for m in messages.get(ifc.COMMANDS, []):
-            data = np.asarray(m.msg.data, dtype=np.float64)
             i = _latest_index(stamps, m.log_time_ns)
-            if i < 0 or data.shape != (len(self.joints),) or not np.all(np.isfinite(data)):
-                continue
-            k = int(np.argmax(np.abs(data)))
-            if data[k] == 0.0:
-                continue
-            actions[i] = 2 * k + (0 if data[k] > 0 else 1)
+            action = self.task.action_of_command(m.msg.data) if i >= 0 else None
+            if action is not None:
+                actions[i] = action
         return EpisodeStates(stamps, states, actions, start_ns, end_ns)
 
 

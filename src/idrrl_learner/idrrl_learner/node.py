@@ -1,8 +1,9 @@
 """The ``learner`` ROS 2 node: the arm's topics in, IDRRL (or DRRL, Q-learning) out.
 
 A thin adapter over :class:`~idrrl_learner.online.OnlineLearner`: it turns the simulator's
-messages (contract: :mod:`arm_sim.interfaces`) into 12-dim states and transitions, and the
-learner's actions into acceleration commands. Everything it learns, and the run directory it
+messages (contract: :mod:`arm_sim.interfaces`) into states and transitions of the task of
+parameter ``task`` (12-dim for ``text``, 9-dim for ``code``), and the learner's actions into
+acceleration commands. Everything it learns, and the run directory it
 keeps (``episodes.csv``, ``checkpoint.npz``, ``learner.json``, ``demonstrations.npz``), is the
 online learner's.
 
@@ -10,8 +11,9 @@ Topics (names, types and QoS from :mod:`arm_sim.interfaces`):
 
 * in: ``/joint_states`` (sensor_msgs/JointState), ``/ball/odom`` (nav_msgs/Odometry),
   ``/reward`` (geometry_msgs/Vector3Stamped: x reward, y status, z episode), QoS 'state';
-* out: ``/acceleration_controller/commands`` (std_msgs/Float64MultiArray, 4 accelerations in
-  rad/s^2 for joint_2_l .. joint_5_b, one of them +-0.5), QoS 'command'.
+* out: ``/acceleration_controller/commands`` (std_msgs/Float64MultiArray, QoS 'command'):
+  ``text``: 4 accelerations in rad/s^2 for joint_2_l .. joint_5_b, one of them +-0.5;
+  ``code``: 5 for joint_2_l .. joint_6_t, one of them +-0.5, or all 0 for the no-op.
 
 Assembling a step. The three messages of one simulator step carry the same ``header.stamp``;
 a step is assembled only from three messages with equal stamps (:class:`StepAssembler`).
@@ -23,12 +25,17 @@ simulator repeats its state while it waits for a command) and is dropped as
 used stamp is dropped as 'stale' -- unless its status is START: a simulator that restarted
 (or restarts its clock per episode) begins a new timeline, and the buffer starts over.
 
-State: joint angles and velocities are taken by joint NAME (``arm_sim.physics.USED_JOINTS``),
-not by position in the message, then ball x, y, vx, vy (``arm_sim.physics`` STATE order).
+State: the declared list of state fields of the task (:class:`idrrl_learner.arm_tasks.StateLayout`,
+the task spec's ``state_names``), chosen by the parameter ``task``, which must be the
+simulator's: ``text`` (default; :mod:`arm_sim.physics`): the angles and velocities of
+``joint_2_l .. joint_5_b``, then ball x, y, vx, vy; ``code`` (:mod:`arm_sim.task_code`, the
+author's code): the angles of ``joint_2_l .. joint_6_t``, then ball x, y, vx, vy, and 11
+actions (10 with ``noop:=false``). Joint values are taken by joint NAME, not by position in
+the message.
 
-Validation: every message is checked (finite values, lengths, all four joints present exactly
-once, a known status, an integral episode number, a valid stamp); a bad one is dropped and
-counted per reason (:attr:`LearnerNode.drops`), with a warning at most every few seconds per
+Validation: every message is checked (finite values, lengths, every joint of the state present
+exactly once, a known status, an integral episode number, a valid stamp); a bad one is dropped
+and counted per reason (:attr:`LearnerNode.drops`), with a warning at most every few seconds per
 reason. Nothing a message holds can stop the node.
 
 Episodes: status START begins an episode (a running one is first aborted: recorded, not
@@ -94,8 +101,6 @@ from rclpy.task import Future
 from rclpy.utilities import remove_ros_args
 
 from arm_sim import interfaces
-from arm_sim.env import arm_spec
-from arm_sim.physics import USED_JOINTS, ArmParams, action_accelerations
 from arm_sim.runtime import (
     DEFAULT_EXECUTOR,
     EXECUTOR_HELP,
@@ -105,6 +110,7 @@ from arm_sim.runtime import (
     wait_for_acks,
 )
 from idrrl_learner.annotations import ANNOTATION_TOPIC, annotation_qos_profile
+from idrrl_learner.arm_tasks import TASKS, ArmTask, StateLayout, arm_task
 from idrrl_learner.config import flat_fields, from_flat_dict
 from idrrl_learner.demonstrations import Demonstrations
 from idrrl_learner.errors import ConfigError, IdrrlError
@@ -132,6 +138,12 @@ ARM_TILE_DEFAULTS: dict[str, Any] = {
 
 # Parameters of the node itself (not of what is learned): name -> (type, default, help).
 NODE_PARAMETERS: dict[str, tuple[type, Any, str]] = {
+    'task': (str, 'text', "The arm's task, as the simulator's task parameter: 'text' (the "
+             "thesis's text: 12-dim state, 8 actions, commands of 4 accelerations) or 'code' "
+             "(the author's code: the 5 joint angles and the ball, 9-dim, 11 actions, commands "
+             'of 5 accelerations, the no-op all zero).'),
+    'noop': (bool, True, "Task 'code' only: the task has the no-op action (as the simulator's "
+             'noop); false: 10 actions.'),
     'runs_root': (str, 'runs', 'Directory holding one subdirectory per run.'),
     'run_id': (str, '', 'Name of the run directory; empty: a new id from the UTC time and pid.'
                ' Required with resume.'),
@@ -262,8 +274,12 @@ def _finite(values: Sequence[float], reason: str, what: str) -> np.ndarray:
     return np.array(values, dtype=np.float64)
 
 
-def parse_joint_state(msg: Any) -> np.ndarray:
-    """Angles then velocities of ``USED_JOINTS`` (found by name), shape (8,)."""
+TEXT_LAYOUT = arm_task('text').layout
+
+
+def parse_joint_state(msg: Any, layout: StateLayout = TEXT_LAYOUT) -> np.ndarray:
+    """The joint fields of ``layout`` (joints found by name; default the text's: angles then
+    velocities of joint_2_l .. joint_5_b, shape (8,))."""
     names = list(msg.name)
     pos, vel = list(msg.position), list(msg.velocity)
     if len(pos) != len(names) or len(vel) != len(names):
@@ -272,18 +288,18 @@ def parse_joint_state(msg: Any) -> np.ndarray:
     if len(set(names)) != len(names):
         raise Rejected('duplicate_joint', f'joint names repeat: {names}')
     index = {n: i for i, n in enumerate(names)}
-    missing = [j for j in USED_JOINTS if j not in index]
+    missing = [j for j in layout.joints if j not in index]
     if missing:
         raise Rejected('missing_joint', f'joints {missing} missing from {names}')
-    rows = [index[j] for j in USED_JOINTS]
-    return _finite([pos[i] for i in rows] + [vel[i] for i in rows], 'non_finite',
-                   f'joint state of {list(USED_JOINTS)}')
+    return _finite(layout.joint_values(index, pos, vel), 'non_finite',
+                   f'joint state of {list(layout.joints)}')
 
 
-def parse_ball(msg: Any) -> np.ndarray:
-    """Ball x, y (m, plate frame) and vx, vy (m/s), shape (4,)."""
+def parse_ball(msg: Any, layout: StateLayout = TEXT_LAYOUT) -> np.ndarray:
+    """The ball fields of ``layout`` (default all four: x, y in m, plate frame, and vx, vy in
+    m/s, shape (4,))."""
     p, v = msg.pose.pose.position, msg.twist.twist.linear
-    return _finite([p.x, p.y, v.x, v.y], 'non_finite', 'ball odometry')
+    return _finite(layout.ball_values(p.x, p.y, v.x, v.y), 'non_finite', 'ball odometry')
 
 
 def parse_reward(msg: Any) -> RewardPart:
@@ -369,7 +385,6 @@ class LearnerNode(Node):
         self._finished = False
         self._sim_episode: int | None = None
         self._pending_cmd: Any = None
-        self._arm = ArmParams()
         self.learner: OnlineLearner | None = None
         self.feedback: LiveFeedback | None = None
         self.feedback_installed: Ready | None = None
@@ -412,7 +427,8 @@ class LearnerNode(Node):
             msg = (f'command_subscribers = {self.command_subscribers} is invalid: expected >= 1 '
                    '(the simulator)')
             raise ConfigError(msg)
-        spec = arm_spec()
+        self.task = self._read_task(values)
+        spec = self.task.spec
         runs_root = Path(str(values['runs_root'])).expanduser()
         run_id = str(values['run_id'])
         keep = str(values['keep_checkpoints'])
@@ -447,25 +463,33 @@ class LearnerNode(Node):
             source = (f'demonstrations from {values["demo_file"]}' if demos is not None else
                       f'{config.demo_episodes} Q-learning demonstration episodes first'
                       if config.needs_demonstrations else 'no demonstrations')
-            log.info(f'new run {run_dir.path}: algo {config.algo}, reducer {config.reducer}, '
-                     f'{source}, seed {config.seed}')
+            log.info(f'new run {run_dir.path}: task {self.task.name} ({spec.n_states} state '
+                     f'variables, {spec.n_actions} actions), algo {config.algo}, reducer '
+                     f'{config.reducer}, {source}, seed {config.seed}')
         qos = interfaces.qos_profile(interfaces.STATE_QOS)
         topics = interfaces.TOPICS_BY_NAME
         self._assembler = StepAssembler(
             ('joints', 'ball', 'reward'),
             is_restart=lambda parts: parts['reward'].status == interfaces.STATUS_START,
             on_drop=self._drop)
-        for topic, part, parse in ((interfaces.JOINT_STATES, 'joints', parse_joint_state),
-                                   (interfaces.BALL_ODOM, 'ball', parse_ball),
+        layout = self.task.layout
+
+        def joints(msg: Any) -> np.ndarray:
+            return parse_joint_state(msg, layout)
+
+        def ball(msg: Any) -> np.ndarray:
+            return parse_ball(msg, layout)
+
+        for topic, part, parse in ((interfaces.JOINT_STATES, 'joints', joints),
+                                   (interfaces.BALL_ODOM, 'ball', ball),
                                    (interfaces.REWARD, 'reward', parse_reward)):
             self.create_subscription(interfaces.message_class(topics[topic].type_name), topic,
                                      self._callback(part, parse), qos)
         self._cmd_type = interfaces.message_class(topics[interfaces.COMMANDS].type_name)
-        # The 8 commands, built once (not a message and a list per step). Message objects, not
-        # rclpy's serialize_message bytes: those carry uninitialised alignment padding.
-        self._commands = [self._cmd_type(data=[
-            float(a) for a in action_accelerations(action, self._arm)])
-            for action in range(spec.n_actions)]
+        # The task's commands, built once (not a message and a list per step). Message objects,
+        # not rclpy's serialize_message bytes: those carry uninitialised alignment padding.
+        self._commands = [self._cmd_type(data=self.task.command(action))
+                          for action in range(spec.n_actions)]
         self._cmd_pub = self.create_publisher(
             self._cmd_type, interfaces.COMMANDS,
             interfaces.qos_profile(interfaces.COMMAND_QOS))
@@ -475,6 +499,14 @@ class LearnerNode(Node):
             self._setup_feedback(values, spec, run_dir.run_id)
         if self.max_episodes and self.learner.episodes_done >= self.max_episodes:
             self._finish_run(self.learner)
+
+    @staticmethod
+    def _read_task(values: dict[str, Any]) -> ArmTask:
+        name = str(values['task'])
+        if name not in TASKS:
+            msg = f'task = {name!r} is invalid: expected one of {TASKS} (the simulator\'s task)'
+            raise ConfigError(msg)
+        return arm_task(name, noop=bool(values['noop']))
 
     def _setup_feedback(self, values: dict[str, Any], spec: Any, run_id: str) -> None:
         config = from_flat_dict(FeedbackConfig, {
@@ -501,7 +533,7 @@ class LearnerNode(Node):
             if not bag_source:
                 from idrrl_learner.feedback_bags import ArmDecoder, BagEpisodeSource
 
-                bag_source.append(BagEpisodeSource(bags_root, ArmDecoder()))
+                bag_source.append(BagEpisodeSource(bags_root, ArmDecoder(self.task)))
             return bag_source[0](run, episode)
 
         self.feedback = LiveFeedback(spec, config, source, runs=runs, log=to_log)

@@ -31,6 +31,10 @@ class TrainingLog:
     shaped_returns: np.ndarray | None = None
     # Hash-table collision metrics of the run (experiments/collisions.py), if measured.
     collisions: dict[str, Any] | None = None
+    # Greedy evaluations (greedy_lengths) after the episodes in ``greedy_after`` (K,): episode
+    # lengths in steps, shape (B, K, starts); None without evaluations.
+    greedy: np.ndarray | None = None
+    greedy_after: np.ndarray | None = None
 
     @property
     def total_steps(self) -> int:
@@ -126,3 +130,37 @@ def train(agent: ReuseAgent, env: VectorEnv, episodes: int, *, seed: int,
         if observer is not None and observer(stepped, rewards, terminated, truncated, obs2):
             break
     return log
+
+
+def greedy_lengths(agent: ReuseAgent, env: Any, starts: np.ndarray, *,
+                   seed: int = 0) -> np.ndarray:
+    """Episode length (steps) of each learner's greedy policy from each fixed start, (B, S).
+
+    Epsilon 0, no learning, the learner left exactly as it was: no update, the rows it looks
+    at not recorded as seen, and ties between greedy actions broken by a generator of this
+    call's own (seeded by ``seed``), not the agent's. ``env`` is a vector env of B copies with
+    ``reset_to(states)`` (the arm's); ``starts`` (S, ...) are its start states, each given to
+    every copy. An episode ends as in training (a fall, or ``env.max_episode_steps``).
+    """
+    b = agent.num_learners
+    if env.num_envs != b:
+        msg = f'env has {env.num_envs} copies but the agent has {b} learners'
+        raise ConfigError(msg)
+    rng = np.random.default_rng(seed)
+    out = np.zeros((b, len(starts)), dtype=np.int64)
+    for k, start in enumerate(starts):
+        obs = env.reset_to(np.repeat(np.asarray(start)[None], b, axis=0))
+        done = np.zeros(b, dtype=bool)
+        length = np.zeros(b, dtype=np.int64)
+        while not done.all():
+            q = agent.q_values(agent.features(obs, touch=False))
+            best = q == q.max(axis=1, keepdims=True)
+            actions = np.argmax(rng.random(q.shape) * best, axis=1)
+            obs, _, terminated, truncated = env.step(actions)
+            length += ~done
+            ended = terminated | truncated
+            done |= ended
+            if ended.any() and not done.all():
+                obs = env.reset_where(ended)  # a finished copy keeps stepping, ignored
+        out[:, k] = length
+    return out

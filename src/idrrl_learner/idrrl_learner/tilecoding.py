@@ -12,6 +12,10 @@ coordinates are hashed into ``memory_size`` rows with a seeded 64-bit mixing has
 tiles may then share a row (a collision), which tile coding tolerates as extra
 generalisation.
 
+With ``widths`` (:class:`~idrrl_learner.config.TileCodingConfig`) the tiles have those absolute
+sizes from the origin instead, over an unbounded space (the thesis author's arm tiling), and are
+always hashed.
+
 Each row holds one weight per action, so the values of all actions in a state cost one gather.
 """
 
@@ -48,14 +52,26 @@ class TileCoder:
             raise ConfigError(msg)
         self.cfg = cfg
         self.dims = int(low.shape[-1])
-        self.low = low
-        self.scale = cfg.intervals / (high - low)
+        widths = cfg.width_values()
+        if widths and len(widths) != self.dims:
+            msg = (f'tile widths {cfg.widths!r} give {len(widths)} widths for a '
+                   f'{self.dims}-dimensional state: give one per state variable')
+            raise ConfigError(msg)
+        # Absolute widths: tiles of those sizes from the origin over an unbounded space
+        # (nothing clipped; the box is not used), always hashed.
+        self.unbounded = bool(widths)
+        if self.unbounded:
+            self.low = np.zeros(self.dims)
+            self.scale = 1.0 / np.asarray(widths)
+        else:
+            self.low = low
+            self.scale = cfg.intervals / (high - low)
         t = np.arange(cfg.n_tilings, dtype=np.int64)[:, None]
         j = np.arange(self.dims, dtype=np.int64)[None, :]
         self._offsets = (t * (2 * j + 1)) % cfg.n_tilings  # (T, D), in 1/T of a tile
         side = cfg.intervals + 1
         tiles_per_tiling = side ** self.dims
-        self.hashed = tiles_per_tiling * cfg.n_tilings > cfg.memory_size
+        self.hashed = self.unbounded or tiles_per_tiling * cfg.n_tilings > cfg.memory_size
         if self.hashed:
             self.n_rows = int(cfg.memory_size)
             rng = np.random.default_rng(np.random.SeedSequence([cfg.hash_seed, self.dims]))
@@ -73,10 +89,7 @@ class TileCoder:
         Two states share a tile of a tiling exactly when these rows are equal; a hashed coder
         maps distinct rows to one weight row when they collide (:func:`collision_rate`).
         """
-        u = (states - self.low) * self.scale
-        np.clip(u, 0.0, float(self.cfg.intervals), out=u)
-        q = np.floor(u * self.cfg.n_tilings).astype(np.int64)
-        coords = (q[..., None, :] + self._offsets) // self.cfg.n_tilings
+        coords = self._coords(states)
         t = np.broadcast_to(np.arange(self.cfg.n_tilings, dtype=np.int64)[:, None],
                             coords.shape[:-1] + (1,))
         return np.concatenate([t, coords], axis=-1)
@@ -86,17 +99,23 @@ class TileCoder:
 
         ``states`` must already be validated (finite, right width): this is the hot path.
         """
-        u = (states - self.low) * self.scale
-        np.clip(u, 0.0, float(self.cfg.intervals), out=u)
-        q = np.floor(u * self.cfg.n_tilings).astype(np.int64)  # (..., D) in 1/T tiles
-        coords = (q[..., None, :] + self._offsets) // self.cfg.n_tilings  # (..., T, D)
+        coords = self._coords(states)
         if not self.hashed:
             return coords @ self._strides + self._tiling_base
         return self._hashed_rows(coords, self._tiling_salt)
 
+    def _coords(self, states: np.ndarray) -> np.ndarray:
+        """Tile coordinates (..., T, D) of states (..., D)."""
+        u = (states - self.low) * self.scale
+        if not self.unbounded:
+            np.clip(u, 0.0, float(self.cfg.intervals), out=u)
+        q = np.floor(u * self.cfg.n_tilings).astype(np.int64)  # (..., D) in 1/T tiles
+        # Floor division: negative coordinates of an unbounded coder tile like positive ones.
+        return (q[..., None, :] + self._offsets) // self.cfg.n_tilings
+
     def _hashed_rows(self, coords: np.ndarray, salt: np.ndarray) -> np.ndarray:
         """Row of each tile (coords (..., D), salt of its tiling broadcast to (...))."""
-        h = coords.astype(np.uint64) * self._hash_mult
+        h = coords.astype(np.uint64) * self._hash_mult  # negative coords wrap mod 2^64
         h = h.sum(axis=-1, dtype=np.uint64) + salt
         # splitmix64-style finaliser: spreads nearby tile coordinates over the table
         h ^= h >> np.uint64(30)

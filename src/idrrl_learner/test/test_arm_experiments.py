@@ -146,3 +146,40 @@ def test_demonstrations_learned_with_other_q_settings_are_cached_apart() -> None
     assert demos._q_tag('learned', ARM_Q) != demos._q_tag('learned', other)
     assert demos._q_tag('learned', ARM_Q) == demos._q_tag('learned', dataclasses.replace(ARM_Q))
     assert demos._q_tag('random', ARM_Q) == ''
+
+
+def test_fig411_code_reading_is_the_codes_task_and_learner() -> None:
+    from idrrl_learner.experiments.registry import ARM_CODE_WIDTHS, for_reading
+
+    exp = for_reading(EXPERIMENTS['fig4.11'], 'code')
+    assert exp.domain == 'arm-code' and exp.reading == 'code'
+    assert exp.max_episode_steps == 10_000 and exp.runs >= 10
+    tiles = exp.q.tiles
+    assert tiles.n_tilings == 32 and tiles.width_values() == (0.025,) * 5 + (0.03125,) * 4
+    assert tiles.widths == ARM_CODE_WIDTHS and exp.q.init_high > 0
+    idrrl = next(c for c in exp.conditions if c.algo == 'idrrl')
+    assert idrrl.demos == 'best' and idrrl.n_demo_states == 5000
+    # The cross terms: the code's task with the text's learner, and the code without the no-op.
+    cross = EXPERIMENTS['fig4.11-codetask']
+    assert cross.domain == 'arm-code' and cross.reading == 'text'
+    assert cross.q == EXPERIMENTS['fig4.11'].q
+    nonoop = EXPERIMENTS['fig4.11-nonoop']
+    assert nonoop.reading == 'code' and dict(nonoop.env_kwargs)['params'] == (('noop', False),)
+    assert for_reading(nonoop, 'code') is nonoop
+
+
+def test_fig411_code_reading_quick_run_balances_within_the_codes_plate(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / 'fig4.11-nonoop'
+    code = main(['fig4.11-nonoop', '--quick', '--jobs', '1', '--out', str(out)])
+    assert code == 0
+    summary = json.loads((out / 'summary.json').read_text())
+    assert summary['domain'] == 'arm-code' and summary['reading'] == 'code'
+    assert summary['q_config']['tiles.widths'] == EXPERIMENTS['fig4.11-nonoop'].q.tiles.widths
+    for c in summary['conditions'].values():
+        # The code's plate is 0.25 m square: a ball at rest within +-0.05 m and an arm that
+        # tilts at most ~0.5 rad/s^2 * t^2 / 2 falls within a few seconds, not within 0.3 s.
+        assert 0.3 < c['balance_s_mean'] < 10.0, c['balance_s_mean']
+        assert c['runs_balancing_60s'] == 0
+        assert c['first_60s_episode_per_run'] == [None] * summary['runs']
+    assert 'runs balancing 60 s' in (out / 'table.md').read_text()

@@ -117,46 +117,105 @@ def test_unindexed_and_unclosed_bags_are_read_broken_ones_rejected(tmp_path) -> 
         source('run1', 9)
 
 
-def test_arm_bags_are_read_as_the_12_dim_state(tmp_path) -> None:
+def write_arm_bag(path, steps) -> None:
+    """An arm episode bag of ``steps``: ``(stamp_ns, joint names, positions, velocities,
+    (x, y, vx, vy), command or None)``; the odometry 1 ns and the command 2 ns after the joint
+    state (log time)."""
     store = default_typestore()
     t = store.types
-    from arm_sim.physics import JOINT_NAMES
 
     def header(ns):
         return t['std_msgs/msg/Header'](t['builtin_interfaces/msg/Time'](ns // 10**9,
                                                                           ns % 10**9), 'x')
 
-    path = tmp_path / 'arm' / '00000'
     topics = [TopicInfo.from_spec(s) for s in ifc.TOPICS]
-    rng = np.random.default_rng(0)
-    expected = []
     with EpisodeBagWriter(path, topics, flush=FlushPolicy(fsync=False)) as w:
-        for k in range(3):
-            ns = 10**9 + k * 10**7
-            pos, vel = rng.normal(size=6), rng.normal(size=6)
-            js = t['sensor_msgs/msg/JointState'](header(ns), list(JOINT_NAMES), pos, vel,
-                                                 np.zeros(0))
+        for ns, names, pos, vel, (x, y, vx, vy), cmd in steps:
+            js = t['sensor_msgs/msg/JointState'](header(ns), list(names),
+                                                 np.asarray(pos, dtype=np.float64),
+                                                 np.asarray(vel, dtype=np.float64), np.zeros(0))
             vec = t['geometry_msgs/msg/Vector3']
-            point = t['geometry_msgs/msg/Point'](0.1 * k, -0.05, 0.0)
+            point = t['geometry_msgs/msg/Point'](x, y, 0.0)
             pose = t['geometry_msgs/msg/PoseWithCovariance'](
                 t['geometry_msgs/msg/Pose'](point, t['geometry_msgs/msg/Quaternion'](0, 0, 0, 1)),
                 np.zeros(36))
             twist = t['geometry_msgs/msg/TwistWithCovariance'](
-                t['geometry_msgs/msg/Twist'](vec(0.3, -0.2 * k, 0), vec(0, 0, 0)), np.zeros(36))
+                t['geometry_msgs/msg/Twist'](vec(vx, vy, 0), vec(0, 0, 0)), np.zeros(36))
             odom = t['nav_msgs/msg/Odometry'](header(ns), 'ball', pose, twist)
             w.write(ifc.JOINT_STATES, 'sensor_msgs/msg/JointState', ns,
                     bytes(store.serialize_cdr(js, 'sensor_msgs/msg/JointState')))
             w.write(ifc.BALL_ODOM, 'nav_msgs/msg/Odometry', ns + 1,
                     bytes(store.serialize_cdr(odom, 'nav_msgs/msg/Odometry')))
-            cmd = np.zeros(4)
-            cmd[k] = -0.5
+            if cmd is None:
+                continue
             layout = t['std_msgs/msg/MultiArrayLayout']([], 0)
             w.write(ifc.COMMANDS, 'std_msgs/msg/Float64MultiArray', ns + 2, bytes(
-                store.serialize_cdr(t['std_msgs/msg/Float64MultiArray'](layout, cmd),
-                                    'std_msgs/msg/Float64MultiArray')))
-            expected.append(np.concatenate([pos[1:5], vel[1:5], [0.1 * k, -0.05, 0.3, -0.2 * k]]))
+                store.serialize_cdr(t['std_msgs/msg/Float64MultiArray'](
+                    layout, np.asarray(cmd, dtype=np.float64)),
+                    'std_msgs/msg/Float64MultiArray')))
+
+
+def test_arm_bags_are_read_as_the_12_dim_state(tmp_path) -> None:
+    from arm_sim.physics import JOINT_NAMES
+
+    path = tmp_path / 'arm' / '00000'
+    rng = np.random.default_rng(0)
+    expected, steps = [], []
+    for k in range(3):
+        ns = 10**9 + k * 10**7
+        pos, vel = rng.normal(size=6), rng.normal(size=6)
+        cmd = np.zeros(4)
+        cmd[k] = -0.5
+        steps.append((ns, JOINT_NAMES, pos, vel, (0.1 * k, -0.05, 0.3, -0.2 * k), cmd))
+        expected.append(np.concatenate([pos[1:5], vel[1:5], [0.1 * k, -0.05, 0.3, -0.2 * k]]))
+    write_arm_bag(path, steps)
     ep = read_episode_states(path, ArmDecoder())
     np.testing.assert_allclose(ep.states, np.array(expected))
     np.testing.assert_array_equal(ep.stamps_ns, [10**9 + k * 10**7 + 1 for k in range(3)])
     # Entry k = -0.5: action 2k + 1.
     assert ep.actions.tolist() == [1, 3, 5]
+
+
+@pytest.mark.parametrize('noop', [True, False])
+def test_code_task_bags_are_read_as_the_9_dim_state(tmp_path, noop: bool) -> None:
+    """A bag of the simulator's code task (its core's states and the commands it accepts)
+    gives the code's 9 observed variables and its actions, the no-op included."""
+    from arm_sim import task_code
+    from arm_sim.physics import JOINT_NAMES
+    from arm_sim.sim_core import SimConfig, SimCore, Snapshot, action_to_command
+    from idrrl_learner.arm_tasks import arm_task
+
+    seed, n = 3, 30
+    core = SimCore(SimConfig(task='code', seed=seed, noop=noop, max_episode_steps=n))
+    task = arm_task('code', noop=noop)
+    actions = [10, 10, 9] if noop else [1, 9, 8]
+    actions += np.random.default_rng(1).integers(task.spec.n_actions, size=n - 3).tolist()
+    snaps = [o for o in core.begin() if isinstance(o, Snapshot)]
+    for a in actions:
+        snaps.append(next(o for o in core.step(a) if isinstance(o, Snapshot)))
+    order = np.random.default_rng(2).permutation(6)  # the decoder finds joints by name
+    steps = []
+    for k, snap in enumerate(snaps):
+        cmd = (action_to_command(actions[k], 0.5, layout=core.config.command_layout)
+               if k < n else None)
+        steps.append((10**9 + snap.stamp_ns, [JOINT_NAMES[i] for i in order],
+                      np.asarray(snap.joint_positions_rad)[order],
+                      np.asarray(snap.joint_velocities_rad_s)[order],
+                      (*snap.ball_position_m, *snap.ball_velocity_m_s), cmd))
+    path = tmp_path / 'code' / '00000'
+    write_arm_bag(path, steps)
+    ep = read_episode_states(path, ArmDecoder(task))
+    assert ep.states.shape == (n + 1, 9)
+    # The states of CodeArmEnv for the same seed and actions, to the bit.
+    env = task_code.CodeArmEnv(task_code.CodeArmParams(noop=noop), max_episode_steps=n)
+    obs, _ = env.reset(seed=seed)
+    expected = [obs]
+    for a in actions:
+        expected.append(env.step(a)[0])
+    np.testing.assert_array_equal(ep.states, np.array(expected))
+    # With the no-op, the all-zero command is action 10; without it, no action.
+    assert ep.actions.tolist() == actions + [-1]
+    assert task.action_of_command([0.0] * 5) == (10 if noop else None)
+    # The text's decoder finds no 4-entry command in a code bag (and no such state width).
+    text = read_episode_states(path, ArmDecoder())
+    assert text.states.shape == (n + 1, 12) and set(text.actions.tolist()) == {-1}

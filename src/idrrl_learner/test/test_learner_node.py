@@ -364,6 +364,79 @@ def test_malformed_messages_are_counted_and_never_commanded(context: Context,
         executor.shutdown()
 
 
+def test_code_task_learner_runs_the_code_task_sim(context: Context, tmp_path: Path) -> None:
+    """task 'code': 9-dim states from the 6-joint messages, 11 commands of 5 accelerations that
+    the simulator node with task 'code' (the real one) accepts, the no-op all zero."""
+    from arm_sim import task_code
+    from arm_sim.node import ArmSimNode
+    from arm_sim.sim_core import command_layout, command_to_action
+
+    steps, seed = 20, 4
+    executor = SingleThreadedExecutor(context=context)
+    sim = ArmSimNode(context=context, parameter_overrides=[
+        Parameter('task', value='code'), Parameter('seed', value=seed),
+        Parameter('max_episode_steps', value=steps),
+        Parameter('lockstep_republish_s', value=0.2)])
+    node = learner_node.LearnerNode(context=context, parameter_overrides=learner_parameters(
+        tmp_path, 'code1', task='code', max_episodes=3))
+    executor.add_node(sim)
+    executor.add_node(node)
+    try:
+        assert node.learner is not None
+        assert node.learner.spec.name == 'arm-code' and node.learner.spec.n_states == 9
+        assert node.task.layout.fields == task_code.STATE_NAMES
+        layout = command_layout('code')
+        sent = [list(m.data) for m in node._commands]
+        assert len(sent) == 11 and all(len(c) == 5 for c in sent)
+        assert [command_to_action(c, 0.5, layout=layout) for c in sent] == list(range(11))
+        assert sent[10] == [0.0] * 5  # the no-op
+        executor.spin_until_future_complete(node.done, timeout_sec=30.0)
+        assert node.done.done(), f'not done: drops {dict(node.drops)}, sim {sim.summary()}'
+        accepted, rejects = sim.commands_accepted, sim.rejects
+    finally:
+        node.destroy_node()
+        sim.destroy_node()
+        executor.shutdown()
+    assert sum(rejects.values()) == 0 and accepted == node.commands_sent > 0
+    run = RunDirectory.of(tmp_path, 'code1')
+    rows = read_episodes(run.episodes_csv)
+    # The ball starts near the middle at rest: 20 steps never drop it (truncated episodes).
+    assert [int(r['steps']) for r in rows] == [steps] * 3
+    assert json.loads(run.sidecar.read_text())['domain'] == 'arm-code'
+    # The demonstration states are the code's 9 observed numbers, as CodeArmEnv has them.
+    demos = Demonstrations.load(run.demonstrations)
+    assert demos.states.shape == (steps + 1, 9)
+    start, _ = task_code.CodeArmEnv(max_episode_steps=steps).reset(seed=seed)
+    np.testing.assert_array_equal(demos.states[0], start)
+    np.testing.assert_array_equal(demos.states[:, :5][0], 0.0)
+
+
+def test_task_parameter_is_checked(context: Context, tmp_path: Path) -> None:
+    params = learner_parameters(tmp_path, 'bad', task='swimmer')
+    with pytest.raises(learner_node.ConfigError,
+                       match=r"task = 'swimmer' is invalid: expected one of \('text', 'code'\)"):
+        learner_node.LearnerNode(context=context, parameter_overrides=params)
+
+
+def test_parsers_follow_the_declared_state_fields() -> None:
+    from idrrl_learner.arm_tasks import arm_task
+
+    layout = arm_task('code').layout
+    js = JointState(name=list(reversed(JOINT_NAMES)),
+                    position=[6.0, 5.0, 4.0, 3.0, 2.0, 1.0], velocity=[9.0] * 6)
+    np.testing.assert_array_equal(learner_node.parse_joint_state(js, layout),
+                                  [2.0, 3.0, 4.0, 5.0, 6.0])  # joint_2_l .. joint_6_t by name
+    od = Odometry()
+    od.pose.pose.position.x, od.twist.twist.linear.y = 0.1, -0.2
+    np.testing.assert_array_equal(learner_node.parse_ball(od, layout), [0.1, 0.0, 0.0, -0.2])
+    np.testing.assert_array_equal(learner_node.parse_joint_state(js),
+                                  [2.0, 3.0, 4.0, 5.0] + [9.0] * 4)  # the text's default
+    without_t = JointState(name=list(JOINT_NAMES[:5]), position=[0.0] * 5, velocity=[0.0] * 5)
+    learner_node.parse_joint_state(without_t)  # the text's task needs no joint_6_t
+    with pytest.raises(learner_node.Rejected, match=r"missing_joint: joints \['joint_6_t'\]"):
+        learner_node.parse_joint_state(without_t, layout)
+
+
 def test_step_assembler_restart_and_buffer_limit() -> None:
     drops: list[tuple[str, int]] = []
     asm = learner_node.StepAssembler(('a', 'b'), is_restart=lambda parts: parts['b'] == 'start',

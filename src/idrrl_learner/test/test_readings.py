@@ -328,12 +328,14 @@ def test_node_defaults_outside_the_bundle_are_kept() -> None:
 
 # --- the experiments in the code reading ----------------------------------------------------
 
-def test_every_chapter4_figure_but_fig411_has_a_code_reading() -> None:
+def test_every_chapter4_figure_has_a_code_reading() -> None:
+    from idrrl_learner.experiments.demos import ensure_domain
     from idrrl_learner.experiments.registry import EXPERIMENTS
     from idrrl_learner.experiments.registry import for_reading as exp_reading
 
+    ensure_domain('arm-code')
     for name in ('fig4.4', 'fig4.5', 'fig4.6', 'fig4.7', 'fig4.8', 'fig4.9', 'fig4.10',
-                 'fig4.16', 'fig4.18', 'ablation-switch'):
+                 'fig4.11', 'fig4.16', 'fig4.18', 'ablation-switch'):
         exp = exp_reading(EXPERIMENTS[name], 'code')
         assert exp.reading == 'code' and exp.domain.endswith('-code'), name
         assert exp.q.reading == 'code' and exp.q.init_high == pytest.approx(1 / 32), name
@@ -341,7 +343,7 @@ def test_every_chapter4_figure_but_fig411_has_a_code_reading() -> None:
         # Enough episodes for IDRRL to reach d = n under the code's rule.
         assert exp.episodes >= 25 * n * (n - 1) + 5 * (n - 1), name
     with pytest.raises(ConfigError, match='no code reading'):
-        exp_reading(EXPERIMENTS['fig4.11'], 'code')
+        exp_reading(EXPERIMENTS['fig4.11-deg'], 'code')
 
 
 def test_build_agent_gives_idrrl_the_code_bundle_and_unstandardised_pca(tmp_path) -> None:
@@ -379,7 +381,7 @@ def test_the_cli_runs_a_figure_in_the_code_reading(tmp_path, capsys) -> None:
     assert summary['idrrl_config']['top_level'] == 'raw'
     assert summary['q_config']['init_high'] == pytest.approx(1 / 32)
     assert summary['q_config']['epsilon'] == 0.2  # --q.* reaches every condition
-    assert main(['fig4.11', '--reading', 'code', '--out', str(tmp_path / 'n')]) == 1
+    assert main(['fig4.11-deg', '--reading', 'code', '--out', str(tmp_path / 'n')]) == 1
     assert 'no code reading' in capsys.readouterr().err
 
 

@@ -214,3 +214,72 @@ def test_bad_box_raises(low: list[float], high: list[float], match: str) -> None
 def test_bad_tiling_config_raises(kw: dict[str, object], match: str) -> None:
     with pytest.raises(ConfigError, match=match):
         TileCoder(np.zeros(2), np.ones(2), TileCodingConfig(**kw))  # type: ignore[arg-type]
+
+
+# --- absolute widths (the thesis author's arm tiling) ------------------------------------------
+
+def _width_coder(widths: str, n_tilings: int = 1, dims: int = 2) -> TileCoder:
+    cfg = TileCodingConfig(n_tilings=n_tilings, intervals=4, widths=widths, memory_size=2**16)
+    return TileCoder(np.full(dims, -1.0), np.full(dims, 1.0), cfg)
+
+
+def test_widths_tile_from_the_origin_with_floor_on_both_sides() -> None:
+    coder = _width_coder('0.025,0.5')
+    assert coder.hashed and coder.unbounded
+    keys = coder.tile_keys(np.array([[0.0125, 0.2], [0.026, 0.6], [-0.001, -0.2],
+                                     [-0.0251, -0.5]]))
+    # (tiling, coord of variable 0, coord of variable 1) for one tiling.
+    np.testing.assert_array_equal(keys[:, 0, 1:], [[0, 0], [1, 1], [-1, -1], [-2, -1]])
+
+
+def test_widths_do_not_clip_outside_the_box() -> None:
+    """A box coder merges everything beyond its faces; absolute widths keep tiling."""
+    far = np.array([[50.0, 0.0], [50.1, 0.0]])
+    box = TileCoder(np.full(2, -1.0), np.full(2, 1.0),
+                    TileCodingConfig(n_tilings=4, intervals=4, memory_size=2**16))
+    assert np.array_equal(box.indices(far[:1]), box.indices(far[1:]))
+    wide = _width_coder('0.025,0.025', n_tilings=4)
+    shared = np.isin(wide.indices(far[:1]), wide.indices(far[1:])).sum()
+    assert shared == 0
+    assert wide.indices(far).max() < wide.n_rows and wide.indices(far).min() >= 0
+
+
+def test_widths_give_t_offset_tilings_of_that_size() -> None:
+    """With T tilings, states 1/T of a width apart share T - 1 tiles, a width apart none."""
+    coder = _width_coder('0.1', n_tilings=8, dims=1)
+    a = np.array([[0.0]])
+    for k in range(9):
+        b = np.array([[k * 0.1 / 8 + 1e-12]])
+        shared = (coder.tile_keys(a) == coder.tile_keys(b)).all(axis=-1).sum()
+        assert shared == 8 - k
+
+
+def test_bad_widths_are_named() -> None:
+    with pytest.raises(ConfigError, match=r"widths\[1\].*'x'"):
+        TileCodingConfig(widths='0.1,x')
+    with pytest.raises(ConfigError, match=r'widths\[0\]'):
+        TileCodingConfig(widths='-0.1')
+    with pytest.raises(ConfigError, match='3 widths for a 2-dimensional state'):
+        _width_coder('0.1,0.1,0.1')
+
+
+def test_widths_reach_q_learning_and_the_raw_top_level_only() -> None:
+    from idrrl_learner.agents import IDRRLAgent, QLearningAgent
+    from idrrl_learner.config import IDRRLConfig, QLearningConfig
+    from idrrl_learner.domains import make_env
+    from idrrl_learner.reducers import PCAReducer
+
+    spec = make_env('mc3d').spec
+    q = QLearningConfig(tiles=TileCodingConfig(n_tilings=4, intervals=4,
+                                               widths='0.1,0.1,0.01,0.01', memory_size=2**12))
+    agent = QLearningAgent(spec, q)
+    assert agent.levels[0].coder.unbounded
+    np.testing.assert_allclose(agent.levels[0].coder.scale, [10, 10, 100, 100])
+    rng = np.random.default_rng(0)
+    demos = rng.uniform(spec.state_low, spec.state_high, size=(200, 4))
+    reducer = PCAReducer().fit(demos)
+    cfg = IDRRLConfig(q=q, top_level='raw')
+    idrrl = IDRRLAgent(spec, cfg, reducer)
+    assert [lv.coder.unbounded for lv in idrrl.levels] == [False, False, False, True]
+    text = IDRRLAgent(spec, IDRRLConfig(q=q), reducer)  # top level over codes: no widths
+    assert not any(lv.coder.unbounded for lv in text.levels)

@@ -664,8 +664,9 @@ class EpisodeBag:
     from the run index of the parent directory (else a numeric directory name), else None.
     ``start_ns``/``end_ns`` are the first and last log time (both 0 for a bag without
     messages). ``tracks`` has one :class:`TopicTrack` per topic, in the order the bag
-    registered them. See the module docstring for how the index is built and what
-    ``salvaged`` means.
+    registered them. ``custom_data`` is the ``custom_data`` of its ``metadata.yaml`` (the
+    recorder's ``run_id``, ``episode``, ``domain``, ...; empty without one). See the module
+    docstring for how the index is built and what ``salvaged`` means.
     """
 
     def __init__(self, path: str | os.PathLike[str], *, run_id: str | None = None,
@@ -754,6 +755,11 @@ class EpisodeBag:
                    f'{"; ".join(warnings)}')
             raise BagOpenError(msg)
         self.tracks = tracks
+        # What the writer noted about the episode (the recorder's run_id, episode, domain, ...);
+        # empty for a bag without metadata.yaml (salvaged).
+        custom = metadata.get('custom_data') if metadata is not None else None
+        self.custom_data: dict[str, str] = (
+            {str(k): str(v) for k, v in custom.items()} if isinstance(custom, dict) else {})
         nonempty = [t.stamps_ns for t in tracks.values() if t.count]
         if nonempty:
             starts.append(min(int(s[0]) for s in nonempty))

@@ -7,6 +7,10 @@ go through the recorder's own pipeline (:class:`arm_sim.recording.MessageInspect
 :class:`~arm_sim.recording.EpisodeSplitter`, :class:`~arm_sim.recording.EpisodeBagWriter`,
 :class:`~arm_sim.recording.RunIndex`). Bag (log) time is the sim time of each step, as a
 recorder with ``use_sim_time`` writes it, so bag time and header stamps agree.
+
+``task='code'`` records the simulator's code task (:mod:`arm_sim.task_code`) instead, with
+5-entry commands, and marks the bags' metadata with ``domain: arm-code`` as the recorder's
+``domain`` parameter does.
 """
 
 from __future__ import annotations
@@ -20,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from arm_sim import interfaces as ifc
+from arm_sim import task_code
 from arm_sim.physics import JOINT_NAMES, N_ACTIONS
 from arm_sim.recording import (
     CloseEpisode,
@@ -35,6 +40,7 @@ from arm_sim.recording import (
     open_run,
 )
 from arm_sim.sim_core import (
+    CommandLayout,
     EpisodeEvent,
     SimConfig,
     SimCore,
@@ -98,11 +104,13 @@ class _Messages:
         msg = self.types['std_msgs/msg/String'](event.to_json())
         return ifc.EPISODE_EVENTS, 'std_msgs/msg/String', self._ser(msg, 'std_msgs/msg/String')
 
-    def command(self, action: int, accel_rad_s2: float) -> tuple[str, str, bytes]:
+    def command(self, action: int, accel_rad_s2: float,
+                commands: CommandLayout | None = None) -> tuple[str, str, bytes]:
         t = self.types
         layout = t['std_msgs/msg/MultiArrayLayout']([], 0)
-        msg = t['std_msgs/msg/Float64MultiArray'](
-            layout, np.array(action_to_command(action, accel_rad_s2)))
+        values = (action_to_command(action, accel_rad_s2) if commands is None
+                  else action_to_command(action, accel_rad_s2, layout=commands))
+        msg = t['std_msgs/msg/Float64MultiArray'](layout, np.array(values))
         return ifc.COMMANDS, 'std_msgs/msg/Float64MultiArray', self._ser(
             msg, 'std_msgs/msg/Float64MultiArray')
 
@@ -133,6 +141,29 @@ def balancing_action(state: np.ndarray, rng: np.random.Generator, noise: float,
     return 2 * joint + (0 if pitch_err > 0 else 1)
 
 
+def code_balancing_action(sim: np.ndarray, rng: np.random.Generator, noise: float,
+                          gain: float = 4.0, noop: bool = True) -> int:
+    """:func:`balancing_action` for the code task's 14 simulation numbers
+    (:mod:`arm_sim.task_code`: pitch = u + b - l drives x, roll = r + t drives y, g = 9.8)."""
+    n_actions = 11 if noop else 10
+    if rng.random() < noise:
+        return int(rng.integers(n_actions))
+    q, w = sim[task_code.Q], sim[task_code.W]
+    x, v = sim[task_code.BALL_P], sim[task_code.BALL_V]
+    pitch, roll = task_code.plate_angles(q)
+    pitch_rate, roll_rate = w[1] + w[3] - w[0], w[2] + w[4]
+    want = np.clip((-gain * gain * x - 2.0 * gain * v) / 9.8, -0.5, 0.5)
+    pitch_err = 5.0 * (math.asin(want[0]) - pitch) - pitch_rate
+    roll_err = 5.0 * (math.asin(want[1]) - roll) - roll_rate
+    if abs(pitch_err) >= abs(roll_err):
+        joint = int(rng.choice([0, 1, 3]))  # l (pitch - l), u or b
+        sign = pitch_err if joint else -pitch_err
+    else:
+        joint = 2 if rng.random() < 0.5 else 4  # r or t: roll
+        sign = roll_err
+    return 2 * joint + (0 if sign > 0 else 1)
+
+
 def _simulate(config: SimConfig, noise: float, gain: float,
               seed: int) -> Iterator[tuple[int, str, str, bytes]]:
     """``(stamp_ns, topic, type, cdr)`` of every message the node would publish."""
@@ -151,15 +182,20 @@ def _simulate(config: SimConfig, noise: float, gain: float,
                     yield item.stamp_ns, topic, type_name, raw
         if core.done:
             return
-        action = balancing_action(core.state, rng, noise, gain)
-        yield (last_stamp, *ser.command(action, config.accel_rad_s2))
+        if config.task == 'code':
+            action = code_balancing_action(core.state, rng, noise, gain, config.noop)
+            yield (last_stamp, *ser.command(action, config.accel_rad_s2,
+                                            config.command_layout))
+        else:
+            action = balancing_action(core.state, rng, noise, gain)
+            yield (last_stamp, *ser.command(action, config.accel_rad_s2))
         outputs = core.step(action)
 
 
 def record_arm_run(bags_root: str | os.PathLike[str], run_id: str = 'sample', *,
                    episodes: int = 3, max_episode_steps: int = 300, seed: int = 0,
                    noise: float = 0.35, gain: float = 4.0,
-                   leave_last_open: bool = False) -> Path:
+                   leave_last_open: bool = False, task: str = 'text') -> Path:
     """Record ``episodes`` arm episodes into ``<bags_root>/<run_id>`` and return the run dir.
 
     Args:
@@ -174,9 +210,11 @@ def record_arm_run(bags_root: str | os.PathLike[str], run_id: str = 'sample', *,
             for several seconds before a fall.
         leave_last_open: Stop like a killed recorder: the last episode's bag is flushed but not
             closed (no summary, no ``metadata.yaml``) and not entered in the run index.
+        task: The simulator's task, ``'text'`` or ``'code'`` (bags marked ``domain:
+            arm-code``).
     """
     config = SimConfig(seed=seed, max_episodes=episodes, max_episode_steps=max_episode_steps,
-                       ball_start='random', lockstep_republish_s=0.0)
+                       ball_start='random', lockstep_republish_s=0.0, task=task)
     run = open_run(bags_root, run_id)
     inspector = MessageInspector()
     # Arrival times are sim times: no hurry. An existing run is continued with new numbers.
@@ -202,6 +240,8 @@ def record_arm_run(bags_root: str | os.PathLike[str], run_id: str = 'sample', *,
                 custom = {'run_id': run.run_id, 'episode': str(act.number),
                           'sim_episode': '' if act.sim_episode is None else str(act.sim_episode),
                           'partial': str(act.partial).lower()}
+                if task == 'code':
+                    custom['domain'] = task_code.DOMAIN_NAME
                 writers[act.number] = EpisodeBagWriter(run.episode_path(act.number), topics,
                                                        flush=policy, custom_data=custom)
             elif isinstance(act, WriteMessage):

@@ -18,7 +18,9 @@ Built in:
 
 * :class:`ArmView` (bags with ``/joint_states`` and ``/ball/odom``): a side view of the MH5F's
   links with the plate, and a top view of the 0.5 m x 0.25 m plate with the ball, its
-  velocity and the downhill direction (Eq. 3.4-3.6);
+  velocity and the downhill direction (Eq. 3.4-3.6); for a bag of the simulator's code task
+  (metadata ``custom_data`` ``domain: arm-code``, the recorder's ``domain`` parameter) the
+  0.25 m square plate and the code's tilt (:mod:`arm_sim.task_code`);
 * :class:`StatePlotView` (any bag): the numeric fields of one topic plotted over time, with a
   cursor at the playhead;
 * :class:`RawView` (any bag): the message of one topic at the playhead, field by field, or
@@ -47,6 +49,7 @@ from PySide6.QtWidgets import (
 )
 
 from arm_sim import interfaces as ifc
+from idrrl_common.errors import ConfigError
 
 # Topics of this many messages or fewer are plotted whole (at most MAX_SAMPLES of them
 # decoded); larger ones in a window of WINDOW_MESSAGES around the playhead.
@@ -115,32 +118,80 @@ def _arm_params() -> Any:
     return ArmParams()
 
 
+ARM_TASKS = ('text', 'code')
+
+
+def arm_task_of(bag: Any) -> str:
+    """``'code'`` for a bag of the simulator's code task (metadata ``custom_data``
+    ``domain: arm-code``), else ``'text'``."""
+    from arm_sim.task_code import DOMAIN_NAME
+
+    custom = getattr(bag, 'custom_data', None)
+    return 'code' if isinstance(custom, dict) and custom.get('domain') == DOMAIN_NAME else 'text'
+
+
+def _tilted(x_tilt: float, y_tilt: float) -> np.ndarray:
+    """Plate to world rotation (3, 3) lowering the +x edge by ``x_tilt`` and the +y edge by
+    ``y_tilt`` (the convention of :func:`arm_sim.physics.plate_pose`)."""
+    cx, sx, cy, sy = math.cos(x_tilt), math.sin(x_tilt), math.cos(y_tilt), math.sin(y_tilt)
+    about_y = np.array([[cx, 0.0, sx], [0.0, 1.0, 0.0], [-sx, 0.0, cx]])
+    about_x = np.array([[1.0, 0.0, 0.0], [0.0, cy, sy], [0.0, -sy, cy]])
+    return about_y @ about_x
+
+
 class ArmState:
-    """What the arm view draws, computed from one /joint_states and one /ball/odom message."""
+    """What the arm view draws, computed from one /joint_states and one /ball/odom message.
+
+    ``task`` (:data:`ARM_TASKS`) is the simulator's: ``'text'`` (Eq. 3.4: the ball's x follows
+    roll = u + b, y pitch = l + r; a 0.5 m x 0.25 m plate) or ``'code'`` (x follows pitch =
+    u + b - l, y roll = r + t; a 0.25 m square plate). ``x_tilt_rad`` / ``y_tilt_rad`` are the
+    angles that send the ball along x / y. Both draw the same MH5F links.
+    """
 
     def __init__(self, joints: dict[str, float], ball_xy: tuple[float, float] | None,
-                 ball_v: tuple[float, float] | None) -> None:
+                 ball_v: tuple[float, float] | None, task: str = 'text') -> None:
         from arm_sim.physics import (
             JOINT_NAMES,
             USED_JOINT_INDICES,
+            link_points,
             plate_angles,
             plate_pose,
             side_view_points,
         )
 
+        if task not in ARM_TASKS:
+            msg = f'task = {task!r} is invalid: expected one of {ARM_TASKS}'
+            raise ConfigError(msg)
         params = _arm_params()
+        self.task = task
         self.q = np.array([float(joints.get(n, 0.0)) for n in JOINT_NAMES])
-        pitch, roll = plate_angles(self.q[list(USED_JOINT_INDICES)])
-        self.pitch_rad, self.roll_rad = float(pitch), float(roll)
         self.side = side_view_points(self.q, params.geometry)  # (7, 2): x forward, z up
-        pose = plate_pose(self.q, params)
-        self.plate_side = pose.corners_m[:, [0, 2]]
-        self.plate_half = params.plate_half_sizes_m
+        if task == 'code':
+            from arm_sim import task_code
+
+            pitch, roll = task_code.plate_angles(self.q[list(task_code.JOINT_INDICES)])
+            self.pitch_rad, self.roll_rad = float(pitch), float(roll)
+            self.x_tilt_rad, self.y_tilt_rad = self.pitch_rad, self.roll_rad
+            half = task_code.CodeArmParams().half_size_m
+            self.plate_half = (half, half)
+            centre = link_points(self.q, params.geometry)[-1]
+            rotation = _tilted(self.x_tilt_rad, self.y_tilt_rad)
+            local = np.array([[half, half, 0.0], [-half, half, 0.0], [-half, -half, 0.0],
+                              [half, -half, 0.0]])
+            corners = centre + local @ rotation.T
+        else:
+            pitch, roll = plate_angles(self.q[list(USED_JOINT_INDICES)])
+            self.pitch_rad, self.roll_rad = float(pitch), float(roll)
+            self.x_tilt_rad, self.y_tilt_rad = self.roll_rad, self.pitch_rad
+            pose = plate_pose(self.q, params)
+            centre, rotation, corners = pose.centre_m, pose.rotation, pose.corners_m
+            self.plate_half = params.plate_half_sizes_m
+        self.plate_side = corners[:, [0, 2]]
         self.ball_xy = ball_xy
         self.ball_v = ball_v
         self.ball_side: tuple[float, float] | None = None
         if ball_xy is not None:
-            world = pose.centre_m + pose.rotation @ np.array([ball_xy[0], ball_xy[1], 0.02])
+            world = centre + rotation @ np.array([ball_xy[0], ball_xy[1], 0.02])
             self.ball_side = (float(world[0]), float(world[2]))
 
     @property
@@ -243,8 +294,9 @@ class ArmCanvas(QWidget):
     @staticmethod
     def _paint_top(painter: QPainter, box: QRectF, s: ArmState) -> None:
         painter.setPen(QColor(120, 120, 120))
+        what = 'plate from above' + (' (code task)' if s.task == 'code' else '')
         painter.drawText(box, Qt.AlignmentFlag.AlignTop,
-                         f'plate from above: pitch {math.degrees(s.pitch_rad):+.1f}\u00b0, '
+                         f'{what}: pitch {math.degrees(s.pitch_rad):+.1f}\u00b0, '
                          f'roll {math.degrees(s.roll_rad):+.1f}\u00b0')
         hx, hy = s.plate_half
         margin = 1.25
@@ -256,11 +308,12 @@ class ArmCanvas(QWidget):
             return QPointF(cx + x * scale, cy - y * scale)
 
         plate = QRectF(to_px(-hx, hy), to_px(hx, -hy))
-        # Shade by tilt: positive roll lowers +x, positive pitch lowers +y (the ball's way).
+        # Shade by tilt: x_tilt lowers +x, y_tilt lowers +y (the ball's way; text: roll and
+        # pitch, code: pitch and roll).
         painter.setPen(QPen(QColor(90, 90, 110), 1))
         painter.setBrush(QBrush(QColor(220, 222, 235)))
         painter.drawRect(plate)
-        down = QPointF(math.sin(s.roll_rad), math.sin(s.pitch_rad))
+        down = QPointF(math.sin(s.x_tilt_rad), math.sin(s.y_tilt_rad))
         length = math.hypot(down.x(), down.y())
         if length > 1e-6:
             k = min(hy * 0.9, 3.0 * length) / length
@@ -289,6 +342,7 @@ class ArmView(StateView):
         self._canvas = ArmCanvas()
         self._shown: tuple[int, int] | None = None
         self.state: ArmState | None = None
+        self.task = arm_task_of(bag)
 
     @classmethod
     def accepts(cls, bag: Any) -> bool:
@@ -315,7 +369,8 @@ class ArmView(StateView):
         js = self.bag.message(ifc.JOINT_STATES, ij)
         ball = ball_state(self.bag.message(ifc.BALL_ODOM, ib)) if ib >= 0 else None
         joints = joint_positions(js)
-        self.state = ArmState(joints, ball[0] if ball else None, ball[1] if ball else None)
+        self.state = ArmState(joints, ball[0] if ball else None, ball[1] if ball else None,
+                              self.task)
         origin = self.bag.start_ns
         caption = f'/joint_states at {(js.log_time_ns - origin) / 1e9:.3f} s'
         if ball is not None:

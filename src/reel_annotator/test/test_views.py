@@ -15,6 +15,7 @@ from arm_sim.physics import JOINT_NAMES, plate_angles
 from reel_annotator import views
 from reel_annotator.bagmodel import DecodedMessage, EpisodeBag, RunSource, open_path
 from reel_annotator.views import (
+    ArmState,
     ArmView,
     RawView,
     StatePlotView,
@@ -110,6 +111,62 @@ def test_the_last_state_of_a_fallen_episode_is_off_the_plate(qtbot: Any,
     view.show_at(bag.end_ns)
     assert not view.state.on_plate  # the recorded episode ended with a fall
     assert 'off the plate' in view.widget().caption
+
+
+def test_arm_view_draws_the_code_tasks_square_plate(qtbot: Any, tmp_path: Path,
+                                                    bag: EpisodeBag) -> None:
+    """A bag of the code task (recorded with domain 'arm-code') is drawn with the code's
+    0.25 m square plate and tilt; a bag without a domain stays the text's."""
+    from arm_sim import task_code
+    from reel_annotator.sample_run import record_arm_run
+
+    text_view = ArmView(bag)
+    assert bag.custom_data['run_id'] == 'run' and 'domain' not in bag.custom_data
+    assert text_view.task == 'text'
+    run = record_arm_run(tmp_path, 'code', episodes=1, max_episode_steps=400, seed=2,
+                         task='code')
+    source = open_path(run)
+    assert isinstance(source, RunSource)
+    episode = source.open_episode(source.episodes[0].number)
+    try:
+        assert episode.custom_data['domain'] == 'arm-code'
+        view = ArmView(episode)
+        qtbot.addWidget(view.widget())
+        assert view.task == 'code'
+        view.show_at(episode.start_ns)  # the arm at rest, the plate level
+        assert view.state.plate_half == (0.125, 0.125)
+        width = np.ptp(view.state.plate_side[:, 0])
+        assert width == pytest.approx(0.25)  # the text's plate would be 0.5 m along x
+        js = episode.tracks[ifc.JOINT_STATES]
+        t = int(js.stamps_ns[js.count // 2])
+        view.show_at(t)
+        q = np.asarray(episode.latest_at(ifc.JOINT_STATES, t).msg.position)
+        pitch, roll = task_code.plate_angles(q[1:6])
+        assert (view.state.pitch_rad, view.state.roll_rad) == (float(pitch), float(roll))
+        assert (view.state.x_tilt_rad, view.state.y_tilt_rad) == (float(pitch), float(roll))
+        assert view.widget().grab().toImage().width() > 0
+        # The episode ended with a fall off the code's plate: beyond 0.125 m, within 0.25 m.
+        view.show_at(episode.end_ns)
+        x, y = view.state.ball_xy
+        assert max(abs(x), abs(y)) > 0.125 and abs(x) < 0.25
+        assert not view.state.on_plate and 'off the plate' in view.widget().caption
+    finally:
+        episode.close()
+
+
+def test_arm_state_tilts_the_plate_as_each_task_does() -> None:
+    # joint_2_l: the text's pitch (y), minus the code's pitch (x); joint_6_t: the code's roll.
+    text = ArmState({'joint_2_l': 0.1, 'joint_6_t': 0.2}, (0.0, 0.0), None)
+    assert (text.x_tilt_rad, text.y_tilt_rad) == (0.0, pytest.approx(0.1))
+    code = ArmState({'joint_2_l': 0.1, 'joint_6_t': 0.2}, (0.0, 0.0), None, task='code')
+    assert (code.x_tilt_rad, code.y_tilt_rad) == (pytest.approx(-0.1), pytest.approx(0.2))
+    level = ArmState({}, (0.0, 0.0), None, task='code')
+    tilted = ArmState({'joint_3_u': 0.2}, (0.0, 0.0), None, task='code')
+    # +x tilt lowers the +x edge: corner (+x, +y) first, (-x, +y) second (plate_pose order).
+    assert tilted.plate_side[0, 1] - tilted.plate_side[1, 1] < 0.0
+    assert level.plate_side[0, 1] == pytest.approx(level.plate_side[1, 1])
+    with pytest.raises(views.ConfigError, match="task = 'maze' is invalid"):
+        ArmState({}, None, None, task='maze')
 
 
 def test_state_plot_view_plots_numeric_fields_when_shown(qtbot: Any, bag: EpisodeBag) -> None:

@@ -59,6 +59,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help='run one Ray task per condition: alone, on a local loopback-only '
                         'instance of --jobs CPUs; with ADDRESS (auto, HOST:PORT, '
                         'ray://HOST:PORT) on that cluster (docs/setup.md, "Sweeps on Ray")')
+    p.add_argument('--eval-every', type=int, default=None, metavar='N',
+                   help='arm experiments: train in blocks of N episodes and run every '
+                        "learner's greedy policy (epsilon 0, learning off) from a fixed start "
+                        'set before the first block and after each (0: never; default: the '
+                        "experiment's, 500 for the code reading of fig4.11)")
     p.add_argument('--reading', choices=cfgmod.READINGS, default='text',
                    help="'text': the figure as the thesis's text describes it (default); "
                         "'code': as the thesis author's public code runs it (its domain "
@@ -120,11 +125,13 @@ def main(argv: list[str] | None = None) -> int:
     try:
         overrides = {k[len('idrrl.'):]: v for k, v in vars(args).items()
                      if k.startswith('idrrl.') and v is not None}
+        if args.eval_every is not None and args.eval_every < 0:
+            parser.error(f'--eval-every {args.eval_every}: expected N >= 0 (0: no evaluations)')
         idrrl = cfgmod.from_flat_dict(IDRRLConfig, {'reading': exp.reading, **overrides})
         settings = RunSettings(runs=runs, episodes=episodes, seed=args.seed, out=out,
                                quick=args.quick, jobs=args.jobs, demo_sets=args.demo_sets,
                                idrrl=idrrl, use_ray=args.ray is not None,
-                               ray_address=args.ray or None)
+                               ray_address=args.ray or None, eval_every=args.eval_every)
         summary = run_experiment(exp, settings)
     except IdrrlError as err:
         print(f'idrrl-experiment: error: {err}', file=sys.stderr)

@@ -61,8 +61,15 @@ GOOD_CODE = AcceptRule('good-code', need_goal=True, min_steps=100, max_steps=300
 """The author's code (AAAI2015.cpp): good = return > -300 from episodes of >= 100 states; with
 -1 per step and 0 at the goal that is a goal reached in 100-300 steps. (Its bad rule, -1000 <
 return < -500, is the text's 500-1000 steps.)"""
+GOOD_ARM_CODE = AcceptRule('good-arm-code', min_steps=1017)
+"""The author's arm (BallBalanceExperiment.cpp): good = return > 15. With +1 per step on the plate
+and -1000 for the fall that is an episode of at least 1,017 steps (10.17 s), or one the 100 s
+limit ended."""
+BAD_ARM_CODE = AcceptRule('bad-arm-code', max_steps=1010)
+"""Its bad rule: return < 10, i.e. a fall within 1,010 steps."""
 _RULES: dict[str, AcceptRule] = {'good': GOOD, 'bad': BAD, 'learned': LEARNED,
-                                 'good-code': GOOD_CODE}
+                                 'good-code': GOOD_CODE, 'good-arm-code': GOOD_ARM_CODE,
+                                 'bad-arm-code': BAD_ARM_CODE}
 
 
 def ensure_domain(domain: str) -> None:
@@ -73,15 +80,21 @@ def ensure_domain(domain: str) -> None:
     (package.xml); it is imported here, on first use, so that importing the learning core does
     not pay for the arm's modules.
     """
-    if domain != 'arm' or domain in known_domains():
+    if domain not in ('arm', 'arm-code') or domain in known_domains():
         return
     try:
+        from arm_sim import task_code
         from arm_sim.env import DOMAIN_NAME, ArmBalanceEnv, ArmBalanceVectorEnv
     except ImportError as err:
-        msg = (f"domain 'arm' needs the arm_sim package (src/arm_sim), which cannot be "
+        msg = (f'domain {domain!r} needs the arm_sim package (src/arm_sim), which cannot be '
                f'imported: {err}; put src/arm_sim on PYTHONPATH or install it')
         raise ConfigError(msg) from err
-    register_domain(DOMAIN_NAME, ArmBalanceEnv, ArmBalanceVectorEnv)
+    if DOMAIN_NAME not in known_domains():
+        register_domain(DOMAIN_NAME, ArmBalanceEnv, ArmBalanceVectorEnv)
+    if task_code.DOMAIN_NAME not in known_domains():
+        # The task as the thesis author's code poses it (arm_sim.task_code).
+        register_domain(task_code.DOMAIN_NAME, task_code.CodeArmEnv,
+                        task_code.CodeArmVectorEnv)
 
 
 def domain_kwargs(domain: str, pairs: tuple[tuple[str, Any], ...]) -> dict[str, Any]:
@@ -91,6 +104,8 @@ def domain_kwargs(domain: str, pairs: tuple[tuple[str, Any], ...]) -> dict[str, 
     ``arm_sim.physics.ArmParams`` (imported here, on use, like :func:`ensure_domain`).
     """
     kw = dict(pairs)
+    if domain == 'arm-code' and isinstance(kw.get('params'), tuple):
+        kw['params'] = dict(kw['params'])  # CodeArmEnv builds (and checks) its CodeArmParams
     if domain == 'arm' and isinstance(kw.get('params'), tuple):
         ensure_domain(domain)
         from arm_sim.physics import ArmParams
@@ -137,8 +152,8 @@ def make_demonstration_sets(domain: str, quality: str, n_states: int, seeds: lis
     """
     env_kw = dict(env_kwargs or {})
     if quality not in ('random', 'best', *_RULES):
-        msg = (f'unknown demonstration quality {quality!r}: expected good, good-code, bad, '
-               'learned, best or random')
+        msg = (f'unknown demonstration quality {quality!r}: expected one of '
+               f'{", ".join([*_RULES, "best", "random"])}')
         raise DemonstrationError(msg)
     ensure_domain(domain)
     label = 'best-quick' if quality == 'best' and quick else quality   # cache file name only

@@ -28,7 +28,7 @@ from idrrl_learner.experiments.demos import (
 from idrrl_learner.experiments.registry import Claim, Condition, Experiment
 from idrrl_learner.experiments.report import experiment_markdown
 from idrrl_learner.reducers import make_reducer
-from idrrl_learner.runner import TrainingLog, train
+from idrrl_learner.runner import TrainingLog, greedy_lengths, train
 
 
 @dataclass(frozen=True)
@@ -45,6 +45,9 @@ class RunSettings:
     # `jobs` CPUs, or on the cluster at `ray_address` ('auto', 'HOST:PORT', 'ray://HOST:PORT').
     use_ray: bool = False
     ray_address: str | None = None
+    # Episodes between greedy evaluations of the arm's learners (None: the experiment's
+    # eval_every; 0: none).
+    eval_every: int | None = None
 
 
 def demo_seeds(settings: RunSettings, n_sets: int) -> list[int]:
@@ -136,9 +139,15 @@ def run_condition(exp: Experiment, cond: Condition, settings: RunSettings,
         return any([o(*args) for o in observers])  # a list: every observer sees every step
 
     t0 = time.perf_counter()
-    log = train(agent, venv, settings.episodes, seed=settings.seed,
-                progress=None if bar is None else bar.update,
-                observer=observe if observers else None)
+    every = exp.eval_every if settings.eval_every is None else settings.eval_every
+    if every > 0 and exp.domain in ARM_DOMAINS:
+        log = _train_with_evaluations(exp, settings, agent, venv, every,
+                                      None if bar is None else bar.update,
+                                      observe if observers else None)
+    else:
+        log = train(agent, venv, settings.episodes, seed=settings.seed,
+                    progress=None if bar is None else bar.update,
+                    observer=observe if observers else None)
     log.collisions = probe.metrics() if probe.active else {'collision_rate_max': 0.0}
     if bar is not None:
         bar.close()
@@ -147,6 +156,45 @@ def run_condition(exp: Experiment, cond: Condition, settings: RunSettings,
         from idrrl_learner.experiments.visits import with_visits
         log = with_visits(log, counter)
     return log, seconds
+
+
+def eval_env_and_starts(exp: Experiment, runs: int) -> tuple[Any, np.ndarray]:
+    """A vector env of ``runs`` copies of an arm experiment and its fixed start set."""
+    ensure_domain(exp.domain)
+    env = make_vector_env(exp.domain, runs, max_episode_steps=exp.max_episode_steps,
+                          **domain_kwargs(exp.domain, exp.env_kwargs))
+    if exp.domain == 'arm-code':
+        from arm_sim.task_code import eval_starts as code_starts
+        return env, code_starts()
+    from arm_sim.env import eval_starts
+    return env, eval_starts(env.params)
+
+
+def _train_with_evaluations(exp: Experiment, settings: RunSettings, agent: ReuseAgent,
+                            venv: Any, every: int, progress: Any, observer: Any) -> TrainingLog:
+    """Train in blocks of ``every`` episodes; after each block (and before the first), every
+    learner's greedy policy runs once from each start of the fixed set (runner.greedy_lengths).
+
+    Each block restarts the training copies (seed ``settings.seed + block``): a learner that
+    has finished its block waits for the others, so the runs differ from unblocked ones.
+    """
+    eval_env, starts = eval_env_and_starts(exp, settings.runs)
+    blocks: list[TrainingLog] = []
+    greedy = [greedy_lengths(agent, eval_env, starts, seed=settings.seed)]
+    after = [0]
+    done = 0
+    while done < settings.episodes:
+        n = min(every, settings.episodes - done)
+        blocks.append(train(agent, venv, n, seed=settings.seed + len(blocks),
+                            progress=progress, observer=observer))
+        done += n
+        greedy.append(greedy_lengths(agent, eval_env, starts, seed=settings.seed + done))
+        after.append(done)
+    log = TrainingLog(*(np.concatenate([getattr(b, f) for b in blocks], axis=1)
+                        for f in _LOG_FIELDS))
+    log.greedy = np.stack(greedy, axis=1)
+    log.greedy_after = np.asarray(after)
+    return log
 
 
 def run_experiment(exp: Experiment, settings: RunSettings) -> dict[str, Any]:
@@ -175,12 +223,13 @@ def run_experiment(exp: Experiment, settings: RunSettings) -> dict[str, Any]:
         plot_visits(f'{exp.figure}: distinct states visited, {exp.title}', logs,
                     out / 'states.png', quick=settings.quick)
     _write_json(out / 'summary.json', summary)
-    from idrrl_learner.experiments.plotting import plot_balance, plot_experiment
+    from idrrl_learner.experiments.plotting import plot_balance, plot_experiment, plot_greedy
     plot_experiment(exp, logs, out / 'plot.png', quick=settings.quick)
     text = experiment_markdown(summary)
-    if exp.domain == 'arm':
+    if exp.domain in ARM_DOMAINS:
         text += balance_markdown(summary)
         plot_balance(exp, logs, out / 'balance.png', _arm_dt(), quick=settings.quick)
+        plot_greedy(exp, logs, out / 'greedy.png', _arm_dt(), quick=settings.quick)
     with atomic_open(out / 'table.md', 'wb', overwrite=True) as fh:
         fh.write(text.encode())
     return summary
@@ -210,7 +259,8 @@ def summarise(exp: Experiment, settings: RunSettings, logs: dict[str, TrainingLo
             **(log.collisions or {}),
             'steps_per_second': log.total_steps / max(seconds[label], 1e-9),
             **_length_metrics(log, k_final),
-            **(_balance_metrics(log, k_final) if exp.domain == 'arm' else {}),
+            **(_balance_metrics(log, k_final) if exp.domain in ARM_DOMAINS else {}),
+            **_greedy_metrics(log),
         }
     extra: dict[str, Any] = {'thesis': dict(exp.thesis)} if exp.thesis else {}
     return {
@@ -242,6 +292,10 @@ def _length_metrics(log: TrainingLog, k_final: int) -> dict[str, float]:
     }
 
 
+ARM_DOMAINS = ('arm', 'arm-code')
+BALANCE_TARGET_S = 60.0  # "balances the ball for the full 60 s" (Fig 4.11)
+
+
 def _arm_dt() -> float:
     # Lazy: arm_sim imports idrrl_learner, never the other way round at import time.
     from arm_sim.physics import ArmParams
@@ -258,6 +312,9 @@ def _balance_metrics(log: TrainingLog, k_final: int) -> dict[str, Any]:
     secs = log.lengths * dt
     per_run_max = secs.max(axis=1)
     per_run_mean = secs.mean(axis=1)
+    target = int(round(BALANCE_TARGET_S / dt))
+    first = [int(np.flatnonzero(row >= target)[0]) + 1 if (row >= target).any() else None
+             for row in log.lengths]
     return {
         'balance_s_mean': float(secs.mean()),
         'balance_s_mean_sem': float(stats.mean_sem(per_run_mean)[1]),
@@ -267,6 +324,31 @@ def _balance_metrics(log: TrainingLog, k_final: int) -> dict[str, Any]:
         'fall_rate_final': float(log.reached[:, -k_final:].mean()),
         'full_time_episodes': int((~log.reached).sum()),
         'runs_reaching_full_time': int((~log.reached).any(axis=1).sum()),
+        # The thesis's target, 60 s (the coded task's episodes last up to 100 s).
+        'first_60s_episode_per_run': first,
+        'runs_balancing_60s': sum(e is not None for e in first),
+    }
+
+
+def _greedy_metrics(log: TrainingLog) -> dict[str, Any]:
+    """The greedy evaluations: balance time per evaluation and when each run's greedy policy
+    first balances 60 s from every start of the fixed set."""
+    if log.greedy is None or log.greedy_after is None:
+        return {}
+    dt = _arm_dt()
+    secs = log.greedy * dt                       # (B, K, S)
+    target = int(round(BALANCE_TARGET_S / dt))
+    all_starts = (log.greedy >= target).all(axis=2)  # (B, K)
+    first = [int(log.greedy_after[np.flatnonzero(row)[0]]) if row.any() else None
+             for row in all_starts]
+    return {
+        'greedy_after_episodes': [int(e) for e in log.greedy_after],
+        'greedy_balance_s_mean': [float(v) for v in secs.mean(axis=(0, 2))],
+        'greedy_balance_s_min_start_mean': [float(v) for v in secs.min(axis=2).mean(axis=0)],
+        'greedy_balance_s_final_per_run': [[float(v) for v in row] for row in secs[:, -1]],
+        'greedy_first_all_starts_60s_per_run': first,
+        'greedy_runs_all_starts_60s_final': int(all_starts[:, -1].sum()),
+        'greedy_runs_all_starts_60s_ever': sum(e is not None for e in first),
     }
 
 
@@ -276,8 +358,9 @@ def balance_markdown(summary: dict[str, Any]) -> str:
     lines = ['', f'Balance time (simulated seconds; an episode ends when the ball falls or at '
              f'{limit:g} s):', '',
              '| condition | mean, all episodes | mean, last 10% | longest episode | '
-             'longest per run (mean) | falls, last 10% | runs with a full-length episode |',
-             '|---|---|---|---|---|---|---|']
+             'longest per run (mean) | falls, last 10% | runs with a full-length episode | '
+             f'runs balancing {BALANCE_TARGET_S:g} s (first episode, mean) |',
+             '|---|---|---|---|---|---|---|---|']
     for label, c in summary['conditions'].items():
         if 'balance_s_mean' not in c:
             continue
@@ -285,10 +368,32 @@ def balance_markdown(summary: dict[str, Any]) -> str:
             f'| {label} | {c["balance_s_mean"]:.2f} ± {c["balance_s_mean_sem"]:.2f} s | '
             f'{c["balance_s_final_mean"]:.2f} s | {c["balance_s_max"]:.2f} s | '
             f'{np.mean(c["balance_s_max_per_run"]):.2f} s | {c["fall_rate_final"]:.2f} | '
-            f'{c["runs_reaching_full_time"]} of {summary["runs"]} |')
+            f'{c["runs_reaching_full_time"]} of {summary["runs"]} | {_first_text(c)} |')
+    greedy = {label: c for label, c in summary['conditions'].items()
+              if 'greedy_after_episodes' in c}
+    if greedy:
+        lines += ['', 'Greedy policy (epsilon 0, learning off) from the fixed start set, mean '
+                  'balance time over runs and starts after each block of episodes:', '',
+                  '| condition | ' + ' | '.join(
+                      f'{e}' for e in next(iter(greedy.values()))['greedy_after_episodes'])
+                  + ' | runs balancing 60 s from every start (final / ever) |',
+                  '|---|' + '---|' * (len(next(iter(greedy.values()))['greedy_after_episodes'])
+                                      + 1)]
+        for label, c in greedy.items():
+            lines.append(f'| {label} | ' + ' | '.join(
+                f'{v:.1f} s' for v in c['greedy_balance_s_mean'])
+                + f' | {c["greedy_runs_all_starts_60s_final"]} / '
+                  f'{c["greedy_runs_all_starts_60s_ever"]} of {summary["runs"]} |')
     for key, value in summary.get('thesis', {}).items():
         lines.append(f'\nThesis, {key}: {value}')
     return '\n'.join(lines) + '\n'
+
+
+def _first_text(cond: dict[str, Any]) -> str:
+    firsts = [e for e in cond.get('first_60s_episode_per_run', []) if e is not None]
+    if not firsts:
+        return '0'
+    return f'{len(firsts)} (episode {np.mean(firsts):.0f})'
 
 
 def _episodes_to_full(log: TrainingLog) -> float | None:
@@ -329,6 +434,7 @@ def evaluate_claim(claim: Claim, metrics: dict[str, dict[str, np.ndarray]]) -> d
 
 
 _LOG_FIELDS = ('returns', 'lengths', 'reached', 'dims', 'unchanged')
+_GREEDY_FIELDS = ('greedy', 'greedy_after')
 
 
 def save_logs(path: Path, logs: dict[str, TrainingLog]) -> None:
@@ -337,6 +443,9 @@ def save_logs(path: Path, logs: dict[str, TrainingLog]) -> None:
     for i, log in enumerate(logs.values()):
         for f in _LOG_FIELDS:
             arrays[f'{i}.{f}'] = getattr(log, f)
+        for f in _GREEDY_FIELDS:
+            if getattr(log, f) is not None:
+                arrays[f'{i}.{f}'] = getattr(log, f)
     with atomic_open(path, 'wb', overwrite=True) as fh:
         np.savez_compressed(fh, **arrays)
 
@@ -344,8 +453,13 @@ def save_logs(path: Path, logs: dict[str, TrainingLog]) -> None:
 def load_logs(path: Path) -> dict[str, TrainingLog]:
     with np.load(path, allow_pickle=False) as data:
         labels = [str(x) for x in data['labels']]
-        return {label: TrainingLog(*(data[f'{i}.{f}'] for f in _LOG_FIELDS))
+        logs = {label: TrainingLog(*(data[f'{i}.{f}'] for f in _LOG_FIELDS))
                 for i, label in enumerate(labels)}
+        for i, log in enumerate(logs.values()):
+            for f in _GREEDY_FIELDS:
+                if f'{i}.{f}' in data:
+                    setattr(log, f, data[f'{i}.{f}'])
+        return logs
 
 
 def replot(out: Path, exp: Experiment) -> Path:

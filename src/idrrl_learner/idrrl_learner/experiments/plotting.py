@@ -80,3 +80,36 @@ def plot_balance(exp: Experiment, logs: dict[str, TrainingLog], path: Path, dt_s
     ax.legend(fontsize=8, loc='upper left')
     fig.tight_layout()
     return save_figure(fig, path)
+
+
+def plot_greedy(exp: Experiment, logs: dict[str, TrainingLog], path: Path, dt_s: float, *,
+                quick: bool = False) -> Path | None:
+    """The greedy evaluations: balance time from the fixed start set after each block of
+    episodes, mean over starts, mean ± SEM over runs, and the worst start's mean; None if the
+    runs had no evaluations."""
+    evaluated = {k: v for k, v in logs.items() if v.greedy is not None}
+    if not evaluated:
+        return None
+    fig, ax = pyplot().subplots(figsize=(7.5, 4.5), dpi=110)
+    for label, log in evaluated.items():
+        assert log.greedy is not None and log.greedy_after is not None
+        secs = log.greedy * dt_s                      # (runs, evaluations, starts)
+        per_run = secs.mean(axis=2)
+        mean = per_run.mean(axis=0)
+        sem = per_run.std(axis=0, ddof=1) / np.sqrt(per_run.shape[0]) \
+            if per_run.shape[0] > 1 else np.zeros_like(mean)
+        x = log.greedy_after
+        line, = ax.plot(x, mean, marker='o', ms=3, label=f'{label}: mean of starts '
+                        f'(n={per_run.shape[0]})')
+        ax.fill_between(x, mean - sem, mean + sem, color=line.get_color(), alpha=0.2)
+        ax.plot(x, secs.min(axis=2).mean(axis=0), ls='--', lw=1.0, color=line.get_color(),
+                label=f'{label}: worst start')
+    ax.axhline(60.0, color='k', lw=0.8, ls=':')
+    ax.set_xlabel('episodes of training')
+    ax.set_ylabel('greedy balance time, s')
+    ax.set_title(f'{exp.figure}: greedy policy from the fixed starts, {exp.title}'
+                 + (' [quick]' if quick else ''), fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc='upper left')
+    fig.tight_layout()
+    return save_figure(fig, path)

@@ -77,6 +77,8 @@ class Experiment:
     reading: str = 'text'
     # How this figure runs in the code reading; None: it has no code reading here.
     code: CodeReading | None = None
+    # Arm experiments: episodes between greedy evaluations from a fixed start set (0: none).
+    eval_every: int = 0
 
 
 @dataclass(frozen=True)
@@ -99,6 +101,10 @@ class CodeReading:
     # Demonstration qualities renamed for the code's rules (e.g. good -> good-code).
     demos: tuple[tuple[str, str], ...] = ()
     note: str = ''
+    # Demonstration states per set where the code collects another number (0: the figure's).
+    n_demo_states: int = 0
+    env_kwargs: tuple[tuple[str, Any], ...] = ()
+    eval_every: int = 0
 
 
 def for_reading(exp: Experiment, reading: str) -> Experiment:
@@ -108,6 +114,8 @@ def for_reading(exp: Experiment, reading: str) -> Experiment:
     if reading != 'code':
         msg = f"reading = {reading!r} is invalid: expected 'text' or 'code'"
         raise ConfigError(msg)
+    if exp.reading == 'code':  # registered in the code reading already (a cross term)
+        return exp
     if exp.code is None:
         msg = f'experiment {exp.name!r} has no code reading here'
         raise ConfigError(msg)
@@ -115,11 +123,15 @@ def for_reading(exp: Experiment, reading: str) -> Experiment:
     renames = dict(c.demos)
     conditions = tuple(
         dataclasses.replace(cond, demos=renames.get(cond.demos, cond.demos),
-                            idrrl_overrides=(*c.idrrl, *cond.idrrl_overrides))
+                            idrrl_overrides=(*c.idrrl, *cond.idrrl_overrides),
+                            n_demo_states=c.n_demo_states or cond.n_demo_states)
         for cond in exp.conditions)
     return dataclasses.replace(exp, name=exp.name, domain=c.domain, q=c.q,
                                max_episode_steps=c.max_episode_steps, episodes=c.episodes,
                                runs=c.runs, conditions=conditions, reading='code',
+                               eval_every=c.eval_every or exp.eval_every,
+                               env_kwargs=c.env_kwargs if c.domain != exp.domain
+                               else exp.env_kwargs,
                                title=exp.title + ' [code reading]')
 
 
@@ -468,13 +480,54 @@ _SWIM6_CODE = CodeReading(
     note='swimmer6-code (14 states, 11 actions); 32 tilings x 4 intervals hashed into 2^20 '
          'rows; 4,700 of the code\'s 100,000 episodes')
 
-for _name, _code in (('fig4.4', _MC3D_CODE), ('fig4.5', _MC3D_CODE), ('fig4.6', _MC3D_CODE),
+# Ball balancing (RobotExperiments.cpp, BallBalanceExperiment.cpp; arm_sim.task_code): the
+# code's task (5 joints, 9 states, 11 actions with a no-op, 0.25 m plate, 100 s episodes) and
+# Q-learning with 32 tilings at absolute widths of 0.025 rad per joint angle and 0.03125 m,
+# m/s for the ball, unbounded and hashed (into 2^22 rows of 11 float32 weights here, 185 MB per
+# level and run; summary.json reports the collision rate measured in the run). IDRRL's
+# demonstrations in the code: the Q-learning run's episodes of return > 15 (>= 1,017 steps),
+# 5,000 states ('good-arm-code'). The code's Q-learner never balances 10 s within 5,000
+# episodes (2 runs, 0 accepted states: docs/reproduction.md), so here they are the best
+# episodes of 200 of that Q-learning ('best', as for the swimmers), 5,000 states.
+# The code ran 100,000 episodes; 3,000 here let IDRRL reach d = 9 under the code's rule
+# (>= 1,840 episodes), as the two cores allow.
+ARM_CODE_WIDTHS = ','.join(['0.025'] * 5 + ['0.03125'] * 4)
+_ARM_CODE = CodeReading(
+    domain='arm-code', q=_code_q(32, 4, widths=ARM_CODE_WIDTHS, memory_size=2**22,
+                                 weight_dtype='float32'),
+    max_episode_steps=10_000, episodes=3000, runs=10,
+    demos=(('learned', 'best'),), n_demo_states=5000, eval_every=500,
+    note='arm-code (5 joints, 9 states, 11 actions); 32 tilings at the code\'s absolute widths; '
+         '100 s episodes; 3,000 of the code\'s 100,000 episodes')
+
+for _name, _code in (('fig4.11', _ARM_CODE),
+                     ('fig4.4', _MC3D_CODE), ('fig4.5', _MC3D_CODE), ('fig4.6', _MC3D_CODE),
                      ('main', dataclasses.replace(_MC3D_CODE, runs=10)),
                      ('fig4.16', _MC3D_CODE), ('ablation-cae-top', _MC3D_CODE),
                      ('fig4.7', _MC4D_CODE), ('fig4.8', _SWIM3_CODE), ('fig4.9', _SWIM3_CODE),
                      ('fig4.18', _SWIM3_CODE), ('fig4.10', _SWIM6_CODE)):
     EXPERIMENTS[_name] = dataclasses.replace(EXPERIMENTS[_name], code=_code)
 del _name, _code
+
+
+# Fig 4.11's cross terms (issue 12): what of the code reading makes the difference on the arm.
+# (a) The code's task with the text's learner: 64 tilings of 8 intervals over the box (the
+#     joints' box is nominal, +-1 rad: tiles of 0.25 rad) and the text's IDRRL.
+# (b) The code's task and learner without the no-op (10 actions).
+_FIG411 = EXPERIMENTS['fig4.11']
+_register(dataclasses.replace(
+    _FIG411, name='fig4.11-codetask', figure='Fig 4.11 (code task, text learner)',
+    domain='arm-code', title="Ball balancing, the code's task with the text's learner: IDRRL "
+    '(PCA, learned Q-learning demos) vs Q-learning', max_episode_steps=10_000,
+    episodes=_ARM_CODE.episodes, runs=_ARM_CODE.runs, eval_every=_ARM_CODE.eval_every,
+    code=None))
+_register(dataclasses.replace(
+    for_reading(_FIG411, 'code'), name='fig4.11-nonoop',
+    figure='Fig 4.11 (code reading, no no-op)',
+    title="Ball balancing in the code reading without the no-op action (10 actions): IDRRL "
+          '(PCA, good Q-learning demos) vs Q-learning [code reading]',
+    env_kwargs=(('params', (('noop', False),)),), code=None))
+del _FIG411
 
 
 # The switching rule alone (the minimum ablation of the code reading): MC3D in the code
