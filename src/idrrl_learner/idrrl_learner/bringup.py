@@ -469,7 +469,8 @@ def make_plan(params: ParamsFile, *, run_id: str | None = None,
               runs_root: str | os.PathLike[str] | None = None,
               bags_root: str | os.PathLike[str] | None = None, episodes: int | None = None,
               cwd: Path | None = None, now: datetime.datetime | None = None,
-              exists: Callable[[Path], bool] = Path.exists) -> RunPlan:
+              exists: Callable[[Path], bool] = Path.exists,
+              task: str | None = None) -> RunPlan:
     """Decide the run id, the directories and the per-node overrides; see the module doc.
 
     Raises:
@@ -545,7 +546,53 @@ def make_plan(params: ParamsFile, *, run_id: str | None = None,
     if episodes is not None:
         overrides[SIM]['max_episodes'] = episodes
         overrides[LEARNER]['max_episodes'] = episodes
+    _agree_on_task(params, task, overrides)
     return RunPlan(params, run_id, runs, bags, episodes, overrides, tuple(warnings))
+
+
+ARM_TASK_DOMAINS = {'text': '', 'code': 'arm-code'}  # the recorder's domain tag per arm task
+
+
+def _agree_on_task(params: ParamsFile, task: str | None,
+                   overrides: dict[str, dict[str, Any]]) -> None:
+    """One arm task for the three nodes: ``--task``, else the file's (simulator or learner).
+
+    The simulator, the learner (``task``, ``noop``) and the recorder's bag tag (``domain``)
+    must agree, or every command would be refused and the bags drawn as the other task.
+    """
+    if task is not None and task not in ARM_TASK_DOMAINS:
+        msg = f'--task {task!r} is invalid: expected one of {", ".join(ARM_TASK_DOMAINS)}'
+        raise BringupError(msg)
+    sim_task = _from_file(params, SIM, 'task', str)
+    learner_task = _from_file(params, LEARNER, 'task', str)
+    if task is None:
+        if sim_task and learner_task and sim_task != learner_task:
+            msg = (f'{params.path}: arm_sim.task {sim_task!r} and learner.task '
+                   f'{learner_task!r} differ; the learner must learn the simulator\'s task '
+                   '(or use --task)')
+            raise BringupError(msg)
+        task = sim_task or learner_task or None
+    if task is None:
+        return
+    sim_noop = _from_file(params, SIM, 'noop', bool)
+    learner_noop = _from_file(params, LEARNER, 'noop', bool)
+    if sim_noop is not None and learner_noop is not None and sim_noop != learner_noop:
+        msg = (f'{params.path}: arm_sim.noop {sim_noop} and learner.noop {learner_noop} differ; '
+               'they must agree')
+        raise BringupError(msg)
+    noop = sim_noop if sim_noop is not None else learner_noop
+    overrides[SIM]['task'] = task
+    overrides[LEARNER]['task'] = task
+    if noop is not None:
+        overrides[SIM]['noop'] = noop
+        overrides[LEARNER]['noop'] = noop
+    domain = _from_file(params, RECORDER, 'domain', str)
+    if domain and domain != ARM_TASK_DOMAINS[task]:
+        msg = (f'{params.path}: recorder.domain {domain!r} does not match the arm task '
+               f'{task!r} (expected {ARM_TASK_DOMAINS[task]!r})')
+        raise BringupError(msg)
+    if ARM_TASK_DOMAINS[task]:
+        overrides[RECORDER]['domain'] = ARM_TASK_DOMAINS[task]
 
 
 def child_environment(environ: Mapping[str, str], domain_id: int | None = None
@@ -1023,6 +1070,10 @@ def build_parser() -> argparse.ArgumentParser:
                         help="the recorder's bags directory (default: the file's, else bags)")
     parser.add_argument('--episodes', type=_non_negative_int, default=None, metavar='N',
                         help='max_episodes of simulator and learner (0: until Ctrl-C)')
+    parser.add_argument('--task', choices=tuple(ARM_TASK_DOMAINS), default=None,
+                        help="the arm's task for all three nodes: 'text' (the thesis's text) "
+                             "or 'code' (as its author coded it; docs/domains-as-coded.md); "
+                             "default: the file's arm_sim.task / learner.task, else text")
     parser.add_argument('--domain-id', type=_non_negative_int, default=None, metavar='ID',
                         help='ROS_DOMAIN_ID of the nodes (default: the environment\'s)')
     parser.add_argument('--ready-timeout-s', type=_positive_seconds, default=READY_TIMEOUT_S,
@@ -1046,7 +1097,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         params = load_params(args.params if args.params is not None else default_params_path())
         plan = make_plan(params, run_id=args.run_id, runs_root=args.runs_root,
-                         bags_root=args.bags_root, episodes=args.episodes, cwd=cwd)
+                         bags_root=args.bags_root, episodes=args.episodes, cwd=cwd,
+                         task=args.task)
         env, env_warnings = child_environment(os.environ, args.domain_id)
         executables = {n.name: resolve_executable(n.package, n.executable) for n in NODES}
     except BringupError as err:

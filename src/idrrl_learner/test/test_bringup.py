@@ -248,6 +248,29 @@ def test_plan_refuses_different_run_ids_in_the_file() -> None:
     assert plan(edited(learner={'run_id': 'a'}, recorder={'run_id': 'a'})).run_id == 'a'
 
 
+def test_one_arm_task_for_the_three_nodes() -> None:
+    """--task, or the file's simulator or learner task, reaches all three nodes; the recorder
+    tags the code task's bags; a file whose nodes disagree is refused, naming both."""
+    assert 'task' not in plan(GOOD).overrides[SIM]  # nothing said: nodes' defaults
+    code = plan(GOOD, task='code').overrides
+    assert code[SIM]['task'] == code[LEARNER]['task'] == 'code'
+    assert code[RECORDER]['domain'] == 'arm-code'
+    from_sim = plan(edited(arm_sim={'task': 'code', 'noop': False})).overrides
+    assert from_sim[LEARNER]['task'] == 'code' and from_sim[LEARNER]['noop'] is False
+    text = plan(GOOD, task='text').overrides
+    assert text[LEARNER]['task'] == 'text' and 'domain' not in text[RECORDER]
+    with pytest.raises(BringupError, match="arm_sim.task 'code' and learner.task 'text'"):
+        plan(edited(arm_sim={'task': 'code'}, learner={'task': 'text'}))
+    assert plan(edited(arm_sim={'task': 'code'}, learner={'task': 'text'}),
+                task='code').overrides[LEARNER]['task'] == 'code'
+    with pytest.raises(BringupError, match='arm_sim.noop True and learner.noop False'):
+        plan(edited(arm_sim={'noop': True}, learner={'noop': False}), task='code')
+    with pytest.raises(BringupError, match="recorder.domain 'maze'"):
+        plan(edited(recorder={'domain': 'maze'}), task='code')
+    with pytest.raises(BringupError, match="--task 'gym'"):
+        plan(GOOD, task='gym')
+
+
 def test_plan_keeps_an_explicit_command_subscribers() -> None:
     assert 'command_subscribers' not in plan(
         edited(learner={'command_subscribers': 1})).overrides[LEARNER]
@@ -395,8 +418,7 @@ def test_start_conditions_match_the_nodes_source() -> None:
     rec_text, sim_text = recorder.read_text('utf-8'), sim.read_text('utf-8')
     assert "f'recording {len(topics)} topic(s) into" in rec_text
     assert "(sim episode {action.sim_episode}) '" in rec_text and "f'-> {path}'" in rec_text
-    assert ("f'{c.max_episode_steps}, max_episodes {c.max_episodes or \"unlimited\"}; "
-            "commands on '") in sim_text
+    assert "f'{c.max_episodes or \"unlimited\"}; commands on {COMMANDS}" in sim_text
     assert "episodes ended'\n            + ('; shutting down'" in sim_text
     learner = src / 'idrrl_learner' / 'idrrl_learner' / 'node.py'
     learner_text = learner.read_text('utf-8')

@@ -102,3 +102,33 @@ def test_bad_parameters_files_are_named(tmp_path: Path, text: str, match: str) -
 def test_not_a_run_directory(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match='learner run directory'):
         graph_check.graph_curve(tmp_path)
+
+
+def test_a_code_task_run_replays_identically_and_not_as_the_text_task(tmp_path: Path) -> None:
+    """The simulator's task: code is replayed with the code's arm (9 states, 11 actions)."""
+    from arm_sim.task_code import CodeArmEnv
+    from idrrl_learner.arm_tasks import arm_task
+
+    params = _params(tmp_path, task='code')
+    config = OnlineConfig(algo='idrrl', demo_episodes=2, seed=5, q=QLearningConfig(tiles=SMALL),
+                          idrrl=IDRRLConfig(q=QLearningConfig(tiles=SMALL)))
+    run = RunDirectory.of(tmp_path / 'runs', 'c')
+    learner = OnlineLearner(arm_task('code').spec, config, run)
+    sim = graph_check.sim_config_from_params(params)
+    env = CodeArmEnv(sim.code_params, sim.max_episode_steps)
+    for k in range(EPISODES):
+        obs, _ = env.reset(seed=sim.seed if k == 0 else None)
+        assert obs.shape == (9,)
+        action = learner.start_episode(obs)
+        while action is not None:
+            obs, reward, terminated, truncated, _ = env.step(action)
+            action = learner.step(reward, obs, terminated, truncated)
+    learner.close()
+    result = graph_check.compare(run.path, params)
+    assert result.n == EPISODES and result.first_difference is None
+    assert [e.dim for e in result.graph][:3] == [9, 9, 1]
+    # The same run replayed as the text's task differs from the first episode on.
+    (tmp_path / 't').mkdir()
+    text = graph_check.compare(run.path, _params(tmp_path / 't', task='text'))
+    assert text.first_difference == 0
+    assert [e.dim for e in text.in_process][:1] == [12]

@@ -3,7 +3,8 @@
 A run of ``idrrl-bringup`` leaves the learner's config (``learner.json``) and its learning curve
 (``episodes.csv``) in ``runs/<run_id>/``, and the simulator's settings in the parameters file.
 This tool replays the run without ROS: the same :class:`~idrrl_learner.online.OnlineLearner`
-config and seed against the in-process :class:`arm_sim.env.ArmBalanceEnv` built from the
+config and seed against the in-process :class:`arm_sim.env.ArmBalanceEnv` (or, for the
+simulator's ``task: code``, :class:`arm_sim.task_code.CodeArmEnv`) built from the
 ``arm_sim:`` section of the same parameters file (seeded like the simulator node: the first
 episode ``reset(seed=seed)``, the later ones ``reset()``), and compares the curves episode by
 episode: return, steps, the dimension learned in, how the episode ended, and the fraction of
@@ -148,7 +149,9 @@ def graph_curve(run_dir: Path) -> tuple[Episode, ...]:
 
 def replay_in_process(run_dir: Path, params_file: Path, episodes: int) -> tuple[Episode, ...]:
     """``episodes`` episodes of the run's learner config against the in-process arm."""
-    from arm_sim.env import ArmBalanceEnv, arm_spec
+    from arm_sim.env import ArmBalanceEnv
+    from arm_sim.task_code import CodeArmEnv
+    from idrrl_learner.arm_tasks import arm_task
 
     config = OnlineLearner.saved_config(RunDirectory(run_dir))
     sim = sim_config_from_params(params_file)
@@ -156,10 +159,12 @@ def replay_in_process(run_dir: Path, params_file: Path, episodes: int) -> tuple[
         msg = (f'{params_file}: arm_sim seed {sim.seed} draws the starts from OS entropy; '
                'a run can only be replayed with a fixed seed >= 0')
         raise ConfigError(msg)
-    env = ArmBalanceEnv(sim.arm_params, sim.ball_start, sim.max_episode_steps)
-    # The learner node's spec: the arm with the learner's own (default) episode limit; the
+    # The simulator's task ('text' or 'code'), in process.
+    env: Any = (CodeArmEnv(sim.code_params, sim.max_episode_steps) if sim.task == 'code'
+                else ArmBalanceEnv(sim.arm_params, sim.ball_start, sim.max_episode_steps))
+    # The learner node's spec: the task with the learner's own (default) episode limit; the
     # episodes end when the simulator says so.
-    learner = OnlineLearner(arm_spec(), config)
+    learner = OnlineLearner(arm_task(sim.task, noop=sim.noop).spec, config)
     out = []
     for k in range(episodes):
         obs, _ = env.reset(seed=sim.seed if k == 0 else None)
@@ -189,7 +194,7 @@ def plot(comparison: Comparison, path: Path, title: str) -> None:
     x = np.arange(1, comparison.n + 1)
     graph = np.array([e.episode_return for e in comparison.graph])
     local = np.array([e.episode_return for e in comparison.in_process])
-    ax.plot(x, local, lw=2.5, alpha=0.3, color='tab:blue', label='in-process (ArmBalanceEnv)')
+    ax.plot(x, local, lw=2.5, alpha=0.3, color='tab:blue', label="in-process (the sim's task)")
     ax.plot(x, graph, lw=0.6, color='black', alpha=0.6,
             label='through the ROS graph (idrrl-bringup)')
     window = max(1, min(50, comparison.n // 10))
