@@ -330,3 +330,35 @@ def test_the_learner_node_passes_keep_checkpoints_on(tmp_path: Path) -> None:
             LearnerNode(context=ctx, parameter_overrides=params('bad', 'often'))
     finally:
         rclpy.try_shutdown(context=ctx)
+
+
+@pytest.mark.parametrize(('data', 'action'), [
+    ([0, 0, 0, 0, 0.5], 8), ([0, 0, 0, 0, -0.5], 9), ([0, 0, 0, 0, 0], 10),
+    ([0.5, 0, 0, 0], None), ([0.5, 0, 0, 0, 0.5], None),
+])
+def test_command_action_of_the_code_task(data: list[float], action: int | None) -> None:
+    from idrrl_learner.arm_tasks import arm_task
+
+    assert command_action(data, arm_task('code')) == action
+    assert command_action([0] * 5, arm_task('code', noop=False)) is None
+
+
+def test_a_code_task_bag_is_read_as_the_codes_state(tmp_path: Path) -> None:
+    """The recorder's domain tag picks the task: 9 variables and the 11 actions' commands."""
+    reel = pytest.importorskip('reel_annotator.sample_run')
+    from arm_sim.task_code import CodeArmEnv
+
+    run = reel.record_arm_run(tmp_path, 'c', episodes=1, max_episode_steps=60, task='code')
+    bag = sorted(p for p in run.iterdir() if p.is_dir())[0]
+    assert offline.bag_task(bag).name == 'code'
+    recorded = offline.read_recorded_episode(bag)
+    states = np.array([s.state for s in recorded.steps])
+    assert states.shape[1] == 9
+    first, _ = CodeArmEnv().reset(seed=0)
+    np.testing.assert_array_equal(states[0], first)
+    assert all(a is not None and 0 <= a <= 10 for a in recorded.commands)
+    text_run = reel.record_arm_run(tmp_path, 't', episodes=1, max_episode_steps=30)
+    text_bag = sorted(p for p in text_run.iterdir() if p.is_dir())[0]
+    assert offline.bag_task(text_bag).name == 'text'
+    assert np.array([s.state for s in offline.read_recorded_episode(text_bag).steps]).shape[1] \
+        == 12

@@ -9,8 +9,10 @@ the command the live learner sent at that step.
 Feeding. The episode's ``/joint_states``, ``/ball/odom`` and ``/reward`` are assembled into
 steps the way the learner node assembles them: one step per stamp that all three carry
 (re-publications of a stamp are dropped, as ``duplicate_stamp`` in the node; a stamp missing a
-part is skipped and counted), in stamp order; the state is the joint angles and velocities of
-``arm_sim.physics.USED_JOINTS`` found by name, then ball x, y, vx, vy. The first step (status
+part is skipped and counted), in stamp order; the state is the arm task's declared fields
+(:mod:`idrrl_learner.arm_tasks`; the task from the bag's ``domain`` tag: 'arm-code' is the
+code's 9 variables, else the text's 12: the joint angles and velocities of
+``arm_sim.physics.USED_JOINTS`` found by name, then ball x, y, vx, vy). The first step (status
 START) starts the episode, each later one is a :meth:`step` with its reward, ``terminated``
 (status 1) and ``truncated`` (status 2). So the learner also *learns* as it goes: the action at
 step t depends on the updates of steps before t, and the check covers acting and updating.
@@ -58,9 +60,9 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
+import yaml
 
 from arm_sim import interfaces
-from arm_sim.physics import N_USED_JOINTS, USED_JOINTS
 from arm_sim.recording import (
     INDEX_NAME,
     METADATA_NAME,
@@ -69,6 +71,7 @@ from arm_sim.recording import (
     default_typestore,
 )
 from idrrl_learner.agents import ReuseAgent
+from idrrl_learner.arm_tasks import ArmTask, arm_task
 from idrrl_learner.checkpoint import load_agent
 from idrrl_learner.errors import IdrrlError
 from idrrl_learner.online import OnlineLearner, RunDirectory, read_episodes
@@ -127,45 +130,67 @@ def _stamp(header: Any) -> int:
     return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
 
 
-def _joint_part(msg: Any, where: str) -> np.ndarray:
+TEXT_TASK = arm_task('text')
+# The recorder's bag tag (its 'domain' parameter, idrrl-bringup --task) -> the arm task.
+TASK_OF_DOMAIN = {'arm-code': 'code'}
+
+
+def _joint_part(msg: Any, where: str, task: ArmTask = TEXT_TASK) -> np.ndarray:
     names = list(msg.name)
     index = {n: i for i, n in enumerate(names)}
-    missing = [j for j in USED_JOINTS if j not in index]
+    missing = [j for j in task.layout.joints if j not in index]
     if missing or len(msg.position) != len(names) or len(msg.velocity) != len(names):
         msg_ = (f'{where}: joint state without {missing} or with unequal lengths '
                 f'({len(names)} names, {len(msg.position)} positions, {len(msg.velocity)} '
                 'velocities)')
         raise OfflineError(msg_)
-    rows = [index[j] for j in USED_JOINTS]
-    return np.array([msg.position[i] for i in rows] + [msg.velocity[i] for i in rows],
+    return np.array(task.layout.joint_values(index, list(msg.position), list(msg.velocity)),
                     dtype=np.float64)
 
 
-def _ball_part(msg: Any) -> np.ndarray:
+def _ball_part(msg: Any, task: ArmTask = TEXT_TASK) -> np.ndarray:
     p, v = msg.pose.pose.position, msg.twist.twist.linear
-    return np.array([p.x, p.y, v.x, v.y], dtype=np.float64)
+    return np.array(task.layout.ball_values(p.x, p.y, v.x, v.y), dtype=np.float64)
 
 
-def command_action(data: Sequence[float]) -> int | None:
-    """The action of a command's accelerations (one non-zero entry), else None."""
+def command_action(data: Sequence[float], task: ArmTask = TEXT_TASK) -> int | None:
+    """The action of a command's accelerations (one non-zero entry; all zero: the code
+    task's no-op), else None."""
     values = [float(x) for x in data]
-    if len(values) != N_USED_JOINTS or not all(math.isfinite(x) for x in values):
+    if len(values) != len(task.commands.joints) or not all(math.isfinite(x) for x in values):
         return None
     nonzero = [j for j, x in enumerate(values) if x != 0.0]
+    if not nonzero:
+        return task.commands.noop_action
     if len(nonzero) != 1:
         return None
     j = nonzero[0]
     return 2 * j + (0 if values[j] > 0 else 1)
 
 
-def read_recorded_episode(bag: str | Path) -> RecordedEpisode:
-    """Decode what the learner needs from one episode bag (:class:`OfflineError`)."""
+def bag_task(path: Path) -> ArmTask:
+    """The arm task a bag was recorded from: its ``domain`` tag ('arm-code': the code's),
+    else the text's."""
+    try:
+        doc = yaml.safe_load((path / METADATA_NAME).read_text(encoding='utf-8'))
+        custom = doc['rosbag2_bagfile_information'].get('custom_data') or {}
+    except (OSError, yaml.YAMLError, KeyError, TypeError, AttributeError) as err:
+        msg = f'{path / METADATA_NAME} is unreadable: {err}'
+        raise OfflineError(msg) from err
+    name = TASK_OF_DOMAIN.get(str(custom.get('domain', '')), 'text')
+    return TEXT_TASK if name == 'text' else arm_task(name)
+
+
+def read_recorded_episode(bag: str | Path, task: ArmTask | None = None) -> RecordedEpisode:
+    """Decode what the learner needs from one episode bag (:class:`OfflineError`); the
+    state and commands are those of ``task`` (default: the bag's own, :func:`bag_task`)."""
     from rosbags.rosbag2 import Reader
 
     path = Path(bag)
     if not (path / METADATA_NAME).is_file():
         msg = f'{path} is not a closed bag directory (no {METADATA_NAME})'
         raise OfflineError(msg)
+    task = bag_task(path) if task is None else task
     typestore = default_typestore()
     parts: dict[str, dict[int, Any]] = {t: {} for t in _STATE_TOPICS}
     commands: list[int | None] = []
@@ -177,7 +202,7 @@ def read_recorded_episode(bag: str | Path) -> RecordedEpisode:
             for conn, _, raw in reader.messages(wanted):
                 msg = typestore.deserialize_cdr(raw, conn.msgtype)
                 if conn.topic == interfaces.COMMANDS:
-                    commands.append(command_action(msg.data))
+                    commands.append(command_action(msg.data, task))
                     continue
                 stamp = _stamp(msg.header)
                 by_stamp = parts[conn.topic]
@@ -196,8 +221,8 @@ def read_recorded_episode(bag: str | Path) -> RecordedEpisode:
     for s in complete:
         where = f'{path} at stamp {s} ns'
         reward = parts[interfaces.REWARD][s].vector
-        state = np.concatenate([_joint_part(parts[interfaces.JOINT_STATES][s], where),
-                                _ball_part(parts[interfaces.BALL_ODOM][s])])
+        state = np.concatenate([_joint_part(parts[interfaces.JOINT_STATES][s], where, task),
+                                _ball_part(parts[interfaces.BALL_ODOM][s], task)])
         values = (reward.x, reward.y, reward.z)
         if not (np.all(np.isfinite(state)) and all(math.isfinite(v) for v in values)):
             msg_ = f'{where}: a non-finite state or reward'
