@@ -16,8 +16,8 @@ import json
 import sys
 from pathlib import Path
 
-FIGURES = ('fig4.4', 'fig4.5', 'fig4.6', 'fig4.7', 'fig4.8', 'fig4.9', 'fig4.10', 'fig4.16',
-           'fig4.18', 'ablation-switch')
+FIGURES = ('fig4.4', 'fig4.5', 'fig4.6', 'fig4.7', 'fig4.8', 'fig4.9', 'fig4.10', 'fig4.11',
+           'fig4.16', 'fig4.18', 'ablation-switch')
 
 
 def _cell(claim: dict | None, summary: dict | None) -> str:

@@ -178,10 +178,20 @@ def wait_for_acks(publishers: Sequence[Any], timeout_s: float,
     Ctrl-C). Returns the topics not acknowledged in time."""
     deadline = time.monotonic() + timeout_s
     pending = list(publishers)
+    names = {id(p): p.topic_name for p in pending}  # now: a dead context cannot tell them
     while pending and not abort():
         left = deadline - time.monotonic()
         if left <= 0:
             break
         slice_ns = int(min(left, 0.2) * 1e9)
-        pending = [p for p in pending if not p.wait_for_all_acked(Duration(nanoseconds=slice_ns))]
-    return [p.topic_name for p in pending]
+        try:
+            pending = [p for p in pending
+                       if not p.wait_for_all_acked(Duration(nanoseconds=slice_ns))]
+        except RuntimeError as err:  # rclpy's RCLError
+            # A Ctrl-C that arrives while waiting shuts the context down under the publishers
+            # ("publisher's context is invalid"): there is nothing left to wait for, and the
+            # node must still end cleanly.
+            if 'context is invalid' not in str(err):
+                raise
+            break
+    return [names[id(p)] for p in pending]

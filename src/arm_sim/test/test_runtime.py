@@ -108,3 +108,29 @@ def test_make_executor_kinds(context: Context) -> None:
     events = runtime.make_executor('events', context)
     assert type(events).__name__ in ('EventsExecutor', 'SingleThreadedExecutor')
     events.shutdown()
+
+
+class _DyingPublisher:
+    """A publisher whose context is shut down (a Ctrl-C) while a node waits for its acks."""
+
+    topic_name = '/acceleration_controller/commands'
+
+    def __init__(self, message: str) -> None:
+        self.message = message
+        self.calls = 0
+
+    def wait_for_all_acked(self, timeout: object) -> bool:
+        self.calls += 1
+        raise RuntimeError(self.message)
+
+
+def test_waiting_for_acks_ends_when_the_context_dies_under_it() -> None:
+    from arm_sim.runtime import wait_for_acks
+
+    dying = _DyingPublisher("Failed to wait for all acknowledgements: publisher's context is "
+                            'invalid, at /project/src/rcl/publisher.c:423')
+    assert wait_for_acks([dying], 5.0) == ['/acceleration_controller/commands']
+    assert dying.calls == 1
+    other = _DyingPublisher('something else broke')
+    with pytest.raises(RuntimeError, match='something else'):
+        wait_for_acks([other], 5.0)
