@@ -183,3 +183,18 @@ def test_fig411_code_reading_quick_run_balances_within_the_codes_plate(
         assert c['runs_balancing_60s'] == 0
         assert c['first_60s_episode_per_run'] == [None] * summary['runs']
     assert 'runs balancing 60 s' in (out / 'table.md').read_text()
+
+
+def test_best_demonstrations_are_the_first_pool_episodes_of_learning() -> None:
+    """'best' picks among the first episodes of Q-learning, whatever their length: on the
+    arm they end early (falls), so the pool holds far fewer states than pool x max steps."""
+    from idrrl_learner.experiments.demos import QUICK_BEST_DEMO_EPISODES
+    from idrrl_learner.experiments.registry import for_reading
+
+    q = for_reading(EXPERIMENTS['fig4.11'], 'code').q
+    small = dataclasses.replace(q, tiles=dataclasses.replace(q.tiles, memory_size=2**14))
+    (demos,) = make_demonstration_sets('arm-code', 'best', 100_000, [0], q_cfg=small,
+                                       quick=True)
+    assert 1 <= demos.n_episodes <= QUICK_BEST_DEMO_EPISODES
+    assert demos.states.shape == (int(np.sum(demos.episode_length + 1)), 9)
+    assert demos.states.shape[0] < QUICK_BEST_DEMO_EPISODES * 10_001

@@ -194,7 +194,10 @@ def _best_of_learning(domain: str, n_states: int, seeds: list[int], q_cfg: QLear
     with ``strict=False`` a pool too small for ``n_states`` gives all it has."""
     env_kw = env_kw or {}
     steps = make_env(domain, **env_kw).spec.max_episode_steps
-    everything = _from_learning(domain, LEARNED, pool * (steps + 1), seeds, q_cfg, env_kw)
+    # Every state of the first `pool` episodes (at most pool * (steps + 1) of them: fewer
+    # where episodes end early, as the arm's falls do).
+    everything = _from_learning(domain, LEARNED, pool * (steps + 1), seeds, q_cfg, env_kw,
+                                max_episodes=pool)
     out = []
     for demos in everything:
         # Only whole episodes compete (the set gathered for "learned" may end mid-episode).
@@ -224,8 +227,14 @@ def _best_of_learning(domain: str, n_states: int, seeds: list[int], q_cfg: QLear
 
 def _from_learning(domain: str, rule: AcceptRule, n_states: int, seeds: list[int],
                    q_cfg: QLearningConfig,
-                   env_kw: dict[str, Any] | None = None) -> list[Demonstrations]:
-    """Record the accepted episodes of len(seeds) Q-learning runs while they learn."""
+                   env_kw: dict[str, Any] | None = None, *,
+                   max_episodes: int | None = None) -> list[Demonstrations]:
+    """Record the accepted episodes of len(seeds) Q-learning runs while they learn.
+
+    Until each run holds ``n_states`` accepted states (an error if 5,000 episodes do not give
+    them), or, with ``max_episodes``, from each run's first ``max_episodes`` episodes only
+    (however many states they hold).
+    """
     ensure_domain(domain)
     b = len(seeds)
     env = make_vector_env(domain, b, **(env_kw or {}))
@@ -237,6 +246,8 @@ def _from_learning(domain: str, rule: AcceptRule, n_states: int, seeds: list[int
     ended_by_termination: list[list[bool]] = [[] for _ in range(b)]
     count = np.zeros(b, dtype=np.int64)
     ep_return = np.zeros(b)
+    episodes_seen = np.zeros(b, dtype=np.int64)
+    cap = LEARNING_DEMO_MAX_EPISODES if max_episodes is None else max_episodes
 
     def observe(next_obs: np.ndarray, rewards: np.ndarray | None,
                 terminated: np.ndarray | None, truncated: np.ndarray | None,
@@ -250,7 +261,10 @@ def _from_learning(domain: str, rule: AcceptRule, n_states: int, seeds: list[int
             current[i].append(next_obs[i].copy())
             if terminated[i] or truncated[i]:
                 length = len(current[i]) - 1
-                if count[i] < n_states and rule(length, bool(terminated[i])):
+                episodes_seen[i] += 1
+                # (A run past its cap keeps stepping, ignored, until the others finish.)
+                if (count[i] < n_states and episodes_seen[i] <= cap
+                        and rule(length, bool(terminated[i]))):
                     kept[i].append(np.asarray(current[i]))
                     lengths[i].append(length)
                     returns[i].append(float(ep_return[i]))
@@ -260,8 +274,8 @@ def _from_learning(domain: str, rule: AcceptRule, n_states: int, seeds: list[int
                 ep_return[i] = 0.0
         return bool(np.all(count >= n_states))
 
-    train(agent, env, LEARNING_DEMO_MAX_EPISODES, seed=seeds[0], observer=observe)
-    if np.any(count < n_states):
+    train(agent, env, cap, seed=seeds[0], observer=observe)
+    if max_episodes is None and np.any(count < n_states):
         msg = (f'{rule.label} demonstrations: Q-learning on {domain} produced only '
                f'{count.tolist()} accepted states of {n_states} per set in '
                f'{LEARNING_DEMO_MAX_EPISODES} episodes')
