@@ -105,6 +105,9 @@ class CodeReading:
     n_demo_states: int = 0
     env_kwargs: tuple[tuple[str, Any], ...] = ()
     eval_every: int = 0
+    # Replacements in the figure's title where the code's domain differs (e.g. the state and
+    # action counts of the swimmers): ((old, new), ...).
+    title_edits: tuple[tuple[str, str], ...] = ()
 
 
 def for_reading(exp: Experiment, reading: str) -> Experiment:
@@ -121,6 +124,9 @@ def for_reading(exp: Experiment, reading: str) -> Experiment:
         raise ConfigError(msg)
     c = exp.code
     renames = dict(c.demos)
+    title = exp.title
+    for old, new in c.title_edits:
+        title = title.replace(old, new)
     conditions = tuple(
         dataclasses.replace(cond, demos=renames.get(cond.demos, cond.demos),
                             idrrl_overrides=(*c.idrrl, *cond.idrrl_overrides),
@@ -132,7 +138,7 @@ def for_reading(exp: Experiment, reading: str) -> Experiment:
                                eval_every=c.eval_every or exp.eval_every,
                                env_kwargs=c.env_kwargs if c.domain != exp.domain
                                else exp.env_kwargs,
-                               title=exp.title + ' [code reading]')
+                               title=title + ' [code reading]')
 
 
 def _code_q(n_tilings: int, intervals: int, **tiles: Any) -> QLearningConfig:
@@ -472,11 +478,14 @@ _MC4D_CODE = CodeReading(
 _SWIM3_CODE = CodeReading(
     domain='swimmer3-code', q=_code_q(32, 4, memory_size=2**24, weight_dtype='float32'),
     max_episode_steps=1500, episodes=1500,
+    title_edits=(('(6 states, 9 actions)', '(8 states, 5 actions)'),
+                 ('(8 states, 9 actions)', '(8 states, 5 actions)')),
     note='swimmer3-code (8 states, 5 actions); 32 tilings x 4 intervals; 1,500-step '
          'episodes; 1,500 of the code\'s 50,000 episodes')
 _SWIM6_CODE = CodeReading(
     domain='swimmer6-code', q=_code_q(32, 4, memory_size=2**20, weight_dtype='float32'),
     max_episode_steps=1500, episodes=4700,
+    title_edits=(('(12 states, 243 actions)', '(14 states, 11 actions)'),),
     note='swimmer6-code (14 states, 11 actions); 32 tilings x 4 intervals hashed into 2^20 '
          'rows; 4,700 of the code\'s 100,000 episodes')
 
@@ -497,6 +506,8 @@ _ARM_CODE = CodeReading(
                                  weight_dtype='float32'),
     max_episode_steps=10_000, episodes=3000, runs=10,
     demos=(('learned', 'best'),), n_demo_states=5000, eval_every=500,
+    title_edits=(('the arm:', "the arm as coded (9 states, 11 actions):"),
+                 ('learned Q-learning demos', 'best Q-learning demos')),
     note='arm-code (5 joints, 9 states, 11 actions); 32 tilings at the code\'s absolute widths; '
          '100 s episodes; 3,000 of the code\'s 100,000 episodes')
 
@@ -525,7 +536,7 @@ _register(dataclasses.replace(
     for_reading(_FIG411, 'code'), name='fig4.11-nonoop',
     figure='Fig 4.11 (code reading, no no-op)',
     title="Ball balancing in the code reading without the no-op action (10 actions): IDRRL "
-          '(PCA, good Q-learning demos) vs Q-learning [code reading]',
+          '(PCA, best Q-learning demos) vs Q-learning [code reading]',
     env_kwargs=(('params', (('noop', False),)),), code=None))
 del _FIG411
 
