@@ -21,6 +21,9 @@ Each row holds one weight per action, so the values of all actions in a state co
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
+
 import numpy as np
 
 from idrrl_learner.config import TileCodingConfig
@@ -98,7 +101,19 @@ class TileCoder:
         """Row index of the active tile in each tiling: shape ``states.shape[:-1] + (T,)``.
 
         ``states`` must already be validated (finite, right width): this is the hot path.
+        Hashed coders use the compiled kernel (:func:`_hashed_kernel`) when numba imports:
+        the same rows, bit for bit (tested), in one pass instead of a dozen numpy calls.
         """
+        if self.hashed:
+            kernel = _hashed_kernel()
+            if kernel is not None and states.ndim == 2 and states.dtype == np.float64:
+                out = np.empty((states.shape[0], self.cfg.n_tilings), dtype=np.int64)
+                low = np.broadcast_to(self.low, states.shape)
+                scale = np.broadcast_to(self.scale, states.shape)
+                kernel(states, low, scale, float(self.cfg.intervals), not self.unbounded,
+                       self.cfg.n_tilings, self._offsets, self._hash_mult, self._tiling_salt,
+                       self.n_rows, out)
+                return out
         coords = self._coords(states)
         if not self.hashed:
             return coords @ self._strides + self._tiling_base
@@ -124,6 +139,50 @@ class TileCoder:
         h *= np.uint64(0x94D049BB133111EB)
         h ^= h >> np.uint64(31)
         return (h % np.uint64(self.n_rows)).astype(np.int64)
+
+
+def _hashed_rows_loops(states: np.ndarray, low: np.ndarray, scale: np.ndarray,
+                      intervals: float, clip: bool, n_tilings: int, offsets: np.ndarray,
+                      mult: np.ndarray, salt: np.ndarray, n_rows: int,
+                      out: np.ndarray) -> None:
+    """:meth:`TileCoder._coords` + :meth:`TileCoder._hashed_rows` as loops, for numba: the
+    same float operations in the same order, uint64 arithmetic that wraps the same way."""
+    n, dims = states.shape
+    t_float = float(n_tilings)
+    m1 = np.uint64(0xBF58476D1CE4E5B9)
+    m2 = np.uint64(0x94D049BB133111EB)
+    s30, s27, s31 = np.uint64(30), np.uint64(27), np.uint64(31)
+    rows = np.uint64(n_rows)
+    q = np.empty(dims, dtype=np.int64)
+    for i in range(n):
+        for j in range(dims):
+            u = (states[i, j] - low[i, j]) * scale[i, j]
+            if clip:
+                u = min(max(u, 0.0), intervals)
+            q[j] = np.int64(np.floor(u * t_float))
+        for t in range(n_tilings):
+            h = np.uint64(0)
+            for j in range(dims):
+                c = (q[j] + offsets[t, j]) // n_tilings
+                h += np.uint64(c) * mult[j]
+            h += salt[t]
+            h ^= h >> s30
+            h *= m1
+            h ^= h >> s27
+            h *= m2
+            h ^= h >> s31
+            out[i, t] = np.int64(h % rows)
+
+
+@functools.cache
+def _hashed_kernel() -> Callable[..., None] | None:
+    """The compiled :func:`_hashed_rows_loops`, or None when numba does not import (numba is
+    optional; compiled on first use or loaded from numba's on-disk cache)."""
+    try:
+        import numba
+    except ImportError:
+        return None
+    return numba.njit(cache=True)(_hashed_rows_loops)
 
 
 def collision_rate(coder: TileCoder, states: np.ndarray) -> tuple[float, int]:

@@ -283,3 +283,25 @@ def test_widths_reach_q_learning_and_the_raw_top_level_only() -> None:
     assert [lv.coder.unbounded for lv in idrrl.levels] == [False, False, False, True]
     text = IDRRLAgent(spec, IDRRLConfig(q=q), reducer)  # top level over codes: no widths
     assert not any(lv.coder.unbounded for lv in text.levels)
+
+
+@pytest.mark.parametrize('widths', ['', '0.025,0.5,0.03125'])
+def test_the_compiled_hashed_kernel_gives_the_numpy_rows_bit_for_bit(widths: str) -> None:
+    """Hashed coders look their rows up in a compiled kernel when numba imports; it must be
+    the numpy arithmetic exactly: in and outside the box, negative coordinates, one box per
+    learner, non-contiguous input."""
+    from idrrl_learner import tilecoding
+
+    if tilecoding._hashed_kernel() is None:
+        pytest.skip('numba is not installed: the numpy path is the only one')
+    cfg = TileCodingConfig(n_tilings=16, intervals=7, widths=widths, memory_size=1021)
+    rng = np.random.default_rng(3)
+    low = rng.uniform(-1.0, 0.0, size=(5, 3))
+    coder = TileCoder(low, low + rng.uniform(0.5, 2.0, size=(5, 3)), cfg)
+    assert coder.hashed
+    wide = rng.uniform(-4.0, 4.0, size=(5, 6))
+    states = wide[:, ::2]  # a strided view
+    got = coder.indices(states)
+    want = coder._hashed_rows(coder._coords(states), coder._tiling_salt)
+    np.testing.assert_array_equal(got, want)
+    assert got.dtype == np.int64 and got.min() >= 0 and got.max() < 1021
