@@ -107,8 +107,8 @@ def plot_greedy(exp: Experiment, logs: dict[str, TrainingLog], path: Path, dt_s:
     ax.axhline(60.0, color='k', lw=0.8, ls=':')
     ax.set_xlabel('episodes of training')
     ax.set_ylabel('greedy balance time, s')
-    ax.set_title(f'{exp.figure}: greedy policy from the fixed starts, {exp.title}'
-                 + (' [quick]' if quick else ''), fontsize=9)
+    ax.set_title(f'{exp.figure}: the greedy policy from the fixed starts'
+                 + (' [quick]' if quick else '') + f'\n{exp.title}', fontsize=8)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc='upper left')
     fig.tight_layout()
