@@ -23,11 +23,13 @@ import numpy as np
 from idrrl_learner.agents import QLearningAgent
 from idrrl_learner.domains import make_vector_env
 from idrrl_learner.experiments.collisions import CollisionProbe
-from idrrl_learner.experiments.registry import _MC4D_CODE, _SWIM6_CODE
+from idrrl_learner.experiments.demos import ensure_domain
+from idrrl_learner.experiments.registry import _ARM_CODE, _MC4D_CODE, _SWIM6_CODE
 from idrrl_learner.runner import train
 
 
 def measure(domain: str, q, episodes: int, steps: int, sizes: list[int]) -> dict:
+    ensure_domain(domain)
     env = make_vector_env(domain, 1, max_episode_steps=steps)
     agent = QLearningAgent(env.spec, q, 1, 0)
     probe = CollisionProbe(agent, stride=1, cap=episodes * steps)
@@ -44,7 +46,9 @@ def measure(domain: str, q, episodes: int, steps: int, sizes: list[int]) -> dict
         out['sizes'][rows] = {'rate': rate, 'distinct_tiles': distinct,
                               'mib_per_learner': rows * env.spec.n_actions * 4 / 2**20}
     side = q.tiles.intervals + 1
-    out['dense_rows'] = side ** env.spec.n_states * q.tiles.n_tilings
+    # Absolute widths tile an unbounded space: no dense table exists.
+    out['dense_rows'] = (float('inf') if q.tiles.widths
+                         else side ** env.spec.n_states * q.tiles.n_tilings)
     out['code_reading_rows'] = q.tiles.memory_size
     return out
 
@@ -54,12 +58,16 @@ def main() -> None:
     p.add_argument('--episodes', type=int, default=20)
     args = p.parse_args()
     results = []
-    for code in (_MC4D_CODE, _SWIM6_CODE):
-        r = measure(code.domain, code.q, args.episodes, code.max_episode_steps,
+    # The arm's episodes last ~1 s (~120 states): 25x the episodes for a comparable sample.
+    for code, episodes in ((_MC4D_CODE, args.episodes), (_SWIM6_CODE, args.episodes),
+                           (_ARM_CODE, 25 * args.episodes)):
+        r = measure(code.domain, code.q, episodes, code.max_episode_steps,
                     [2**20, 2**22, 2**24, 2**26])
         results.append(r)
         print(f"{r['domain']}: {r['states']} visited states, dense table "
               f"{r['dense_rows']:.3g} rows; code reading: {r['code_reading_rows']} rows")
+        if r['dense_rows'] == float('inf'):
+            r['dense_rows'] = None  # JSON has no infinity
         for rows, v in r['sizes'].items():
             mark = ' (code reading)' if rows == r['code_reading_rows'] else ''
             print(f'  {rows:>10d} rows ({v["mib_per_learner"]:7.0f} MiB/learner): '
