@@ -93,7 +93,7 @@ from arm_sim.physics import (
     state_bounds,
     step_dynamics,
 )
-from idrrl_common.domain import DomainSpec
+from idrrl_common.domain import DomainSpec, check_actions, check_can_step, check_reset_mask
 from idrrl_common.errors import ConfigError, IdrrlError
 
 DOMAIN_NAME = 'arm'
@@ -322,16 +322,8 @@ class ArmBalanceVectorEnv:
 
     def reset_where(self, mask: np.ndarray) -> np.ndarray:
         """Restart the copies where ``mask`` (bool, shape (num_envs,)) is True; returns all obs."""
-        if not self._started or self._rng is None:
-            msg = 'ArmBalanceVectorEnv.reset_where called before reset(); call reset() first'
-            raise IdrrlError(msg)
-        mask = np.asarray(mask)
-        if mask.dtype != np.bool_ or mask.shape != (self.num_envs,):
-            msg = (
-                f'mask must be a bool array of shape ({self.num_envs},), '
-                f'got dtype {mask.dtype} shape {mask.shape}'
-            )
-            raise ConfigError(msg)
+        started = self._started and self._rng is not None
+        mask = check_reset_mask('ArmBalanceVectorEnv', started, mask, self.num_envs)
         count = int(mask.sum())
         if count:
             self._state[mask] = sample_start(self._rng, count, self.params, self.ball_start)
@@ -341,28 +333,8 @@ class ArmBalanceVectorEnv:
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Step every copy; returns ``(obs, reward, terminated, truncated)``, batch-first."""
-        if not self._started:
-            msg = 'ArmBalanceVectorEnv.step called before reset(); call reset(seed=...) first'
-            raise IdrrlError(msg)
-        if self._done.any():
-            ended = np.flatnonzero(self._done)
-            msg = (
-                f'ArmBalanceVectorEnv.step called while copies {ended.tolist()} have ended;'
-                ' call reset_where(terminated | truncated) first'
-            )
-            raise IdrrlError(msg)
-        acts = np.asarray(actions)
-        if acts.shape != (self.num_envs,) or not np.issubdtype(acts.dtype, np.integer):
-            msg = (
-                f'actions must be an int array of shape ({self.num_envs},), '
-                f'got dtype {acts.dtype} shape {acts.shape}'
-            )
-            raise ConfigError(msg)
-        bad = (acts < 0) | (acts >= N_ACTIONS)
-        if bad.any():
-            i = int(np.flatnonzero(bad)[0])
-            msg = f'actions must be in 0..{N_ACTIONS - 1}, got {int(acts[i])} for copy {i}'
-            raise ConfigError(msg)
+        check_can_step('ArmBalanceVectorEnv', self._started, self._done)
+        acts = check_actions(actions, self.num_envs, N_ACTIONS)
         result = step_dynamics(self._state, acts, self.params)
         self._state = result.state
         self._steps += 1

@@ -60,7 +60,7 @@ from typing import Any
 import numpy as np
 
 from arm_sim.physics import JOINT_NAMES
-from idrrl_common.domain import DomainSpec
+from idrrl_common.domain import DomainSpec, check_actions, check_can_step, check_reset_mask
 from idrrl_common.errors import ConfigError, IdrrlError
 
 DOMAIN_NAME = 'arm-code'
@@ -342,14 +342,8 @@ class CodeArmVectorEnv:
         return observe(self._sim)
 
     def reset_where(self, mask: np.ndarray) -> np.ndarray:
-        if not self._started or self._rng is None:
-            msg = 'CodeArmVectorEnv.reset_where called before reset(); call reset() first'
-            raise IdrrlError(msg)
-        mask = np.asarray(mask)
-        if mask.dtype != np.bool_ or mask.shape != (self.num_envs,):
-            msg = (f'mask must be a bool array of shape ({self.num_envs},), got dtype '
-                   f'{mask.dtype} shape {mask.shape}')
-            raise ConfigError(msg)
+        started = self._started and self._rng is not None
+        mask = check_reset_mask('CodeArmVectorEnv', started, mask, self.num_envs)
         count = int(mask.sum())
         if count:
             self._sim[mask] = sample_start(self._rng, count, self.params)
@@ -358,25 +352,8 @@ class CodeArmVectorEnv:
         return observe(self._sim)
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        if not self._started:
-            msg = 'CodeArmVectorEnv.step called before reset(); call reset(seed=...) first'
-            raise IdrrlError(msg)
-        if self._done.any():
-            msg = (f'CodeArmVectorEnv.step called while copies '
-                   f'{np.flatnonzero(self._done).tolist()} have ended; call '
-                   'reset_where(terminated | truncated) first')
-            raise IdrrlError(msg)
-        acts = np.asarray(actions)
-        if acts.shape != (self.num_envs,) or not np.issubdtype(acts.dtype, np.integer):
-            msg = (f'actions must be an int array of shape ({self.num_envs},), got dtype '
-                   f'{acts.dtype} shape {acts.shape}')
-            raise ConfigError(msg)
-        n = self.params.n_actions
-        bad = (acts < 0) | (acts >= n)
-        if bad.any():
-            i = int(np.flatnonzero(bad)[0])
-            msg = f'actions must be in 0..{n - 1}, got {int(acts[i])} for copy {i}'
-            raise ConfigError(msg)
+        check_can_step('CodeArmVectorEnv', self._started, self._done)
+        acts = check_actions(actions, self.num_envs, self.params.n_actions)
         self._sim, reward, terminated = step_sim(self._sim, acts, self.params)
         self._steps += 1
         truncated = ~terminated & (self._steps >= self.max_episode_steps)

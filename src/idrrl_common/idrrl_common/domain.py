@@ -7,6 +7,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from idrrl_common.errors import ConfigError, IdrrlError
+
 
 @dataclass(frozen=True)
 class DomainSpec:
@@ -65,3 +67,46 @@ class VectorEnv(Protocol):
     def step(
         self, actions: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]: ...
+
+
+# --- the VectorEnv protocol's input checks, shared by every domain -----------------------------
+# Each vector env names itself (``owner``) in the messages; the wording is the protocol's.
+
+def check_can_step(owner: str, started: bool, done: np.ndarray) -> None:
+    """IdrrlError unless ``reset`` ran and no copy waits for ``reset_where``."""
+    if not started:
+        msg = f'{owner}.step called before reset(); call reset(seed=...) first'
+        raise IdrrlError(msg)
+    if done.any():
+        msg = (f'{owner}.step called while copies {np.flatnonzero(done).tolist()} have ended;'
+               ' call reset_where(terminated | truncated) first')
+        raise IdrrlError(msg)
+
+
+def check_actions(actions: object, num_envs: int, n_actions: int) -> np.ndarray:
+    """``actions`` as an int array (num_envs,) of values in 0..n_actions - 1, else ConfigError."""
+    acts = np.asarray(actions)
+    if acts.shape != (num_envs,) or not np.issubdtype(acts.dtype, np.integer):
+        msg = (f'actions must be an int array of shape ({num_envs},), '
+               f'got dtype {acts.dtype} shape {acts.shape}')
+        raise ConfigError(msg)
+    bad = (acts < 0) | (acts >= n_actions)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        msg = f'actions must be in 0..{n_actions - 1}, got {int(acts[i])} for copy {i}'
+        raise ConfigError(msg)
+    return acts
+
+
+def check_reset_mask(owner: str, started: bool, mask: object, num_envs: int) -> np.ndarray:
+    """``mask`` as a bool array (num_envs,) once ``reset`` ran (IdrrlError before; ConfigError
+    for a wrong mask)."""
+    if not started:
+        msg = f'{owner}.reset_where called before reset(); call reset() first'
+        raise IdrrlError(msg)
+    arr = np.asarray(mask)
+    if arr.dtype != np.bool_ or arr.shape != (num_envs,):
+        msg = (f'mask must be a bool array of shape ({num_envs},), '
+               f'got dtype {arr.dtype} shape {arr.shape}')
+        raise ConfigError(msg)
+    return arr

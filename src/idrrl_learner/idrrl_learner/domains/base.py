@@ -2,6 +2,14 @@
 
 from __future__ import annotations
 
-from idrrl_common.domain import DomainSpec, Env, VectorEnv
+from idrrl_common.domain import (
+    DomainSpec,
+    Env,
+    VectorEnv,
+    check_actions,
+    check_can_step,
+    check_reset_mask,
+)
 
-__all__ = ['DomainSpec', 'Env', 'VectorEnv']
+__all__ = ['DomainSpec', 'Env', 'VectorEnv', 'check_actions', 'check_can_step',
+           'check_reset_mask']

@@ -90,7 +90,12 @@ from typing import Any
 
 import numpy as np
 
-from idrrl_learner.domains.base import DomainSpec
+from idrrl_learner.domains.base import (
+    DomainSpec,
+    check_actions,
+    check_can_step,
+    check_reset_mask,
+)
 from idrrl_learner.errors import ConfigError, IdrrlError
 
 GOAL_REWARD = 1000.0
@@ -465,14 +470,7 @@ class MazeVectorEnv:
 
     def reset_where(self, mask: np.ndarray) -> np.ndarray:
         """Restart the copies where ``mask`` (bool, (num_envs,)) is True; returns all obs."""
-        if not self._started:
-            msg = 'MazeVectorEnv.reset_where called before reset(); call reset() first'
-            raise IdrrlError(msg)
-        mask = np.asarray(mask)
-        if mask.dtype != np.bool_ or mask.shape != (self.num_envs,):
-            msg = (f'mask must be a bool array of shape ({self.num_envs},), got dtype '
-                   f'{mask.dtype} shape {mask.shape}')
-            raise ConfigError(msg)
+        mask = check_reset_mask('MazeVectorEnv', self._started, mask, self.num_envs)
         count = int(mask.sum())
         if count:
             self._state[mask] = self._starts(count)
@@ -485,24 +483,8 @@ class MazeVectorEnv:
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Step every copy; returns ``(obs, reward, terminated, truncated)``, batch-first."""
-        if not self._started:
-            msg = 'MazeVectorEnv.step called before reset(); call reset(seed=...) first'
-            raise IdrrlError(msg)
-        if self._done.any():
-            ended = np.flatnonzero(self._done)
-            msg = (f'MazeVectorEnv.step called while copies {ended.tolist()} have ended; call '
-                   'reset_where(terminated | truncated) first')
-            raise IdrrlError(msg)
-        acts = np.asarray(actions)
-        if acts.shape != (self.num_envs,) or not np.issubdtype(acts.dtype, np.integer):
-            msg = (f'actions must be an int array of shape ({self.num_envs},), got dtype '
-                   f'{acts.dtype} shape {acts.shape}')
-            raise ConfigError(msg)
-        bad = (acts < 0) | (acts >= N_ACTIONS)
-        if bad.any():
-            i = int(np.flatnonzero(bad)[0])
-            msg = f'actions must be in 0..{N_ACTIONS - 1}, got {int(acts[i])} for copy {i}'
-            raise ConfigError(msg)
+        check_can_step('MazeVectorEnv', self._started, self._done)
+        acts = check_actions(actions, self.num_envs, N_ACTIONS)
         v = self._v_table[acts]
         theta = self._state[:, 2] + self._w_table[acts]
         # Wrap into [-pi, pi): one step turns by less than a full turn.

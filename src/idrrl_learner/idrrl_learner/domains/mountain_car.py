@@ -87,7 +87,12 @@ from typing import Any
 
 import numpy as np
 
-from idrrl_learner.domains.base import DomainSpec
+from idrrl_learner.domains.base import (
+    DomainSpec,
+    check_actions,
+    check_can_step,
+    check_reset_mask,
+)
 from idrrl_learner.errors import ConfigError, IdrrlError
 
 POSITION_MIN = -1.2
@@ -469,16 +474,8 @@ class MountainCarVectorEnv:
 
     def reset_where(self, mask: np.ndarray) -> np.ndarray:
         """Restart the copies where ``mask`` (bool, shape (num_envs,)) is True; returns all obs."""
-        if not self._started or self._rng is None:
-            msg = 'MountainCarVectorEnv.reset_where called before reset(); call reset() first'
-            raise IdrrlError(msg)
-        mask = np.asarray(mask)
-        if mask.dtype != np.bool_ or mask.shape != (self.num_envs,):
-            msg = (
-                f'mask must be a bool array of shape ({self.num_envs},), '
-                f'got dtype {mask.dtype} shape {mask.shape}'
-            )
-            raise ConfigError(msg)
+        started = self._started and self._rng is not None
+        mask = check_reset_mask('MountainCarVectorEnv', started, mask, self.num_envs)
         count = int(mask.sum())
         if count:
             pos, vel = sample_start(self._rng, count, self.n_axes, self.start)
@@ -490,29 +487,8 @@ class MountainCarVectorEnv:
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Step every copy; returns ``(obs, reward, terminated, truncated)``, batch-first."""
-        if not self._started:
-            msg = 'MountainCarVectorEnv.step called before reset(); call reset(seed=...) first'
-            raise IdrrlError(msg)
-        if self._done.any():
-            ended = np.flatnonzero(self._done)
-            msg = (
-                f'MountainCarVectorEnv.step called while copies {ended.tolist()} have ended;'
-                ' call reset_where(terminated | truncated) first'
-            )
-            raise IdrrlError(msg)
-        acts = np.asarray(actions)
-        if acts.shape != (self.num_envs,) or not np.issubdtype(acts.dtype, np.integer):
-            msg = (
-                f'actions must be an int array of shape ({self.num_envs},), '
-                f'got dtype {acts.dtype} shape {acts.shape}'
-            )
-            raise ConfigError(msg)
-        n_actions = self.spec.n_actions
-        bad = (acts < 0) | (acts >= n_actions)
-        if bad.any():
-            i = int(np.flatnonzero(bad)[0])
-            msg = f'actions must be in 0..{n_actions - 1}, got {int(acts[i])} for copy {i}'
-            raise ConfigError(msg)
+        check_can_step('MountainCarVectorEnv', self._started, self._done)
+        acts = check_actions(actions, self.num_envs, self.spec.n_actions)
         self._pos, self._vel, reached = step_dynamics(
             self._pos,
             self._vel,

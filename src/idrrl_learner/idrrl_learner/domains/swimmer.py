@@ -152,7 +152,12 @@ from typing import Any
 
 import numpy as np
 
-from idrrl_learner.domains.base import DomainSpec
+from idrrl_learner.domains.base import (
+    DomainSpec,
+    check_actions,
+    check_can_step,
+    check_reset_mask,
+)
 from idrrl_learner.errors import ConfigError, IdrrlError
 
 DEFAULT_K = 10.0
@@ -966,38 +971,14 @@ class SwimmerVectorEnv:
 
     def reset_where(self, mask: np.ndarray) -> np.ndarray:
         """Restart the copies where ``mask`` (bool, shape (num_envs,)) is True; returns all obs."""
-        if not self._b.started:
-            msg = 'SwimmerVectorEnv.reset_where called before reset(); call reset() first'
-            raise IdrrlError(msg)
-        mask = np.asarray(mask)
-        if mask.dtype != np.bool_ or mask.shape != (self.num_envs,):
-            msg = (f'mask must be a bool array of shape ({self.num_envs},), '
-                   f'got dtype {mask.dtype} shape {mask.shape}')
-            raise ConfigError(msg)
+        mask = check_reset_mask('SwimmerVectorEnv', self._b.started, mask, self.num_envs)
         self._b.restart(mask)
         return self._b.obs()
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Step every copy; returns ``(obs, reward, terminated, truncated)``, batch-first."""
-        if not self._b.started:
-            msg = 'SwimmerVectorEnv.step called before reset(); call reset(seed=...) first'
-            raise IdrrlError(msg)
-        if self._b.done.any():
-            ended = np.flatnonzero(self._b.done)
-            msg = (f'SwimmerVectorEnv.step called while copies {ended.tolist()} have ended;'
-                   ' call reset_where(terminated | truncated) first')
-            raise IdrrlError(msg)
-        acts = np.asarray(actions)
-        if acts.shape != (self.num_envs,) or not np.issubdtype(acts.dtype, np.integer):
-            msg = (f'actions must be an int array of shape ({self.num_envs},), '
-                   f'got dtype {acts.dtype} shape {acts.shape}')
-            raise ConfigError(msg)
-        n_actions = self.spec.n_actions
-        bad = (acts < 0) | (acts >= n_actions)
-        if bad.any():
-            i = int(np.flatnonzero(bad)[0])
-            msg = f'actions must be in 0..{n_actions - 1}, got {int(acts[i])} for copy {i}'
-            raise ConfigError(msg)
+        check_can_step('SwimmerVectorEnv', self._b.started, self._b.done)
+        acts = check_actions(actions, self.num_envs, self.spec.n_actions)
         reward = self._b.step(acts)
         truncated = self._b.steps >= self.max_episode_steps
         self._b.done = truncated.copy()
