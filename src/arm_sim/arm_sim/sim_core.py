@@ -104,6 +104,14 @@ from idrrl_common.errors import ConfigError, IdrrlError
 MODES = ('lockstep', 'realtime')
 # 'text': the thesis's text (arm_sim.physics); 'code': its author's code (arm_sim.task_code).
 TASKS = ('text', 'code')
+
+
+def task_of_domain(tag: object) -> str:
+    """The arm task of a bag's ``domain`` tag (the recorder's ``domain`` parameter):
+    ``'code'`` for ``task_code.DOMAIN_NAME`` ('arm-code'), else ``'text'``."""
+    return 'code' if tag == task_code.DOMAIN_NAME else 'text'
+
+
 # The code task's no-op action: action_accelerations gives it zero accelerations (it selects a
 # joint that does not exist), with or without CodeArmParams.noop; realtime mode holds it.
 CODE_NOOP_ACTION = 2 * task_code.N_JOINTS

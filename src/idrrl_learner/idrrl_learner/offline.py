@@ -70,6 +70,7 @@ from arm_sim.recording import (
     RunIndex,
     default_typestore,
 )
+from arm_sim.sim_core import task_of_domain
 from idrrl_learner.agents import ReuseAgent
 from idrrl_learner.arm_tasks import ArmTask, arm_task
 from idrrl_learner.checkpoint import load_agent
@@ -131,8 +132,6 @@ def _stamp(header: Any) -> int:
 
 
 TEXT_TASK = arm_task('text')
-# The recorder's bag tag (its 'domain' parameter, idrrl-bringup --task) -> the arm task.
-TASK_OF_DOMAIN = {'arm-code': 'code'}
 
 
 def _joint_part(msg: Any, where: str, task: ArmTask = TEXT_TASK) -> np.ndarray:
@@ -177,7 +176,7 @@ def bag_task(path: Path) -> ArmTask:
     except (OSError, yaml.YAMLError, KeyError, TypeError, AttributeError) as err:
         msg = f'{path / METADATA_NAME} is unreadable: {err}'
         raise OfflineError(msg) from err
-    name = TASK_OF_DOMAIN.get(str(custom.get('domain', '')), 'text')
+    name = task_of_domain(custom.get('domain'))
     return TEXT_TASK if name == 'text' else arm_task(name)
 
 

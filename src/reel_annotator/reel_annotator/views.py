@@ -118,16 +118,13 @@ def _arm_params() -> Any:
     return ArmParams()
 
 
-ARM_TASKS = ('text', 'code')
-
-
 def arm_task_of(bag: Any) -> str:
     """``'code'`` for a bag of the simulator's code task (metadata ``custom_data``
     ``domain: arm-code``), else ``'text'``."""
-    from arm_sim.task_code import DOMAIN_NAME
+    from arm_sim.sim_core import task_of_domain
 
     custom = getattr(bag, 'custom_data', None)
-    return 'code' if isinstance(custom, dict) and custom.get('domain') == DOMAIN_NAME else 'text'
+    return task_of_domain(custom.get('domain') if isinstance(custom, dict) else None)
 
 
 def _tilted(x_tilt: float, y_tilt: float) -> np.ndarray:
@@ -142,10 +139,11 @@ def _tilted(x_tilt: float, y_tilt: float) -> np.ndarray:
 class ArmState:
     """What the arm view draws, computed from one /joint_states and one /ball/odom message.
 
-    ``task`` (:data:`ARM_TASKS`) is the simulator's: ``'text'`` (Eq. 3.4: the ball's x follows
-    roll = u + b, y pitch = l + r; a 0.5 m x 0.25 m plate) or ``'code'`` (x follows pitch =
-    u + b - l, y roll = r + t; a 0.25 m square plate). ``x_tilt_rad`` / ``y_tilt_rad`` are the
-    angles that send the ball along x / y. Both draw the same MH5F links.
+    ``task`` (:data:`arm_sim.sim_core.TASKS`) is the simulator's: ``'text'`` (Eq. 3.4: the
+    ball's x follows roll = u + b, y pitch = l + r; a 0.5 m x 0.25 m plate) or ``'code'`` (x
+    follows pitch = u + b - l, y roll = r + t; a 0.25 m square plate). ``x_tilt_rad`` /
+    ``y_tilt_rad`` are the angles that send the ball along x / y. Both draw the same MH5F
+    links.
     """
 
     def __init__(self, joints: dict[str, float], ball_xy: tuple[float, float] | None,
@@ -158,9 +156,10 @@ class ArmState:
             plate_pose,
             side_view_points,
         )
+        from arm_sim.sim_core import TASKS
 
-        if task not in ARM_TASKS:
-            msg = f'task = {task!r} is invalid: expected one of {ARM_TASKS}'
+        if task not in TASKS:
+            msg = f'task = {task!r} is invalid: expected one of {TASKS}'
             raise ConfigError(msg)
         params = _arm_params()
         self.task = task
