@@ -127,3 +127,36 @@ class SpeedEstimator:
         speeds = (now - self._last) / ARM_DT_S
         self._last = now.copy()
         return np.concatenate([s_in, speeds])
+
+
+def add_to_demonstrations(demos: Any, spec: Any, dt_s: float = ARM_DT_S) -> Any:
+    """``demos`` (recorded on ``spec``'s state, without estimates) with each state followed by
+    the estimates a learner would have computed while the episode ran: 0 at an episode's
+    first stored state, ``(q_t - q_{t-1}) / dt_s`` after it, for each joint angle of ``spec``
+    (:func:`angle_indices`), in the order of :func:`learner_spec`.
+
+    Every demonstration source here stores each episode from its start (a set cut to size
+    loses only the end of its last episode), which is what makes the first estimate 0.
+    """
+    from idrrl_learner.demonstrations import Demonstrations
+
+    idx = np.asarray(angle_indices(spec), dtype=np.int64)
+    states = np.asarray(demos.states, dtype=np.float64)
+    if states.shape[1] != spec.n_states:
+        msg = (f'speed estimates: the demonstrations hold {states.shape[1]} variables, the '
+               f'{spec.name} state has {spec.n_states}')
+        raise ConfigError(msg)
+    if idx.size == 0:
+        learner_spec(spec)  # raises the error that names the missing joint angles
+    angles = states[:, idx]
+    speeds = np.zeros_like(angles)
+    speeds[1:] = (angles[1:] - angles[:-1]) / float(dt_s)
+    first = np.ones(states.shape[0], dtype=bool)
+    first[1:] = demos.episode_index[1:] != demos.episode_index[:-1]
+    speeds[first] = 0.0
+    return Demonstrations(states=np.concatenate([states, speeds], axis=1),
+                          episode_index=demos.episode_index,
+                          episode_return=demos.episode_return,
+                          episode_length=demos.episode_length,
+                          reached_goal=demos.reached_goal, quality=demos.quality,
+                          domain=demos.domain)

@@ -68,3 +68,62 @@ def test_a_state_without_joint_angles_is_refused() -> None:
     from idrrl_learner.domains import make_env
     with pytest.raises(ConfigError, match="no joint angles"):
         se.learner_spec(make_env('mc3d').spec)
+
+
+def test_demonstrations_get_the_estimates_the_wrapper_computes_while_they_run() -> None:
+    """Episodes recorded on the task's 9 variables, then given estimates, hold the 14 numbers
+    the wrapper shows a learner at the same steps (0 at each episode's start)."""
+    from idrrl_learner.demonstrations import Demonstrations
+
+    ensure_domain('arm-code')
+    venv = make_vector_env('arm-code', 1, max_episode_steps=120)
+    wrapped = se.SpeedEstimateVectorEnv(venv, se.angle_indices(venv.spec), se.ARM_DT_S)
+    rng = np.random.default_rng(4)
+    seen, index, lengths = [wrapped.reset(seed=2)[0]], [0], []
+    episode, steps = 0, 0
+    while episode < 3:
+        obs, _, term, trunc = wrapped.step(rng.integers(0, 11, size=1))
+        steps += 1
+        seen.append(obs[0])
+        index.append(episode)
+        if term[0] or trunc[0]:
+            lengths.append(steps)
+            episode, steps = episode + 1, 0
+            if episode < 3:
+                seen.append(wrapped.reset_where(term | trunc)[0])
+                index.append(episode)
+    full = np.array(seen)
+    assert np.abs(full[:, 9:]).max() > 0.01          # the arm moved: estimates are not all 0
+    plain = Demonstrations(states=full[:, :9], episode_index=np.array(index),
+                           episode_return=np.zeros(3), episode_length=np.array(lengths),
+                           reached_goal=np.zeros(3, dtype=bool), quality='random',
+                           domain='arm-code')
+    got = se.add_to_demonstrations(plain, venv.spec)
+    np.testing.assert_array_equal(got.states, full)
+    np.testing.assert_array_equal(got.episode_length, lengths)
+    with pytest.raises(ConfigError, match='hold 14 variables'):
+        se.add_to_demonstrations(got, venv.spec)
+
+
+def test_idrrl_on_the_code_arm_learns_over_the_fourteen_variables(tmp_path: Path) -> None:
+    """arm-idrrl-speeds builds IDRRL with one level per variable of the 14 and a reduction
+    fitted on demonstrations that carry the estimates."""
+    import dataclasses
+
+    from idrrl_learner.experiments.execute import RunSettings, build_agent
+    from idrrl_learner.experiments.registry import EXPERIMENTS
+
+    exp = EXPERIMENTS['arm-idrrl-speeds']
+    cond = dataclasses.replace(exp.conditions[1], n_demo_states=300)
+    settings = RunSettings(runs=2, episodes=1, seed=0, out=tmp_path / 'x', quick=True, jobs=1)
+    agent, venv = build_agent(exp, cond, settings, tmp_path / '_demos')
+    assert venv.spec.n_states == 14
+    assert [lvl.dim for lvl in agent.levels] == list(range(1, 15))
+    reducer = agent.reducers[0]
+    assert reducer.n_components == 14
+    # The estimates carry the arm's motion in the demonstrations: the 9 leading codes move
+    # with them (fitted on estimates that were all 0, they would not).
+    states = np.zeros((2, 14))
+    states[1, 9:] = 0.1
+    codes = reducer.transform(states, 9)
+    assert np.abs(codes[1] - codes[0]).max() > 1e-3

@@ -104,10 +104,10 @@ def build_agent(exp: Experiment, cond: Condition, settings: RunSettings,
             raise ConfigError(msg)
         from idrrl_learner.control_period import ControlPeriodVectorEnv
         venv = ControlPeriodVectorEnv(venv, cond.control_period)
+    task_spec = venv.spec   # the task's own state (the demonstrations are recorded on it)
     if cond.speed_estimates:
-        if cond.algo != 'q' or exp.domain != 'arm-code':
-            msg = (f'{cond.label}: speed_estimates is implemented for Q-learning on arm-code '
-                   'only')
+        if exp.domain != 'arm-code':
+            msg = f'{cond.label}: speed_estimates is implemented for arm-code only'
             raise ConfigError(msg)
         venv = _with_speed_estimates(venv)
     spec = venv.spec
@@ -128,6 +128,11 @@ def build_agent(exp: Experiment, cond: Condition, settings: RunSettings,
     sets = make_demonstration_sets(exp.domain, cond.demos, cond.n_demo_states, seeds,
                                    q_cfg=exp.q, cache_dir=cache_dir, quick=settings.quick,
                                    env_kwargs=env_kw)
+    if cond.speed_estimates:
+        # Recorded on the task's state by a Q-learner without them; the estimates are what
+        # this learner computes from the same episodes (speed_estimates.add_to_demonstrations).
+        from idrrl_learner import speed_estimates as se
+        sets = [se.add_to_demonstrations(d, task_spec) for d in sets]
     fitted = []
     for s, demos in zip(seeds, sets, strict=True):
         kw = reducer_kwargs(cond.reducer, s, spec, settings.quick,

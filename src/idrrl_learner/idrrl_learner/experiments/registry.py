@@ -550,22 +550,29 @@ _register(dataclasses.replace(
 del _FIG411
 
 
-# Beyond the thesis (issue 12, item 3): the learning rule on the code's arm task. Every start
-# is an equilibrium, and one 0.01 s step moves a joint by ~2.5e-5 rad: s' has the same tiles
-# as s (0.025 rad wide) for hundreds of steps, so Q-learning cannot tell the no-op from a push
-# (its action gap is ~0). The gap-increasing operators of Bellemare et al. (AAAI 2016) are
-# made for exactly this (small time steps, aliased states). The code's task and Q-learning
-# (32 tilings at the code's widths), 10 runs, greedy evaluations as in fig4.11's code reading.
+# Beyond the thesis (issue 12, item 3): studies of the learner on the code's arm task. Each
+# is the code's task and Q-learning (32 tilings at the code's widths) with one change per
+# condition, 10 runs of 1,500 episodes, greedy evaluations every 250 episodes from the fixed
+# starts; each claim compares a condition with the study's first.
+def _arm_study(name: str, title: str, conditions: tuple[Condition, ...], versus: str) -> None:
+    _register(Experiment(
+        name=name, figure='Fig 4.11 beyond the thesis', domain='arm-code', title=title,
+        conditions=conditions,
+        claims=tuple(Claim(f'{c.label} balances longer than {versus} (ours)', 'faster',
+                           c.label, conditions[0].label) for c in conditions[1:]),
+        episodes=1500, runs=10, quick_episodes=3, quick_runs=2, max_episode_steps=10_000,
+        q=_ARM_CODE.q, reading='code', eval_every=250))
+
+
+# The learning rule. Every start is an equilibrium, and one 0.01 s step moves a joint by
+# ~2.5e-5 rad: s' has the same tiles as s (0.025 rad wide) for hundreds of steps, so Q-learning
+# cannot tell the no-op from a push (its action gap is ~0). The gap-increasing operators of
+# Bellemare et al. (AAAI 2016) are made for exactly this (small time steps, aliased states).
 _ARM_OPS = tuple(Condition(f'Q-learning, {op}', 'q', q_overrides=(('operator', op),))
                  for op in ('bellman', 'consistent', 'al', 'pal'))
-_register(Experiment(
-    name='arm-operators', figure='Fig 4.11 beyond the thesis', domain='arm-code',
-    title="the code's arm, Q-learning: Bellman vs consistent, AL and PAL operators",
-    conditions=_ARM_OPS,
-    claims=tuple(Claim(f'{c.label} balances longer than the Bellman operator (ours)', 'faster',
-                       c.label, _ARM_OPS[0].label) for c in _ARM_OPS[1:]),
-    episodes=1500, runs=10, quick_episodes=3, quick_runs=2, max_episode_steps=10_000,
-    q=_ARM_CODE.q, reading='code', eval_every=250))
+_arm_study('arm-operators',
+           "the code's arm, Q-learning: Bellman vs consistent, AL and PAL operators",
+           _ARM_OPS, 'the Bellman operator')
 
 
 # ... and the horizon: gamma = 0.99 per 0.01-s step looks 1 s ahead, while a push at the
@@ -579,15 +586,9 @@ _ARM_HORIZON = (
     Condition('Q-learning, 0.1 s, gamma 0.999', 'q', control_period=10,
               q_overrides=(('gamma', 0.999),)),
 )
-_register(Experiment(
-    name='arm-horizon', figure='Fig 4.11 beyond the thesis', domain='arm-code',
-    title="the code's arm, Q-learning: a decision per 0.01 s or 0.1 s, gamma 0.99 or 0.999",
-    conditions=_ARM_HORIZON,
-    claims=tuple(Claim(f'{c.label} balances longer than one decision per step at gamma 0.99 '
-                       '(ours)', 'faster', c.label, _ARM_HORIZON[0].label)
-                 for c in _ARM_HORIZON[1:]),
-    episodes=1500, runs=10, quick_episodes=3, quick_runs=2, max_episode_steps=10_000,
-    q=_ARM_CODE.q, reading='code', eval_every=250))
+_arm_study('arm-horizon',
+           "the code's arm, Q-learning: a decision per 0.01 s or 0.1 s, gamma 0.99 or 0.999",
+           _ARM_HORIZON, 'one decision per step at gamma 0.99')
 
 
 # ... and what the code's state leaves out: the joint speeds. The no-op keeps a joint's speed,
@@ -607,14 +608,9 @@ _ARM_SPEEDS = (
     Condition('Q-learning, + speed estimates, 0.1 s', 'q', speed_estimates=True,
               control_period=10, q_overrides=(('tiles', _speed_tiles('0.05')),)),
 )
-_register(Experiment(
-    name='arm-speeds', figure='Fig 4.11 beyond the thesis', domain='arm-code',
-    title="the code's arm, Q-learning: the code's state vs added joint-speed estimates",
-    conditions=_ARM_SPEEDS,
-    claims=tuple(Claim(f'{c.label} balances longer than on the code\'s state (ours)', 'faster',
-                       c.label, _ARM_SPEEDS[0].label) for c in _ARM_SPEEDS[1:]),
-    episodes=1500, runs=10, quick_episodes=3, quick_runs=2, max_episode_steps=10_000,
-    q=_ARM_CODE.q, reading='code', eval_every=250))
+_arm_study('arm-speeds',
+           "the code's arm, Q-learning: the code's state vs added joint-speed estimates",
+           _ARM_SPEEDS, "on the code's state")
 
 
 # ... and the tiles of the ball: where the greedy policy fails from a start, the no-op's value
@@ -633,14 +629,9 @@ _ARM_TILES = (
     Condition('Q-learning, ball tiles / 2', 'q',
               q_overrides=(('tiles', _ball_tiles('0.015625', '0.015625')),)),
 )
-_register(Experiment(
-    name='arm-tiles', figure='Fig 4.11 beyond the thesis', domain='arm-code',
-    title="the code's arm, Q-learning: the code's tile widths vs finer ball tiles",
-    conditions=_ARM_TILES,
-    claims=tuple(Claim(f'{c.label} balances longer than with the code\'s tiles (ours)',
-                       'faster', c.label, _ARM_TILES[0].label) for c in _ARM_TILES[1:]),
-    episodes=1500, runs=10, quick_episodes=3, quick_runs=2, max_episode_steps=10_000,
-    q=_ARM_CODE.q, reading='code', eval_every=250))
+_arm_study('arm-tiles',
+           "the code's arm, Q-learning: the code's tile widths vs finer ball tiles",
+           _ARM_TILES, "with the code's tiles")
 
 
 # ... and the two together: the runs with the speed estimates that fail do so from a corner
@@ -658,14 +649,54 @@ _ARM_SPEEDS_TILES = (
     Condition('Q-learning, + speed estimates / 2, ball speed tiles / 4', 'q',
               speed_estimates=True, q_overrides=(('tiles', _speeds_and_ball('0.00625')),)),
 )
+_arm_study('arm-speeds-tiles',
+           "the code's arm, Q-learning with speed estimates: finer ball-speed tiles",
+           _ARM_SPEEDS_TILES, 'with the speed estimates alone')
+
+
+# ... and why 3 runs in 10 with the speed estimates keep failing from a start for 1,250
+# episodes (the greedy trajectory is the same at every evaluation): a push chosen at the start
+# whose value never falls below the no-op's. Three standard remedies, each one field of the
+# learner: optimistic initial values (every weight U[0, 6.25], so Q starts near 100 =
+# 1 / (1 - gamma), the value of holding still for ever; Sutton & Barto Sec 2.6), less random
+# exploration (epsilon 0.01), and the persistent advantage operator (PAL) that widens the gap
+# between the best action and the rest.
+def _with_speeds(label: str, *overrides: tuple[str, Any]) -> Condition:
+    return dataclasses.replace(_ARM_SPEEDS[1], label=label,
+                               q_overrides=_ARM_SPEEDS[1].q_overrides + overrides)
+
+
+_ARM_OPTIMISM = (
+    _ARM_SPEEDS[1],
+    _with_speeds('Q-learning, + speed estimates, optimistic Q0', ('init_high', 6.25)),
+    _with_speeds('Q-learning, + speed estimates, epsilon 0.01', ('epsilon', 0.01)),
+    _with_speeds('Q-learning, + speed estimates, PAL', ('operator', 'pal')),
+)
+_arm_study('arm-optimism',
+           "the code's arm, Q-learning with speed estimates: optimistic initial values, less "
+           'exploration, PAL',
+           _ARM_OPTIMISM, 'with the speed estimates alone')
+
+
+# ... and IDRRL with the same estimates (issue 12, item 3: the change should make IDRRL
+# balance). The code reading's IDRRL (HEAD's rule, no R_max, levels of 4 intervals, the raw top
+# level) over 14 variables; its demonstrations are fig4.11's (the best episodes of 200 of the
+# code's Q-learning, 5,000 states) with the estimates computed from each episode's angles.
+# 3,000 episodes: the 250-episode cap takes IDRRL to d = 14 after ~2,800.
+_ARM_IDRRL_SPEEDS = (
+    _ARM_SPEEDS[1],
+    dataclasses.replace(_ARM_SPEEDS[1], label='IDRRL, + speed estimates', algo='idrrl',
+                        demos='best', n_demo_states=5000),
+)
 _register(Experiment(
-    name='arm-speeds-tiles', figure='Fig 4.11 beyond the thesis', domain='arm-code',
-    title="the code's arm, Q-learning with speed estimates: finer ball-speed tiles",
-    conditions=_ARM_SPEEDS_TILES,
-    claims=tuple(Claim(f'{c.label} balances longer than with the speed estimates alone (ours)',
-                       'faster', c.label, _ARM_SPEEDS_TILES[0].label)
-                 for c in _ARM_SPEEDS_TILES[1:]),
-    episodes=1500, runs=10, quick_episodes=3, quick_runs=2, max_episode_steps=10_000,
+    name='arm-idrrl-speeds', figure='Fig 4.11 beyond the thesis', domain='arm-code',
+    title="the code's arm with speed estimates: IDRRL (PCA, best Q-learning demos) vs "
+          'Q-learning',
+    conditions=_ARM_IDRRL_SPEEDS,
+    claims=(Claim('IDRRL with speed estimates balances longer than Q-learning with them '
+                  '(mean return over all episodes)', 'faster', _ARM_IDRRL_SPEEDS[1].label,
+                  _ARM_IDRRL_SPEEDS[0].label),),
+    episodes=3000, runs=10, quick_episodes=3, quick_runs=2, max_episode_steps=10_000,
     q=_ARM_CODE.q, reading='code', eval_every=250))
 
 
