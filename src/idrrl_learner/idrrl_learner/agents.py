@@ -111,9 +111,6 @@ class Level:
         """theta[phi, a] += step for each learner (step already holds alpha/n * delta)."""
         # One flat index per (row, action) weight: 1-D fancy indexing is two orders of
         # magnitude faster than indexing with a (rows, cols) pair here.
-        if table_kernels.scatter_add(self._flat1d, tiles, self._row_base[learners, 0],
-                                     self.n_actions, actions, step):
-            return
         flat = ((tiles + self._row_base[learners]) * self.n_actions
                 + actions[:, None]).reshape(-1)
         vals = np.repeat(step, tiles.shape[1]).astype(self.weights.dtype)
@@ -159,9 +156,6 @@ def _overlap(tiles_a: np.ndarray, tiles_b: np.ndarray, hashed: bool) -> np.ndarr
     An update of ``step`` at tiles_a changes Q at tiles_b by ``step * overlap`` for the
     updated action. Densely numbered tilings never share rows across tilings.
     """
-    fast = table_kernels.overlap(tiles_a, tiles_b, hashed)
-    if fast is not None:
-        return fast
     if not hashed:
         return (tiles_a == tiles_b).sum(axis=1)
     return (tiles_a[:, :, None] == tiles_b[:, None, :]).sum(axis=(1, 2))
@@ -325,10 +319,8 @@ class ReuseAgent:
             u = self.rng.random(q.shape[0])
             random_a = self.rng.integers(0, q.shape[1], size=q.shape[0])
             fast = table_kernels.select(q, ties, u, random_a, eps)
-            if fast is not None:
-                return fast
-            return np.where(u < eps, random_a,
-                            np.argmax(ties * (q == q.max(axis=1, keepdims=True)), axis=1))
+            assert fast is not None   # available() said the kernels compiled
+            return fast
         best = q == q.max(axis=1, keepdims=True)
         greedy = np.argmax(ties * best, axis=1)
         if eps <= 0.0:

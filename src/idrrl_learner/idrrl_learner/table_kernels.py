@@ -1,4 +1,4 @@
-"""Compiled loops for the weight tables' hot path: Q lookup, update and tile overlap.
+"""Compiled loops for the weight tables' hot path: Q lookup, the Q-learning step, selection.
 
 With B = 10 learners and 32 tilings a step of the code's arm (Fig 4.11) spends most of its
 time in the overhead of a dozen small numpy calls per level (fancy indexing, ``np.add.at``,
@@ -9,9 +9,13 @@ replaces, so the results are bit for bit the same (tested against the numpy path
 
 * :func:`gather_q`: ``flat[tiles + base[:, None]].sum(axis=1, dtype=float64)``; numpy reduces
   the tiling axis (not the contiguous one) element by element in tiling order;
-* :func:`scatter_add`: ``np.add.at(flat1d, (tiles + base) * A + a, step.astype(dtype))``,
-  the additions in index order in the table's dtype;
-* :func:`overlap`: the count of equal (tiling, tiling') row pairs of two tile sets.
+* :func:`q_step`: one Q-learning step of a single-level agent (target, update, the values
+  after it), as :meth:`idrrl_learner.agents.ReuseAgent.update` computes it;
+* :func:`select`: epsilon-greedy selection with ties broken by the same random numbers.
+
+IDRRL's multi-level update keeps numpy: separate compiled scatter-add and tile-overlap loops
+for it were measured on MC4D's code reading (10 learners at d = 2) and gave no speed-up
+beyond run-to-run noise, so they were removed.
 
 numba is optional (as for the hashed tile rows, tilecoding._hashed_kernel): without it, or for
 inputs these loops are not written for, the callers keep the numpy expressions.
@@ -38,37 +42,6 @@ def _gather_q_loops(flat: np.ndarray, tiles: np.ndarray, base: np.ndarray,
             r = tiles[i, t] + b
             for a in range(n_actions):
                 out[i, a] += np.float64(flat[r, a])
-
-
-def _scatter_add_loops(flat1d: np.ndarray, tiles: np.ndarray, base: np.ndarray,
-                       n_actions: int, actions: np.ndarray, vals: np.ndarray) -> None:
-    # vals already in the table's dtype: the sum is then done in that dtype, as numpy does.
-    n, t_count = tiles.shape
-    for i in range(n):
-        v = vals[i]
-        off = base[i]
-        a = actions[i]
-        for t in range(t_count):
-            k = (tiles[i, t] + off) * n_actions + a
-            flat1d[k] = flat1d[k] + v
-
-
-def _overlap_loops(tiles_a: np.ndarray, tiles_b: np.ndarray, hashed: bool,
-                   out: np.ndarray) -> None:
-    n, t_count = tiles_a.shape
-    for i in range(n):
-        c = 0
-        if hashed:
-            for t in range(t_count):
-                x = tiles_a[i, t]
-                for u in range(t_count):
-                    if x == tiles_b[i, u]:
-                        c += 1
-        else:
-            for t in range(t_count):
-                if tiles_a[i, t] == tiles_b[i, t]:
-                    c += 1
-        out[i] = c
 
 
 OPERATOR_CODES = {'bellman': 0, 'consistent': 1, 'al': 2, 'pal': 3}
@@ -184,8 +157,7 @@ def _compiled() -> dict[str, Callable[..., Any]] | None:
     except ImportError:
         return None
     jit = numba.njit(cache=True)
-    return {'gather_q': jit(_gather_q_loops), 'scatter_add': jit(_scatter_add_loops),
-            'overlap': jit(_overlap_loops), 'q_step': jit(_q_step_loops),
+    return {'gather_q': jit(_gather_q_loops), 'q_step': jit(_q_step_loops),
             'select': jit(_select_loops)}
 
 
@@ -201,30 +173,6 @@ def gather_q(flat: np.ndarray, tiles: np.ndarray, base: np.ndarray) -> np.ndarra
     out = np.empty((tiles.shape[0], flat.shape[1]), dtype=np.float64)
     k['gather_q'](flat, np.ascontiguousarray(tiles, dtype=np.int64),
                   np.ascontiguousarray(base, dtype=np.int64), out)
-    return out
-
-
-def scatter_add(flat1d: np.ndarray, tiles: np.ndarray, base: np.ndarray, n_actions: int,
-                actions: np.ndarray, step: np.ndarray) -> bool:
-    """Add ``step[i]`` (cast to the table's dtype) at each of learner i's rows for its
-    action; False (nothing done) without numba."""
-    k = _compiled()
-    if k is None or tiles.ndim != 2:
-        return False
-    k['scatter_add'](flat1d, np.ascontiguousarray(tiles, dtype=np.int64),
-                     np.ascontiguousarray(base, dtype=np.int64), int(n_actions),
-                     np.ascontiguousarray(actions, dtype=np.int64),
-                     np.ascontiguousarray(step, dtype=np.float64).astype(flat1d.dtype))
-    return True
-
-
-def overlap(tiles_a: np.ndarray, tiles_b: np.ndarray, hashed: bool) -> np.ndarray | None:
-    k = _compiled()
-    if k is None or tiles_a.ndim != 2:
-        return None
-    out = np.empty(tiles_a.shape[0], dtype=np.int64)
-    k['overlap'](np.ascontiguousarray(tiles_a, dtype=np.int64),
-                 np.ascontiguousarray(tiles_b, dtype=np.int64), bool(hashed), out)
     return out
 
 

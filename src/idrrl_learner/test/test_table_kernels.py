@@ -86,12 +86,3 @@ def test_idrrl_with_frozen_levels_is_bit_identical(monkeypatch: pytest.MonkeyPat
     np.testing.assert_array_equal(log_fast.dims, log_np.dims)
     for a, b in zip(w_fast, w_np, strict=True):
         np.testing.assert_array_equal(a, b)
-
-
-@pytest.mark.parametrize('hashed', [False, True])
-def test_overlap_counts_equal_row_pairs(hashed: bool) -> None:
-    a = np.array([[1, 2, 3], [4, 4, 5]])
-    b = np.array([[1, 3, 9], [4, 0, 4]])
-    got = table_kernels.overlap(a, b, hashed)
-    want = [2, 4] if hashed else [1, 1]
-    assert got is not None and got.tolist() == want

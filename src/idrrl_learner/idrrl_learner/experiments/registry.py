@@ -678,6 +678,29 @@ _arm_study('arm-optimism',
            _ARM_OPTIMISM, 'with the speed estimates alone')
 
 
+# ... and where the failing starts are: at the corners of the start box, whose tiles fewer
+# training starts share (a corner tile of 0.03125 m lies half outside the +-0.05 m box).
+# There the value of a push first raised by its +1 rewards stays above the no-op's, which is
+# raised only when the 10% exploration picks it (measured after 250 episodes: push 9-13, no-op
+# 0.9-5.2, against no-op 20-50 above every push at the other starts). Coarser ball-position
+# tiles let the corners share the no-op's value learned at the centre.
+def _speeds_ball_pos(pos: str) -> TileCodingConfig:
+    return dataclasses.replace(_ARM_CODE.q.tiles, widths=','.join(
+        ['0.025'] * 5 + [pos] * 2 + ['0.03125'] * 2 + ['0.0125'] * 5))
+
+
+_ARM_BALL_POS = (
+    _ARM_SPEEDS[1],
+    dataclasses.replace(_ARM_SPEEDS[1], label='Q-learning, + speed estimates, ball position '
+                        'tiles x 2', q_overrides=(('tiles', _speeds_ball_pos('0.0625')),)),
+    dataclasses.replace(_ARM_SPEEDS[1], label='Q-learning, + speed estimates, ball position '
+                        'tiles x 4', q_overrides=(('tiles', _speeds_ball_pos('0.125')),)),
+)
+_arm_study('arm-ball-pos',
+           "the code's arm, Q-learning with speed estimates: coarser ball-position tiles",
+           _ARM_BALL_POS, 'with the speed estimates alone')
+
+
 # ... and IDRRL with the same estimates (issue 12, item 3: the change should make IDRRL
 # balance). The code reading's IDRRL (HEAD's rule, no R_max, levels of 4 intervals, the raw top
 # level) over 14 variables; its demonstrations are fig4.11's (the best episodes of 200 of the
