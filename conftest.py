@@ -37,3 +37,23 @@ os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 if 'ROS_DOMAIN_ID' not in os.environ or _xdist_worker_index() is not None:
     os.environ['ROS_DOMAIN_ID'] = _domain_id()
 os.environ.setdefault('QT_QPA_PLATFORM', 'offscreen')
+
+
+# --- fixtures shared by the ROS tests ---------------------------------------------------------
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture
+def context():  # type: ignore[no-untyped-def]
+    """A fresh rclpy Context, initialised for the test and shut down after it (rclpy is
+    imported here, on use, so that tests without ROS do not need it)."""
+    import rclpy
+    from rclpy.context import Context
+
+    ctx = Context()
+    rclpy.init(context=ctx)
+    try:
+        yield ctx
+    finally:
+        rclpy.try_shutdown(context=ctx)

@@ -364,15 +364,6 @@ def test_cli_bad_input_exits_2_with_a_clear_message(argv: list[str], match: str,
 
 # --- the node ---------------------------------------------------------------------------------
 
-@pytest.fixture
-def context() -> Iterator[Context]:
-    ctx = Context()
-    rclpy.init(context=ctx)
-    try:
-        yield ctx
-    finally:
-        rclpy.try_shutdown(context=ctx)
-
 
 class Receiver(Node):
     """Raw subscriptions to the played topics (reliable topics: reliable, deep queue)."""

@@ -11,7 +11,7 @@ import sys
 import textwrap
 import time
 from collections import Counter, defaultdict
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -43,16 +43,6 @@ def test_help_exits_zero_without_initialising_ros(capsys: pytest.CaptureFixture[
     out = capsys.readouterr().out
     assert 'usage: recorder' in out and '--duration-s' in out
     assert not rclpy.ok()
-
-
-@pytest.fixture
-def context() -> Iterator[Context]:
-    ctx = Context()
-    rclpy.init(context=ctx)
-    try:
-        yield ctx
-    finally:
-        rclpy.try_shutdown(context=ctx)
 
 
 def _spin_until(executor: SingleThreadedExecutor, done: Callable[[], bool],

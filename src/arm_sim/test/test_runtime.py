@@ -3,8 +3,6 @@ choice, and spinning that ends on a future or on a shutdown."""
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-
 import pytest
 import rclpy
 from rclpy.context import Context
@@ -63,16 +61,6 @@ def test_publish_reliably_publishes_once_normally() -> None:
 def test_unknown_executor_is_a_config_error() -> None:
     with pytest.raises(ConfigError, match="executor = 'multi' is invalid"):
         runtime.check_executor('multi')
-
-
-@pytest.fixture
-def context() -> Iterator[Context]:
-    ctx = Context()
-    rclpy.init(context=ctx)
-    try:
-        yield ctx
-    finally:
-        rclpy.try_shutdown(context=ctx)
 
 
 @pytest.mark.parametrize('kind', runtime.EXECUTORS)

@@ -9,7 +9,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -154,16 +154,6 @@ class FakeArmSim(Node):
         self.stamp = 0 if self.restart_clock else self.stamp + STEP_NS
         obs, _ = self.env.reset()
         self._send(obs, 0.0, interfaces.STATUS_START)
-
-
-@pytest.fixture
-def context() -> Iterator[Context]:
-    ctx = Context()
-    rclpy.init(context=ctx)
-    try:
-        yield ctx
-    finally:
-        rclpy.try_shutdown(context=ctx)
 
 
 def spin_until(executor: SingleThreadedExecutor, cond: Callable[[], bool],

@@ -5,13 +5,10 @@ from __future__ import annotations
 
 import csv
 import json
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
-import rclpy
-from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 
@@ -19,16 +16,6 @@ from idrrl_learner import node as learner_node
 from idrrl_learner.checkpoint import load_agent
 from idrrl_learner.evaluate import read_evaluations
 from idrrl_learner.online import OnlineLearner, RunDirectory, read_episodes
-
-
-@pytest.fixture
-def context() -> Iterator[Context]:
-    ctx = Context()
-    rclpy.init(context=ctx)
-    try:
-        yield ctx
-    finally:
-        rclpy.try_shutdown(context=ctx)
 
 
 def learner_parameters(runs_root: Path, run_id: str, **extra: Any) -> list[Parameter]:

@@ -26,14 +26,6 @@ SPIN_TIMEOUT_S = 10.0
 
 
 @pytest.fixture
-def context() -> Iterator[Context]:
-    ctx = Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    ctx.try_shutdown()
-
-
-@pytest.fixture
 def spinner(context: Context) -> Iterator[tuple[Any, Callable[[Callable[[], bool]], bool]]]:
     node = rclpy.create_node('reel_test_listener', context=context)
     executor = SingleThreadedExecutor(context=context)

@@ -7,7 +7,7 @@ rclpy tests use their own contexts (never the global default one); run them with
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -42,14 +42,6 @@ WAIT_S = 30.0  # an upper bound for discovery on a loaded machine, not a speed r
 
 def ann(i: int, run_id: str = 'run1', reward: float = -1.0) -> Annotation:
     return Annotation(f'{i:032x}', run_id, 0, 10 * i, 10 * i + 5, reward, 100 + i, 100 + i)
-
-
-@pytest.fixture
-def context() -> Iterator[Context]:
-    ctx = Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    ctx.try_shutdown()
 
 
 class Receiver:
