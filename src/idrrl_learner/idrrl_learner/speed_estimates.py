@@ -21,6 +21,12 @@ import numpy as np
 from idrrl_learner.errors import ConfigError
 
 
+def estimate(now: np.ndarray, last: np.ndarray, span_s: float | np.ndarray) -> np.ndarray:
+    """The estimate every form here computes: ``(now - last) / span_s``, the angles' change
+    over the time between the two observations."""
+    return (now - last) / span_s
+
+
 class SpeedEstimateVectorEnv:
     def __init__(self, env: Any, indices: tuple[int, ...], dt_s: float,
                  speed_box: float = 1.0) -> None:
@@ -75,7 +81,7 @@ class SpeedEstimateVectorEnv:
         now = obs[:, self.indices]
         steps = getattr(self.env, 'last_step_counts', None)
         span = self.dt_s if steps is None else self.dt_s * np.maximum(steps, 1)[:, None]
-        self._speeds = (now - self._last) / span
+        self._speeds = estimate(now, self._last, span)
         self._last = now.copy()
         return np.concatenate([obs, self._speeds], axis=1), rewards, terminated, truncated
 
@@ -124,7 +130,7 @@ class SpeedEstimator:
 
     def step(self, s_in: np.ndarray) -> np.ndarray:
         now = s_in[self.indices]
-        speeds = (now - self._last) / ARM_DT_S
+        speeds = estimate(now, self._last, ARM_DT_S)
         self._last = now.copy()
         return np.concatenate([s_in, speeds])
 
@@ -150,7 +156,7 @@ def add_to_demonstrations(demos: Any, spec: Any, dt_s: float = ARM_DT_S) -> Any:
         learner_spec(spec)  # raises the error that names the missing joint angles
     angles = states[:, idx]
     speeds = np.zeros_like(angles)
-    speeds[1:] = (angles[1:] - angles[:-1]) / float(dt_s)
+    speeds[1:] = estimate(angles[1:], angles[:-1], float(dt_s))
     first = np.ones(states.shape[0], dtype=bool)
     first[1:] = demos.episode_index[1:] != demos.episode_index[:-1]
     speeds[first] = 0.0
