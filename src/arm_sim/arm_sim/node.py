@@ -155,6 +155,7 @@ from arm_sim.sim_core import (
     command_to_action,
     stamp_parts,
 )
+from idrrl_common.dds import default_to_localhost
 from idrrl_common.errors import ConfigError
 
 NODE_NAME = 'arm_sim'
@@ -675,6 +676,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     # (rclpy's own handlers would invalidate the context first, and a lagging recorder would
     # lose what the KEEP_ALL writers still hold); a second signal stops at once.
     stop = StopSignals()
+    default_to_localhost()   # before rclpy.init: DDS stays on loopback unless asked
     try:
         rclpy.init(args=full_argv, signal_handler_options=SignalHandlerOptions.NO)
     except RuntimeError as err:  # rcl's RCLError, e.g. a --params-file that is not valid YAML

@@ -124,6 +124,7 @@ from arm_sim.recording import (
     utc_run_id,
 )
 from arm_sim.runtime import StopSignals, check_executor, make_executor, spin_node
+from idrrl_common.dds import default_to_localhost
 
 NODE_NAME = 'recorder'
 POLL_PERIOD_S = 0.1
@@ -721,6 +722,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     # Our own SIGINT/SIGTERM handlers: rclpy's would invalidate the context before the drain.
     stop = StopSignals()
+    default_to_localhost()   # before rclpy.init: DDS stays on loopback unless asked
     rclpy.init(args=full_argv, signal_handler_options=SignalHandlerOptions.NO)
     try:
         node = RecorderNode()

@@ -67,6 +67,7 @@ from arm_sim.replay import (
     make_plan,
     open_bags,
 )
+from idrrl_common.dds import default_to_localhost
 
 PROG = 'idrrl-replay'
 NODE_NAME = 'idrrl_replay'
@@ -373,6 +374,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                          name='idrrl-replay-stdin', daemon=True).start()
     if options.start_paused:
         say('paused: press Enter (or call ~/resume) to start')
+    default_to_localhost()   # before rclpy.init: DDS stays on loopback unless asked
     rclpy.init(args=full_argv)
     stats: PlaybackStats | None = None
     try:

@@ -109,6 +109,7 @@ from arm_sim.runtime import (
     spin_node,
     wait_for_acks,
 )
+from idrrl_common.dds import default_to_localhost
 from idrrl_learner.annotations import ANNOTATION_TOPIC, annotation_qos_profile
 from idrrl_learner.arm_tasks import TASKS, ArmTask, StateLayout, arm_task
 from idrrl_learner.config import flat_fields, from_flat_dict
@@ -857,6 +858,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     # argparse must not see the ROS arguments (--ros-args -p ...): rcl parses them.
     args = build_parser().parse_args(remove_ros_args(full_argv)[1:])
 
+    default_to_localhost()   # before rclpy.init: DDS stays on loopback unless asked
     rclpy.init(args=full_argv)
     try:
         node = LearnerNode()
