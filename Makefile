@@ -62,10 +62,9 @@ run: build
 # learning curve (runs/<id>/learning.png) and the final checkpoint's balance time per start.
 TRAIN_RUN_ID := train-$(shell date -u +%Y%m%dT%H%M%SZ)
 train: build
-	$(WS_ENV) scripts/ros2-run.sh idrrl_learner idrrl-bringup \
+	$(WS_ENV) scripts/ros2-run.sh idrrl_learner idrrl-train \
 		--params src/idrrl_learner/config/train-arm.yaml --runs-root runs --bags-root bags \
 		--run-id $(TRAIN_RUN_ID)
-	$(WS_ENV) scripts/ros2-run.sh idrrl_learner idrrl-evaluate runs/$(TRAIN_RUN_ID) --curve
 
 RUN ?=
 evaluate: build

@@ -31,6 +31,7 @@ setup(
             'idrrl-graph-check = idrrl_learner.experiments.graph_check:main',
             'idrrl-offline = idrrl_learner.offline:main',
             'idrrl-evaluate = idrrl_learner.evaluate:main',
+            'idrrl-train = idrrl_learner.train:main',
             'learner = idrrl_learner.node:main',
         ],
     },

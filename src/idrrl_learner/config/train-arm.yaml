@@ -1,7 +1,8 @@
 # `make train`: train the arm through the live graph until its greedy policy balances the ball
-# for 60 s from every start of the fixed set, or until max_episodes.
+# for 60 s from every start of the fixed set, restarting with the next seed when a run stalls.
 #
-# idrrl-bringup --params src/idrrl_learner/config/train-arm.yaml --run-id ID
+# idrrl-train --params src/idrrl_learner/config/train-arm.yaml --run-id ID   (runs/ID-seed0, ...)
+# (one attempt alone: idrrl-bringup --params src/idrrl_learner/config/train-arm.yaml --run-id ID)
 #
 # The task is the author's code's (docs/reproduction.md, "Fig 4.11 in the code reading"): 5
 # joints, 9 state variables, 11 actions with the no-op, 100 s episodes. The learner is the one
@@ -12,8 +13,11 @@
 # 60 s from all 5 starts after 250 episodes, against 1 of 10 without.
 # Every eval.every episodes the learner runs its greedy policy
 # in process from the task's 5 fixed starts and appends the balance times to
-# runs/ID/evaluations.csv; the run ends at the first evaluation in which all 5 reach 60 s.
-# Afterwards: idrrl-evaluate runs/ID --curve (balance time per start, runs/ID/learning.png).
+# runs/ID/evaluations.csv; the run ends at the first evaluation in which all 5 reach 60 s, or
+# gives up when 2 evaluations in a row have not raised the number of starts that balance (the
+# 3 seeds in 10 that lock into a push at a start never recovered in process; idrrl-train then
+# runs the next seed). Afterwards: idrrl-evaluate runs/ID --curve (balance time per start,
+# runs/ID/learning.png); idrrl-train runs it on the run that balances.
 
 arm_sim:
   ros__parameters:
@@ -54,6 +58,7 @@ learner:
     eval.every: 250
     eval.limit_s: 60.0
     eval.stop_when_balanced: true
+    eval.give_up_after: 2
 
 recorder:
   ros__parameters:

@@ -199,12 +199,14 @@ RECORDER_RECEIVING = StartCondition(
 # publication, gets the first state from the sim's re-publication every lockstep_republish_s.)
 # With shutdown_when_done both announce their end ('max_episodes = N episodes ended; shutting
 # down', 'reached max_episodes = N (...): shutting down' or, with eval.stop_when_balanced,
-# 'every start balances 60 s (...): shutting down'); a node that did is left to finish:
+# 'every start balances 60 s (...): shutting down', with eval.give_up_after 'no better greedy
+# policy in N evaluations (...): shutting down'); a node that did is left to finish:
 # a SIGINT during its exit, after rclpy's handlers are gone, would kill it mid-way.
 SIM_FINISHING = StartCondition(SIM, re.compile(r'episodes ended; shutting down'),
                                'shutting down')
 LEARNER_FINISHING = StartCondition(
-    LEARNER, re.compile(r'(reached max_episodes|every start balances) .*: shutting down'),
+    LEARNER, re.compile(
+        r'(reached max_episodes|every start balances|no better greedy policy) .*: shutting down'),
     'shutting down')
 NODES: tuple[NodeSpec, ...] = (
     NodeSpec(RECORDER, 'arm_sim', 'recorder'),
@@ -472,7 +474,7 @@ def make_plan(params: ParamsFile, *, run_id: str | None = None,
               bags_root: str | os.PathLike[str] | None = None, episodes: int | None = None,
               cwd: Path | None = None, now: datetime.datetime | None = None,
               exists: Callable[[Path], bool] = Path.exists,
-              task: str | None = None) -> RunPlan:
+              task: str | None = None, seed: int | None = None) -> RunPlan:
     """Decide the run id, the directories and the per-node overrides; see the module doc.
 
     Raises:
@@ -548,6 +550,13 @@ def make_plan(params: ParamsFile, *, run_id: str | None = None,
     if episodes is not None:
         overrides[SIM]['max_episodes'] = episodes
         overrides[LEARNER]['max_episodes'] = episodes
+    if seed is not None:
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            msg = f'--seed {seed!r} is invalid: expected an integer >= 0'
+            raise BringupError(msg)
+        # One seed for the run: the simulator's starts and the learner's tables and choices.
+        overrides[SIM]['seed'] = seed
+        overrides[LEARNER]['seed'] = seed
     _agree_on_task(params, task, overrides)
     return RunPlan(params, run_id, runs, bags, episodes, overrides, tuple(warnings))
 
@@ -1072,6 +1081,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="the recorder's bags directory (default: the file's, else bags)")
     parser.add_argument('--episodes', type=_non_negative_int, default=None, metavar='N',
                         help='max_episodes of simulator and learner (0: until Ctrl-C)')
+    parser.add_argument('--seed', type=_non_negative_int, default=None, metavar='N',
+                        help="seed of the simulator and the learner (default: the file's)")
     parser.add_argument('--task', choices=tuple(ARM_TASK_DOMAINS), default=None,
                         help="the arm's task for all three nodes: 'text' (the thesis's text) "
                              "or 'code' (as its author coded it; docs/domains-as-coded.md); "
@@ -1100,7 +1111,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         params = load_params(args.params if args.params is not None else default_params_path())
         plan = make_plan(params, run_id=args.run_id, runs_root=args.runs_root,
                          bags_root=args.bags_root, episodes=args.episodes, cwd=cwd,
-                         task=args.task)
+                         task=args.task, seed=args.seed)
         env, env_warnings = child_environment(os.environ, args.domain_id)
         executables = {n.name: resolve_executable(n.package, n.executable) for n in NODES}
     except BringupError as err:

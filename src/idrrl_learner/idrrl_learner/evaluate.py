@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -160,7 +161,8 @@ def append_evaluation(path: Path, episodes_done: int, dim: int,
 
 
 def read_evaluations(path: Path) -> dict[str, np.ndarray]:
-    """evaluations.csv as arrays: 'episode' (K,), 'seconds' (K, S), 'starts' (S,) names."""
+    """evaluations.csv as arrays: 'episode' (K,), 'seconds' (K, S), 'reached' (K, S) whether
+    the start reached the evaluation's limit, 'starts' (S,) names."""
     import csv
 
     with path.open(encoding='utf-8') as fh:
@@ -171,10 +173,29 @@ def read_evaluations(path: Path) -> dict[str, np.ndarray]:
     starts = list(dict.fromkeys(r['start'] for r in rows))
     episodes = sorted({int(r['episode']) for r in rows})
     seconds = np.full((len(episodes), len(starts)), np.nan)
+    reached = np.zeros((len(episodes), len(starts)), dtype=bool)
     at = {e: i for i, e in enumerate(episodes)}
     for r in rows:
-        seconds[at[int(r['episode'])], starts.index(r['start'])] = float(r['seconds'])
-    return {'episode': np.asarray(episodes), 'seconds': seconds, 'starts': np.asarray(starts)}
+        k, j = at[int(r['episode'])], starts.index(r['start'])
+        seconds[k, j] = float(r['seconds'])
+        reached[k, j] = r['reached_limit'] == '1'
+    return {'episode': np.asarray(episodes), 'seconds': seconds, 'reached': reached,
+            'starts': np.asarray(starts)}
+
+
+def evaluations_without_progress(counts: Sequence[int]) -> int:
+    """How many evaluations have passed since the best number of starts that balance (of the
+    evaluations' ``counts``, oldest first) was first reached: 0 when the last one set it.
+
+    A learner that locks into a push at a start keeps that start's greedy trajectory for good
+    (in process: no run with the speed estimates that missed a start at its first evaluation
+    balanced it in the 1,250 episodes after; docs/reproduction.md), so a run whose count has not
+    risen for a few evaluations is better restarted than continued (``eval.give_up_after``).
+    """
+    if not counts:
+        return 0
+    best = max(counts)
+    return len(counts) - 1 - list(counts).index(best)
 
 
 def plot_run(run_dir: Path, out: Path | None = None, *, limit_s: float = DEFAULT_LIMIT_S) -> Path:

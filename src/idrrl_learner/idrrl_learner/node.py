@@ -179,6 +179,10 @@ NODE_PARAMETERS: dict[str, tuple[type, Any, str]] = {
     'eval.limit_s': (float, 60.0, 'Episode limit of the evaluations, in s: the balance target.'),
     'eval.stop_when_balanced': (bool, False, 'End the run (as max_episodes does) at the first '
                                 'evaluation in which every start balances eval.limit_s.'),
+    'eval.give_up_after': (int, 0, 'End the run when this many evaluations in a row have not '
+                           'raised the best number of starts that balance (and not every start '
+                           'does): a learner locked into a push at a start does not recover '
+                           '(idrrl-train then starts the next seed); 0: never.'),
     'keep_checkpoints': (str, 'last', "Per-episode checkpoints kept as checkpoints/<k>.npz (the "
                          "agent before episode k, for offline replay: idrrl-offline): 'last' "
                          "none (only checkpoint.npz), 'all', or the N newest (a string: '3')."),
@@ -456,6 +460,16 @@ class LearnerNode(Node):
         if self.stop_when_balanced and not self.eval_every:
             msg = 'eval.stop_when_balanced needs eval.every > 0 (evaluations to stop at)'
             raise ConfigError(msg)
+        self.give_up_after = int(values['eval.give_up_after'])
+        if self.give_up_after < 0:
+            msg = f'eval.give_up_after = {self.give_up_after} is invalid: expected >= 0 (0: never)'
+            raise ConfigError(msg)
+        if self.give_up_after and not self.eval_every:
+            msg = 'eval.give_up_after needs eval.every > 0 (evaluations to count)'
+            raise ConfigError(msg)
+        # Starts that balanced at each evaluation of this run, oldest first (a resumed run
+        # reads its earlier ones from evaluations.csv once its run directory is open).
+        self._balanced_counts: list[int] | None = None
         self.task = self._read_task(values)
         spec = self.task.spec
         runs_root = Path(str(values['runs_root'])).expanduser()
@@ -738,10 +752,16 @@ class LearnerNode(Node):
             self._drops_logged = self.drops.copy()
         self.get_logger().info('; '.join(parts))
         if (self.eval_every and learner.phase == PHASE_LEARN
-                and learner.episodes_done % self.eval_every == 0
-                and self._evaluate(learner) and self.stop_when_balanced):
-            self._finish_run(learner, f'every start balances {self.eval_limit_s:g} s')
-            return
+                and learner.episodes_done % self.eval_every == 0):
+            balanced = self._evaluate(learner)
+            if balanced and self.stop_when_balanced:
+                self._finish_run(learner, f'every start balances {self.eval_limit_s:g} s')
+                return
+            if not balanced and self._giving_up(learner):
+                self._finish_run(learner, f'no better greedy policy in {self.give_up_after} '
+                                 f'evaluations (best: {max(self._balanced_counts or [0])} '
+                                 'starts balance)')
+                return
         if self.max_episodes and learner.episodes_done >= self.max_episodes:
             self._finish_run(learner)
 
@@ -764,10 +784,31 @@ class LearnerNode(Node):
             log.error(f'evaluation after episode {learner.episodes_done} failed: {err}')
             return False
         at_limit = sum(r.reached_limit for r in results)
+        self._counts_so_far(learner).append(at_limit)
         times = ', '.join(f'{r.name} {r.seconds:.2f}' for r in results)
         log.info(f'greedy evaluation after {learner.episodes_done} episodes: {times} s; '
                  f'{at_limit} of {len(results)} starts balance {self.eval_limit_s:g} s')
         return at_limit == len(results)
+
+    def _counts_so_far(self, learner: OnlineLearner) -> list[int]:
+        """The balanced-start counts of this run's evaluations before the current one."""
+        if self._balanced_counts is None:
+            self._balanced_counts = []
+            path = None if learner.run_dir is None else learner.run_dir.path / 'evaluations.csv'
+            if path is not None and path.is_file() and path.stat().st_size:
+                from idrrl_learner.evaluate import read_evaluations
+
+                past = read_evaluations(path)
+                # (the row just appended for this evaluation is not in the past)
+                keep = past['episode'] < learner.episodes_done
+                self._balanced_counts = [int(n) for n in past['reached'][keep].sum(axis=1)]
+        return self._balanced_counts
+
+    def _giving_up(self, learner: OnlineLearner) -> bool:
+        from idrrl_learner.evaluate import evaluations_without_progress
+
+        return bool(self.give_up_after) and evaluations_without_progress(
+            self._counts_so_far(learner)) >= self.give_up_after
 
     def _finish_run(self, learner: OnlineLearner, reason: str = '') -> None:
         self._finished = True

@@ -338,6 +338,14 @@ def test_plan_warns_about_a_run_that_cannot_end(sections: dict[str, Any], warnin
     assert len(warnings) == 1 and warning in warnings[0], warnings
 
 
+def test_seed_sets_the_simulators_and_the_learners_seed() -> None:
+    overrides = plan(edited(arm_sim={'seed': 5}, learner={'seed': 6}), seed=9).overrides
+    assert overrides['arm_sim']['seed'] == 9 and overrides['learner']['seed'] == 9
+    assert 'seed' not in plan().overrides['learner']      # the file's seed otherwise
+    with pytest.raises(BringupError, match='--seed -1 is invalid'):
+        plan(seed=-1)
+
+
 def test_episodes_override_silences_the_mismatch_warning() -> None:
     assert plan(edited(arm_sim={'max_episodes': 2}), episodes=4).warnings == ()
 

@@ -85,6 +85,32 @@ def test_evaluations_every_n_episodes_and_a_stop_when_every_start_balances(
     assert load_agent(run.checkpoint).kind == 'q'
 
 
+def test_a_run_gives_up_when_evaluations_stop_raising_the_balanced_starts(
+        context: Any, tmp_path: Path) -> None:
+    from idrrl_learner.evaluate import evaluations_without_progress
+
+    node = _run(context, tmp_path, 'g1', max_episodes=60,
+                **{'eval.every': 1, 'eval.limit_s': 30.0, 'eval.give_up_after': 2})
+    run = RunDirectory.of(tmp_path, 'g1')
+    counts = read_evaluations(run.path / 'evaluations.csv')['reached'].sum(axis=1).tolist()
+    # It ended at the first evaluation that made 2 without a new best (and not all 5), long
+    # before max_episodes; no earlier evaluation met that condition.
+    assert node._finished and len(counts) < 60
+    assert len(read_episodes(run.episodes_csv)) == len(counts)
+    assert evaluations_without_progress(counts) == 2 and counts[-1] < 5
+    for k in range(1, len(counts)):
+        assert evaluations_without_progress(counts[:k]) < 2 or counts[k - 1] == 5, counts
+
+
+@pytest.mark.parametrize(('counts', 'stalled'), [
+    ([], 0), ([3], 0), ([3, 3], 1), ([3, 4, 4, 4], 2), ([5, 4], 1), ([1, 2, 3], 0)])
+def test_evaluations_without_progress_count_since_the_best_was_first_reached(
+        counts: list[int], stalled: int) -> None:
+    from idrrl_learner.evaluate import evaluations_without_progress
+
+    assert evaluations_without_progress(counts) == stalled
+
+
 def test_checkpoint_every_saves_every_nth_episode_and_at_shutdown(
         context: Any, tmp_path: Path) -> None:
     _run(context, tmp_path, 'c1', max_episodes=5, checkpoint_every=2, keep_checkpoints='all')
@@ -102,6 +128,8 @@ def test_checkpoint_every_saves_every_nth_episode_and_at_shutdown(
     ({'eval.every': -1}, r'eval.every = -1 is invalid'),
     ({'eval.every': 2, 'eval.limit_s': 0.0}, r'eval.limit_s = 0.0 is invalid'),
     ({'eval.stop_when_balanced': True}, r'eval.stop_when_balanced needs eval.every'),
+    ({'eval.give_up_after': 2}, r'eval.give_up_after needs eval.every'),
+    ({'eval.every': 2, 'eval.give_up_after': -1}, r'eval.give_up_after = -1 is invalid'),
 ])
 def test_bad_evaluation_settings_are_refused_by_name(context: Any, tmp_path: Path,
                                                      extra: dict[str, Any], match: str) -> None:
@@ -122,3 +150,22 @@ def test_a_learner_with_speed_estimates_learns_and_is_evaluated_on_fourteen_vari
     assert json.loads(run.sidecar.read_text())['config']['speed_estimates'] is True
     ev = read_evaluations(run.path / 'evaluations.csv')
     assert ev['seconds'].shape == (2, 5) and (ev['seconds'] > 0).all()
+
+
+def test_the_shipped_training_file_builds_its_learner(context: Any, tmp_path: Path) -> None:
+    """config/train-arm.yaml (make train): bringup accepts it and the learner node builds from
+    its learner section (every key declared, every value valid) with the settings it names."""
+    from idrrl_learner import bringup
+
+    path = Path(learner_node.__file__).resolve().parents[1] / 'config' / 'train-arm.yaml'
+    file = bringup.load_params(path)
+    plan = bringup.make_plan(file, run_id='t', runs_root=tmp_path, exists=lambda p: False)
+    section = {**file.sections[bringup.LEARNER], **plan.overrides[bringup.LEARNER]}
+    node = learner_node.LearnerNode(context=context, parameter_overrides=[
+        Parameter(k, value=v) for k, v in section.items()])
+    try:
+        assert node.eval_every == 250 and node.stop_when_balanced and node.give_up_after == 2
+        assert node.learner.spec.n_states == 14          # the code's 9 and 5 speed estimates
+        assert node.learner.agent.levels[0].coder.cfg.n_tilings == 32
+    finally:
+        node.destroy_node()
