@@ -1103,8 +1103,11 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Console-script entry point; ``argv`` excludes the program name (like argparse)."""
+def main(argv: Sequence[str] | None = None, *, outcome: list[str] | None = None) -> int:
+    """Console-script entry point; ``argv`` excludes the program name (like argparse).
+
+    ``outcome``, for callers in this process (idrrl-train): gets how the run ended appended,
+    'completed', 'interrupted', 'failed' or 'ended' (nothing when it could not start)."""
     args = build_parser().parse_args(sys.argv[1:] if argv is None else list(argv))
     cwd = Path.cwd()
     try:
@@ -1140,6 +1143,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     state = ('failed' if policy.failures else 'completed' if policy.complete else 'interrupted'
              if policy.interrupted_by is not None else 'ended')
     supervisor.say(f'{state} after {elapsed:.1f} s')
+    if outcome is not None:
+        outcome.append(state)
     for failure in policy.failures:
         print(f'{PROG}: error: {failure}', file=sys.stderr)
     with contextlib.suppress(BrokenPipeError, ValueError):

@@ -188,8 +188,9 @@ def evaluations_without_progress(counts: Sequence[int]) -> int:
     evaluations' ``counts``, oldest first) was first reached: 0 when the last one set it.
 
     A learner that locks into a push at a start keeps that start's greedy trajectory for good
-    (in process: no run with the speed estimates that missed a start at its first evaluation
-    balanced it in the 1,250 episodes after; docs/reproduction.md), so a run whose count has not
+    (in process, with make train's learner: none of the 8 runs in 30 that missed a start at
+    their first evaluation balanced it in the 1,250 episodes after; docs/reproduction.md), so a
+    run whose count has not
     risen for a few evaluations is better restarted than continued (``eval.give_up_after``).
     """
     if not counts:

@@ -19,7 +19,8 @@ The outcome of every attempt, and which run holds the policy that balances, is w
 ``<runs_root>/<ID>.train.json``; ``idrrl-evaluate --curve`` runs on that run at the end.
 
 Exit status: 0 a run balances every start; 3 no attempt did; 1 a run or the evaluation failed;
-2 bad options (or a run directory that exists already).
+2 bad options (or a run directory that exists already); 130 interrupted (Ctrl-C: the run
+stops cleanly and no further seed starts).
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ EXIT_OK = 0
 EXIT_FAILED = 1
 EXIT_BAD_INPUT = 2
 EXIT_NOT_BALANCED = 3
+EXIT_INTERRUPTED = 130
 
 
 @dataclass(frozen=True)
@@ -120,11 +122,20 @@ def _check_params(path: Path) -> tuple[Path, float]:
         limit if isinstance(limit, int | float) and not isinstance(limit, bool) else 60.0)
 
 
+def _bringup(argv: list[str]) -> tuple[int, str]:
+    from idrrl_learner import bringup
+
+    outcome: list[str] = []
+    status = bringup.main(argv, outcome=outcome)
+    return status, (outcome[0] if outcome else 'not started')
+
+
 def main(argv: Sequence[str] | None = None, *,
-         run_bringup: Callable[[list[str]], int] | None = None,
+         run_bringup: Callable[[list[str]], tuple[int, str]] | None = None,
          run_evaluate: Callable[[list[str]], int] | None = None) -> int:
-    """Console-script entry point. ``run_bringup`` / ``run_evaluate`` default to the
-    ``idrrl-bringup`` and ``idrrl-evaluate`` entry points, called in this process."""
+    """Console-script entry point. ``run_bringup`` (exit status and how the run ended, as
+    idrrl-bringup reports it) and ``run_evaluate`` default to the ``idrrl-bringup`` and
+    ``idrrl-evaluate`` entry points, called in this process."""
     args = build_parser().parse_args(sys.argv[1:] if argv is None else list(argv))
     if args.attempts < 1:
         print(f'{PROG}: error: --attempts {args.attempts} is invalid: expected >= 1',
@@ -135,7 +146,7 @@ def main(argv: Sequence[str] | None = None, *,
         return EXIT_BAD_INPUT
     from idrrl_learner import bringup, evaluate
 
-    run_bringup = run_bringup or bringup.main
+    run_bringup = run_bringup or _bringup
     run_evaluate = run_evaluate or evaluate.main
     try:
         file_runs, limit_s = _check_params(args.params)
@@ -158,12 +169,20 @@ def main(argv: Sequence[str] | None = None, *,
             cmd += ['--domain-id', str(args.domain_id)]
         print(f'[{PROG}] attempt {k + 1} of {args.attempts}: seed {seed}, run {run_id}',
               flush=True)
-        status = run_bringup(cmd)
+        try:
+            status, ended = run_bringup(cmd)
+        except KeyboardInterrupt:            # between two runs' signal handling
+            print(f'[{PROG}] interrupted', flush=True)
+            return EXIT_INTERRUPTED
         if status == bringup.EXIT_CANNOT_START and not attempts:
             return EXIT_BAD_INPUT            # bringup said why (e.g. the run directory exists)
         attempt = outcome(runs_root / run_id, seed, status)
         attempts.append(attempt)
         _write_summary(summary_path, args, limit_s, attempts, None)
+        if ended == 'interrupted':
+            print(f'[{PROG}] interrupted during {run_id}: no further seed; summary: '
+                  f'{summary_path}', flush=True)
+            return EXIT_INTERRUPTED
         print(f'[{PROG}] seed {seed}: {attempt.balanced_starts} of {attempt.starts} starts '
               f'balance {limit_s:g} s after {attempt.last_episode} episodes (best '
               f'{attempt.best_balanced}, {attempt.evaluations} evaluations, bringup exit '

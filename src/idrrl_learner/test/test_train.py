@@ -37,16 +37,18 @@ def _write_evaluations(run_dir: Path, counts: list[int]) -> None:
 class FakeGraph:
     """Stands in for idrrl-bringup: each call 'runs' the next scripted evaluations."""
 
-    def __init__(self, runs_root: Path, scripts: list[list[int]], status: int = 0) -> None:
+    def __init__(self, runs_root: Path, scripts: list[list[int]], status: int = 0,
+                 ended: str = 'completed') -> None:
         self.runs_root, self.scripts, self.status = runs_root, list(scripts), status
+        self.ended = ended
         self.calls: list[list[str]] = []
         self.evaluated: list[list[str]] = []
 
-    def bringup(self, argv: list[str]) -> int:
+    def bringup(self, argv: list[str]) -> tuple[int, str]:
         self.calls.append(argv)
         run_id = argv[argv.index('--run-id') + 1]
         _write_evaluations(self.runs_root / run_id, self.scripts.pop(0))
-        return self.status
+        return self.status, self.ended
 
     def evaluate(self, argv: list[str]) -> int:
         self.evaluated.append(argv)
@@ -85,6 +87,14 @@ def test_no_balancing_attempt_exits_3_and_names_the_best(tmp_path: Path,
     assert 'no attempt balanced every start' in out and 't-seed1' in out and '4 of 5' in out
     doc = json.loads((tmp_path / 'runs' / 't.train.json').read_text())
     assert doc['balancing_run'] is None and len(doc['attempts']) == 2
+
+
+def test_an_interrupted_run_starts_no_further_seed(tmp_path: Path) -> None:
+    graph = FakeGraph(tmp_path / 'runs', [[4], [5]], ended='interrupted')
+    assert _train(tmp_path, graph) == train.EXIT_INTERRUPTED
+    assert len(graph.calls) == 1 and graph.evaluated == []
+    doc = json.loads((tmp_path / 'runs' / 't.train.json').read_text())
+    assert [a['balanced_starts'] for a in doc['attempts']] == [4]
 
 
 def test_a_failed_run_stops_the_training(tmp_path: Path) -> None:
