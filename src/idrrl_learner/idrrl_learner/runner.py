@@ -95,14 +95,16 @@ def train(agent: ReuseAgent, env: VectorEnv, episodes: int, *, seed: int,
         learned = rewards if shaping is None else shaping(obs, actions, rewards, obs2)
         res = agent.update(feats, q, actions, learned, feats2, q2, terminated, active)
         ep_return += rewards
-        ep_shaped += learned
+        if shaping is not None:
+            ep_shaped += learned
         # Lengths in the simulator's steps: a control-period wrapper (control_period.py)
         # takes several per decision and says how many.
         counts = getattr(env, 'last_step_counts', None)
         ep_len += 1 if counts is None else counts
         ep_decisions += 1
         ep_unchanged += res.greedy_unchanged
-        ended = (terminated | truncated) & active
+        restart = terminated | truncated
+        ended = restart & active
         if ended.any():
             idx = np.flatnonzero(ended)
             k = done_eps[idx]
@@ -123,7 +125,6 @@ def train(agent: ReuseAgent, env: VectorEnv, episodes: int, *, seed: int,
             ep_unchanged[idx] = 0
             if progress is not None:
                 progress(idx.size)
-        restart = terminated | truncated
         stepped = obs2
         if restart.any():
             obs2 = env.reset_where(restart)
