@@ -144,8 +144,6 @@ def add_to_demonstrations(demos: Any, spec: Any, dt_s: float = ARM_DT_S) -> Any:
     Every demonstration source here stores each episode from its start (a set cut to size
     loses only the end of its last episode), which is what makes the first estimate 0.
     """
-    from idrrl_learner.demonstrations import Demonstrations
-
     idx = np.asarray(angle_indices(spec), dtype=np.int64)
     states = np.asarray(demos.states, dtype=np.float64)
     if states.shape[1] != spec.n_states:
@@ -160,9 +158,4 @@ def add_to_demonstrations(demos: Any, spec: Any, dt_s: float = ARM_DT_S) -> Any:
     first = np.ones(states.shape[0], dtype=bool)
     first[1:] = demos.episode_index[1:] != demos.episode_index[:-1]
     speeds[first] = 0.0
-    return Demonstrations(states=np.concatenate([states, speeds], axis=1),
-                          episode_index=demos.episode_index,
-                          episode_return=demos.episode_return,
-                          episode_length=demos.episode_length,
-                          reached_goal=demos.reached_goal, quality=demos.quality,
-                          domain=demos.domain)
+    return replace(demos, states=np.concatenate([states, speeds], axis=1))
