@@ -4,9 +4,9 @@ Fig 4.11's code reading learns on 'arm-code' (9 states, 11 actions, 32 tilings a
 widths, hashed) with a batch of 10 runs; its study budget is set by this rate (issue target:
 >= 20,000 agent-steps/s for the batch). The baseline, measured in the same run, is the text's
 Fig 4.11 Q-learner on 'arm' (12 states, 8 actions, 64 tilings of 8 intervals). Also reports the
-code's learner with the compiled table loops switched off (table_kernels: the numpy path, the
-same numbers bit for bit), the physics alone (random actions, no learner) and the table's
-build time. Usage::
+code's learner with the compiled loops switched off (table_kernels and the arm's step,
+task_code._step_kernel: the numpy path, the same numbers bit for bit), the physics alone
+(random actions, no learner) and the table's build time. Usage::
 
     scripts/ws-env.sh python bench/arm_code_speed.py [--runs 10] [--episodes 100] [--warmup 20]
         [--repeats 3]
@@ -82,14 +82,15 @@ def main() -> None:
     kw = {'warmup': args.warmup, 'repeats': args.repeats}
     code = for_reading(EXPERIMENTS['fig4.11'], 'code')
     text = EXPERIMENTS['fig4.11']
+    from arm_sim import task_code
     from idrrl_learner import table_kernels
-    compiled = table_kernels._compiled
-    table_kernels._compiled = lambda: None
+    compiled, step_kernel = table_kernels._compiled, task_code._step_kernel
+    table_kernels._compiled = task_code._step_kernel = lambda: None
     try:
         numpy_path = learner_rate('arm-code', code.q, args.runs, args.episodes,
                                   code.max_episode_steps, **kw)
     finally:
-        table_kernels._compiled = compiled
+        table_kernels._compiled, task_code._step_kernel = compiled, step_kernel
     result = {
         'code': learner_rate('arm-code', code.q, args.runs, args.episodes,
                              code.max_episode_steps, **kw),
@@ -106,7 +107,7 @@ def main() -> None:
     print(f"arm-code Q-learning, {c['runs']} runs: {c['agent_steps_per_s']:,} agent-steps/s "
           f"(median of {c['repeats']} blocks of {c['episodes']} episodes after {c['warmup']}; "
           f"range {lo:,}-{hi:,}; table built in {c['table_build_s']} s); without the compiled "
-          f"table loops "
+          f"loops (table and physics) "
           f"{numpy_path['agent_steps_per_s']:,}; text arm baseline: "
           f"{b['agent_steps_per_s']:,}; target 20,000")
     print(f"physics alone: arm-code {result['physics_only_steps_per_s']['arm-code']:,}, "

@@ -237,8 +237,28 @@ def step_sim(sim: np.ndarray, actions: np.ndarray,
 
     Returns ``(next_sim, reward, terminated)`` as new arrays.
     """
+    return _step(sim, actions, params)[:3]
+
+
+def _step(sim: np.ndarray, actions: np.ndarray,
+          params: CodeArmParams) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`step_sim` and the observation of the next states, ``(next_sim, reward,
+    terminated, obs)``: a batch (B, 14) of float64 goes through the compiled loop when numba
+    imports (:func:`_step_kernel`), anything else through the numpy expressions."""
     dt = params.dt_s
     half_dt2 = 0.5 * dt * dt
+    kernel = _step_kernel()
+    if (kernel is not None and sim.ndim == 2 and sim.dtype == np.float64
+            and sim.shape[1] == N_SIM_STATE):
+        n = sim.shape[0]
+        nxt = np.empty((n, N_SIM_STATE))
+        obs = np.empty((n, len(OBS_INDICES)))
+        reward = np.empty(n)
+        terminated = np.empty(n, dtype=bool)
+        kernel(np.ascontiguousarray(sim), np.ascontiguousarray(actions, dtype=np.int64),
+               _acceleration_table(params), dt, half_dt2, params.gravity_m_s2,
+               params.half_size_m, nxt, reward, terminated, obs)
+        return nxt, reward, terminated, obs
     acc = action_accelerations(actions, params)
     q, w = sim[..., Q], sim[..., W]
     q_new = q + w * dt + acc * half_dt2
@@ -252,7 +272,53 @@ def step_sim(sim: np.ndarray, actions: np.ndarray,
     nxt = np.concatenate([q_new, w_new, p_new, v_new], axis=-1)
     terminated = np.any(np.abs(p_new) > params.half_size_m, axis=-1)
     reward = np.where(terminated, FALL_REWARD, STEP_REWARD)
-    return nxt, reward, terminated
+    return nxt, reward, terminated, observe(nxt)
+
+
+def _step_loops(sim: np.ndarray, actions: np.ndarray, table: np.ndarray, dt: float,
+                half_dt2: float, g: float, half_size: float, nxt: np.ndarray,
+                reward: np.ndarray, terminated: np.ndarray, obs: np.ndarray) -> None:
+    """The numpy step of :func:`_step` as loops, for numba: the same float operations in the
+    same order (``q + w dt + a dt^2/2`` left to right), so the same numbers bit for bit
+    (test_task_code). A batch of 10 costs ~25 numpy calls in the numpy path, a third of a
+    learning step of Fig 4.11's code reading (bench/arm_code_speed.py)."""
+    n = sim.shape[0]
+    for i in range(n):
+        a = actions[i]
+        for j in range(N_JOINTS):
+            acc = table[a, j]
+            w = sim[i, N_JOINTS + j]
+            nxt[i, j] = sim[i, j] + w * dt + acc * half_dt2
+            nxt[i, N_JOINTS + j] = w + acc * dt
+        pitch = nxt[i, _U] + nxt[i, _B] - nxt[i, _L]
+        roll = nxt[i, _R] + nxt[i, _T]
+        off = False
+        for k in range(2):
+            a_ball = g * math.sin(pitch if k == 0 else roll)
+            p = sim[i, 2 * N_JOINTS + k]
+            v = sim[i, 2 * N_JOINTS + 2 + k]
+            p_new = p + v * dt + a_ball * half_dt2
+            nxt[i, 2 * N_JOINTS + k] = p_new
+            nxt[i, 2 * N_JOINTS + 2 + k] = v + a_ball * dt
+            if abs(p_new) > half_size:
+                off = True
+        terminated[i] = off
+        reward[i] = FALL_REWARD if off else STEP_REWARD
+        for j in range(N_JOINTS):
+            obs[i, j] = nxt[i, j]
+        for k in range(4):
+            obs[i, N_JOINTS + k] = nxt[i, 2 * N_JOINTS + k]
+
+
+@functools.cache
+def _step_kernel() -> Any:
+    """The compiled :func:`_step_loops`, or None when numba does not import (numba is optional,
+    as for the swimmer's physics)."""
+    try:
+        import numba
+    except ImportError:
+        return None
+    return numba.njit(cache=True)(_step_loops)
 
 
 def sample_start(rng: np.random.Generator, count: int, params: CodeArmParams) -> np.ndarray:
@@ -371,11 +437,11 @@ class CodeArmVectorEnv:
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         check_can_step('CodeArmVectorEnv', self._started, self._done)
         acts = check_actions(actions, self.num_envs, self.params.n_actions)
-        self._sim, reward, terminated = step_sim(self._sim, acts, self.params)
+        self._sim, reward, terminated, obs = _step(self._sim, acts, self.params)
         self._steps += 1
         truncated = ~terminated & (self._steps >= self.max_episode_steps)
         self._done = terminated | truncated
-        return observe(self._sim), reward, terminated, truncated
+        return obs, reward, terminated, truncated
 
 
 class CodeArmEnv:

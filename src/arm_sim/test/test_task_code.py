@@ -156,3 +156,46 @@ def test_registered_by_name_for_experiments() -> None:
     ensure_domain('arm-code')
     env = make_vector_env('arm-code', 2, params={'noop': False}, max_episode_steps=5)
     assert env.spec.n_actions == 10 and env.spec.max_episode_steps == 5
+
+
+@pytest.mark.parametrize('noop', [True, False])
+def test_compiled_step_is_the_numpy_step_bit_for_bit(monkeypatch: pytest.MonkeyPatch,
+                                                     noop: bool) -> None:
+    params = tc.CodeArmParams(noop=noop)
+    rng = np.random.default_rng(7)
+    sim = rng.normal(0.0, 0.3, size=(4000, tc.N_SIM_STATE))
+    sim[:, tc.BALL_P] = rng.uniform(-0.14, 0.14, size=(4000, 2))  # some end off the plate
+    sim[:5] = 0.0  # exact zeros: signed-zero accelerations of the no-op and the others
+    acts = rng.integers(0, params.n_actions, size=4000)
+    assert tc._step_kernel() is not None  # numba is in requirements.txt
+    fast = tc._step(sim, acts, params)
+    monkeypatch.setattr(tc, '_step_kernel', lambda: None)
+    slow = tc._step(sim, acts, params)
+    assert 0 < fast[2].sum() < 4000  # both outcomes are exercised
+    for a, b in zip(fast, slow, strict=True):
+        assert a.dtype == b.dtype and a.shape == b.shape
+        assert np.array_equal(a, b)
+        assert np.array_equal(np.signbit(a), np.signbit(b))
+    np.testing.assert_array_equal(fast[3], tc.observe(fast[0]))
+
+
+def test_vector_env_runs_the_same_with_and_without_the_compiled_step(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    def run() -> tuple[list[np.ndarray], int]:
+        env = tc.CodeArmVectorEnv(6, max_episode_steps=300)
+        out, falls = [env.reset(seed=3)], 0
+        rng = np.random.default_rng(0)
+        for _ in range(3000):
+            o, r, term, trunc = env.step(rng.integers(0, 11, size=6))
+            out += [o, r, term, trunc, env.sim_state]
+            falls += int(term.sum())
+            if (term | trunc).any():
+                out.append(env.reset_where(term | trunc))
+        return out, falls
+
+    fast, falls = run()
+    monkeypatch.setattr(tc, '_step_kernel', lambda: None)
+    slow, _ = run()
+    assert falls > 0 and len(fast) == len(slow)
+    for a, b in zip(fast, slow, strict=True):
+        assert np.array_equal(a, b)

@@ -88,6 +88,8 @@ class Level:
     def touch(self, learners: np.ndarray, tiles: np.ndarray) -> None:
         """Record that ``learners`` looked up rows ``tiles`` (B', T) (only with init_high)."""
         if self.touched is not None and learners.size:
+            if table_kernels.touch(self.touched, learners, tiles):
+                return
             self.touched.reshape(-1)[(tiles + self._row_base[learners]).reshape(-1)] = True
 
     def forget_untouched(self, learners: np.ndarray) -> None:
@@ -293,7 +295,7 @@ class ReuseAgent:
                       for j in range(top + 1))
         if touch and self.q_cfg.init_high > 0.0:
             for j in range(top + 1):
-                sel = np.flatnonzero(self.level_of == j)
+                sel = self._all if top == 0 else np.flatnonzero(self.level_of == j)
                 self.levels[j].touch(sel, tiles[j][sel])
         return Features(tiles)
 

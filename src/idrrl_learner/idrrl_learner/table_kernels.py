@@ -11,7 +11,9 @@ replaces, so the results are bit for bit the same (tested against the numpy path
   the tiling axis (not the contiguous one) element by element in tiling order;
 * :func:`q_step`: one Q-learning step of a single-level agent (target, update, the values
   after it), as :meth:`idrrl_learner.agents.ReuseAgent.update` computes it;
-* :func:`select`: epsilon-greedy selection with ties broken by the same random numbers.
+* :func:`select`: epsilon-greedy selection with ties broken by the same random numbers;
+* :func:`touch`: marking the rows a learner looked up (an author's-code table with random
+  initial values, ``init_high``): numpy's fancy assignment cost half of the tile lookup.
 
 IDRRL's multi-level update keeps numpy: separate compiled scatter-add and tile-overlap loops
 for it were measured on MC4D's code reading (10 learners at d = 2) and gave no speed-up
@@ -150,6 +152,13 @@ def _select_loops(q: np.ndarray, ties: np.ndarray, explore: np.ndarray,
         out[i] = random_a[i] if explore[i] < eps else best_k
 
 
+def _touch_loops(touched: np.ndarray, learners: np.ndarray, tiles: np.ndarray) -> None:
+    for i in range(learners.shape[0]):
+        b = learners[i]
+        for t in range(tiles.shape[1]):
+            touched[b, tiles[i, t]] = True
+
+
 @functools.cache
 def _compiled() -> dict[str, Callable[..., Any]] | None:
     try:
@@ -158,7 +167,7 @@ def _compiled() -> dict[str, Callable[..., Any]] | None:
         return None
     jit = numba.njit(cache=True)
     return {'gather_q': jit(_gather_q_loops), 'q_step': jit(_q_step_loops),
-            'select': jit(_select_loops)}
+            'select': jit(_select_loops), 'touch': jit(_touch_loops)}
 
 
 def available() -> bool:
@@ -203,6 +212,17 @@ def q_step(q_s: np.ndarray, q_next: np.ndarray, actions: np.ndarray, rewards: np
                 np.ascontiguousarray(row_base, dtype=np.int64), bool(hashed), vals, delta,
                 q_next_after, unchanged)
     return delta, q_next_after, unchanged
+
+
+def touch(touched: np.ndarray, learners: np.ndarray, tiles: np.ndarray) -> bool:
+    """``touched[learners[i], tiles[i, t]] = True`` for all i, t (the rows a learner looked up);
+    False without numba (the caller then does it with numpy)."""
+    k = _compiled()
+    if k is None or tiles.ndim != 2 or touched.ndim != 2:
+        return False
+    k['touch'](touched, np.ascontiguousarray(learners, dtype=np.int64),
+               np.ascontiguousarray(tiles, dtype=np.int64))
+    return True
 
 
 def select(q: np.ndarray, ties: np.ndarray, explore: np.ndarray, random_a: np.ndarray,

@@ -26,7 +26,8 @@ def _q_run(domain: str, q: QLearningConfig, episodes: int, steps: int) -> tuple:
     env = make_vector_env(domain, 3, max_episode_steps=steps)
     agent = QLearningAgent(env.spec, q, num_learners=3, seed=1)
     log = train(agent, env, episodes, seed=2)
-    return log, [lv.weights.copy() for lv in agent.levels]
+    return log, [lv.weights.copy() for lv in agent.levels] + [
+        lv.touched.copy() for lv in agent.levels if lv.touched is not None]
 
 
 CASES = {
@@ -54,6 +55,8 @@ def test_q_learning_is_bit_identical_with_and_without_the_kernels(
         case: str, monkeypatch: pytest.MonkeyPatch) -> None:
     domain, q, episodes, steps = CASES[case]
     log_fast, w_fast = _q_run(domain, q, episodes, steps)
+    # a table with random initial values also records the rows it looked up (touch)
+    assert len(w_fast) == (2 if q.init_high > 0 else 1)
     _numpy_only(monkeypatch)
     log_np, w_np = _q_run(domain, q, episodes, steps)
     np.testing.assert_array_equal(log_fast.returns, log_np.returns)
@@ -74,7 +77,8 @@ def _idrrl_run() -> tuple:
     cfg = for_reading(IDRRLConfig, 'code', q=q, min_episodes_factor=1, count_cap=3, streak=1)
     agent = IDRRLAgent(env.spec, cfg, reducer, num_learners=3, seed=4)
     log = train(agent, env, 12, seed=5)
-    return log, [lv.weights.copy() for lv in agent.levels]
+    return log, [lv.weights.copy() for lv in agent.levels] + [
+        lv.touched.copy() for lv in agent.levels if lv.touched is not None]
 
 
 def test_idrrl_with_frozen_levels_is_bit_identical(monkeypatch: pytest.MonkeyPatch) -> None:
