@@ -19,6 +19,7 @@ uses.
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Sequence
 from typing import NamedTuple
 
@@ -121,6 +122,54 @@ class Level:
             np.add.at(self._flat1d, flat, vals)
         else:
             self._flat1d[flat] += vals
+
+
+class Traces:
+    """Sparse eligibility traces of B learners (Watkins's Q(lambda), ``QLearningConfig.traces``).
+
+    Each learner keeps a short list of (weight row of its current level, action, trace). A
+    trace lives only a few steps: it decays by gamma lambda per step and is dropped below
+    ``trace_min``, so at most ``capacity`` entries are ever alive, and a step costs a pass over
+    them (:func:`idrrl_learner.table_kernels.trace_step`) instead of over a 2^22-row table.
+    """
+
+    def __init__(self, cfg: QLearningConfig, num_learners: int) -> None:
+        self.decay = cfg.gamma * cfg.trace_lambda
+        self.min_trace = cfg.trace_min
+        self.replacing = cfg.traces == 'replacing'
+        t = cfg.tiles.n_tilings
+        # The largest trace one (row, action) can reach: 1 when replacing; accumulating, T per
+        # step (all T tilings hashed to one row) summed over a geometric series.
+        top = 1.0 if self.replacing else t / (1.0 - self.decay)
+        steps = 1 if self.decay <= 0.0 else 1 + math.ceil(
+            math.log(self.min_trace / top) / math.log(self.decay))
+        self.capacity = max(1, steps) * t
+        self.rows = np.zeros((num_learners, self.capacity), dtype=np.int64)
+        self.acts = np.zeros((num_learners, self.capacity), dtype=np.int64)
+        self.values = np.zeros((num_learners, self.capacity))
+        self.count = np.zeros(num_learners, dtype=np.int64)
+
+    def clear(self, learners: np.ndarray) -> None:
+        """Forget the traces of ``learners`` (index array or mask): an episode ended, or the
+        level they learn in changed."""
+        self.count[learners] = 0
+
+    def step(self, level: Level, learners: np.ndarray, cut: np.ndarray, tiles: np.ndarray,
+             actions: np.ndarray, step: np.ndarray) -> None:
+        """Decay (or cut), add the tiles of s with the action taken, update ``level``."""
+        vals = np.empty(1, dtype=level.weights.dtype)
+        full = table_kernels.trace_step(
+            self.rows, self.acts, self.values, self.count,
+            np.ascontiguousarray(learners, dtype=np.int64),
+            np.ascontiguousarray(cut, dtype=np.bool_),
+            np.ascontiguousarray(tiles, dtype=np.int64),
+            np.ascontiguousarray(actions, dtype=np.int64),
+            np.ascontiguousarray(step, dtype=np.float64), float(self.decay),
+            float(self.min_trace), self.replacing, level._flat1d,
+            np.ascontiguousarray(level._row_base[:, 0]), level.n_actions, vals)
+        if full >= 0:  # the capacity bound above was wrong: a bug, not a user error
+            msg = f'eligibility trace of learner {full} exceeded its {self.capacity} entries'
+            raise RuntimeError(msg)
 
 
 def corner_box(reducer: Reducer, spec: DomainSpec, d: int) -> tuple[np.ndarray, np.ndarray]:
@@ -260,6 +309,7 @@ class ReuseAgent:
         self.episodes_in_level = np.zeros(num_learners, dtype=np.int64)
         self._step = q_cfg.alpha / q_cfg.tiles.n_tilings
         self._all = np.arange(num_learners)
+        self.traces = Traces(q_cfg, num_learners) if q_cfg.traces != 'none' else None
 
     # --- acting ---------------------------------------------------------------------------
 
@@ -355,6 +405,9 @@ class ReuseAgent:
         cfg = self.q_cfg
         no_future = (np.zeros(b.size, dtype=bool) if cfg.bootstrap_terminal
                      else np.asarray(terminated, dtype=bool))
+        if self.traces is not None:
+            return self._update_traced(feats, q_s, actions, rewards, feats_next, q_next,
+                                       no_future, active)
         if len(self.levels) == 1 and rewards.dtype == np.float64:
             # One level that every learner learns in (Q-learning): the fused kernel, the
             # same arithmetic in the same order (test_table_kernels).
@@ -366,6 +419,30 @@ class ReuseAgent:
                 level._flat1d, level._row_base[:, 0], level.coder.hashed)
             if fused is not None:
                 return StepResult(*fused)
+        delta = self._td_error(feats, q_s, actions, rewards, feats_next, q_next, no_future,
+                               active)
+        step = self._step * delta
+        q_s_after = q_s.copy()
+        q_next_after = q_next.copy()
+        for j, level in enumerate(self.levels):
+            sel = np.flatnonzero((self.level_of == j) & (delta != 0.0))
+            if sel.size == 0:
+                continue
+            # Only the current level learns: the sources below it stay frozen (Eq. 4.1).
+            ts, tn = feats.tiles[j][sel], feats_next.tiles[j][sel]
+            level.add(sel, ts, actions[sel], step[sel])
+            self_overlap = _overlap(ts, ts, level.coder.hashed)
+            q_s_after[sel, actions[sel]] += step[sel] * self_overlap
+            q_next_after[sel, actions[sel]] += step[sel] * _overlap(ts, tn, level.coder.hashed)
+        unchanged = np.argmax(q_s, axis=1) == np.argmax(q_s_after, axis=1)
+        return StepResult(delta, q_next_after, unchanged)
+
+    def _td_error(self, feats: Features, q_s: np.ndarray, actions: np.ndarray,
+                  rewards: np.ndarray, feats_next: Features, q_next: np.ndarray,
+                  no_future: np.ndarray, active: np.ndarray | None) -> np.ndarray:
+        """delta (B,) of the configured operator (0 for inactive learners)."""
+        b = self._all
+        cfg = self.q_cfg
         v_next = q_next.max(axis=1)
         if cfg.operator == 'consistent':
             # s' indistinguishable from s (the same rows at every level in use): the action
@@ -387,27 +464,48 @@ class ReuseAgent:
         delta = target - q_s[b, actions]
         if active is not None:
             delta = np.where(active, delta, 0.0)
+        return delta
+
+    def _update_traced(self, feats: Features, q_s: np.ndarray, actions: np.ndarray,
+                       rewards: np.ndarray, feats_next: Features, q_next: np.ndarray,
+                       no_future: np.ndarray, active: np.ndarray | None) -> StepResult:
+        """Watkins's Q(lambda) on the current level of each learner (``q_cfg.traces``).
+
+        ``q_s`` must be the values the actions were selected from: an action whose value is
+        below the maximum was exploratory, and cuts the learner's trace before this step's
+        (the author's code cuts after the step, when it picks the next action: the same).
+        Ties count as greedy (the author's code compares with the first maximum only; with
+        its random initial values ties do not occur)."""
+        assert self.traces is not None
+        delta = self._td_error(feats, q_s, actions, rewards, feats_next, q_next, no_future,
+                               active)
+        b = self._all
+        live = np.ones(b.size, dtype=bool) if active is None else np.asarray(active, bool)
+        cut = q_s[b, actions] < q_s.max(axis=1)
         step = self._step * delta
-        q_s_after = q_s.copy()
-        q_next_after = q_next.copy()
         for j, level in enumerate(self.levels):
-            sel = np.flatnonzero((self.level_of == j) & (delta != 0.0))
-            if sel.size == 0:
-                continue
-            # Only the current level learns: the sources below it stay frozen (Eq. 4.1).
-            ts, tn = feats.tiles[j][sel], feats_next.tiles[j][sel]
-            level.add(sel, ts, actions[sel], step[sel])
-            self_overlap = _overlap(ts, ts, level.coder.hashed)
-            q_s_after[sel, actions[sel]] += step[sel] * self_overlap
-            q_next_after[sel, actions[sel]] += step[sel] * _overlap(ts, tn, level.coder.hashed)
+            sel = np.flatnonzero((self.level_of == j) & live)
+            if sel.size:
+                self.traces.step(level, sel, cut[sel], feats.tiles[j][sel], actions[sel],
+                                 step[sel])
+        # Many rows moved: look the values up again rather than track overlaps.
+        q_s_after = self.q_values(feats)
         unchanged = np.argmax(q_s, axis=1) == np.argmax(q_s_after, axis=1)
-        return StepResult(delta, q_next_after, unchanged)
+        return StepResult(delta, self.q_values(feats_next), unchanged)
+
+    def clear_traces(self, learners: np.ndarray | None = None) -> None:
+        """Forget the eligibility traces of ``learners`` (all if None): a new episode starts
+        with none. A no-op without traces."""
+        if self.traces is not None:
+            self.traces.clear(self._all if learners is None else learners)
 
     def end_episodes(self, mask: np.ndarray, unchanged_fraction: np.ndarray) -> np.ndarray:
         """Bookkeeping after the learners in ``mask`` ended an episode; returns who moved up.
 
         Fixed-level agents (Q-learning, DRRL) never move.
         """
+        if self.traces is not None:
+            self.traces.clear(mask)
         self.episodes_in_level[mask] += 1
         return np.zeros(self.num_learners, dtype=bool)
 
@@ -552,6 +650,8 @@ class IDRRLAgent(ReuseAgent):
         (:class:`~idrrl_learner.config.IDRRLConfig`); ``max_episodes_per_dim`` still forces.
         """
         cfg = self.cfg
+        if self.traces is not None:
+            self.traces.clear(mask)  # and so also of every learner that moves up
         self.episodes_in_level[mask] += 1
         k = self.episodes_in_level
         d = self.current_dim

@@ -143,12 +143,24 @@ class QLearningConfig:
         "gap_kappa (V(s') - Q(s', a)).", default='bellman')
     gap_kappa: float = _doc("The weight of the action gap in 'al' and 'pal' (Bellemare et "
                             'al.: 0.9), in [0, 1).', default=0.9)
+    traces: str = _doc(
+        "Eligibility traces (Watkins's Q(lambda)): 'none' learns one step at a time (the "
+        "thesis's Alg. 1); 'accumulating' adds 1 to the trace of each tile of s and the action "
+        "taken (the author's QTiles e_update, used on the maze); 'replacing' sets it to 1. "
+        'Traces decay by gamma * trace_lambda after each step while the actions are greedy, '
+        'are cut to 0 after an exploratory action and at the end of an episode, and are '
+        'dropped below trace_min.', default='none')
+    trace_lambda: float = _doc("Lambda of the traces, in [0, 1) (the author's maze: 0.5); "
+                               "unused with traces 'none'.", default=0.5)
+    trace_min: float = _doc("A trace below this is dropped (the author's code: 0.01); > 0.",
+                            default=0.01)
     reading: str = _doc("Which reading's bundle of defaults this config was built from: "
                         "'text' (the thesis's text) or 'code' (the author's code: init_high "
                         '1/32, bootstrap_terminal). Fields given explicitly override it.',
                         default='text')
 
     OPERATORS: typing.ClassVar[tuple[str, ...]] = ('bellman', 'consistent', 'al', 'pal')
+    TRACES: typing.ClassVar[tuple[str, ...]] = ('none', 'accumulating', 'replacing')
 
     def __post_init__(self) -> None:
         _check_reading(self.reading)
@@ -166,6 +178,12 @@ class QLearningConfig:
                  'a value in [0, 1]')
         _require(_is_real(self.epsilon) and 0.0 <= self.epsilon <= 1.0, 'epsilon',
                  self.epsilon, 'a value in [0, 1]')
+        _require(isinstance(self.traces, str) and self.traces in self.TRACES, 'traces',
+                 self.traces, f'one of {", ".join(self.TRACES)}')
+        _require(_is_real(self.trace_lambda) and 0.0 <= self.trace_lambda < 1.0,
+                 'trace_lambda', self.trace_lambda, 'a value in [0, 1)')
+        _require(_is_real(self.trace_min) and 0.0 < self.trace_min < 1.0, 'trace_min',
+                 self.trace_min, 'a value in (0, 1)')
 
 
 @dataclass(frozen=True)

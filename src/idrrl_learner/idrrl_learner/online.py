@@ -608,7 +608,9 @@ class OnlineLearner:
         self._s_task = s[0].copy()
         if self._speeds is not None:
             s = self._speeds.start(s[0]).reshape(1, -1)
-        # Fresh features: the previous episode's end may have moved the learner up a level.
+        # Fresh features: the previous episode's end may have moved the learner up a level;
+        # no eligibility trace outlives its episode (an aborted one's included).
+        self.agent.clear_traces()
         self._feats = self.agent.features(s)
         self._q = self.agent.q_values(self._feats)
         self._action = int(self.agent.select(self._q)[0])

@@ -80,6 +80,7 @@ def train(agent: ReuseAgent, env: VectorEnv, episodes: int, *, seed: int,
     ep_decisions = np.zeros(b, dtype=np.int64)
     ep_unchanged = np.zeros(b, dtype=np.int64)
     obs = env.reset(seed=seed)
+    agent.clear_traces()  # every copy starts a new episode (an earlier call may have stopped)
     if observer is not None and observer(obs, None, None, None, obs):
         return log
     feats = agent.features(obs)

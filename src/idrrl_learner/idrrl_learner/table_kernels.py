@@ -12,6 +12,8 @@ replaces, so the results are bit for bit the same (tested against the numpy path
 * :func:`q_step`: one Q-learning step of a single-level agent (target, update, the values
   after it), as :meth:`idrrl_learner.agents.ReuseAgent.update` computes it;
 * :func:`select`: epsilon-greedy selection with ties broken by the same random numbers;
+* :func:`trace_step`: one step of Watkins Q(lambda) over sparse per-learner traces (no numpy
+  expression to match: without numba the same loops run as Python);
 * :func:`touch`: marking the rows a learner looked up (an author's-code table with random
   initial values, ``init_high``): numpy's fancy assignment cost half of the tile lookup.
 
@@ -152,6 +154,59 @@ def _select_loops(q: np.ndarray, ties: np.ndarray, explore: np.ndarray,
         out[i] = random_a[i] if explore[i] < eps else best_k
 
 
+def _trace_step_loops(rows: np.ndarray, acts: np.ndarray, trace: np.ndarray,
+                      count: np.ndarray, learners: np.ndarray, cut: np.ndarray,
+                      tiles: np.ndarray, actions: np.ndarray, step: np.ndarray, decay: float,
+                      min_trace: float, replacing: bool, flat1d: np.ndarray,
+                      row_base: np.ndarray, n_actions: int, vals: np.ndarray) -> int:
+    """One Watkins Q(lambda) step for ``learners`` (:class:`idrrl_learner.agents.Traces`).
+
+    Per learner ``b = learners[i]``, its sparse trace (``count[b]`` entries of weight row,
+    action and value in ``rows[b]``, ``acts[b]``, ``trace[b]``): first the previous step's
+    decay (times ``decay`` = gamma lambda, or 0 where ``cut[i]``: the action now taken was
+    exploratory), entries below ``min_trace`` dropped; then the tiles of s with the action
+    taken get +1 (accumulating) or are set to 1 (replacing); then every entry's weight moves
+    by ``step[i] * value``. Returns -1, or the learner whose trace ran out of room."""
+    capacity = rows.shape[1]
+    t_count = tiles.shape[1]
+    for i in range(learners.shape[0]):
+        b = learners[i]
+        f = 0.0 if cut[i] else decay
+        n = 0
+        for c in range(count[b]):
+            v = trace[b, c] * f
+            if v >= min_trace:
+                rows[b, n] = rows[b, c]
+                acts[b, n] = acts[b, c]
+                trace[b, n] = v
+                n += 1
+        a = actions[i]
+        for t in range(t_count):
+            r = tiles[i, t]
+            found = -1
+            for c in range(n):
+                if rows[b, c] == r and acts[b, c] == a:
+                    found = c
+                    break
+            if found >= 0:
+                trace[b, found] = 1.0 if replacing else trace[b, found] + 1.0
+            else:
+                if n == capacity:
+                    count[b] = n
+                    return b
+                rows[b, n] = r
+                acts[b, n] = a
+                trace[b, n] = 1.0
+                n += 1
+        count[b] = n
+        off = row_base[b]
+        for c in range(n):
+            vals[0] = step[i] * trace[b, c]
+            j = (rows[b, c] + off) * n_actions + acts[b, c]
+            flat1d[j] = flat1d[j] + vals[0]
+    return -1
+
+
 def _touch_loops(touched: np.ndarray, learners: np.ndarray, tiles: np.ndarray) -> None:
     for i in range(learners.shape[0]):
         b = learners[i]
@@ -167,7 +222,8 @@ def _compiled() -> dict[str, Callable[..., Any]] | None:
         return None
     jit = numba.njit(cache=True)
     return {'gather_q': jit(_gather_q_loops), 'q_step': jit(_q_step_loops),
-            'select': jit(_select_loops), 'touch': jit(_touch_loops)}
+            'select': jit(_select_loops), 'touch': jit(_touch_loops),
+            'trace_step': jit(_trace_step_loops)}
 
 
 def available() -> bool:
@@ -223,6 +279,13 @@ def touch(touched: np.ndarray, learners: np.ndarray, tiles: np.ndarray) -> bool:
     k['touch'](touched, np.ascontiguousarray(learners, dtype=np.int64),
                np.ascontiguousarray(tiles, dtype=np.int64))
     return True
+
+
+def trace_step(*args: Any) -> int:
+    """:func:`_trace_step_loops`, compiled when numba imports; without numba the same loops
+    run as Python (slow, the same numbers). The caller passes contiguous arrays."""
+    k = _compiled()
+    return int((k['trace_step'] if k is not None else _trace_step_loops)(*args))
 
 
 def select(q: np.ndarray, ties: np.ndarray, explore: np.ndarray, random_a: np.ndarray,
