@@ -82,6 +82,9 @@ def test_other_sim_settings_do_not_match(tmp_path: Path) -> None:
     (tmp_path / 'other').mkdir()
     other = _params(tmp_path / 'other', seed=4)
     assert graph_check.compare(run_dir, other).first_difference == 0
+    # a run started with idrrl-bringup --seed 3 on the other file: --seed names it
+    assert graph_check.compare(run_dir, other, sim_seed=3).first_difference is None
+    assert graph_check.main([str(run_dir), '--params', str(other), '--seed', '3']) == 0
 
 
 @pytest.mark.parametrize(('text', 'match'), [

@@ -28,6 +28,7 @@ Exit status 0 when every episode of the graph run matches, 1 when one differs, 2
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from collections.abc import Sequence
@@ -147,14 +148,20 @@ def graph_curve(run_dir: Path) -> tuple[Episode, ...]:
                  for _, r in sorted(rows.items()))
 
 
-def replay_in_process(run_dir: Path, params_file: Path, episodes: int) -> tuple[Episode, ...]:
-    """``episodes`` episodes of the run's learner config against the in-process arm."""
+def replay_in_process(run_dir: Path, params_file: Path, episodes: int,
+                      sim_seed: int | None = None) -> tuple[Episode, ...]:
+    """``episodes`` episodes of the run's learner config against the in-process arm.
+
+    ``sim_seed`` replaces the file's simulator seed (a run started with ``idrrl-bringup
+    --seed N``, which sets it for that run only)."""
     from arm_sim.env import ArmBalanceEnv
     from arm_sim.task_code import CodeArmEnv
     from idrrl_learner.arm_tasks import arm_task
 
     config = OnlineLearner.saved_config(RunDirectory(run_dir))
     sim = sim_config_from_params(params_file)
+    if sim_seed is not None:
+        sim = dataclasses.replace(sim, seed=sim_seed)
     if sim.seed < 0:
         msg = (f'{params_file}: arm_sim seed {sim.seed} draws the starts from OS entropy; '
                'a run can only be replayed with a fixed seed >= 0')
@@ -181,9 +188,9 @@ def replay_in_process(run_dir: Path, params_file: Path, episodes: int) -> tuple[
     return tuple(out)
 
 
-def compare(run_dir: Path, params_file: Path) -> Comparison:
+def compare(run_dir: Path, params_file: Path, sim_seed: int | None = None) -> Comparison:
     graph = graph_curve(run_dir)
-    return Comparison(graph, replay_in_process(run_dir, params_file, len(graph)))
+    return Comparison(graph, replay_in_process(run_dir, params_file, len(graph), sim_seed))
 
 
 def plot(comparison: Comparison, path: Path, title: str) -> None:
@@ -216,6 +223,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('run_dir', type=Path, help='the learner run directory, runs/<run_id>')
     p.add_argument('--params', type=Path, required=True,
                    help='the parameters file the run was started with (its arm_sim: section)')
+    p.add_argument('--seed', type=int, default=None, metavar='N',
+                   help="the simulator's seed, if the run was started with idrrl-bringup "
+                        "--seed N (default: the parameters file's)")
     p.add_argument('--plot', type=Path, help='write both learning curves to this image')
     p.add_argument('--json', type=Path, help='write the comparison to this JSON file')
     return p
@@ -224,7 +234,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        result = compare(args.run_dir, args.params)
+        result = compare(args.run_dir, args.params, args.seed)
     except (ConfigError, CheckpointError) as err:
         print(f'{PROG}: error: {err}', file=sys.stderr)
         return 2
