@@ -1,4 +1,5 @@
-"""The learner node's alternative integration (``feedback.integration: direct_q``) on bags.
+"""The learner node's direct integrations (``feedback.integration: direct_q`` and the maze
+code's ``direct_q_code``, with eligibility traces) and potential-based shaping, on bags.
 
 The public implementation of the thesis applies feedback as Q updates at the annotated states
 instead of shaping the reward. Here the learner node, with that integration, takes a snapshot
@@ -15,6 +16,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
@@ -42,7 +44,10 @@ def _q(node: LearnerNode, states: np.ndarray) -> np.ndarray:
     return np.stack([agent.q_values(agent.features(s[None, :]))[0] for s in states])
 
 
-def test_direct_q_lowers_the_values_of_exactly_the_annotated_states(tmp_path: Path) -> None:
+@pytest.mark.parametrize(('integration', 'traces'), [('direct_q', 'none'),
+                                                     ('direct_q_code', 'accumulating')])
+def test_direct_q_lowers_the_values_of_exactly_the_annotated_states(
+        tmp_path: Path, integration: str, traces: str) -> None:
     from std_msgs.msg import String
 
     episode = BagEpisodeSource(BAGS, ArmDecoder())(RUN, EPISODE)
@@ -56,9 +61,9 @@ def test_direct_q_lowers_the_values_of_exactly_the_annotated_states(tmp_path: Pa
     try:
         node = LearnerNode(context=context, parameter_overrides=[
             Parameter('algo', value='q'), Parameter('q.tiles.memory_size', value=4096),
-            Parameter('q.tiles.n_tilings', value=8),
+            Parameter('q.tiles.n_tilings', value=8), Parameter('q.traces', value=traces),
             Parameter('runs_root', value=str(tmp_path / 'runs')), Parameter('run_id', value='me'),
-            Parameter('feedback.integration', value='direct_q'),
+            Parameter('feedback.integration', value=integration),
             Parameter('feedback.shaping_weight', value=WEIGHT),
             Parameter('feedback.runs', value=RUN),
             Parameter('feedback.bags_root', value=str(BAGS))])

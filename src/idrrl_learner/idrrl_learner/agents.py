@@ -393,13 +393,18 @@ class ReuseAgent:
 
     def update(self, feats: Features, q_s: np.ndarray, actions: np.ndarray,
                rewards: np.ndarray, feats_next: Features, q_next: np.ndarray,
-               terminated: np.ndarray, active: np.ndarray | None = None) -> StepResult:
+               terminated: np.ndarray, active: np.ndarray | None = None, *,
+               cut: np.ndarray | None = None) -> StepResult:
         """One Q-learning step (Alg. 1 lines 10-12) on the current level of each learner.
 
         ``q_s`` and ``q_next`` are the combined values at s and s' before the update. A
         terminal s' has no future: the target is r alone. A truncated episode (step limit)
         is not terminal: s' is a real state and is bootstrapped from, so callers pass
         ``terminated`` only, never ``terminated | truncated``.
+
+        With eligibility traces, ``cut`` (B,) says whose traces are cut before this step;
+        by default those whose action is not greedy in ``q_s`` (Watkins). Unused without
+        traces.
         """
         b = self._all
         cfg = self.q_cfg
@@ -407,7 +412,7 @@ class ReuseAgent:
                      else np.asarray(terminated, dtype=bool))
         if self.traces is not None:
             return self._update_traced(feats, q_s, actions, rewards, feats_next, q_next,
-                                       no_future, active)
+                                       no_future, active, cut)
         if len(self.levels) == 1 and rewards.dtype == np.float64:
             # One level that every learner learns in (Q-learning): the fused kernel, the
             # same arithmetic in the same order (test_table_kernels).
@@ -468,7 +473,8 @@ class ReuseAgent:
 
     def _update_traced(self, feats: Features, q_s: np.ndarray, actions: np.ndarray,
                        rewards: np.ndarray, feats_next: Features, q_next: np.ndarray,
-                       no_future: np.ndarray, active: np.ndarray | None) -> StepResult:
+                       no_future: np.ndarray, active: np.ndarray | None,
+                       cut: np.ndarray | None = None) -> StepResult:
         """Watkins's Q(lambda) on the current level of each learner (``q_cfg.traces``).
 
         ``q_s`` must be the values the actions were selected from: an action whose value is
@@ -481,7 +487,8 @@ class ReuseAgent:
                                active)
         b = self._all
         live = np.ones(b.size, dtype=bool) if active is None else np.asarray(active, bool)
-        cut = q_s[b, actions] < q_s.max(axis=1)
+        if cut is None:
+            cut = q_s[b, actions] < q_s.max(axis=1)
         step = self._step * delta
         for j, level in enumerate(self.levels):
             sel = np.flatnonzero((self.level_of == j) & live)
@@ -614,10 +621,11 @@ class IDRRLAgent(ReuseAgent):
 
     def update(self, feats: Features, q_s: np.ndarray, actions: np.ndarray,
                rewards: np.ndarray, feats_next: Features, q_next: np.ndarray,
-               terminated: np.ndarray, active: np.ndarray | None = None) -> StepResult:
+               terminated: np.ndarray, active: np.ndarray | None = None, *,
+               cut: np.ndarray | None = None) -> StepResult:
         """:meth:`ReuseAgent.update`, also summing the episode return for the plateau rule."""
         res = super().update(feats, q_s, actions, rewards, feats_next, q_next, terminated,
-                             active)
+                             active, cut=cut)
         if self.cfg.plateau_window > 0:
             self._ep_return += rewards if active is None else np.where(active, rewards, 0.0)
         return res

@@ -44,6 +44,27 @@ Integration (``integration``)
       state-action feedback) is applied at once, with ``w`` times the human reward as the
       reward and the next recorded state as ``s'`` (the sample's own state at the end of the
       episode); there is no shaping afterwards. :func:`apply_direct_updates` does it.
+    * ``'direct_q_code'`` (the maze as the author coded it: HRI2016,
+      ``TurtleMazeExperiment::load_updates``): at each feedback session, every recorded state
+      of every annotation gives one update **per action** with ``w`` times the human reward
+      and ``s' = s``, through the learner's eligibility traces if it has them; and each session
+      applies the samples of **every earlier session again** before its own (the code loads
+      file 1 after episode 10, files 1 and 2 after 50, files 1, 2 and 3 after 100). Between the
+      updates the traces decay while an epsilon-greedy pick at ``s'`` would be the first
+      greedy action, else they are cut (QTiles::e_update). A session is an annotation set
+      that brings at least one new annotation version; a deleted annotation is not applied
+      again. Where the code differs: its last feedback update's traces and its pick carry
+      into the next episode's first steps; here every episode starts without traces.
+    * ``'near_state'`` (the author's switched-off shaping path, TurtleMazeExperiment::step):
+      in every step, the first feedback state (in lexicographic order of its variables) that
+      is within ``near_radius`` of s in every variable (unwrapped, as coded) adds ``w`` times
+      its human reward to the step's reward and loses one of its ``near_uses`` uses; a state
+      with none left is gone. Through the node the uses restart at each new revision.
+    * ``'potential'`` (beyond the thesis): potential-based shaping
+      ``r + gamma_phi * w * H(s') - w * H(s)`` (Ng et al. 1999) with ``H(s') = 0`` after a
+      terminal step. It cannot be farmed by circling or sitting in annotated states, and it
+      leaves the optimal policies of the task unchanged: feedback only speeds learning.
+      State feedback only.
 
 Edits, deletions, revisions (idempotent by annotation id)
     :meth:`HumanFeedback.apply` takes a whole :class:`~idrrl_learner.annotations.AnnotationSet`
@@ -81,7 +102,10 @@ from idrrl_learner.errors import ConfigError, IdrrlError
 from idrrl_learner.tilecoding import TileCoder
 
 TARGETS = ('state', 'state_action')
-INTEGRATIONS = ('shaping', 'direct_q')
+INTEGRATIONS = ('shaping', 'direct_q', 'direct_q_code', 'near_state', 'potential')
+# The integrations that change the learned-from reward of each step (the others update Q).
+SHAPING_INTEGRATIONS = ('shaping', 'near_state', 'potential')
+DIRECT_INTEGRATIONS = ('direct_q', 'direct_q_code')
 
 REJECT_REASONS = ('unknown_episode', 'span_outside_episode', 'no_states_in_span',
                   'non_finite_reward', 'unreadable_bag', 'malformed', 'internal_error')
@@ -125,8 +149,18 @@ class FeedbackConfig:
                        'state and the action taken in it.', default='state')
     integration: str = _doc(
         "'shaping': learn from r + w * H every step (the thesis); 'direct_q': apply Q "
-        "updates at the annotated states once, when feedback arrives (the thesis author's "
-        'public code).', default='shaping')
+        "updates at the annotated states once, when feedback arrives (the author's stairs "
+        "code); 'direct_q_code': the author's maze code (s' = s, every action, through the "
+        "traces, earlier sessions applied again); 'near_state': the author's switched-off "
+        'shaping (the reward of a feedback state within near_radius, near_uses times); '
+        "'potential': r + gamma_phi w H(s') - w H(s) (beyond the thesis).",
+        default='shaping')
+    near_radius: float = _doc("'near_state': a feedback state counts for s within this "
+                              'distance in every variable (the code: 0.25).', default=0.25)
+    near_uses: int = _doc("'near_state': how many steps each feedback state rewards (the "
+                          'code: 10).', default=10)
+    gamma_phi: float = _doc("'potential': the discount of F = gamma_phi Phi(s') - Phi(s); "
+                            "the learner's gamma keeps the optimal policies.", default=0.99)
     memory_size: int = _doc('Largest table of H, in rows; larger spaces are hashed.',
                             default=2**20)
 
@@ -144,6 +178,15 @@ class FeedbackConfig:
         _require(self.target in TARGETS, 'target', self.target, f'one of {TARGETS}')
         _require(self.integration in INTEGRATIONS, 'integration', self.integration,
                  f'one of {INTEGRATIONS}')
+        _require(self.integration != 'potential' or self.target == 'state', 'target',
+                 self.target, "'state' with integration 'potential' (a potential of s)")
+        _require(_is_real(self.near_radius) and math.isfinite(self.near_radius)
+                 and self.near_radius > 0.0, 'near_radius', self.near_radius,
+                 'a finite number > 0')
+        _require(_is_int(self.near_uses) and self.near_uses >= 1, 'near_uses',
+                 self.near_uses, 'an integer >= 1')
+        _require(_is_real(self.gamma_phi) and 0.0 <= self.gamma_phi <= 1.0, 'gamma_phi',
+                 self.gamma_phi, 'a value in [0, 1]')
         _require(_is_int(self.memory_size) and self.memory_size >= self.n_tilings,
                  'memory_size', self.memory_size, f'at least n_tilings = {self.n_tilings}')
 
@@ -293,6 +336,16 @@ class _LearnerFeedback:
         self.rejected: dict[tuple[str, str], Rejection] = {}
         self.direct_done: set[tuple[Any, ...]] = set()
         self.direct_queue: list[Samples] = []
+        # 'direct_q_code': the annotation versions of each session, in order, and the current
+        # version of each accepted annotation.
+        self.sessions: list[list[tuple[Any, ...]]] = []
+        self.version_of: dict[tuple[str, str], tuple[Any, ...]] = {}
+        # 'near_state': the feedback states in lexicographic order, their rewards, the uses
+        # they have left, and the (version, sample) each comes from.
+        self.near_states = np.zeros((0, 0))
+        self.near_rewards = np.zeros(0)
+        self.near_uses = np.zeros(0, dtype=np.int64)
+        self.near_keys: list[tuple[tuple[Any, ...], int]] = []
 
 
 class HumanFeedback:
@@ -366,6 +419,7 @@ class HumanFeedback:
             k: v for k, v in state.accepted.items() if k[0] != aset.run_id}
         rejected = {k: v for k, v in state.rejected.items() if k[0] != aset.run_id}
         episodes: dict[int, EpisodeStates | FeedbackSourceError] = {}
+        versions: dict[tuple[str, str], tuple[tuple[Any, ...], Samples]] = {}
         for ann in aset.annotations:
             key = (aset.run_id, ann.id)
             try:
@@ -378,9 +432,9 @@ class HumanFeedback:
                                           f'annotation {ann.id}: {type(err).__name__}: {err}')
                 continue
             accepted[key] = samples
+            version = (aset.run_id, ann.id, ann.episode, ann.start_ns, ann.end_ns, ann.reward)
+            versions[key] = (version, samples)
             if self.config.integration == 'direct_q':
-                version = (aset.run_id, ann.id, ann.episode, ann.start_ns, ann.end_ns,
-                           ann.reward)
                 if version not in state.direct_done:
                     state.direct_done.add(version)
                     state.direct_queue.append(samples)
@@ -389,14 +443,75 @@ class HumanFeedback:
         state.sets[aset.run_id] = aset
         state.accepted = accepted
         state.rejected = rejected
+        state.version_of = {k: v for k, v in state.version_of.items() if k in accepted}
+        by_version = {v: smp for v, smp in versions.values()}
+        state.version_of.update({k: v for k, (v, _) in versions.items()})
+        if self.config.integration == 'direct_q_code':
+            report.new_direct_samples += self._queue_session(state, by_version)
         for key, rej in rejected.items():
             if key[0] == aset.run_id:
                 report.rejected[rej.reason] += 1
                 report.rejections.append(rej)
         report.accepted = sum(1 for k in accepted if k[0] == aset.run_id)
         self._rebuild(learner)
+        if self.config.integration == 'near_state':
+            self._rebuild_near(state)
         report.samples = self.samples_held(learner)
         return report
+
+    def _queue_session(self, state: _LearnerFeedback,
+                       new: dict[tuple[Any, ...], Samples]) -> int:
+        """'direct_q_code': a session with new annotation versions queues the samples of
+        every session so far (the earlier ones again), of the versions still accepted."""
+        seen = {v for session in state.sessions for v in session}
+        fresh = [v for v in new if v not in seen]
+        if not fresh:
+            return 0
+        state.sessions.append(fresh)
+        current = set(state.version_of.values())
+        samples = {v: smp for v, smp in new.items()}
+        for key, smp in state.accepted.items():
+            samples.setdefault(state.version_of[key], smp)
+        parts = [samples[v] for session in state.sessions for v in session if v in current]
+        queued = concat_samples(parts, self.spec.n_states)
+        state.direct_queue.append(queued)
+        return queued.size
+
+    def _rebuild_near(self, state: _LearnerFeedback) -> None:
+        """'near_state': the learner's feedback states, sorted, with the uses they have left
+        (a version seen before keeps its count; a new one starts with near_uses)."""
+        left = {key: int(u) for key, u in zip(state.near_keys, state.near_uses, strict=True)}
+        keys, states, rewards = [], [], []
+        for key, smp in state.accepted.items():
+            version = state.version_of[key]
+            for i in range(smp.size):
+                keys.append((version, i))
+                states.append(smp.states[i, list(self.variables)])
+                rewards.append(smp.rewards[i])
+        uses = np.array([left.get(k, self.config.near_uses) for k in keys], dtype=np.int64)
+        arr = np.array(states, dtype=np.float64).reshape(len(keys), len(self.variables))
+        # used-up states stay (with 0 uses left), so that a later revision keeps them used up
+        keep = np.lexsort(arr.T[::-1]) if len(keys) else np.zeros(0, dtype=np.int64)
+        state.near_keys = [keys[i] for i in keep]
+        state.near_states = arr[keep]
+        state.near_rewards = np.asarray(rewards, dtype=np.float64)[keep] if len(keys) \
+            else np.zeros(0)
+        state.near_uses = uses[keep]
+
+    def near_bonus(self, learner: int, state: np.ndarray) -> float:
+        """'near_state': the human reward of the first feedback state near ``state`` (n,),
+        using it once (0.0 if none is near)."""
+        mine = self._learners[learner]
+        if mine.near_states.shape[0] == 0:
+            return 0.0
+        s = np.asarray(state, dtype=np.float64)[list(self.variables)]
+        near = np.all(np.abs(mine.near_states - s) <= self.config.near_radius, axis=1)
+        near &= mine.near_uses > 0
+        if not near.any():
+            return 0.0
+        k = int(np.argmax(near))
+        mine.near_uses[k] -= 1
+        return float(mine.near_rewards[k])
 
     def _episode(self, run_id: str, episode: int,
                  cache: dict[int, EpisodeStates | FeedbackSourceError]) -> EpisodeStates:
@@ -553,12 +668,25 @@ class HumanFeedback:
         return vals.sum(axis=1) / tiles.shape[1]
 
     def shaping_term(self, states: np.ndarray, actions: np.ndarray,
-                     next_states: np.ndarray) -> np.ndarray:
-        """``w * H(s')`` (state) or ``w * H(s, a)`` (state-action) per learner; 0 for direct_q."""
-        if self.config.integration != 'shaping' or self._empty.all():
+                     next_states: np.ndarray,
+                     terminated: np.ndarray | None = None) -> np.ndarray:
+        """What feedback adds to each learner's reward of the step s -> s' (B,): ``w * H(s')``
+        (state) or ``w * H(s, a)`` (state-action) for 'shaping', the near feedback state's
+        reward for 'near_state' (using it), ``gamma_phi w H(s') - w H(s)`` for 'potential'
+        (``H(s') = 0`` where ``terminated``); 0 for the direct integrations."""
+        cfg = self.config
+        if cfg.integration not in SHAPING_INTEGRATIONS or self._empty.all():
             return np.zeros(self.num_learners)
-        w = self.config.shaping_weight
-        if self.config.target == 'state':
+        w = cfg.shaping_weight
+        if cfg.integration == 'near_state':
+            s = np.asarray(states, dtype=np.float64)
+            return w * np.array([self.near_bonus(b, s[b]) for b in range(self.num_learners)])
+        if cfg.integration == 'potential':
+            h_next = self.value(next_states)
+            if terminated is not None:
+                h_next = np.where(np.asarray(terminated, dtype=bool), 0.0, h_next)
+            return w * (cfg.gamma_phi * h_next - self.value(states))
+        if cfg.target == 'state':
             return w * self.value(next_states)
         return w * self.value(states, actions)
 
@@ -581,6 +709,10 @@ class HumanFeedback:
             mine.rejected = dict(state.rejected)
             mine.sets = dict(state.sets)
             mine.direct_queue, state.direct_queue = state.direct_queue, []
+            mine.near_states = state.near_states.copy()
+            mine.near_rewards = state.near_rewards.copy()
+            mine.near_uses = state.near_uses.copy()
+            mine.near_keys = list(state.near_keys)
             out._learners.append(mine)
         return out
 
@@ -606,32 +738,45 @@ class ShapedReward:
         self.feedback = feedback
 
     def __call__(self, states: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
-                 next_states: np.ndarray) -> np.ndarray:
+                 next_states: np.ndarray, terminated: np.ndarray | None = None) -> np.ndarray:
         return np.asarray(rewards, dtype=np.float64) + self.feedback.shaping_term(
-            states, actions, next_states)
+            states, actions, next_states, terminated)
 
     def one(self, state: np.ndarray, action: int, reward: float, next_state: np.ndarray, *,
-            learner: int = 0) -> float:
+            learner: int = 0, terminated: bool = False) -> float:
         """The learned-from reward of one transition of one learner."""
         fb = self.feedback
-        if fb.config.integration != 'shaping':
+        cfg = fb.config
+        if cfg.integration not in SHAPING_INTEGRATIONS:
             return float(reward)
-        if fb.config.target == 'state':
-            h = fb.value_at(learner, np.asarray(next_state, dtype=np.float64).reshape(1, -1))
+        w = cfg.shaping_weight
+        s = np.asarray(state, dtype=np.float64).reshape(1, -1)
+        s2 = np.asarray(next_state, dtype=np.float64).reshape(1, -1)
+        if cfg.integration == 'near_state':
+            return float(reward) + w * fb.near_bonus(learner, s[0])
+        if cfg.integration == 'potential':
+            h2 = 0.0 if terminated else float(fb.value_at(learner, s2)[0])
+            return float(reward) + w * (cfg.gamma_phi * h2 - float(fb.value_at(learner, s)[0]))
+        if cfg.target == 'state':
+            h = fb.value_at(learner, s2)
         else:
-            h = fb.value_at(learner, np.asarray(state, dtype=np.float64).reshape(1, -1),
-                            np.array([action]))
-        return float(reward) + fb.config.shaping_weight * float(h[0])
+            h = fb.value_at(learner, s, np.array([action]))
+        return float(reward) + w * float(h[0])
 
 
 def apply_direct_updates(agent: Any, feedback: HumanFeedback, learner: int = 0) -> int:
     """Apply the queued direct Q updates of ``learner`` to ``agent``; returns updates made.
 
-    Per sample (in the order given), for every action (state feedback, or a sample without a
-    recorded action) or for the recorded action (state-action feedback): one Q-learning
-    update of ``agent`` (a :class:`~idrrl_learner.agents.ReuseAgent` with
+    ``'direct_q'``: per sample (in the order given), for every action (state feedback, or a
+    sample without a recorded action) or for the recorded action (state-action feedback):
+    one Q-learning update of ``agent`` (a :class:`~idrrl_learner.agents.ReuseAgent` with
     ``feedback.num_learners`` learners) with reward ``w * h``, ``s'`` the next recorded state
     and no termination, for this learner only (the others are inactive in the update).
+
+    ``'direct_q_code'``: per sample, one update for every action with ``s' = s``, through the
+    agent's traces if it has them: after each update the agent picks an epsilon-greedy
+    action at ``s'`` from the values before it (its own random numbers), and the traces are
+    cut before the next update unless that pick is the first greedy action (QTiles e_update).
     """
     samples = feedback.take_direct_samples(learner)
     if samples.size == 0:
@@ -645,15 +790,27 @@ def apply_direct_updates(agent: Any, feedback: HumanFeedback, learner: int = 0) 
     not_done = np.zeros(b, dtype=bool)
     w = feedback.config.shaping_weight
     all_actions = np.arange(feedback.n_actions)
+    code = feedback.config.integration == 'direct_q_code'
+    cut = np.zeros(b, dtype=bool)
     count = 0
     for k in range(samples.size):
         s = np.broadcast_to(samples.states[k], (b, samples.states.shape[1])).copy()
-        s2 = np.broadcast_to(samples.next_states[k], s.shape).copy()
         a_rec = int(samples.actions[k])
+        rewards = np.full(b, w * float(samples.rewards[k]))
+        feats = agent.features(s)
+        if code:
+            for a in all_actions:
+                q = agent.q_values(feats)
+                pick = agent.select(q)
+                agent.update(feats, q, np.full(b, int(a)), rewards, feats, q, not_done, active,
+                             cut=cut)
+                cut = pick != np.argmax(q, axis=1)  # for the next update
+                count += 1
+            continue
+        s2 = np.broadcast_to(samples.next_states[k], s.shape).copy()
         acts = (all_actions if feedback.config.target == 'state' or a_rec < 0
                 else np.array([a_rec]))
-        feats, feats2 = agent.features(s), agent.features(s2)
-        rewards = np.full(b, w * float(samples.rewards[k]))
+        feats2 = agent.features(s2)
         for a in acts:
             q, q2 = agent.q_values(feats), agent.q_values(feats2)
             agent.update(feats, q, np.full(b, int(a)), rewards, feats2, q2, not_done, active)

@@ -115,7 +115,12 @@ from idrrl_learner.arm_tasks import TASKS, ArmTask, StateLayout, arm_task
 from idrrl_learner.config import flat_fields, from_flat_dict
 from idrrl_learner.demonstrations import Demonstrations
 from idrrl_learner.errors import ConfigError, IdrrlError
-from idrrl_learner.feedback import FeedbackConfig, ShapedReward, apply_direct_updates
+from idrrl_learner.feedback import (
+    SHAPING_INTEGRATIONS,
+    FeedbackConfig,
+    ShapedReward,
+    apply_direct_updates,
+)
 from idrrl_learner.feedback_live import LiveFeedback, Ready
 from idrrl_learner.online import (
     PHASE_LEARN,
@@ -598,7 +603,7 @@ class LearnerNode(Node):
         if ready is None:
             return
         config = ready.feedback.config
-        if config.integration == 'shaping':
+        if config.integration in SHAPING_INTEGRATIONS:
             learner.shaping = ShapedReward(ready.feedback).one if ready.samples else None
         else:
             n = apply_direct_updates(learner.agent, ready.feedback)

@@ -65,6 +65,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import hashlib
+import inspect
 import io
 import json
 import math
@@ -533,7 +534,10 @@ class OnlineLearner:
         # Human feedback (Sec 5.2): shaping(s, a, r, s') -> the reward learned from, e.g.
         # feedback.ShapedReward(...).one; None learns from r. Set by the owner (the node swaps
         # it when new feedback is ready); feedback_samples is logged per episode in the CSV.
-        self.shaping: Callable[[np.ndarray, int, float, np.ndarray], float] | None = None
+        # shaping(state, action, reward, next_state, *, terminated) -> learned-from reward
+        self.shaping: Callable[..., float] | None = None
+        self._shaping_checked: object = None
+        self._shaping_kw = False
         self.feedback_samples = 0
         self._s = np.zeros(spec.n_states)
         self._s_task = np.zeros(self.n_input)
@@ -657,7 +661,7 @@ class OnlineLearner:
         r_learn = r
         if self.shaping is not None:
             # Feedback is about the task's states, not the learner's estimates.
-            r_learn = float(self.shaping(self._s_task, self._action, r, s2_task))
+            r_learn = float(self._call_shaping(self._s_task, self._action, r, s2_task, term))
             if not math.isfinite(r_learn):
                 msg = f'the shaping hook returned {r_learn} for reward {r}: expected finite'
                 raise StateError(msg)
@@ -710,6 +714,24 @@ class OnlineLearner:
             msg = f'action = {action!r} is invalid: expected 0..{self.spec.n_actions - 1}'
             raise StateError(msg)
         self._action = int(action)
+
+    def _call_shaping(self, s: np.ndarray, a: int, r: float, s2: np.ndarray,
+                      term: bool) -> float:
+        """``self.shaping`` of one step, given ``terminated=`` if it takes it (checked once
+        per hook: ShapedReward.one does, an older four-argument hook does not)."""
+        hook = self.shaping
+        assert hook is not None
+        if self._shaping_checked is not hook:
+            try:
+                params = inspect.signature(hook).parameters
+                self._shaping_kw = 'terminated' in params or any(
+                    p.kind is p.VAR_KEYWORD for p in params.values())
+            except (TypeError, ValueError):
+                self._shaping_kw = False
+            self._shaping_checked = hook
+        if self._shaping_kw:
+            return float(hook(s, a, r, s2, terminated=term))
+        return float(hook(s, a, r, s2))
 
     def abort_episode(self, reason: str = REASON_ABORTED) -> EpisodeRecord | None:
         """End the running episode without an outcome (e.g. the simulator was reset).

@@ -7,6 +7,7 @@ stepping, ignored, until every learner is done).
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -44,7 +45,21 @@ class TrainingLog:
 Observer = Callable[[np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray | None,
                      np.ndarray], bool]
 # shaping(states, actions, rewards, next_states) -> the rewards to learn from, shape (B,).
-Shaping = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+# shaping(states, actions, rewards, next_states[, terminated]) -> learned-from rewards
+Shaping = Callable[..., np.ndarray]
+
+
+def _takes_five(hook: Callable[..., Any]) -> bool:
+    """Whether a shaping hook takes ``terminated`` too (a potential needs it); four-argument
+    hooks of ``(states, actions, rewards, next_states)`` keep working."""
+    try:
+        params = list(inspect.signature(hook).parameters.values())
+    except (TypeError, ValueError):
+        return False
+    if any(p.kind is p.VAR_POSITIONAL for p in params):
+        return True
+    return len([p for p in params if p.kind in (p.POSITIONAL_ONLY,
+                                                 p.POSITIONAL_OR_KEYWORD)]) >= 5
 
 
 def train(agent: ReuseAgent, env: VectorEnv, episodes: int, *, seed: int,
@@ -79,6 +94,7 @@ def train(agent: ReuseAgent, env: VectorEnv, episodes: int, *, seed: int,
     ep_len = np.zeros(b, dtype=np.int64)
     ep_decisions = np.zeros(b, dtype=np.int64)
     ep_unchanged = np.zeros(b, dtype=np.int64)
+    shaping_gets_terminated = shaping is not None and _takes_five(shaping)
     obs = env.reset(seed=seed)
     agent.clear_traces()  # every copy starts a new episode (an earlier call may have stopped)
     if observer is not None and observer(obs, None, None, None, obs):
@@ -93,7 +109,12 @@ def train(agent: ReuseAgent, env: VectorEnv, episodes: int, *, seed: int,
         obs2, rewards, terminated, truncated = env.step(actions)
         feats2 = agent.features(obs2)
         q2 = agent.q_values(feats2)
-        learned = rewards if shaping is None else shaping(obs, actions, rewards, obs2)
+        if shaping is None:
+            learned = rewards
+        elif shaping_gets_terminated:
+            learned = shaping(obs, actions, rewards, obs2, terminated)
+        else:
+            learned = shaping(obs, actions, rewards, obs2)
         res = agent.update(feats, q, actions, learned, feats2, q2, terminated, active)
         ep_return += rewards
         if shaping is not None:

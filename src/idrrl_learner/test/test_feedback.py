@@ -342,7 +342,8 @@ def test_config_feeds_ros_parameters_and_flags() -> None:
 
     fields = flat_fields(FeedbackConfig)
     assert set(fields) == {'shaping_weight', 'width', 'n_tilings', 'variables', 'target',
-                           'integration', 'memory_size'}
+                           'integration', 'memory_size', 'near_radius', 'near_uses',
+                           'gamma_phi'}
     assert all(help_text for _, _, help_text in fields.values())
     cfg = FeedbackConfig(shaping_weight=3.0, variables='0,1', target='state_action')
     assert from_flat_dict(FeedbackConfig, to_flat_dict(cfg)) == cfg
