@@ -25,6 +25,12 @@ Maze topics (documented in :mod:`idrrl_learner.domains.maze`; QoS: the contract'
     Bag (log) time is the sim time of each state (``header.stamp``), as a recorder with
     ``use_sim_time`` writes it: state ``k`` of an episode is stamped ``t0 + k * dt``.
 
+    The same topics serve both mazes: the text's ('maze', 9 actions, 1 m/s) and the author's
+    code's ('maze-code', :mod:`idrrl_learner.domains.maze_code`: 3 actions, all at 0.5 m/s
+    with 0 or +-1 rad/s). The metadata's ``custom_data`` ``domain`` names the maze
+    (:func:`maze_domain_of` reads it; bags written before 'maze-code' existed say 'maze'),
+    and :class:`MazeDecoder` takes the domain to map the velocities back to actions.
+
 Reading states (:class:`StateDecoder`)
     A decoder names the topics it needs and turns their decoded messages into
     :class:`~idrrl_learner.feedback.EpisodeStates` (log time and state per step, the action
@@ -65,7 +71,9 @@ from arm_sim.recording import (
     salvage,
 )
 from idrrl_learner.arm_tasks import ArmTask, arm_task
-from idrrl_learner.domains.maze import action_velocities, wrap_angle
+from idrrl_learner.domains import maze as _maze
+from idrrl_learner.domains import maze_code as _maze_code
+from idrrl_learner.domains.maze import wrap_angle
 from idrrl_learner.feedback import EpisodeStates, FeedbackSourceError
 
 MAZE_POSE = '/maze/pose'
@@ -78,6 +86,45 @@ STRING_TYPE = 'std_msgs/msg/String'
 
 END_REASON_GOAL = 'goal'
 END_REASON_TIME_LIMIT = 'time_limit'
+
+# The mazes these bags record: domain -> (number of actions, default speed m/s, default turn
+# rate rad/s, action_velocities).
+MAZE_DOMAINS = {
+    'maze': (_maze.N_ACTIONS, 1.0, 1.0, _maze.action_velocities),
+    _maze_code.DOMAIN_NAME: (_maze_code.N_ACTIONS, _maze_code.SPEED_M_S,
+                             _maze_code.TURN_RATE_RAD_S, _maze_code.action_velocities),
+}
+
+
+def _maze_entry(domain: str) -> tuple[Any, ...]:
+    entry = MAZE_DOMAINS.get(domain)
+    if entry is None:
+        msg = f'maze domain {domain!r} is unknown: expected one of {sorted(MAZE_DOMAINS)}'
+        raise RecordingError(msg)
+    return entry
+
+
+def maze_velocities(domain: str, actions: np.ndarray, speed_m_s: float | None = None,
+                    turn_rate_rad_s: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(v m/s, omega rad/s)`` of the actions of maze ``domain`` ('maze' or 'maze-code');
+    ``None`` speeds are the domain's defaults. RecordingError for another domain or an action
+    out of range."""
+    n, speed, turn, velocities = _maze_entry(domain)
+    acts = np.asarray(actions, dtype=np.int64)
+    bad = (acts < 0) | (acts >= n)
+    if bad.any():
+        msg = (f'{domain} actions must be in 0..{n - 1}, got {int(acts[bad][0])} at index '
+               f'{int(np.flatnonzero(bad)[0])}')
+        raise RecordingError(msg)
+    return velocities(acts, speed if speed_m_s is None else speed_m_s,
+                      turn if turn_rate_rad_s is None else turn_rate_rad_s)
+
+
+def maze_domain_of(custom_data: dict[str, Any] | None) -> str:
+    """The maze a bag records, from its metadata's ``custom_data``: 'maze-code' or 'maze'
+    (also for a bag that names no domain, as bags written before 'maze-code' existed)."""
+    domain = custom_data.get('domain') if isinstance(custom_data, dict) else None
+    return _maze_code.DOMAIN_NAME if domain == _maze_code.DOMAIN_NAME else 'maze'
 
 
 def _state_topic(name: str, type_name: str) -> TopicInfo:
@@ -189,8 +236,8 @@ def _serializer(frame_id: str = MAZE_FRAME) -> _Serializer:
 
 def write_maze_episode(run: RunIndex, number: int, *, stamps_ns: Sequence[int] | np.ndarray,
                        states: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
-                       terminated: bool, sim_episode: int, speed_m_s: float = 1.0,
-                       turn_rate_rad_s: float = 1.0,
+                       terminated: bool, sim_episode: int, speed_m_s: float | None = None,
+                       turn_rate_rad_s: float | None = None, domain: str = 'maze',
                        flush: FlushPolicy | None = None) -> EpisodeRecord:
     """Write one maze episode as bag ``<run>/<number:05d>`` and add it to the run index.
 
@@ -203,8 +250,11 @@ def write_maze_episode(run: RunIndex, number: int, *, stamps_ns: Sequence[int] |
         rewards: (K,) reward of the step from ``s_k`` to ``s_{k+1}``.
         terminated: The episode ended at the goal (else by the time limit).
         sim_episode: The simulator's episode number (``/reward`` vector.z; 1 = first).
-        speed_m_s: The maze's speed (to record actions as velocities).
-        turn_rate_rad_s: The maze's turn rate.
+        speed_m_s: The maze's speed (to record actions as velocities); default the
+            domain's (1 m/s for 'maze', 0.5 m/s for 'maze-code').
+        turn_rate_rad_s: The maze's turn rate; default the domain's (1 rad/s for both).
+        domain: 'maze' (the text's, 9 actions) or 'maze-code' (the author's code's, 3
+            actions); written to the bag's metadata (``custom_data`` ``domain``).
         flush: Flush policy of the writer (default: no fsync; these are experiment bags).
     """
     stamps = [int(t) for t in stamps_ns]
@@ -217,8 +267,8 @@ def write_maze_episode(run: RunIndex, number: int, *, stamps_ns: Sequence[int] |
                f'got {len(stamps)} stamps, states {states.shape}, {k} actions, rewards '
                f'{rewards.shape}')
         raise RecordingError(msg)
+    v, omega = maze_velocities(domain, actions, speed_m_s, turn_rate_rad_s)
     ser = _serializer()
-    v, omega = action_velocities(actions, speed_m_s, turn_rate_rad_s)
     ret = float(rewards.sum())
     # Python floats: struct packs them faster than numpy scalars.
     states_l, rewards_l = states.tolist(), rewards.tolist()
@@ -227,7 +277,7 @@ def write_maze_episode(run: RunIndex, number: int, *, stamps_ns: Sequence[int] |
     final_status = ifc.STATUS_TERMINATED if terminated else ifc.STATUS_TRUNCATED
     path = run.episode_path(number)
     custom = {'run_id': run.run_id, 'episode': str(number), 'sim_episode': str(sim_episode),
-              'partial': 'false', 'domain': 'maze'}
+              'partial': 'false', 'domain': domain}
     policy = flush if flush is not None else FlushPolicy(fsync=False, max_messages=5000,
                                                          max_bytes=1 << 20,
                                                          max_span_ns=10**12)
@@ -320,16 +370,23 @@ def _latest_index(stamps: np.ndarray, t: int) -> int:
 
 
 class MazeDecoder:
-    """``/maze/pose`` -> (x, y, theta) per state; actions from ``/maze/cmd_vel``."""
+    """``/maze/pose`` -> (x, y, theta) per state; actions from ``/maze/cmd_vel``.
+
+    ``domain`` ('maze' or 'maze-code') and the speeds (default: the domain's) say which
+    velocities are which action; a velocity pair of no action reads as action -1.
+    """
 
     n_states = 3
 
     def __init__(self, *, pose_topic: str = MAZE_POSE, cmd_topic: str = MAZE_CMD,
-                 speed_m_s: float = 1.0, turn_rate_rad_s: float = 1.0) -> None:
+                 speed_m_s: float | None = None, turn_rate_rad_s: float | None = None,
+                 domain: str = 'maze') -> None:
         self.pose_topic = pose_topic
         self.cmd_topic = cmd_topic
         self.topics = (pose_topic, cmd_topic)
-        v, w = action_velocities(np.arange(9), speed_m_s, turn_rate_rad_s)
+        self.domain = domain
+        v, w = maze_velocities(domain, np.arange(_maze_entry(domain)[0]), speed_m_s,
+                               turn_rate_rad_s)
         # Velocities recorded for each action, rounded to 1e-9 (they are written exactly).
         self._actions = {(round(float(vi), 9), round(float(wi), 9)): a
                          for a, (vi, wi) in enumerate(zip(v, w, strict=True))}

@@ -4,21 +4,38 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import yaml
 
 from arm_sim import interfaces as ifc
-from arm_sim.recording import EpisodeBagWriter, FlushPolicy, TopicInfo, default_typestore, open_run
+from arm_sim.recording import (
+    EpisodeBagWriter,
+    FlushPolicy,
+    RecordingError,
+    TopicInfo,
+    default_typestore,
+    open_run,
+)
 from idrrl_learner.annotations import Annotation, AnnotationSet
 from idrrl_learner.domains.maze import MazeEnv, maze_spec
-from idrrl_learner.feedback import FeedbackConfig, FeedbackSourceError, HumanFeedback
+from idrrl_learner.domains.maze_code import MazeCodeEnv
+from idrrl_learner.feedback import (
+    EpisodeStates,
+    FeedbackConfig,
+    FeedbackSourceError,
+    HumanFeedback,
+)
 from idrrl_learner.feedback_bags import (
     MAZE_CMD,
     MAZE_POSE,
     ArmDecoder,
     BagEpisodeSource,
     MazeDecoder,
+    Message,
     _Serializer,
+    maze_domain_of,
     read_episode_states,
     write_maze_episode,
+    write_pose_episode,
 )
 
 DT = 250_000_000
@@ -60,6 +77,89 @@ def test_maze_bag_round_trip(tmp_path) -> None:
     np.testing.assert_array_equal(ep.actions[:-1], actions)
     assert ep.actions[-1] == -1  # no action in the last state
     assert (ep.start_ns, ep.end_ns) == (int(stamps[0]), int(stamps[-1]))
+
+
+class CmdDecoder:
+    """Reads /maze/cmd_vel as the 'state' (linear.x m/s, angular.z rad/s): the velocities."""
+
+    topics = (MAZE_CMD,)
+    n_states = 2
+
+    def decode(self, messages: dict[str, list[Message]], start_ns: int,
+               end_ns: int) -> EpisodeStates:
+        cmds = sorted(messages.get(MAZE_CMD, []), key=lambda m: m.log_time_ns)
+        return EpisodeStates(np.array([m.log_time_ns for m in cmds], dtype=np.int64),
+                             np.array([(m.msg.twist.linear.x, m.msg.twist.angular.z)
+                                       for m in cmds]).reshape(-1, 2), None, start_ns, end_ns)
+
+
+def record_code(tmp_path, steps: int = 60, seed: int = 2):
+    """A 'maze-code' episode of random actions (held for 10 steps) into run 'code1'."""
+    env = MazeCodeEnv(max_episode_steps=steps)
+    obs, _ = env.reset(seed=seed)
+    states, actions, rewards = [obs], [], []
+    while True:
+        a = len(actions) // 10 % 3
+        obs, r, term, trunc, _ = env.step(a)
+        states.append(obs)
+        actions.append(a)
+        rewards.append(r)
+        if term or trunc:
+            break
+    run = open_run(tmp_path, 'code1')
+    stamps = 10**9 + 100_000_000 * np.arange(len(states))   # the code's 10 Hz
+    rec = write_maze_episode(run, 0, stamps_ns=stamps, states=np.array(states),
+                             actions=np.array(actions), rewards=np.array(rewards),
+                             terminated=term, sim_episode=1, domain='maze-code')
+    return run, rec, np.array(states), np.array(actions)
+
+
+def test_maze_code_bag_round_trip(tmp_path) -> None:
+    run, rec, states, actions = record_code(tmp_path)
+    assert rec.steps == 60 and rec.end_reason == 'time_limit'
+    assert set(actions.tolist()) == {0, 1, 2}
+    path = run.episode_path(0)
+    ep = read_episode_states(path, MazeDecoder(domain='maze-code'))
+    np.testing.assert_allclose(ep.states, states, atol=1e-12)
+    np.testing.assert_array_equal(ep.actions[:-1], actions)
+    # /maze/cmd_vel carries the code's velocities: 0.5 m/s, and 0, +1 or -1 rad/s.
+    got = read_episode_states(path, CmdDecoder()).states
+    assert got.shape == (60, 2)
+    np.testing.assert_array_equal(got[:, 0], 0.5)
+    np.testing.assert_array_equal(got[:, 1], np.array([0.0, 1.0, -1.0])[actions])
+    # The metadata names the domain, so a reader can tell the mazes apart.
+    meta = yaml.safe_load((path / 'metadata.yaml').read_text())
+    custom = meta['rosbag2_bagfile_information']['custom_data']
+    assert custom['domain'] == 'maze-code' and maze_domain_of(custom) == 'maze-code'
+    # Read with the text maze's velocity table, the actions are not recognised.
+    wrong = read_episode_states(path, MazeDecoder())
+    assert (wrong.actions == -1).all()
+
+
+def test_maze_domain_of_old_and_text_bags(tmp_path) -> None:
+    run, *_ = record(tmp_path)
+    meta = yaml.safe_load((run.episode_path(0) / 'metadata.yaml').read_text())
+    assert meta['rosbag2_bagfile_information']['custom_data']['domain'] == 'maze'
+    assert maze_domain_of(meta['rosbag2_bagfile_information']['custom_data']) == 'maze'
+    # A bag that names no domain (a traversal, or one written before 'maze-code').
+    write_pose_episode(run, 3, stamps_ns=[1, 2], states=np.zeros((2, 3)),
+                       pose_topic=MAZE_POSE, frame_id='maze')
+    meta = yaml.safe_load((run.episode_path(3) / 'metadata.yaml').read_text())
+    assert maze_domain_of(meta['rosbag2_bagfile_information'].get('custom_data')) == 'maze'
+    assert maze_domain_of(None) == 'maze' and maze_domain_of({'domain': 'arm'}) == 'maze'
+
+
+def test_maze_bag_writer_checks_domain_and_actions(tmp_path) -> None:
+    run = open_run(tmp_path, 'bad')
+    kw = {'stamps_ns': [0, 1, 2], 'states': np.zeros((3, 3)), 'rewards': np.zeros(2),
+          'terminated': False, 'sim_episode': 1}
+    with pytest.raises(RecordingError, match=r"maze-code actions must be in 0\.\.2, got 3 at "
+                                             r"index 1"):
+        write_maze_episode(run, 0, actions=np.array([0, 3]), domain='maze-code', **kw)
+    with pytest.raises(RecordingError, match="maze domain 'maze-text' is unknown"):
+        write_maze_episode(run, 0, actions=np.array([0, 1]), domain='maze-text', **kw)
+    with pytest.raises(RecordingError, match="maze domain 'mc3d' is unknown"):
+        MazeDecoder(domain='mc3d')
 
 
 def test_annotations_resolve_through_the_bags(tmp_path) -> None:

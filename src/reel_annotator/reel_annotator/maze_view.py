@@ -1,10 +1,17 @@
 """The reel's view of a deceptive-maze episode: the maze from above and the path so far.
 
 Accepts bags with ``/maze/pose`` (geometry_msgs/PoseStamped in the maze frame, metres; written
-by :func:`idrrl_learner.feedback_bags.write_maze_episode`). Shows the arena, its walls, start
-and goal of :data:`idrrl_learner.domains.maze.DEFAULT_LAYOUT`, the robot's path from the
-episode start up to the playhead, and the robot with its heading at the playhead — what a
-person needs to judge "this stretch heads into the trap" before annotating it.
+by :func:`idrrl_learner.feedback_bags.write_maze_episode`). Shows the maze's walls, start and
+goal, the robot's path from the episode start up to the playhead, and the robot with its
+heading at the playhead -- what a person needs to judge "this stretch heads into the trap"
+before annotating it.
+
+Two mazes, told apart by the bag's metadata (``custom_data`` ``domain``): 'maze-code' is the
+author's code's maze (:data:`idrrl_learner.domains.maze_code.CODE_LAYOUT`: 13 wall boxes, the
+goal box at x -6.5..-2.5 m, y -7..-5 m); any other bag, including those written before
+'maze-code' existed, shows the text's maze (:data:`idrrl_learner.domains.maze.DEFAULT_LAYOUT`:
+the 10 m arena, one inner wall, the goal circle). What is drawn is a Qt-free
+:class:`MazeDrawing` (:func:`maze_drawing`).
 
 The path is decoded once, on first show, from at most :data:`MAX_PATH_POSES` evenly spaced
 poses (a maze episode has 1,000); the playhead then only indexes into it.
@@ -13,7 +20,7 @@ poses (a maze episode has 1,000); the playhead then only indexes into it.
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from PySide6.QtCore import QPointF, QRectF, Qt
@@ -25,13 +32,60 @@ from reel_annotator.views import StateView, register_view
 POSE_TOPIC = '/maze/pose'
 POSE_TYPE = 'geometry_msgs/msg/PoseStamped'
 MAX_PATH_POSES = 5000
+CODE_DOMAIN = 'maze-code'
 _MARGIN_PX = 12.0
 
+Point = tuple[float, float]
 
-def _layout() -> Any:
+
+class MazeDrawing(NamedTuple):
+    """What the canvas draws of a maze (metres, maze frame: x to the right, y up).
+
+    Attributes:
+        domain: 'maze' or 'maze-code'.
+        bounds: ``(x_min, y_min, x_max, y_max)`` shown; drawing is clipped to it.
+        border: Draw ``bounds`` as a wall (the text maze's arena boundary).
+        wall_lines: Walls as segments (the text maze's zero-thickness walls).
+        wall_polygons: Walls as filled polygons (the code maze's 0.2 m boxes).
+        goal_circle: ``(x, y, radius)`` of a round goal, or None.
+        goal_box: ``(x0, y0, x1, y1)`` of a rectangular goal, or None.
+        start: The start position.
+    """
+
+    domain: str
+    bounds: tuple[float, float, float, float]
+    border: bool
+    wall_lines: tuple[tuple[Point, Point], ...]
+    wall_polygons: tuple[tuple[Point, ...], ...]
+    goal_circle: tuple[float, float, float] | None
+    goal_box: tuple[float, float, float, float] | None
+    start: Point
+
+
+def maze_drawing(domain: str | None = None) -> MazeDrawing:
+    """The drawing of maze ``domain``: the code's for 'maze-code', else the text's."""
+    if domain == CODE_DOMAIN:
+        from idrrl_learner.domains.maze_code import CODE_LAYOUT
+
+        lay = CODE_LAYOUT
+        polys = tuple(tuple((float(x), float(y)) for x, y in poly)
+                      for poly in lay.wall_polygons())
+        (x0, y0, _), (x1, y1, _) = lay.state_low, lay.state_high
+        return MazeDrawing(CODE_DOMAIN, (x0, y0, x1, y1), False, (), polys, None,
+                           lay.goal_box, lay.start)
     from idrrl_learner.domains.maze import DEFAULT_LAYOUT
 
-    return DEFAULT_LAYOUT
+    lay = DEFAULT_LAYOUT
+    goal = (lay.goal[0], lay.goal[1], lay.goal_radius_m)
+    return MazeDrawing('maze', (0.0, 0.0, lay.width_m, lay.height_m), True, lay.walls, (),
+                       goal, None, lay.start)
+
+
+def domain_of(bag: Any) -> str:
+    """'maze-code' for a bag whose metadata names that domain, else 'maze'."""
+    custom = getattr(bag, 'custom_data', None)
+    domain = custom.get('domain') if isinstance(custom, dict) else None
+    return CODE_DOMAIN if domain == CODE_DOMAIN else 'maze'
 
 
 def pose_xyt(msg: Any) -> tuple[float, float, float]:
@@ -42,12 +96,12 @@ def pose_xyt(msg: Any) -> tuple[float, float, float]:
 
 
 class MazeCanvas(QWidget):
-    """Paints the layout, the path up to the playhead and the robot."""
+    """Paints the maze (:class:`MazeDrawing`), the path up to the playhead and the robot."""
 
-    def __init__(self) -> None:
+    def __init__(self, drawing: MazeDrawing | None = None) -> None:
         super().__init__()
         self.setMinimumSize(240, 240)
-        self.layout_ = _layout()
+        self.drawing = drawing if drawing is not None else maze_drawing()
         self.path = np.empty((0, 3))
         self.caption = ''
 
@@ -56,31 +110,50 @@ class MazeCanvas(QWidget):
         self.caption = caption
         self.update()
 
-    def to_px(self, x: float, y: float) -> QPointF:
-        lay = self.layout_
+    def _scale(self) -> float:
+        x0, y0, x1, y1 = self.drawing.bounds
         w = max(1.0, self.width() - 2 * _MARGIN_PX)
         h = max(1.0, self.height() - 2 * _MARGIN_PX - 16.0)
-        scale = min(w / lay.width_m, h / lay.height_m)
+        return min(w / (x1 - x0), h / (y1 - y0))
+
+    def to_px(self, x: float, y: float) -> QPointF:
+        x0, _, _, y1 = self.drawing.bounds
+        scale = self._scale()
         # Maze frame: x to the right, y up.
-        return QPointF(_MARGIN_PX + x * scale, _MARGIN_PX + 16.0 + (lay.height_m - y) * scale)
+        return QPointF(_MARGIN_PX + (x - x0) * scale, _MARGIN_PX + 16.0 + (y1 - y) * scale)
 
     def paintEvent(self, event: QPaintEvent) -> None:  # noqa: N802 (Qt API)
-        lay = self.layout_
+        d = self.drawing
+        x0, y0, x1, y1 = d.bounds
         painter = QPainter(self)
         painter.setRenderHint(QPainter.RenderHint.Antialiasing)
         painter.drawText(QRectF(4, 0, self.width() - 8, 16), Qt.AlignmentFlag.AlignLeft,
                          self.caption)
-        painter.setPen(QPen(QColor('black'), 2))
-        painter.drawRect(QRectF(self.to_px(0.0, lay.height_m), self.to_px(lay.width_m, 0.0)))
+        area = QRectF(self.to_px(x0, y1), self.to_px(x1, y0))
+        if d.border:
+            painter.setPen(QPen(QColor('black'), 2))
+            painter.drawRect(area)
+        painter.save()
+        painter.setClipRect(area.adjusted(-3, -3, 3, 3))
         painter.setPen(QPen(QColor('#444444'), 4))
-        for (x0, y0), (x1, y1) in lay.walls:
-            painter.drawLine(self.to_px(x0, y0), self.to_px(x1, y1))
-        r_px = abs(self.to_px(lay.goal_radius_m, 0.0).x() - self.to_px(0.0, 0.0).x())
+        for (ax, ay), (bx, by) in d.wall_lines:
+            painter.drawLine(self.to_px(ax, ay), self.to_px(bx, by))
+        painter.setPen(QPen(QColor('#444444'), 1))
+        painter.setBrush(QBrush(QColor('#444444')))
+        for poly in d.wall_polygons:
+            painter.drawPolygon(QPolygonF([self.to_px(x, y) for x, y in poly]))
+        painter.restore()
         painter.setPen(QPen(QColor('#2e7d32'), 2))
         painter.setBrush(QBrush(QColor(46, 125, 50, 60)))
-        painter.drawEllipse(self.to_px(*lay.goal), r_px, r_px)
+        if d.goal_circle is not None:
+            gx, gy, r = d.goal_circle
+            r_px = r * self._scale()
+            painter.drawEllipse(self.to_px(gx, gy), r_px, r_px)
+        if d.goal_box is not None:
+            bx0, by0, bx1, by1 = d.goal_box
+            painter.drawRect(QRectF(self.to_px(bx0, by1), self.to_px(bx1, by0)))
         painter.setBrush(QBrush(QColor('#1565c0')))
-        painter.drawEllipse(self.to_px(*lay.start), 4.0, 4.0)
+        painter.drawEllipse(self.to_px(*d.start), 4.0, 4.0)
         if len(self.path):
             painter.setPen(QPen(QColor('#ef6c00'), 1.5))
             painter.setBrush(Qt.BrushStyle.NoBrush)
@@ -102,7 +175,7 @@ class MazeView(StateView):
 
     def __init__(self, bag: Any) -> None:
         super().__init__(bag)
-        self._canvas = MazeCanvas()
+        self._canvas = MazeCanvas(maze_drawing(domain_of(bag)))
         self._poses: np.ndarray | None = None   # (K, 3) x, y, heading of the sampled poses
         self._indices = np.empty(0, dtype=np.int64)  # message index of each sampled pose
         self._shown: int | None = None
@@ -114,6 +187,11 @@ class MazeView(StateView):
 
     def widget(self) -> QWidget:
         return self._canvas
+
+    @property
+    def drawing(self) -> MazeDrawing:
+        """The maze drawn (the code's for a 'maze-code' bag, else the text's)."""
+        return self._canvas.drawing
 
     def _load(self) -> None:
         count = self.bag.tracks[POSE_TOPIC].count

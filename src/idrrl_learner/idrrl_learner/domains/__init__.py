@@ -2,8 +2,9 @@
 
 ``make_env('mc3d')`` and ``make_vector_env('mc3d', 16)`` look the name up in one registry;
 later domains (swimmer, arm, maze) join it with :func:`register_domain`. A name with
-``-code`` ('mc3d-code', 'swimmer3-code', 'swimmer3-code-full', ...) is the domain as the
-author's code has it rather than as the thesis's text reads (docs/domains-as-coded.md).
+``-code`` ('mc3d-code', 'swimmer3-code', 'swimmer3-code-full', 'maze-code', ...) is the
+domain as the author's code has it rather than as the thesis's text reads
+(docs/domains-as-coded.md).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from idrrl_learner.domains import mountain_car as _mountain_car
 from idrrl_learner.domains import swimmer as _swimmer
 from idrrl_learner.domains.base import DomainSpec, Env, VectorEnv
 from idrrl_learner.domains.maze import MazeEnv, MazeVectorEnv
+from idrrl_learner.domains.maze_code import MazeCodeEnv, MazeCodeVectorEnv
 from idrrl_learner.domains.mountain_car import MountainCarEnv, MountainCarVectorEnv
 from idrrl_learner.domains.swimmer import MAX_LINKS as _SWIMMER_MAX_LINKS
 from idrrl_learner.domains.swimmer import SwimmerEnv, SwimmerVectorEnv, swimmer_domain_name
@@ -188,3 +190,6 @@ del _n_links, _center_velocity, _actions, _fixed
 
 # The deceptive maze of Sec 5.3.1 (Fig 5.3).
 register_domain('maze', MazeEnv, MazeVectorEnv)
+# The maze as the author's code poses it (Domains/TurtleMaze; docs/domains-as-coded.md): its
+# own layout, 3 actions, the laser rule. Its classes' defaults are the code's (1,000 steps).
+register_domain('maze-code', MazeCodeEnv, MazeCodeVectorEnv)
