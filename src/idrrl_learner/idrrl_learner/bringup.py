@@ -1039,6 +1039,16 @@ class Supervisor:
 # Command line
 # --------------------------------------------------------------------------------------------
 
+def add_output_options(parser: argparse.ArgumentParser) -> None:
+    """--runs-root, --bags-root and --domain-id, as idrrl-bringup and idrrl-train take them."""
+    parser.add_argument('--runs-root', type=Path, default=None, metavar='DIR',
+                        help="the learner's runs directory (default: the file's, else runs)")
+    parser.add_argument('--bags-root', type=Path, default=None, metavar='DIR',
+                        help="the recorder's bags directory (default: the file's, else bags)")
+    parser.add_argument('--domain-id', type=_non_negative_int, default=None, metavar='ID',
+                        help="ROS_DOMAIN_ID of the nodes (default: the environment's)")
+
+
 def _non_negative_int(text: str) -> int:
     try:
         value = int(text)
@@ -1075,10 +1085,7 @@ def build_parser() -> argparse.ArgumentParser:
                              'lockstep episodes)')
     parser.add_argument('--run-id', default=None, metavar='ID',
                         help='name of runs/<ID> and bags/<ID> (default: the UTC start time)')
-    parser.add_argument('--runs-root', type=Path, default=None, metavar='DIR',
-                        help="the learner's runs directory (default: the file's, else runs)")
-    parser.add_argument('--bags-root', type=Path, default=None, metavar='DIR',
-                        help="the recorder's bags directory (default: the file's, else bags)")
+    add_output_options(parser)
     parser.add_argument('--episodes', type=_non_negative_int, default=None, metavar='N',
                         help='max_episodes of simulator and learner (0: until Ctrl-C)')
     parser.add_argument('--seed', type=_non_negative_int, default=None, metavar='N',
@@ -1087,8 +1094,6 @@ def build_parser() -> argparse.ArgumentParser:
                         help="the arm's task for all three nodes: 'text' (the thesis's text) "
                              "or 'code' (as its author coded it; docs/domains-as-coded.md); "
                              "default: the file's arm_sim.task / learner.task, else text")
-    parser.add_argument('--domain-id', type=_non_negative_int, default=None, metavar='ID',
-                        help='ROS_DOMAIN_ID of the nodes (default: the environment\'s)')
     parser.add_argument('--ready-timeout-s', type=_positive_seconds, default=READY_TIMEOUT_S,
                         metavar='S', help='wait at most this long for a node to start '
                         f'(default {READY_TIMEOUT_S:g})')

@@ -93,12 +93,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--seed', type=int, default=0, metavar='N', help='first seed (default 0)')
     p.add_argument('--attempts', type=int, default=4, metavar='K',
                    help='seeds to try at most (default 4)')
-    p.add_argument('--runs-root', type=Path, default=None, metavar='DIR',
-                   help="the learner's runs directory (default: the file's, else runs)")
-    p.add_argument('--bags-root', type=Path, default=None, metavar='DIR',
-                   help="the recorder's bags directory (default: the file's, else bags)")
-    p.add_argument('--domain-id', type=int, default=None, metavar='ID',
-                   help="ROS_DOMAIN_ID of the nodes (default: the environment's)")
+    from idrrl_learner.bringup import add_output_options
+
+    add_output_options(p)  # the same options as idrrl-bringup's, passed on to it
     return p
 
 
