@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -10,11 +11,17 @@ import pytest
 from arm_sim.recording import open_run
 from idrrl_learner.annotations import annotations_path, load_annotations
 from idrrl_learner.domains.maze import DEFAULT_LAYOUT, MazeEnv, maze_spec, wrap_angle
+from idrrl_learner.domains.maze_code import CODE_LAYOUT, START, MazeCodeEnv, maze_code_spec
+from idrrl_learner.domains.maze_code import move as code_move
 from idrrl_learner.errors import ConfigError
+from idrrl_learner.experiments.maze_feedback import pursue_true_path
 from idrrl_learner.experiments.virtual_user import (
+    CODE_JUDGE,
+    CODE_USER,
     CORRECT,
     INCORRECT,
     UNCLEAR,
+    CodeMazeJudgeLayout,
     Stretch,
     VirtualUserConfig,
     classify_steps,
@@ -22,6 +29,7 @@ from idrrl_learner.experiments.virtual_user import (
     plan_episode,
     recorded_episodes,
     review_session,
+    scaled_config,
     session_after,
 )
 from idrrl_learner.feedback import EpisodeStates, FeedbackConfig, HumanFeedback
@@ -184,3 +192,141 @@ def test_sessions_schedule() -> None:
 def test_config_validation(kw, match) -> None:
     with pytest.raises(ConfigError, match=match):
         VirtualUserConfig(**kw)
+
+
+# --- the author's maze (the code reading) ------------------------------------------------------
+
+def code_greedy(obs: np.ndarray, unsafe: bool) -> int:
+    """The lure: the action whose next position is nearest the target in a straight line."""
+    v = np.zeros(3) if unsafe else np.full(3, 0.5)
+    nxt = code_move(np.repeat(obs[None], 3, axis=0), v, np.array([0.0, 1.0, -1.0]))
+    return int(np.argmin(CODE_LAYOUT.distance_to_target(nxt[:, :2])))
+
+
+def code_episode(driver: str, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+    """One episode of the code's maze: the pure-pursuit true-path driver or the lured one."""
+    env = MazeCodeEnv()
+    obs, _ = env.reset(seed=seed)
+    states, actions, rewards = [obs], [], []
+    while True:
+        a = pursue_true_path(obs) if driver == 'true path' else code_greedy(obs, env.unsafe)
+        obs, r, term, trunc, _ = env.step(a)
+        states.append(obs)
+        actions.append(a)
+        rewards.append(r)
+        if term or trunc:
+            return np.array(states), np.array(actions), np.array(rewards), term
+
+
+CODE_DT = 100_000_000
+
+
+def as_code_episode(states: np.ndarray) -> EpisodeStates:
+    stamps = 10**9 + CODE_DT * np.arange(len(states), dtype=np.int64)
+    return EpisodeStates(stamps, states, None, int(stamps[0]), int(stamps[-1]))
+
+
+def test_the_code_users_settings_are_the_texts_scaled_to_its_step() -> None:
+    # 0.1 s and 0.05 m a step against 0.25 s and 0.25 m: the same 2 s window, 5 s for coarse,
+    # 2 s minimum, 0.5 s gaps, and 0.375 of the window's longest move.
+    assert (CODE_USER.window_steps, CODE_USER.coarse_steps, CODE_USER.min_steps,
+            CODE_USER.gap_steps, CODE_USER.hold_steps) == (20, 50, 20, 5, 50)
+    assert CODE_USER.min_move_m == pytest.approx(0.375)
+    assert CFG.min_move_m / (CFG.window_steps * 0.25) == pytest.approx(
+        CODE_USER.min_move_m / (CODE_USER.window_steps * 0.05))
+    for name in ('corridor_m', 'trap_m', 'budget_s', 'playback_speed', 'coarse_s', 'fine_s',
+                 'progress_fraction', 'lure_fraction', 'sessions', 'review_episodes'):
+        assert getattr(CODE_USER, name) == getattr(CFG, name), name
+    # The text's own step changes nothing.
+    assert scaled_config(0.25, 0.25) == CFG
+    with pytest.raises(ConfigError, match='step_s = 0 is invalid'):
+        scaled_config(0, 0.05)
+    with pytest.raises(ConfigError, match='hold_steps = -1 is invalid'):
+        VirtualUserConfig(hold_steps=-1)
+
+
+def test_the_code_judge_layout_answers_the_five_questions() -> None:
+    judge = CodeMazeJudgeLayout()
+    length = CODE_LAYOUT.true_path_length_m
+    pts = np.array([START, (6.4, 0.0), (-4.5, 0.0), (-2.0, -4.0), (1.0, 4.0)])
+    # The lure: the straight line to the target, 7.63 m from the start.
+    np.testing.assert_allclose(judge.distance_to_goal(pts[:1]), [7.6322], atol=1e-4)
+    # Along the true path: all of it left at the start, less up the right corridor, little
+    # in the left corridor; against the inner left wall still near the start of the path.
+    g = judge.geodesic_distance(pts)
+    assert g[0] == pytest.approx(length, abs=1e-9)
+    assert g[3] > length - 3.0 and g[2] < 13.0 < g[1] < length - 6.0
+    assert math.isnan(g[4])                          # inside the inner top wall
+    on_path = CODE_LAYOUT.path_point(np.linspace(0.0, length, 9))
+    np.testing.assert_allclose(judge.geodesic_distance(on_path),
+                               length - np.linspace(0.0, length, 9), atol=1e-9)
+    np.testing.assert_allclose(judge.distance_to_path(on_path), 0.0, atol=1e-9)
+    assert judge.distance_to_path(pts[3:4])[0] > 1.0
+    # The wrong side is the inside of the inner U.
+    assert judge.sees_goal(pts).tolist() == [False, True, True, False, True]
+    np.testing.assert_allclose(judge.distance_to_walls(pts[:1]), [2.539], atol=0.005)
+    with pytest.raises(ConfigError, match='layout must be a CodeMazeLayout, got MazeLayout'):
+        CodeMazeJudgeLayout(DEFAULT_LAYOUT)
+
+
+@pytest.mark.parametrize('seed', [0, 3])
+def test_the_code_user_approves_the_true_path_and_not_the_lure(seed: int) -> None:
+    true_path, _, _, reached = code_episode('true path', seed)
+    assert reached
+    lab = classify_steps(true_path, CODE_USER, CODE_JUDGE)
+    assert (lab == CORRECT).mean() >= 0.9 and (lab == INCORRECT).mean() <= 0.05
+    plans = plan_episode(0, as_code_episode(true_path), CODE_USER, CODE_JUDGE)
+    positive = sum(p.stretch.steps for p in plans if p.reward > 0)
+    assert positive >= 0.9 * len(lab) and all(p.reward > 0 for p in plans)
+    assert plans[0].coarse and plans[0].reward == 1.0
+    # End to end the whole traversal points at the goal through the inner left wall (a lured
+    # robot's move): without the piecewise test it gets nothing.
+    whole = dataclasses.replace(CODE_USER, hold_steps=0)
+    assert not any(p.reward > 0 and p.stretch.steps > 200
+                   for p in plan_episode(0, as_code_episode(true_path), whole, CODE_JUDGE))
+
+    lured, _, _, reached = code_episode('lured', seed)
+    assert not reached and CODE_LAYOUT.in_trap(lured[:, :2]).all()
+    lab = classify_steps(lured, CODE_USER, CODE_JUDGE)
+    assert (lab == INCORRECT).mean() >= 0.9 and (lab == CORRECT).mean() <= 0.05
+    plans = plan_episode(0, as_code_episode(lured), CODE_USER, CODE_JUDGE)
+    negative = sum(p.stretch.steps for p in plans if p.reward < 0)
+    assert negative >= 0.9 * len(lab) and all(p.reward < 0 for p in plans)
+    assert plans[0].coarse and plans[0].reward == -1.0
+
+
+def test_a_session_on_code_maze_bags_writes_annotations_that_resolve(tmp_path) -> None:
+    run = open_run(tmp_path, 'code-run')
+    eps = {8: code_episode('lured', 1), 9: code_episode('true path', 2)}
+    for number, (states, actions, rewards, term) in eps.items():
+        write_maze_episode(run, number,
+                           stamps_ns=number * 10**12 + CODE_DT * np.arange(len(states)),
+                           states=states, actions=actions, rewards=rewards, terminated=term,
+                           sim_episode=number + 1, domain='maze-code')
+    decoder = MazeDecoder(domain='maze-code')
+    rep = review_session(run.run_dir, 9, CODE_USER, layout=CODE_JUDGE, decoder=decoder,
+                         clock=lambda: 7)
+    assert rep.reviewed == [9, 8] and rep.revision == 1 and not rep.unreadable
+    aset = load_annotations(annotations_path(run.run_dir))
+    assert aset.revision == 1 and len(aset.annotations) == len(rep.planned) >= 2
+    rewards = {n: [a.reward for a in aset.annotations if a.episode == n] for n in eps}
+    assert rewards[9] and all(r > 0 for r in rewards[9])     # the true path: positive
+    assert rewards[8] and all(r < 0 for r in rewards[8])     # lured to the wall: negative
+    # The time model at 0.1 s a step: 100 s and ~72 s of sim time watched at 16x, 10 s a
+    # coarse annotation, 20 s a fine one.
+    watch = sum((len(eps[n][0]) - 1) * 0.1 / CODE_USER.playback_speed for n in eps)
+    cost = sum(CODE_USER.coarse_s if p.coarse else CODE_USER.fine_s for p in rep.planned)
+    assert rep.seconds == pytest.approx(watch + cost) and rep.seconds <= 300.0
+    # The learner side reads the file and the code maze's bags as they are: every span
+    # resolves to the states it covers, with the actions recorded.
+    fb = HumanFeedback(maze_code_spec(), FeedbackConfig(),
+                       BagEpisodeSource(tmp_path, MazeDecoder(domain='maze-code')))
+    applied = fb.apply(aset)
+    assert applied.rejected_total == 0 and applied.accepted == len(aset.annotations)
+    assert applied.samples == sum(p.stretch.steps for p in rep.planned)
+    # Actions decoded from /maze/cmd_vel at the code's velocities; the last state of an
+    # episode (no action taken in it) has none.
+    acts = fb.samples().actions
+    assert set(np.unique(acts).tolist()) <= {-1, 0, 1, 2} and (acts == -1).sum() <= len(eps)
+    assert len(set(acts[acts >= 0].tolist())) >= 2
+    assert fb.value(eps[9][0][100:101])[0] > 0.5 > -0.5 > fb.value(eps[8][0][-1:])[0]

@@ -20,7 +20,9 @@ ANALYSES = {
                  '(standardised and raw); --demo-sets sets, --demo-states states each'),
     'fig5.4': ('Fig 5.4', 'Deceptive maze with and without human feedback (a virtual user '
                'annotating recorded bags at episodes 10, 50, 100); --with-direct-q adds the '
-               'direct-Q-update integration'),
+               "direct-Q-update integration; --reading code: the author's code's maze and "
+               'learner, one condition per integration (--fig54-integrations) and an oracle '
+               '(--fig54-oracle), 20 runs'),
     'fig5.5': ('Fig 5.5', 'Personalized path planning: negative feedback on a recorded '
                'traversal near the stairs and the corner, then re-planning'),
     'maze-layout': ('Fig 5.3', 'Draw the deceptive maze (maze-layout.png in --out)'),
@@ -53,6 +55,14 @@ def build_parser() -> argparse.ArgumentParser:
                         '2000 with --quick)')
     p.add_argument('--with-direct-q', action='store_true',
                    help='fig5.4 only: also run the direct-Q-update integration of the feedback')
+    p.add_argument('--fig54-integrations', default=None, metavar='LIST',
+                   help='fig5.4 --reading code only: the feedback conditions, comma-separated '
+                        'integrations (shaping, direct_q, direct_q_code, near_state, '
+                        'potential; default: shaping,direct_q_code,near_state,potential)')
+    p.add_argument('--fig54-oracle', default=None, metavar='LIST',
+                   help='fig5.4 --reading code only: integrations that get an oracle '
+                        'condition (scripted true-path traversals, +1 on all), '
+                        "comma-separated, or 'none' (default: shaping)")
     p.add_argument('--jobs', type=int, default=default_jobs(),
                    help='conditions run in parallel processes (default: %(default)s)')
     p.add_argument('--ray', nargs='?', const='', default=None, metavar='ADDRESS',

@@ -13,8 +13,32 @@ batch each) for ``episodes`` episodes of at most 1,000 steps:
   its span by reading the bags (:class:`~idrrl_learner.feedback_bags.BagEpisodeSource`),
   rebuilds its H (:class:`~idrrl_learner.feedback.HumanFeedback`) and from the next step on
   learns from ``r + w * H(s')``;
-* optionally (``--fig54-direct``) ``feedback (direct Q)``: the same annotations applied as direct
+* optionally (``--with-direct-q``) ``feedback (direct Q)``: the same annotations applied as direct
   Q updates (:func:`~idrrl_learner.feedback.apply_direct_updates`) instead of shaping.
+
+The code reading (``--reading code``, :func:`code_settings`; default ``--out``
+``results/fig5.4-code``) runs the maze as the thesis author's code poses it ('maze-code',
+:mod:`~idrrl_learner.domains.maze_code`: 3 forward actions at 0.5 m/s, 0.1 s steps, the
+laser's -10, 10 x the decrease of the straight-line distance to the target, +1000 in the goal
+box) with the code's learner (Q(lambda) with accumulating traces, lambda 0.5, gamma 0.99,
+alpha 0.1, epsilon 0.1; 32 tilings of 0.05 m x 0.05 m x 0.1 rad, hashed into 2^22 float32
+rows; tiles first seen U[0, 1/32]; the TD target bootstraps after the goal too), 20 runs x 200
+episodes of at most 1,000 steps (the code's HRI2016), feedback after episodes 10, 50, 100.
+Its conditions: ``no feedback``, one per feedback integration (``integrations``: by default
+``shaping``, ``direct_q_code`` -- the code's own --, ``near_state`` and ``potential``; see
+:mod:`idrrl_learner.feedback`), each learner with its own virtual user (judging through
+:class:`~idrrl_learner.experiments.virtual_user.CodeMazeJudgeLayout` with the user's time
+settings scaled to the 0.1 s step, :data:`~idrrl_learner.experiments.virtual_user.CODE_USER`),
+and an upper bound, ``oracle (...)`` (``oracle``; default with shaping): from the first
+session on, every learner has the annotations of ``oracle_episodes`` recorded traversals of
+the true path by a scripted pure-pursuit driver, +1 on all of each (:func:`record_code_oracle`;
+applied once, not re-given at later sessions). All conditions share the seeds, so they are
+identical until the first session (``--fig54-integrations`` and ``--fig54-oracle`` choose the
+conditions). The summary adds per condition the goal-reach rate, return, time in the trap (the
+inside of the inner U) and best progress along the true path per block of episodes, the
+direct updates per session, and Welch tests of each feedback condition against ``no
+feedback`` on the final return and the final time in the trap (``comparisons``); curves.csv
+gains a ``progress_m`` column and plot.png a progress panel.
 
 Outputs in ``--out`` (default ``results/fig5.4``): ``summary.json`` (settings, per-condition
 metrics, per-session annotation counts and modelled times, rejections, claims),
@@ -48,7 +72,13 @@ from idrrl_learner.annotations import (
     save_annotations,
 )
 from idrrl_learner.atomic import atomic_open
-from idrrl_learner.config import QLearningConfig, TileCodingConfig, to_flat_dict
+from idrrl_learner.config import (
+    READINGS,
+    QLearningConfig,
+    TileCodingConfig,
+    for_reading,
+    to_flat_dict,
+)
 from idrrl_learner.domains.maze import (
     DEFAULT_LAYOUT,
     MazeEnv,
@@ -56,8 +86,18 @@ from idrrl_learner.domains.maze import (
     MazeVectorEnv,
     wrap_angle,
 )
+from idrrl_learner.domains.maze_code import (
+    CODE_LAYOUT,
+    CodeMazeLayout,
+    MazeCodeEnv,
+    MazeCodeVectorEnv,
+)
+from idrrl_learner.domains.maze_code import DOMAIN_NAME as CODE_DOMAIN
+from idrrl_learner.errors import ConfigError
 from idrrl_learner.experiments import stats
 from idrrl_learner.experiments.virtual_user import (
+    CODE_USER,
+    CodeMazeJudgeLayout,
     SessionReport,
     VirtualUserConfig,
     recorded_episodes,
@@ -66,6 +106,8 @@ from idrrl_learner.experiments.virtual_user import (
     summarize_sessions,
 )
 from idrrl_learner.feedback import (
+    DIRECT_INTEGRATIONS,
+    INTEGRATIONS,
     FeedbackConfig,
     HumanFeedback,
     ShapedReward,
@@ -77,6 +119,23 @@ from idrrl_learner.runner import TrainingLog, train
 NO_FEEDBACK = 'no feedback'
 SHAPING = 'feedback (shaping)'
 DIRECT = 'feedback (direct Q)'
+DIRECT_CODE = 'feedback (direct Q, code)'
+NEAR_STATE = 'feedback (near state)'
+POTENTIAL = 'feedback (potential)'
+# The condition of each feedback integration (feedback.INTEGRATIONS), and the short key of its
+# run ids and bag directories.
+INTEGRATION_LABELS = {'shaping': SHAPING, 'direct_q': DIRECT, 'direct_q_code': DIRECT_CODE,
+                      'near_state': NEAR_STATE, 'potential': POTENTIAL}
+_KEYS = {'shaping': 'shaping', 'direct_q': 'direct', 'direct_q_code': 'direct-code',
+         'near_state': 'near', 'potential': 'potential'}
+# The code reading's feedback conditions by default: the thesis's shaping, the maze code's
+# direct updates, its switched-off near-state shaping, and potential-based shaping.
+CODE_INTEGRATIONS = ('shaping', 'direct_q_code', 'near_state', 'potential')
+
+
+def oracle_label(integration: str) -> str:
+    """The oracle condition of ``integration``: 'oracle (shaping)', 'oracle (direct Q, code)'."""
+    return f'oracle ({INTEGRATION_LABELS[integration][len("feedback ("):-1]})'
 
 THESIS = {
     'source': 'Curran 2017, Sec 5.3.1, Fig 5.4',
@@ -93,10 +152,52 @@ MAZE_Q = QLearningConfig(alpha=0.1, gamma=0.99, epsilon=0.1,
 # heading tells "going up the true path" from "going at the wall" in the same place.
 MAZE_FEEDBACK = FeedbackConfig(shaping_weight=1.0, width=0.1, n_tilings=16)
 
+THESIS_CODE = {
+    'source': "the thesis author's code, curranw/Core b54a1af: src/HRI2016.cpp, "
+              'Experiments/TurtleMaze (../shared/notes/author-code-facts.md, "Maze with '
+              'feedback")',
+    'learner': 'Q-learning with eligibility traces (lambda 0.5, gamma 0.99, alpha 0.1, '
+               'epsilon 0.1), 32 tilings of 0.05 m x 0.05 m x 0.1 rad',
+    'feedback': 'after episodes 10, 50, 100: one-off direct Q updates (s\' = s, every action, '
+                'through the traces, earlier files again); the human feedback files are not '
+                'in the repository',
+    'runs': 20, 'episodes': 200, 'steps': 1000,
+}
+
+# The maze code's learner (HRI2016.cpp): Watkins's Q(lambda) with accumulating traces (QTiles
+# e_update), 32 tilings of 0.05 m x 0.05 m x 0.1 rad (absolute widths are always hashed; 2^22
+# float32 rows of 3 actions are 48 MiB per learner), tiles first seen U[0, 1/32] and the
+# target bootstrapping after the goal too (the 'code' bundle of QLearningConfig).
+CODE_Q = for_reading(QLearningConfig, 'code', alpha=0.1, gamma=0.99, epsilon=0.1,
+                     traces='accumulating', trace_lambda=0.5, trace_min=0.01,
+                     tiles=TileCodingConfig(n_tilings=32, widths='0.05,0.05,0.1',
+                                            memory_size=2**22, weight_dtype='float32'))
+# H for the code's maze (our choice; the code has no H: its direct updates generalise through
+# the learner's own tiles): tiles of 1/15 of each range, about 1.0 m x 1.0 m x 0.42 rad, as
+# the text maze's 1 m, over (x, y, theta); 16 tilings.
+CODE_FEEDBACK = FeedbackConfig(shaping_weight=1.0, width=1.0 / 15.0, n_tilings=16)
+
+
+class Condition(NamedTuple):
+    """One condition of a Fig 5.4 run: its label, integration (None: no feedback), oracle."""
+
+    label: str
+    integration: str | None
+    oracle: bool = False
+
 
 @dataclass(frozen=True)
 class Fig54Settings:
-    """One Fig 5.4 run (the defaults are the thesis's scale)."""
+    """One Fig 5.4 run (the defaults are the thesis's text at its scale; :func:`code_settings`
+    gives the code reading's).
+
+    ``reading`` selects the maze: 'text' (:class:`~idrrl_learner.domains.maze.MazeLayout`) or
+    'code' (:class:`~idrrl_learner.domains.maze_code.CodeMazeLayout`, domain 'maze-code');
+    ``layout`` must be of that maze. ``integrations`` are the feedback conditions, one per
+    integration (empty: shaping, plus 'direct_q' with ``direct``, the text's conditions);
+    ``oracle`` the integrations that get an oracle condition (``oracle_episodes`` scripted
+    traversals of the true path, +1 on all of each, from the first session on).
+    """
 
     runs: int = 50
     episodes: int = 200
@@ -107,14 +208,68 @@ class Fig54Settings:
     user: VirtualUserConfig = field(default_factory=VirtualUserConfig)
     direct: bool = False
     quick: bool = False
-    layout: MazeLayout = DEFAULT_LAYOUT
+    layout: MazeLayout | CodeMazeLayout = DEFAULT_LAYOUT
     keep_bags: bool = True
+    reading: str = 'text'
+    integrations: tuple[str, ...] = ()
+    oracle: tuple[str, ...] = ()
+    oracle_episodes: int = 6
+
+    def __post_init__(self) -> None:
+        if self.reading not in READINGS:
+            msg = f'reading = {self.reading!r} is invalid: expected one of {", ".join(READINGS)}'
+            raise ConfigError(msg)
+        want = CodeMazeLayout if self.reading == 'code' else MazeLayout
+        if not isinstance(self.layout, want):
+            msg = (f'layout is a {type(self.layout).__name__}: expected a {want.__name__} for '
+                   f'the {self.reading} reading')
+            raise ConfigError(msg)
+        for name in ('integrations', 'oracle'):
+            value = getattr(self, name)
+            if not isinstance(value, tuple) or any(v not in INTEGRATIONS for v in value) or \
+                    len(set(value)) != len(value):
+                msg = (f'{name} = {value!r} is invalid: expected a tuple of distinct '
+                       f'integrations from {", ".join(INTEGRATIONS)}')
+                raise ConfigError(msg)
+        n = self.oracle_episodes
+        if self.oracle and (isinstance(n, bool) or not isinstance(n, int) or n < 1):
+            msg = f'oracle_episodes = {n!r} is invalid: expected an integer >= 1'
+            raise ConfigError(msg)
+
+    @property
+    def feedback_integrations(self) -> tuple[str, ...]:
+        """The integrations of the virtual-user conditions, in order."""
+        chosen = self.integrations or ('shaping',)
+        return chosen + (('direct_q',) if self.direct and 'direct_q' not in chosen else ())
+
+    def conditions(self) -> list[Condition]:
+        """No feedback, one condition per integration, then the oracles."""
+        return ([Condition(NO_FEEDBACK, None)]
+                + [Condition(INTEGRATION_LABELS[i], i) for i in self.feedback_integrations]
+                + [Condition(oracle_label(i), i, True) for i in self.oracle])
 
 
 # Quick mode (tests, a first look): 4 runs x 40 episodes of at most 400 steps (the trap forms
 # within the first ~20 steps of an episode), sessions after episodes 5, 15 and 25.
 QUICK = {'runs': 4, 'episodes': 40, 'max_episode_steps': 400,
          'user': VirtualUserConfig(sessions=(5, 15, 25))}
+
+
+def code_settings(**changes: Any) -> Fig54Settings:
+    """The code reading of Fig 5.4 (see the module docstring), with ``changes`` applied:
+    20 runs x 200 episodes of at most 1,000 steps, the code's learner and maze, every
+    integration, an oracle with shaping."""
+    base = Fig54Settings(runs=20, episodes=200, max_episode_steps=1000, q=CODE_Q,
+                         feedback=CODE_FEEDBACK, user=CODE_USER, layout=CODE_LAYOUT,
+                         reading='code', integrations=CODE_INTEGRATIONS, oracle=('shaping',))
+    return dataclasses.replace(base, **changes)
+
+
+# The code reading's quick mode: 4 runs x 40 episodes of at most 400 steps (the true path
+# takes ~720 steps, so no goal: a look at the machinery and the first learning), sessions
+# after episodes 5, 15 and 25.
+QUICK_CODE = {'runs': 4, 'episodes': 40, 'max_episode_steps': 400,
+              'user': dataclasses.replace(CODE_USER, sessions=(5, 15, 25))}
 
 
 class Trajectory(NamedTuple):
@@ -138,7 +293,8 @@ class EpisodeTap:
     stamped ``start + k * dt_ns`` and an episode starts one step after the previous one ended.
     """
 
-    def __init__(self, env: MazeVectorEnv, on_episode: Callable[[Trajectory], None]) -> None:
+    def __init__(self, env: MazeVectorEnv | MazeCodeVectorEnv,
+                 on_episode: Callable[[Trajectory], None]) -> None:
         self.env = env
         self.spec = env.spec
         self.num_envs = env.num_envs
@@ -199,6 +355,7 @@ class ConditionResult:
     h_grid: np.ndarray | None = None
     bag_seconds: float = 0.0
     user_seconds: float = 0.0
+    direct_seconds: float = 0.0
     trap: np.ndarray | None = None  # (runs, episodes) fraction of states in the trap
     progress: np.ndarray | None = None  # (runs, episodes) best progress along the true path, m
 
@@ -206,47 +363,94 @@ class ConditionResult:
 TRAP_M = 1.5
 
 
-def trap_fraction(states: np.ndarray, layout: MazeLayout = DEFAULT_LAYOUT,
+def trap_fraction(states: np.ndarray, layout: MazeLayout | CodeMazeLayout = DEFAULT_LAYOUT,
                   trap_m: float = TRAP_M) -> float:
-    """Fraction of an episode's states in the trap: the wrong side, within ``trap_m`` of a wall."""
+    """Fraction of an episode's states in the trap: the text's maze, on the wrong side within
+    ``trap_m`` of a wall; the code's maze, inside the inner U (``CodeMazeLayout.in_trap``)."""
     p = np.asarray(states, dtype=np.float64)[:, :2]
+    if isinstance(layout, CodeMazeLayout):
+        return float(layout.in_trap(p).mean())
     inside = ~layout.sees_goal(p) & (layout.distance_to_walls(p) <= trap_m)
     return float(inside.mean())
 
 
-def _run_id(label: str, b: int) -> str:
-    key = {NO_FEEDBACK: 'none', SHAPING: 'shaping', DIRECT: 'direct'}[label]
-    return f'maze-{key}-run{b:02d}'
+def path_progress(states: np.ndarray, layout: CodeMazeLayout = CODE_LAYOUT) -> float:
+    """The code's maze: the best progress (m) of an episode along the true path, the largest
+    ``along_m`` of :meth:`~idrrl_learner.domains.maze_code.CodeMazeLayout.path_position`."""
+    along, _ = layout.path_position(np.asarray(states, dtype=np.float64)[:, :2])
+    finite = along[np.isfinite(along)]
+    return float(finite.max()) if finite.size else 0.0
+
+
+def _run_id(label: str, b: int, integration: str | None = None, *, code: bool = False) -> str:
+    if not code:
+        key = {NO_FEEDBACK: 'none', SHAPING: 'shaping', DIRECT: 'direct'}.get(label)
+        if key is None:
+            key = _KEYS[integration] if integration else 'none'
+        return f'maze-{key}-run{b:02d}'
+    key = _KEYS[integration] if integration else 'none'
+    return f'maze-code-{key}-run{b:02d}'
+
+
+def _integration_of(label: str) -> str | None:
+    if label == NO_FEEDBACK:
+        return None
+    for integration, lab in INTEGRATION_LABELS.items():
+        if lab == label:
+            return integration
+    msg = (f'condition {label!r} is unknown: expected {NO_FEEDBACK!r} or one of '
+           f'{", ".join(map(repr, INTEGRATION_LABELS.values()))} (or give its integration)')
+    raise ConfigError(msg)
+
+
+def make_env(settings: Fig54Settings) -> MazeVectorEnv | MazeCodeVectorEnv:
+    """The vector env of ``settings.runs`` copies of the reading's maze."""
+    if settings.reading == 'code':
+        return MazeCodeVectorEnv(settings.runs, settings.max_episode_steps,
+                                 layout=settings.layout)
+    return MazeVectorEnv(settings.runs, settings.layout, settings.max_episode_steps)
 
 
 def run_condition(label: str, settings: Fig54Settings, out: Path,
                   show_progress: bool = True, *, oracle: AnnotationSet | None = None,
-                  tag: str | None = None) -> ConditionResult:
+                  tag: str | None = None, integration: str | None = None) -> ConditionResult:
     """Train ``settings.runs`` learners of one condition; see the module docstring.
 
-    With ``oracle`` (a diagnostic, not the thesis's protocol), every learner gets that
-    annotation set at the first session instead of a virtual user's (its run's bags must be
-    under ``out / 'bags' / tag``), and no episode is recorded. ``tag`` names the condition's
-    bag directory (default: from ``label``).
+    ``integration`` is the feedback integration (default: the one ``label`` names, see
+    :data:`INTEGRATION_LABELS`; none for :data:`NO_FEEDBACK`). With ``oracle`` (not the
+    thesis's protocol), every learner gets that annotation set at the first session instead
+    of a virtual user's (its run's bags must be under ``out / 'bags' / tag``), and no episode
+    is recorded. ``tag`` names the condition's bag directory (default: from ``label``).
     """
     b_runs = settings.runs
-    env = MazeVectorEnv(b_runs, settings.layout, settings.max_episode_steps)
+    code = settings.reading == 'code'
+    env = make_env(settings)
     spec = env.spec
     agent = QLearningAgent(spec, settings.q, b_runs, settings.seed)
-    with_feedback = label != NO_FEEDBACK
-    tag = tag or label.replace(' ', '_').replace('(', '').replace(')', '')
+    if integration is None:
+        integration = _integration_of(label)
+    with_feedback = integration is not None
+    tag = tag or label.replace(' ', '_').replace('(', '').replace(')', '').replace(',', '')
     bags_root = out / 'bags' / tag
     if with_feedback and bags_root.exists() and oracle is None:
         shutil.rmtree(bags_root)
-    fcfg = dataclasses.replace(settings.feedback,
-                               integration='direct_q' if label == DIRECT else 'shaping')
-    source = BagEpisodeSource(bags_root, MazeDecoder(speed_m_s=env.speed_m_s,
-                                                     turn_rate_rad_s=env.turn_rate_rad_s))
+    fcfg = dataclasses.replace(settings.feedback, integration=integration or 'shaping')
+    direct = with_feedback and fcfg.integration in DIRECT_INTEGRATIONS
+    domain = CODE_DOMAIN if code else 'maze'
+    decoder = MazeDecoder(speed_m_s=env.speed_m_s, turn_rate_rad_s=env.turn_rate_rad_s,
+                          domain=domain)
+    source = BagEpisodeSource(bags_root, decoder)
     feedback = HumanFeedback(spec, fcfg, source, num_learners=b_runs)
     result = ConditionResult(label, None, 0.0)  # type: ignore[arg-type]
     result.trap = np.zeros((b_runs, settings.episodes))
     result.progress = np.zeros((b_runs, settings.episodes))
-    g_start = float(settings.layout.geodesic_distance(np.array([settings.layout.start]))[0])
+    layout = settings.layout
+    if code:
+        judge: Any = CodeMazeJudgeLayout(layout)
+        g_start = 0.0
+    else:
+        judge = layout
+        g_start = float(layout.geodesic_distance(np.array([layout.start]))[0])
     record = recorded_episodes(settings.user)
     runs = {}
     last = settings.episodes - 1
@@ -254,9 +458,12 @@ def run_condition(label: str, settings: Fig54Settings, out: Path,
 
     def on_episode(tr: Trajectory) -> None:
         if tr.number <= last:
-            result.trap[tr.copy, tr.number] = trap_fraction(tr.states, settings.layout)
-            g = settings.layout.geodesic_distance(tr.states[:, :2])
-            result.progress[tr.copy, tr.number] = g_start - float(g.min())
+            result.trap[tr.copy, tr.number] = trap_fraction(tr.states, layout)
+            if code:
+                result.progress[tr.copy, tr.number] = path_progress(tr.states, layout)
+            else:
+                g = layout.geodesic_distance(tr.states[:, :2])
+                result.progress[tr.copy, tr.number] = g_start - float(g.min())
         if tr.number == last and tr.copy in show:
             result.last_paths[tr.copy] = tr.states[:, :2].copy()
         if not with_feedback or tr.number > last:
@@ -265,37 +472,41 @@ def run_condition(label: str, settings: Fig54Settings, out: Path,
         if oracle is not None:
             if tr.number + 1 == settings.user.sessions[0]:
                 applied = feedback.apply(oracle, learner=b)
-                updates = apply_direct_updates(agent, feedback, b) if label == DIRECT else 0
+                updates = apply_direct_updates(agent, feedback, b) if direct else 0
                 result.applies.append({
                     'run': b, 'after_episode': tr.number + 1, 'status': applied.status,
                     'accepted': applied.accepted, 'rejected': dict(applied.rejected),
                     'samples': applied.samples, 'resolve_s': applied.resolve_s,
+                    'new_direct_samples': applied.new_direct_samples,
                     'direct_updates': updates})
             return
         if tr.number in record:
             t0 = time.perf_counter()
             run = runs.get(b)
             if run is None:
-                run = runs[b] = open_run(bags_root, _run_id(label, b))
+                run = runs[b] = open_run(bags_root, _run_id(label, b, integration, code=code))
             write_maze_episode(run, tr.number, stamps_ns=tr.stamps_ns, states=tr.states,
                                actions=tr.actions, rewards=tr.rewards,
                                terminated=tr.terminated, sim_episode=tr.number + 1,
-                               speed_m_s=env.speed_m_s, turn_rate_rad_s=env.turn_rate_rad_s)
+                               speed_m_s=env.speed_m_s, turn_rate_rad_s=env.turn_rate_rad_s,
+                               domain=domain)
             result.bag_seconds += time.perf_counter() - t0
         if session_after(tr.number, settings.user) and b in runs:
             t0 = time.perf_counter()
-            rep = review_session(runs[b].run_dir, tr.number, settings.user,
-                                 layout=settings.layout)
+            rep = review_session(runs[b].run_dir, tr.number, settings.user, layout=judge,
+                                 decoder=decoder if code else None)
             result.user_seconds += time.perf_counter() - t0
             result.sessions.append(rep)
             aset = load_annotations(annotations_path(runs[b].run_dir))
             applied = feedback.apply(aset, learner=b)
-            updates = apply_direct_updates(agent, feedback, b) if label == DIRECT else 0
+            t0 = time.perf_counter()
+            updates = apply_direct_updates(agent, feedback, b) if direct else 0
+            result.direct_seconds += time.perf_counter() - t0
             result.applies.append({
                 'run': b, 'after_episode': tr.number + 1, 'status': applied.status,
                 'accepted': applied.accepted, 'rejected': dict(applied.rejected),
                 'samples': applied.samples, 'resolve_s': applied.resolve_s,
-                'direct_updates': updates})
+                'new_direct_samples': applied.new_direct_samples, 'direct_updates': updates})
 
     tap = EpisodeTap(env, on_episode)
     bar = None
@@ -318,11 +529,20 @@ def run_condition(label: str, settings: Fig54Settings, out: Path,
     return result
 
 
-def h_grid(feedback: HumanFeedback, layout: MazeLayout, learner: int = 0,
+def layout_box(layout: MazeLayout | CodeMazeLayout) -> tuple[float, float, float, float]:
+    """``(x0, y0, x1, y1)`` of a maze's positions: the text's arena, the code's state box."""
+    if isinstance(layout, CodeMazeLayout):
+        return (layout.state_low[0], layout.state_low[1], layout.state_high[0],
+                layout.state_high[1])
+    return (0.0, 0.0, layout.width_m, layout.height_m)
+
+
+def h_grid(feedback: HumanFeedback, layout: MazeLayout | CodeMazeLayout, learner: int = 0,
            resolution_m: float = 0.1, headings: int = 8) -> np.ndarray:
     """H of one learner on a grid of positions, averaged over ``headings`` headings (ny, nx)."""
-    xs = np.arange(resolution_m / 2, layout.width_m, resolution_m)
-    ys = np.arange(resolution_m / 2, layout.height_m, resolution_m)
+    x0, y0, x1, y1 = layout_box(layout)
+    xs = np.arange(x0 + resolution_m / 2, x1, resolution_m)
+    ys = np.arange(y0 + resolution_m / 2, y1, resolution_m)
     gx, gy = np.meshgrid(xs, ys)
     total = np.zeros(gx.size)
     for theta in -math.pi + 2 * math.pi * (np.arange(headings) + 0.5) / headings:
@@ -363,10 +583,12 @@ def _metrics(log: TrainingLog, trap: np.ndarray | None = None,
 
 def _claims(results: dict[str, ConditionResult]) -> list[dict[str, Any]]:
     out = []
+    # The text's claims are about its shaping condition (or the first feedback condition).
+    fed = SHAPING if SHAPING in results else next(k for k in results if k != NO_FEEDBACK)
     none = results[NO_FEEDBACK].log
-    shaped = results[SHAPING].log
+    shaped = results[fed].log
     m_none = _metrics(none, results[NO_FEEDBACK].trap)
-    m_shaped = _metrics(shaped, results[SHAPING].trap)
+    m_shaped = _metrics(shaped, results[fed].trap)
     out.append({'text': 'without feedback the return converges near 0 (|mean return, last '
                         '10% of episodes| <= 10, i.e. 1% of the goal reward)',
                 'measured': m_none['final_return_mean'],
@@ -384,7 +606,7 @@ def _claims(results: dict[str, ConditionResult]) -> list[dict[str, Any]]:
                 'p': p, 'holds': bool(m_shaped['final_return_mean'] > m_none['final_return_mean']
                                       and p < 0.05)})
     trap_none = results[NO_FEEDBACK].trap[:, -k:].mean(axis=1)
-    trap_shaped = results[SHAPING].trap[:, -k:].mean(axis=1)
+    trap_shaped = results[fed].trap[:, -k:].mean(axis=1)
     t, p = stats.welch_t(trap_shaped, trap_none)
     out.append({'text': '(ours) feedback takes the agent out of the trap: less time on the '
                         'wrong side near the wall, last 10% of episodes (Welch p < 0.05)',
@@ -393,12 +615,121 @@ def _claims(results: dict[str, ConditionResult]) -> list[dict[str, Any]]:
     return out
 
 
+def _code_claims(results: dict[str, ConditionResult],
+                 comparisons: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
+    """The thesis's claims that carry over to the code's maze, per virtual-user condition.
+
+    (The text's "return near 0 without feedback" does not: the code's reward charges -10 for
+    every step at a wall, so a trapped robot's return is far below 0.)
+    """
+    none = _metrics(results[NO_FEEDBACK].log)
+    out = [{'text': 'without feedback the goal is never reached',
+            'measured': none['goal_episodes'], 'holds': none['goal_episodes'] == 0}]
+    for lab, res in results.items():
+        if lab == NO_FEEDBACK or lab.startswith('oracle'):
+            continue
+        m = _metrics(res.log)
+        c = comparisons[lab]
+        out.append({'text': f'{lab}: the goal is reached in nearly every episode by the end '
+                            '(goal-reach rate, last 10% of episodes, >= 0.9)',
+                    'measured': m['goal_rate_final'], 'holds': m['goal_rate_final'] >= 0.9})
+        out.append({'text': f'{lab}: the final return is higher than without feedback '
+                            '(Welch p < 0.05)',
+                    'measured': c['final_return_diff'], 'p': c['final_return_p'],
+                    'holds': bool(c['final_return_diff'] > 0 and c['final_return_p'] < 0.05)})
+        out.append({'text': f'(ours) {lab}: less time in the trap (inside the inner U) than '
+                            'without feedback, last 10% of episodes (Welch p < 0.05)',
+                    'measured': c['trap_final_diff'], 'p': c['trap_final_p'],
+                    'holds': bool(c['trap_final_diff'] < 0 and c['trap_final_p'] < 0.05)})
+    return out
+
+
+def _comparisons(results: dict[str, ConditionResult]) -> dict[str, dict[str, Any]]:
+    """Welch tests of each feedback condition against no feedback: final return and trap time
+    (per-run means over the last 10% of episodes)."""
+    none = results[NO_FEEDBACK]
+    k = _metrics(none.log)['final_episodes']
+    r0 = none.log.returns[:, -k:].mean(axis=1)
+    t0 = none.trap[:, -k:].mean(axis=1)
+    out = {}
+    for lab, res in results.items():
+        if lab == NO_FEEDBACK:
+            continue
+        r1 = res.log.returns[:, -k:].mean(axis=1)
+        t1 = res.trap[:, -k:].mean(axis=1)
+        tr, pr = stats.welch_t(r1, r0)
+        tt, pt = stats.welch_t(t1, t0)
+        out[lab] = {'final_return_diff': float(r1.mean() - r0.mean()), 'final_return_t': tr,
+                    'final_return_p': pr, 'trap_final_diff': float(t1.mean() - t0.mean()),
+                    'trap_final_t': tt, 'trap_final_p': pt}
+    return out
+
+
+def _blocks(episodes: int, n_blocks: int = 20) -> list[np.ndarray]:
+    """Episode indices in ``min(n_blocks, episodes)`` consecutive blocks (200: 20 of 10)."""
+    return np.array_split(np.arange(episodes), min(n_blocks, episodes))
+
+
+def _code_metrics(res: ConditionResult) -> dict[str, Any]:
+    """The code reading's additions: per block of episodes, the goal-reach rate and progress."""
+    blocks = _blocks(res.log.returns.shape[1])
+    e = res.log.returns.shape[1]
+    progress = res.progress if res.progress is not None else np.zeros_like(res.log.returns)
+    trap = res.trap if res.trap is not None else np.zeros_like(res.log.returns)
+    k_final = max(1, int(round(e * 0.1)))
+    return {
+        'block_episodes': [[int(b[0]) + 1, int(b[-1]) + 1] for b in blocks],
+        'goal_rate_by_block': [float(res.log.reached[:, b].mean()) for b in blocks],
+        'progress_m_by_block': [float(progress[:, b].mean()) for b in blocks],
+        'trap_fraction_by_block': [float(trap[:, b].mean()) for b in blocks],
+        'return_by_block': [float(res.log.returns[:, b].mean()) for b in blocks],
+        'progress_m_first': float(progress[:, :k_final].mean()),
+        'direct_update_seconds': res.direct_seconds,
+        # Per session (after episode), mean over runs: the samples held after it, the samples
+        # it queued for direct updates (direct_q_code: the earlier sessions' again) and the
+        # direct Q updates made.
+        **{f'{key}_by_session': {
+            str(e): float(np.mean([a[key] for a in res.applies if a['after_episode'] == e]))
+            for e in sorted({a['after_episode'] for a in res.applies})}
+           for key in ('samples', 'new_direct_samples', 'direct_updates')},
+    }
+
+
+def _layout_summary(layout: MazeLayout | CodeMazeLayout) -> dict[str, Any]:
+    if isinstance(layout, CodeMazeLayout):
+        return {'domain': CODE_DOMAIN, 'start': list(layout.start),
+                'target': list(layout.target), 'goal_box': list(layout.goal_box),
+                'trap': list(layout.trap), 'true_path': [list(p) for p in layout.true_path],
+                'true_path_length_m': layout.true_path_length_m}
+    return {'walls': [list(map(list, w)) for w in layout.walls],
+            'start': list(layout.start), 'goal': list(layout.goal),
+            'goal_radius_m': layout.goal_radius_m}
+
+
 def run_fig54(settings: Fig54Settings, out: Path, *, show_progress: bool = True
               ) -> dict[str, Any]:
     """Run the conditions, write the outputs (see the module docstring), return the summary."""
     out.mkdir(parents=True, exist_ok=True)
-    labels = [NO_FEEDBACK, SHAPING] + ([DIRECT] if settings.direct else [])
-    results = {lab: run_condition(lab, settings, out, show_progress) for lab in labels}
+    code = settings.reading == 'code'
+    results: dict[str, ConditionResult] = {}
+    oracles: dict[str, Any] = {}
+    for cond in settings.conditions():
+        aset, tag = None, None
+        if cond.oracle:
+            tag = f'oracle_{_KEYS[cond.integration]}'
+            shutil.rmtree(out / 'bags' / tag, ignore_errors=True)
+            aset = (record_code_oracle(out / 'bags' / tag, settings.layout,
+                                       n=settings.oracle_episodes) if code
+                    else record_oracle(out / 'bags' / tag, settings.layout,
+                                       n=settings.oracle_episodes))
+            oracles[cond.label] = {'integration': cond.integration,
+                                   'annotations': len(aset.annotations),
+                                   'positive': sum(a.reward > 0 for a in aset.annotations),
+                                   'negative': sum(a.reward < 0 for a in aset.annotations),
+                                   'after_episode': settings.user.sessions[0]}
+        results[cond.label] = run_condition(cond.label, settings, out, show_progress,
+                                            oracle=aset, tag=tag,
+                                            integration=cond.integration)
     conditions = {}
     for lab, res in results.items():
         conditions[lab] = {
@@ -408,8 +739,10 @@ def run_fig54(settings: Fig54Settings, out: Path, *, show_progress: bool = True
             'sessions': summarize_sessions(res.sessions) if res.sessions else {},
             'applies': _apply_summary(res.applies),
         }
-    summary = {
-        'experiment': 'fig5.4', 'figure': 'Fig 5.4',
+        if code:
+            conditions[lab].update(_code_metrics(res))
+    summary: dict[str, Any] = {
+        'experiment': 'fig5.4', 'figure': 'Fig 5.4', 'reading': settings.reading,
         'title': 'Deceptive maze: Q-learning with and without human feedback (virtual user)',
         'runs': settings.runs, 'episodes': settings.episodes,
         'max_episode_steps': settings.max_episode_steps, 'seed': settings.seed,
@@ -417,15 +750,27 @@ def run_fig54(settings: Fig54Settings, out: Path, *, show_progress: bool = True
         'feedback_config': to_flat_dict(settings.feedback),
         'virtual_user': {k: (list(v) if isinstance(v, tuple) else v)
                          for k, v in dataclasses.asdict(settings.user).items()},
-        'layout': {'walls': [list(map(list, w)) for w in settings.layout.walls],
-                   'start': list(settings.layout.start), 'goal': list(settings.layout.goal),
-                   'goal_radius_m': settings.layout.goal_radius_m},
+        'layout': _layout_summary(settings.layout),
         'conditions': conditions,
-        'claims': _claims(results),
-        'thesis': THESIS,
     }
+    if code:
+        comparisons = _comparisons(results)
+        summary.update({
+            'title': "Deceptive maze as the author's code poses it: Q(lambda) with and without "
+                     'human feedback (virtual user), per integration, and an oracle',
+            'integrations': {c.label: c.integration for c in settings.conditions()
+                             if c.integration is not None},
+            'oracles': oracles, 'oracle_episodes': settings.oracle_episodes,
+            'comparisons': comparisons,
+            'claims': _code_claims(results, comparisons),
+            'thesis': THESIS, 'author_code': THESIS_CODE,
+        })
+    else:
+        summary.update({'claims': _claims(results), 'thesis': THESIS})
+        if oracles:
+            summary['oracles'] = oracles
     _write_json(out / 'summary.json', summary)
-    _write_curves(out / 'curves.csv', results)
+    _write_curves(out / 'curves.csv', results, progress=code)
     _save_runs(out / 'runs.npz', results)
     with atomic_open(out / 'table.md', 'wb', overwrite=True) as fh:
         fh.write(fig54_markdown(summary).encode())
@@ -468,17 +813,23 @@ def _write_json(path: Path, data: dict[str, Any]) -> None:
         fh.write(json.dumps(clean(data), indent=2, allow_nan=False).encode())
 
 
-def _write_curves(path: Path, results: dict[str, ConditionResult]) -> None:
+def _write_curves(path: Path, results: dict[str, ConditionResult], *,
+                  progress: bool = False) -> None:
+    """Per condition and episode; ``progress`` adds the mean best progress along the true path
+    (the code reading; a condition label with a comma is quoted)."""
     lines = ['condition,episode,runs,return_mean,return_sem,goal_rate,length_mean,'
-             'trap_fraction']
+             'trap_fraction' + (',progress_m' if progress else '')]
     for lab, res in results.items():
         m, s = stats.mean_sem(res.log.returns)
         g = res.log.reached.mean(axis=0)
         ln = res.log.lengths.mean(axis=0)
         tf = res.trap.mean(axis=0) if res.trap is not None else np.full(len(m), np.nan)
+        pg = res.progress.mean(axis=0) if res.progress is not None else np.full(len(m), np.nan)
+        name = f'"{lab}"' if ',' in lab else lab
         for e in range(len(m)):
-            lines.append(f'{lab},{e + 1},{res.log.returns.shape[0]},{m[e]:.4f},{s[e]:.4f},'
-                         f'{g[e]:.4f},{ln[e]:.2f},{tf[e]:.4f}')
+            lines.append(f'{name},{e + 1},{res.log.returns.shape[0]},{m[e]:.4f},{s[e]:.4f},'
+                         f'{g[e]:.4f},{ln[e]:.2f},{tf[e]:.4f}'
+                         + (f',{pg[e]:.3f}' if progress else ''))
     with atomic_open(path, 'wb', overwrite=True) as fh:
         fh.write(('\n'.join(lines) + '\n').encode())
 
@@ -499,8 +850,65 @@ def _save_runs(path: Path, results: dict[str, ConditionResult]) -> None:
         np.savez_compressed(fh, **arrays)
 
 
+def _code_markdown(summary: dict[str, Any]) -> str:
+    """The code reading's tables: conditions, tests, goal rate per block, sessions, claims."""
+    runs = summary['runs']
+    lines = [f"The maze as the author's code poses it ('maze-code'), the code's learner "
+             f"(Q(lambda), 32 tilings of 0.05 m x 0.05 m x 0.1 rad): {runs} runs x "
+             f'{summary["episodes"]} episodes of at most {summary["max_episode_steps"]} steps, '
+             f'seed {summary["seed"]}{" (quick mode)" if summary["quick"] else ""}; virtual-user '
+             f'sessions after episodes '
+             f'{", ".join(map(str, summary["virtual_user"]["sessions"]))}'
+             + (f'; oracles: {summary["oracle_episodes"]} scripted true-path traversals, +1 on '
+                f'all, given once, after episode {summary["virtual_user"]["sessions"][0]}'
+                if summary['oracles'] else '') + '.', '',
+             '| condition | mean return, last 10% | goal-reach rate, last 10% | runs that ever '
+             'reached the goal | episodes at the goal (all runs) | time in the trap, first / '
+             'last 10% | progress along the true path, last 10% (best) | p, return vs no '
+             'feedback | p, trap time vs no feedback |',
+             '|---|---|---|---|---|---|---|---|---|']
+    comp = summary['comparisons']
+    for lab, c in summary['conditions'].items():
+        t = comp.get(lab)
+        p_ret = '' if t is None else f'{t["final_return_p"]:.2g} ({t["final_return_diff"]:+.0f})'
+        p_trap = '' if t is None else f'{t["trap_final_p"]:.2g} ({t["trap_final_diff"]:+.2f})'
+        lines.append(f'| {lab} | {c["final_return_mean"]:.0f} ± {c["final_return_sem"]:.0f} | '
+                     f'{c["goal_rate_final"]:.2f} | {c["runs_reaching_goal"]} of {runs} | '
+                     f'{c["goal_episodes"]} | {c["trap_fraction_first"]:.2f} / '
+                     f'{c["trap_fraction_final"]:.2f} | {c["progress_m_final"]:.1f} m '
+                     f'({c["progress_m_max"]:.1f} m) | {p_ret} | {p_trap} |')
+    first = next(iter(summary['conditions'].values()))
+    heads = [f'{a}-{b}' if a != b else f'{a}' for a, b in first['block_episodes']]
+    lines += ['', 'Goal-reach rate per block of episodes:', '',
+              '| condition | ' + ' | '.join(heads) + ' |', '|---' * (len(heads) + 1) + '|']
+    for lab, c in summary['conditions'].items():
+        lines.append(f'| {lab} | ' + ' | '.join(f'{g:.2f}' for g in c['goal_rate_by_block'])
+                     + ' |')
+    rows = [(lab, k, s) for lab, c in summary['conditions'].items()
+            for k, s in c['sessions'].items()]
+    if rows:
+        lines += ['', '| condition | session (after episode) | annotations (mean / max) | '
+                  'coarse - | coarse + | fine - | fine + | modelled time, s (mean / max) | '
+                  'direct Q updates (mean) |', '|---|---|---|---|---|---|---|---|---|']
+        for lab, k, s in rows:
+            upd = f'{summary["conditions"][lab]["direct_updates_by_session"].get(k, 0.0):.0f}'
+            lines.append(f'| {lab} | {k} | {s["annotations_mean"]:.1f} / '
+                         f'{s["annotations_max"]} | {s["coarse_negative_mean"]:.1f} | '
+                         f'{s["coarse_positive_mean"]:.1f} | {s["fine_negative_mean"]:.1f} | '
+                         f'{s["fine_positive_mean"]:.1f} | {s["seconds_mean"]:.0f} / '
+                         f'{s["seconds_max"]:.0f} | {upd} |')
+    lines += ['', '| claim | measured | holds here |', '|---|---|---|']
+    for c in summary['claims']:
+        p = f' (p = {c["p"]:.2g})' if 'p' in c else ''
+        lines.append(f'| {c["text"]} | {c["measured"]:.3g}{p} | '
+                     f'{"yes" if c["holds"] else "**no**"} |')
+    return '\n'.join(lines) + '\n'
+
+
 def fig54_markdown(summary: dict[str, Any]) -> str:
     """The per-condition table and the claims."""
+    if summary.get('reading') == 'code':
+        return _code_markdown(summary)
     lines = [f'{summary["runs"]} runs x {summary["episodes"]} episodes of at most '
              f'{summary["max_episode_steps"]} steps, seed {summary["seed"]}'
              f'{" (quick mode)" if summary["quick"] else ""}; sessions after episodes '
@@ -540,7 +948,13 @@ def plot_fig54(summary: dict[str, Any], results: dict[str, ConditionResult], pat
     from idrrl_learner.experiments.plotting import mean_band, pyplot, save_figure
 
     plt = pyplot()
-    fig, (ax1, ax2, ax3) = plt.subplots(1, 3, figsize=(16, 4.5), dpi=110)
+    code = summary.get('reading') == 'code'
+    if code:
+        fig, axes = plt.subplots(1, 4, figsize=(21, 4.8), dpi=110)
+        ax1, ax2, ax3, ax4 = axes
+    else:
+        fig, axes = plt.subplots(1, 3, figsize=(16, 4.5), dpi=110)
+        ax1, ax2, ax3 = axes
     episodes = summary['episodes']
     window = max(1, episodes // 40)
     x = np.arange(1, episodes + 1)
@@ -551,7 +965,16 @@ def plot_fig54(summary: dict[str, Any], results: dict[str, ConditionResult], pat
         if res.trap is not None:
             ax3.plot(x, stats.smooth(res.trap.mean(axis=0), window), color=line.get_color(),
                      lw=1.6, label=lab)
-    for ax in (ax1, ax2, ax3):
+        if code and res.progress is not None:
+            ax4.plot(x, stats.smooth(res.progress.mean(axis=0), window),
+                     color=line.get_color(), lw=1.6, label=lab)
+    if code:
+        length = summary['layout']['true_path_length_m']
+        ax4.axhline(length, color='0.3', ls='--', lw=0.9)
+        ax4.set_ylabel(f'best progress along the true path (of {length:.1f} m), m',
+                       fontsize=9)
+        ax4.legend(fontsize=7, loc='upper left')
+    for ax in axes:
         for s in summary['virtual_user']['sessions']:
             ax.axvline(s, color='0.5', ls=':', lw=0.9)
         ax.set_xlabel('episode')
@@ -559,12 +982,17 @@ def plot_fig54(summary: dict[str, Any], results: dict[str, ConditionResult], pat
     ax1.set_ylabel(f'return (mean ± SEM, {window}-episode moving average)')
     ax2.set_ylabel(f'goal-reach rate ({window}-episode moving average)')
     ax2.set_ylim(-0.03, 1.03)
-    ax3.set_ylabel(f'time in the trap (fraction of states, {window}-episode mean)')
+    if code:
+        ax3.set_ylabel(f'time in the trap, inner U (fraction of states, {window}-episode '
+                       'mean)', fontsize=9)
+    else:
+        ax3.set_ylabel(f'time in the trap (fraction of states, {window}-episode mean)')
     ax3.set_ylim(-0.03, 1.03)
     ax1.legend(fontsize=8, loc='upper left')
     ax2.legend(fontsize=8, loc='upper left')
     ax3.legend(fontsize=8, loc='lower left')
-    fig.suptitle(f'Fig 5.4: deceptive maze, feedback after episodes '
+    which = " (the author's code's maze and learner)" if code else ''
+    fig.suptitle(f'Fig 5.4{which}: deceptive maze, feedback after episodes '
                  f'{", ".join(map(str, summary["virtual_user"]["sessions"]))} (dotted)'
                  + (' [quick]' if summary['quick'] else ''), fontsize=9)
     fig.tight_layout()
@@ -602,6 +1030,33 @@ def draw_layout(ax: Any, layout: MazeLayout = DEFAULT_LAYOUT, *, signs: bool = T
     ax.set_ylabel('y (m)')
 
 
+def draw_code_layout(ax: Any, layout: CodeMazeLayout = CODE_LAYOUT) -> None:
+    """The code's maze on a matplotlib axis: walls, goal box, trap, true path, S, target."""
+    from matplotlib.patches import Polygon, Rectangle
+
+    for poly in layout.wall_polygons():
+        ax.add_patch(Polygon(poly, closed=True, color='k'))
+    x0, y0, x1, y1 = layout.goal_box
+    ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, color='tab:red', alpha=0.35))
+    ax.annotate('G', (x0 + 0.2, y0 + 0.2), fontsize=12)
+    x0, y0, x1, y1 = layout.trap
+    ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, ls=':', ec='tab:red',
+                           lw=1.0))
+    ax.annotate('trap (inside the inner U)', (x0 + 0.2, y1 - 0.6), fontsize=8,
+                color='tab:red')
+    path = np.asarray(layout.true_path)
+    ax.plot(path[:, 0], path[:, 1], '--', color='tab:green', lw=1.5, label='true path')
+    ax.plot(*layout.start, 'o', color='tab:blue', ms=9)
+    ax.annotate('S', layout.start, xytext=(-14, -14), textcoords='offset points', fontsize=12)
+    ax.plot(*layout.target, 'x', color='tab:red', ms=8)
+    bx0, by0, bx1, by1 = layout_box(layout)
+    ax.set_xlim(bx0 - 0.2, bx1 + 0.2)
+    ax.set_ylim(by0 - 0.2, by1 + 0.2)
+    ax.set_aspect('equal')
+    ax.set_xlabel('x (m)')
+    ax.set_ylabel('y (m)')
+
+
 def _circle(center: tuple[float, float], r: float) -> Any:
     from matplotlib.patches import Circle
     return Circle(center, r, color='tab:red', alpha=0.6)
@@ -612,11 +1067,20 @@ def true_path(layout: MazeLayout = DEFAULT_LAYOUT) -> np.ndarray:
     return layout.shortest_path()
 
 
-def plot_layout(path: Path, layout: MazeLayout = DEFAULT_LAYOUT) -> Path:
-    """``maze-layout.png``: the deceptive maze of Fig 5.3."""
+def plot_layout(path: Path, layout: MazeLayout | CodeMazeLayout = DEFAULT_LAYOUT) -> Path:
+    """``maze-layout.png``: the deceptive maze of Fig 5.3 (or the code's, for its layout)."""
     from idrrl_learner.experiments.plotting import pyplot, save_figure
 
     fig, ax = pyplot().subplots(figsize=(5.5, 5.5), dpi=110)
+    if isinstance(layout, CodeMazeLayout):
+        draw_code_layout(ax, layout)
+        d = float(layout.distance_to_target(np.array(layout.start)))
+        ax.set_title(f"The author's code's maze: S-target {d:.1f} m straight, "
+                     f'{layout.true_path_length_m:.1f} m along the true path', fontsize=9)
+        ax.legend(fontsize=8, loc='upper right')
+        fig.tight_layout()
+        path.parent.mkdir(parents=True, exist_ok=True)
+        return save_figure(fig, path)
     draw_layout(ax, layout)
     d = math.dist(layout.start, layout.goal)
     g = float(layout.geodesic_distance(np.array([layout.start]))[0])
@@ -628,23 +1092,26 @@ def plot_layout(path: Path, layout: MazeLayout = DEFAULT_LAYOUT) -> Path:
     return save_figure(fig, path)
 
 
-def plot_paths(results: dict[str, ConditionResult], layout: MazeLayout, path: Path, *,
-               quick: bool = False) -> Path:
+def plot_paths(results: dict[str, ConditionResult], layout: MazeLayout | CodeMazeLayout,
+               path: Path, *, quick: bool = False) -> Path:
     """The last episode of the first runs of each condition, over run 0's H."""
     from idrrl_learner.experiments.plotting import pyplot, save_figure
 
     labs = list(results)
     fig, axes = pyplot().subplots(1, len(labs), figsize=(5.2 * len(labs), 5.2), dpi=110)
+    x0, y0, x1, y1 = layout_box(layout)
     for ax, lab in zip(np.atleast_1d(axes), labs, strict=True):
         res = results[lab]
         if res.h_grid is not None:
             lim = max(1e-9, float(np.abs(res.h_grid).max()))
-            im = ax.imshow(res.h_grid, origin='lower', extent=(0, layout.width_m, 0,
-                                                               layout.height_m),
+            im = ax.imshow(res.h_grid, origin='lower', extent=(x0, x1, y0, y1),
                            cmap='RdBu', vmin=-lim, vmax=lim, alpha=0.7)
             fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04,
                          label='H of run 0, mean over headings')
-        draw_layout(ax, layout, signs=False)
+        if isinstance(layout, CodeMazeLayout):
+            draw_code_layout(ax, layout)
+        else:
+            draw_layout(ax, layout, signs=False)
         for b, pts in sorted(res.last_paths.items()):
             ax.plot(pts[:, 0], pts[:, 1], lw=0.9, alpha=0.8, label=f'run {b}')
         ax.set_title(f'{lab}: last episode' + (' [quick]' if quick else ''), fontsize=9)
@@ -706,6 +1173,60 @@ def record_oracle(bags_root: Path, layout: MazeLayout = DEFAULT_LAYOUT, n: int =
                            rewards=rewards, terminated=reached, sim_episode=i + 1)
         anns.append(Annotation(f'oracle-{i}', 'oracle', i, int(stamps[1]), int(stamps[-1]),
                                -1.0 if lured else 1.0, 0, 0))
+    aset = AnnotationSet('oracle', 1, tuple(anns))
+    save_annotations(annotations_path(run.run_dir), aset)
+    return aset
+
+
+def pursue_true_path(obs: np.ndarray, layout: CodeMazeLayout = CODE_LAYOUT,
+                     lookahead_m: float = 1.0, deadband_rad: float = 0.05) -> int:
+    """A scripted driver of the code's maze: pure pursuit of the true path with its 3 actions.
+
+    It aims at the path point ``lookahead_m`` ahead of the robot's projection on the path and
+    turns (at 1 rad/s) while the heading is off by more than ``deadband_rad``; from the start
+    it reaches the goal box in about 710-745 steps without meeting a wall (test_maze_code.py).
+    """
+    along, _ = layout.path_position(np.asarray(obs, dtype=np.float64)[None, :2])
+    tx, ty = layout.path_point(along[0] + lookahead_m)[0]
+    err = float(wrap_angle(math.atan2(ty - obs[1], tx - obs[0]) - obs[2]))
+    return 1 if err > deadband_rad else 2 if err < -deadband_rad else 0
+
+
+def code_scripted_episode(layout: CodeMazeLayout, seed: int, max_steps: int = 1000
+                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+    """``(states, actions, rewards, reached)`` of :func:`pursue_true_path` in the code's maze."""
+    env = MazeCodeEnv(max_steps, layout=layout)
+    obs, _ = env.reset(seed=seed)
+    states, actions, rewards = [obs], [], []
+    while True:
+        a = pursue_true_path(obs, layout)
+        obs, r, term, trunc, _ = env.step(a)
+        states.append(obs)
+        actions.append(a)
+        rewards.append(r)
+        if term or trunc:
+            return np.array(states), np.array(actions), np.array(rewards), term
+
+
+def record_code_oracle(bags_root: Path, layout: CodeMazeLayout = CODE_LAYOUT, n: int = 6
+                       ) -> AnnotationSet:
+    """The code maze's oracle: bags and annotations no virtual user would give.
+
+    ``n`` traversals of the true path by :func:`pursue_true_path` (start headings from seeds
+    0..n-1), recorded as episodes 0..n-1 of run ``oracle`` under ``bags_root`` (domain
+    'maze-code'), each annotated +1 from its first step's state to the goal.
+    """
+    run = open_run(bags_root, 'oracle')
+    dt_ns = int(round(MazeCodeEnv(layout=layout).dt_s * 1e9))
+    anns = []
+    for i in range(n):
+        states, actions, rewards, reached = code_scripted_episode(layout, seed=i)
+        stamps = (i * 10**12) + dt_ns * np.arange(len(states), dtype=np.int64)
+        write_maze_episode(run, i, stamps_ns=stamps, states=states, actions=actions,
+                           rewards=rewards, terminated=reached, sim_episode=i + 1,
+                           domain=CODE_DOMAIN)
+        anns.append(Annotation(f'oracle-{i}', 'oracle', i, int(stamps[1]), int(stamps[-1]),
+                               1.0, 0, 0))
     aset = AnnotationSet('oracle', 1, tuple(anns))
     save_annotations(annotations_path(run.run_dir), aset)
     return aset
@@ -776,16 +1297,42 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def _integration_list(text: str | None, flag: str) -> tuple[str, ...] | None:
+    """``'shaping,potential'`` -> ``('shaping', 'potential')``; ``'none'`` -> ``()``."""
+    if text is None:
+        return None
+    parts = tuple(p.strip() for p in text.split(',') if p.strip())
+    if parts == ('none',):
+        return ()
+    bad = [p for p in parts if p not in INTEGRATIONS]
+    if not parts or bad or len(set(parts)) != len(parts):
+        msg = (f'{flag} {text!r} is invalid: expected distinct comma-separated integrations '
+               f'from {", ".join(INTEGRATIONS)}' + (", or 'none'" if flag.endswith('oracle')
+                                                    else ''))
+        raise ConfigError(msg)
+    return parts
+
+
 def run_from_cli(args: Any) -> int:
-    """``idrrl-experiment fig5.4 | fig5.5 | maze-layout`` (the parsed arguments of ``cli``)."""
+    """``idrrl-experiment fig5.4 | fig5.5 | maze-layout`` (the parsed arguments of ``cli``).
+
+    ``--reading code`` runs fig5.4 in the code reading (:func:`code_settings`,
+    ``--fig54-integrations`` / ``--fig54-oracle`` choose its conditions) into
+    ``results/fig5.4-code`` and draws the code's maze for maze-layout
+    (``results/maze-layout-code``); fig5.5 has one reading.
+    """
     import sys
 
     from idrrl_learner.errors import IdrrlError
 
-    out = args.out or Path('results') / args.name
+    reading = getattr(args, 'reading', 'text') or 'text'
+    code = reading == 'code'
+    out = args.out or Path('results') / (f'{args.name}-code' if code and args.name != 'fig5.5'
+                                         else args.name)
     try:
         if args.name == 'maze-layout':
-            print(f'layout: {plot_layout(out / "maze-layout.png")}')
+            layout = CODE_LAYOUT if code else DEFAULT_LAYOUT
+            print(f'layout: {plot_layout(out / "maze-layout.png", layout)}')
             return 0
         if args.name == 'fig5.5':
             from idrrl_learner.experiments.personalized import fig55_markdown, run_fig55
@@ -794,7 +1341,24 @@ def run_from_cli(args: Any) -> int:
             print(fig55_markdown(summary))
             print(f'summary: {out / "summary.json"}\nplot:    {out / "plot.png"}')
             return 0
-        base = Fig54Settings(**QUICK) if args.quick else Fig54Settings()
+        if code:
+            base = code_settings(**QUICK_CODE) if args.quick else code_settings()
+            changes: dict[str, Any] = {}
+            chosen = _integration_list(getattr(args, 'fig54_integrations', None),
+                                       '--fig54-integrations')
+            if chosen is not None:
+                changes['integrations'] = chosen
+            oracle = _integration_list(getattr(args, 'fig54_oracle', None), '--fig54-oracle')
+            if oracle is not None:
+                changes['oracle'] = oracle
+            base = dataclasses.replace(base, **changes)
+        else:
+            base = Fig54Settings(**QUICK) if args.quick else Fig54Settings()
+            for flag in ('fig54_integrations', 'fig54_oracle'):
+                if getattr(args, flag, None) is not None:
+                    print(f'idrrl-experiment: error: --{flag.replace("_", "-")} is for the '
+                          'code reading (--reading code)', file=sys.stderr)
+                    return 2
         settings = dataclasses.replace(
             base, runs=args.runs if args.runs is not None else base.runs,
             episodes=args.episodes if args.episodes is not None else base.episodes,

@@ -55,15 +55,52 @@ The bound per session (the thesis: "we limited our feedback to take no longer th
 
 Sessions are "at episodes 10, 50 and 100": after the 10th (50th, 100th) episode ended, the
 user reviews the newest ``review_episodes`` recorded episodes, newest first.
+
+The author's maze (the code reading, :mod:`idrrl_learner.domains.maze_code`)
+    The same protocol judges the code's maze through :class:`CodeMazeJudgeLayout`, which gives
+    :class:`~idrrl_learner.domains.maze_code.CodeMazeLayout` the five questions the judge asks
+    of a layout (:class:`JudgeLayout`): ``distance_to_goal`` is the straight-line distance to
+    the code's target (-4, -6.5) (the lure of its distance reward); ``geodesic_distance`` the
+    length left along the true path, ``true_path_length_m - along + off``
+    (:meth:`~idrrl_learner.domains.maze_code.CodeMazeLayout.path_position`); ``sees_goal`` is
+    "not in the trap" (the wrong side is the inside of the inner U, from where every straight
+    line to the target crosses the inner left wall); ``distance_to_walls`` the distance to the
+    nearest wall box; ``distance_to_path`` the ``off`` of ``path_position``.
+
+    The code's maze steps 0.1 s and at most 0.05 m (0.5 m/s), the text's 0.25 s and at most
+    0.25 m (1 m/s), so the step-counted settings are scaled to keep the same durations and
+    the distance threshold to keep the same fraction of the longest possible move
+    (:func:`scaled_config`, :data:`CODE_USER`)::
+
+        setting         text (0.25 s, 0.25 m)     code (0.1 s, 0.05 m)
+        window_steps    8  = 2 s                  20 = 2 s
+        min_move_m      0.75 m = 0.375 x 2 m      0.375 m = 0.375 x 1 m  (the window's
+                                                  longest move: window_steps x step)
+        coarse_steps    20 = 5 s                  50 = 5 s
+        min_steps       8  = 2 s                  20 = 2 s
+        gap_steps       2  = 0.5 s                5  = 0.5 s
+        hold_steps      0 (end to end)            50 = 5 s (see below)
+
+    A stretch must also hold as a whole. In the text's maze the true path bends once, so the
+    test on a stretch's first and last state is enough; the code's true path winds round the
+    U (four bends over 38.6 m), and the straight line from the start of a whole traversal to
+    its end points at the goal through the inner left wall, as a lured robot's would. So in
+    the code's maze a stretch longer than ``hold_steps`` (5 s, the coarse duration) must hold
+    piece by piece, in ``steps // hold_steps`` equal pieces of at least 5 s each.
+
+    The distances of the layout (``corridor_m`` 2 m, ``trap_m`` 1.5 m), the fractions, the
+    rewards and the time model (budget, playback speed, the cost of an annotation) stay as
+    they are; a 1,000-step episode of 100 s takes 6.25 s to watch at 16x.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 
@@ -75,7 +112,8 @@ from idrrl_learner.annotations import (
     load_annotations,
     save_annotations,
 )
-from idrrl_learner.domains.maze import DEFAULT_LAYOUT, MazeLayout
+from idrrl_learner.domains.maze import DEFAULT_LAYOUT
+from idrrl_learner.domains.maze_code import CODE_LAYOUT, CodeMazeLayout
 from idrrl_learner.errors import ConfigError
 from idrrl_learner.feedback import EpisodeStates
 from idrrl_learner.feedback_bags import BagEpisodeSource, MazeDecoder
@@ -111,6 +149,10 @@ class VirtualUserConfig:
     min_move_m: float = _doc('Net displacement over a window below which the robot is not '
                              'obviously going anywhere, m.', default=0.75)
     gap_steps: int = _doc('Unclear steps tolerated inside a stretch.', default=2)
+    hold_steps: int = _doc(
+        'A stretch longer than this must hold piece by piece (each of its steps // hold_steps '
+        'equal pieces, from its first to its last state) instead of end to end; 0: end to '
+        "end (the text's maze, whose true path bends once).", default=0)
     coarse_reward: float = _doc('|reward| of coarse feedback (the reel\'s -1 / +1 presets).',
                                 default=1.0)
     fine_reward: float = _doc('|reward| of fine feedback.', default=0.5)
@@ -134,6 +176,10 @@ class VirtualUserConfig:
             if not isinstance(v, int) or v < 1:
                 msg = f'{name} = {v!r} is invalid: expected an integer >= 1'
                 raise ConfigError(msg)
+        if isinstance(self.hold_steps, bool) or not isinstance(self.hold_steps, int) or \
+                self.hold_steps < 0:
+            msg = f'hold_steps = {self.hold_steps!r} is invalid: expected an integer >= 0'
+            raise ConfigError(msg)
         if self.min_steps > self.coarse_steps:
             msg = (f'min_steps = {self.min_steps} is invalid: expected <= coarse_steps = '
                    f'{self.coarse_steps}')
@@ -145,6 +191,89 @@ class VirtualUserConfig:
             if not isinstance(v, int | float) or not v > 0:
                 msg = f'{name} = {v!r} is invalid: expected a positive number'
                 raise ConfigError(msg)
+
+
+# The text maze's step: 0.25 s and at most 0.25 m (1 m/s), what VirtualUserConfig's step counts
+# and min_move_m are set for.
+TEXT_STEP_S = 0.25
+TEXT_STEP_M = 0.25
+
+
+def scaled_config(step_s: float, step_m: float, base: VirtualUserConfig | None = None
+                  ) -> VirtualUserConfig:
+    """``base`` (default: the text maze's user) for a maze stepping ``step_s`` seconds and at
+    most ``step_m`` metres: the same durations and the same fraction of the longest move.
+
+    The step counts (window, coarse, min, gap) are scaled by ``0.25 s / step_s`` and rounded;
+    ``min_move_m`` keeps its fraction of the window's longest move (``window_steps x step``).
+    Distances of the layout, fractions, rewards and the time model are kept.
+    """
+    base = base or VirtualUserConfig()
+    for name, v in (('step_s', step_s), ('step_m', step_m)):
+        if isinstance(v, bool) or not isinstance(v, int | float) or not v > 0:
+            msg = f'{name} = {v!r} is invalid: expected a positive number'
+            raise ConfigError(msg)
+    ratio = TEXT_STEP_S / step_s
+
+    def steps(n: int) -> int:
+        return max(1, int(round(n * ratio)))
+
+    window = steps(base.window_steps)
+    fraction = base.min_move_m / (base.window_steps * TEXT_STEP_M)
+    return dataclasses.replace(
+        base, window_steps=window, min_move_m=fraction * window * step_m,
+        coarse_steps=steps(base.coarse_steps), min_steps=steps(base.min_steps),
+        gap_steps=int(round(base.gap_steps * ratio)))
+
+
+class JudgeLayout(Protocol):
+    """What the judge asks of a maze, for positions (N, 2) (see the module docstring)."""
+
+    def distance_to_goal(self, p: np.ndarray) -> np.ndarray: ...
+
+    def geodesic_distance(self, p: np.ndarray) -> np.ndarray: ...
+
+    def sees_goal(self, p: np.ndarray) -> np.ndarray: ...
+
+    def distance_to_walls(self, p: np.ndarray) -> np.ndarray: ...
+
+    def distance_to_path(self, p: np.ndarray) -> np.ndarray: ...
+
+
+class CodeMazeJudgeLayout:
+    """The author's maze as the judge sees it: the five questions of :class:`JudgeLayout`.
+
+    * ``distance_to_goal``: straight-line distance to the code's target (the lure);
+    * ``geodesic_distance``: the length left along the true path, ``L - along + off``;
+    * ``sees_goal``: not in the trap (the inside of the inner U is the wrong side);
+    * ``distance_to_walls``: to the nearest wall box;
+    * ``distance_to_path``: ``off``, the distance to the true path's nearest segment in sight.
+
+    A position inside a wall has no place on the path: its geodesic distance is ``nan`` and
+    its distance to the path ``inf`` (never "correct").
+    """
+
+    def __init__(self, layout: CodeMazeLayout = CODE_LAYOUT) -> None:
+        if not isinstance(layout, CodeMazeLayout):
+            msg = f'layout must be a CodeMazeLayout, got {type(layout).__name__}'
+            raise ConfigError(msg)
+        self.layout = layout
+
+    def distance_to_goal(self, p: np.ndarray) -> np.ndarray:
+        return self.layout.distance_to_target(np.atleast_2d(np.asarray(p, dtype=np.float64)))
+
+    def geodesic_distance(self, p: np.ndarray) -> np.ndarray:
+        along, off = self.layout.path_position(p)
+        return self.layout.true_path_length_m - along + off
+
+    def sees_goal(self, p: np.ndarray) -> np.ndarray:
+        return ~self.layout.in_trap(p)
+
+    def distance_to_walls(self, p: np.ndarray) -> np.ndarray:
+        return self.layout.distance_to_walls(p)
+
+    def distance_to_path(self, p: np.ndarray) -> np.ndarray:
+        return self.layout.path_position(p)[1]
 
 
 class Stretch(NamedTuple):
@@ -201,7 +330,7 @@ class SessionReport:
 
 
 def _judge(p0: np.ndarray, p1: np.ndarray, min_move: np.ndarray, cfg: VirtualUserConfig,
-           layout: MazeLayout) -> np.ndarray:
+           layout: JudgeLayout) -> np.ndarray:
     """CORRECT / INCORRECT / UNCLEAR of net moves ``p0[i] -> p1[i]`` (see the module doc)."""
     net = np.hypot(*(p1 - p0).T)
     moving = net >= min_move
@@ -217,7 +346,7 @@ def _judge(p0: np.ndarray, p1: np.ndarray, min_move: np.ndarray, cfg: VirtualUse
 
 
 def classify_steps(states: np.ndarray, cfg: VirtualUserConfig | None = None,
-                   layout: MazeLayout = DEFAULT_LAYOUT) -> np.ndarray:
+                   layout: JudgeLayout = DEFAULT_LAYOUT) -> np.ndarray:
     """Judge each step ``k`` (state k -> k + 1) by the window centred on it (K,)."""
     cfg = cfg or VirtualUserConfig()
     p = np.asarray(states, dtype=np.float64)[:, :2]
@@ -257,16 +386,23 @@ def find_stretches(labels: np.ndarray, gap_steps: int = 2) -> list[Stretch]:
 
 
 def stretch_holds(st: Stretch, states: np.ndarray, cfg: VirtualUserConfig,
-                  layout: MazeLayout = DEFAULT_LAYOUT) -> bool:
-    """Whether a stretch's judgement holds from its first to its last state."""
+                  layout: JudgeLayout = DEFAULT_LAYOUT) -> bool:
+    """Whether a stretch's judgement holds from its first to its last state (piece by piece
+    for a stretch longer than ``cfg.hold_steps``, if set)."""
     p = np.asarray(states, dtype=np.float64)[:, :2]
-    got = _judge(p[st.first:st.first + 1], p[st.last + 1:st.last + 2],
-                 np.array([cfg.min_move_m]), cfg, layout)
-    return bool(got[0] == st.label)
+    if cfg.hold_steps == 0 or st.steps <= cfg.hold_steps:
+        got = _judge(p[st.first:st.first + 1], p[st.last + 1:st.last + 2],
+                     np.array([cfg.min_move_m]), cfg, layout)
+        return bool(got[0] == st.label)
+    # A long way round a winding path: its two ends alone may face the goal through a wall.
+    pieces = st.steps // cfg.hold_steps
+    bounds = np.rint(np.linspace(st.first, st.last + 1, pieces + 1)).astype(np.int64)
+    got = _judge(p[bounds[:-1]], p[bounds[1:]], np.full(pieces, cfg.min_move_m), cfg, layout)
+    return bool(np.all(got == st.label))
 
 
 def plan_episode(episode: int, ep: EpisodeStates, cfg: VirtualUserConfig,
-                 layout: MazeLayout = DEFAULT_LAYOUT) -> list[PlannedAnnotation]:
+                 layout: JudgeLayout = DEFAULT_LAYOUT) -> list[PlannedAnnotation]:
     """The annotations the user would make on one episode, longest stretch first."""
     labels = classify_steps(ep.states, cfg, layout)
     plans = []
@@ -283,13 +419,22 @@ def plan_episode(episode: int, ep: EpisodeStates, cfg: VirtualUserConfig,
     return plans
 
 
+# The virtual user of the code's maze (0.1 s, at most 0.05 m per step): the text's scaled
+# (scaled_config), and long stretches tested piece by piece, 5 s a piece (the module docstring).
+CODE_USER = dataclasses.replace(scaled_config(0.1, 0.05), hold_steps=50)
+CODE_JUDGE = CodeMazeJudgeLayout(CODE_LAYOUT)
+
+
 def review_session(run_dir: str | Path, after_episode: int, cfg: VirtualUserConfig, *,
-                   layout: MazeLayout = DEFAULT_LAYOUT, decoder: MazeDecoder | None = None,
+                   layout: JudgeLayout = DEFAULT_LAYOUT, decoder: MazeDecoder | None = None,
                    clock: Callable[[], int] = time.time_ns) -> SessionReport:
     """Review a run's newest recorded episodes and save the annotations; see the module doc.
 
     ``after_episode`` is the 0-based number of the episode just ended; the user reviews the
     recorded episodes numbered at most that, newest first, ``cfg.review_episodes`` of them.
+    ``layout`` is what the maze is judged against and ``decoder`` reads its bags: for the
+    code's maze, :data:`CODE_JUDGE` (or a :class:`CodeMazeJudgeLayout`), ``MazeDecoder(
+    domain='maze-code')`` and :data:`CODE_USER` as ``cfg``.
     """
     run_dir = Path(run_dir)
     source = BagEpisodeSource(run_dir.parent, decoder or MazeDecoder())
