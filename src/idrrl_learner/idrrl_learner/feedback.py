@@ -815,4 +815,7 @@ def apply_direct_updates(agent: Any, feedback: HumanFeedback, learner: int = 0) 
             q, q2 = agent.q_values(feats), agent.q_values(feats2)
             agent.update(feats, q, np.full(b, int(a)), rewards, feats2, q2, not_done, active)
             count += 1
+    # The feedback's traces end with it: the learner's next episode starts without any (the
+    # author's code leaves them, and its last pick, to the next episode's first steps).
+    agent.clear_traces(np.array([learner]))
     return count

@@ -150,6 +150,7 @@ def test_direct_q_code_runs_through_the_traces_as_coded(epsilon: float) -> None:
             cuts += cut
     np.testing.assert_allclose(ag.levels[0].weights[0], w, rtol=0, atol=1e-12)
     assert (cuts > 5) == (epsilon > 0)   # the epsilon-greedy picks did cut the traces
+    assert ag.traces is not None and ag.traces.count[0] == 0  # none left for the next episode
 
 
 # --- 'near_state' ---------------------------------------------------------------------------
