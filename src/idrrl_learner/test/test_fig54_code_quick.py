@@ -182,10 +182,12 @@ def test_settings_are_checked() -> None:
 def test_cli_reading_code(tmp_path, monkeypatch, capsys) -> None:
     monkeypatch.chdir(tmp_path)
     rc = cli.main(['fig5.4', '--reading', 'code', '--runs', '1', '--episodes', '2',
-                   '--fig54-integrations', 'direct_q_code', '--fig54-oracle', 'none'])
+                   '--fig54-integrations', 'direct_q_code', '--fig54-oracle', 'none',
+                   '--fig54-weight', '10'])
     assert rc == 0
     summary = json.loads((tmp_path / 'results' / 'fig5.4-code' / 'summary.json').read_text())
     assert summary['reading'] == 'code' and summary['runs'] == 1
+    assert summary['feedback_config']['shaping_weight'] == 10.0
     assert list(summary['conditions']) == [NO_FEEDBACK, DIRECT_CODE]
     assert summary['max_episode_steps'] == 1000 and summary['virtual_user']['window_steps'] == 20
     assert cli.main(['fig5.4', '--reading', 'code', '--fig54-integrations', 'shaping,bogus']
@@ -193,3 +195,5 @@ def test_cli_reading_code(tmp_path, monkeypatch, capsys) -> None:
     assert "--fig54-integrations 'shaping,bogus' is invalid" in capsys.readouterr().err
     assert cli.main(['fig5.4', '--fig54-oracle', 'shaping']) == 2
     assert 'is for the code reading' in capsys.readouterr().err
+    assert cli.main(['fig5.4', '--reading', 'code', '--fig54-weight', '-1']) == 2
+    assert '--fig54-weight -1.0 is invalid' in capsys.readouterr().err

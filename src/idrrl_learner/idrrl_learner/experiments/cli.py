@@ -63,6 +63,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help='fig5.4 --reading code only: integrations that get an oracle '
                         'condition (scripted true-path traversals, +1 on all), '
                         "comma-separated, or 'none' (default: shaping)")
+    p.add_argument('--fig54-weight', type=float, default=None, metavar='W',
+                   help="fig5.4 only: the feedback's weight w (FeedbackConfig.shaping_weight; "
+                        'default 1)')
     p.add_argument('--jobs', type=int, default=default_jobs(),
                    help='conditions run in parallel processes (default: %(default)s)')
     p.add_argument('--ray', nargs='?', const='', default=None, metavar='ADDRESS',

@@ -1367,6 +1367,14 @@ def run_from_cli(args: Any) -> int:
             print('idrrl-experiment: error: --runs and --episodes must be >= 1',
                   file=sys.stderr)
             return 2
+        weight = getattr(args, 'fig54_weight', None)
+        if weight is not None:
+            if not (math.isfinite(weight) and weight > 0):
+                print(f'idrrl-experiment: error: --fig54-weight {weight} is invalid: expected '
+                      'a finite number > 0', file=sys.stderr)
+                return 2
+            settings = dataclasses.replace(settings, feedback=dataclasses.replace(
+                settings.feedback, shaping_weight=weight))
         summary = run_fig54(settings, out)
     except IdrrlError as err:
         print(f'idrrl-experiment: error: {err}', file=sys.stderr)
