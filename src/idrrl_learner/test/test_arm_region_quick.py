@@ -46,3 +46,15 @@ def test_idrrl_keeps_the_ball_out_of_the_annotated_strip() -> None:
     assert share5 < 0.8 * share0, out
     assert plate5 > 0.9 * plate0, out
     assert np.isfinite([share0, share5]).all()
+
+
+def test_the_potential_integration_runs_and_is_not_the_shaping() -> None:
+    a = run_batch('q', 5.0, 4, 6, 100, 0, d=2, integration='shaping')
+    b = run_batch('q', 5.0, 4, 6, 100, 0, d=2, integration='potential')
+    none = run_batch('q', 0.0, 4, 6, 100, 0, d=2)
+    assert a[1].sum() > 0 and b[1].sum() > 0
+    # the same seeds: a different learned-from reward changes what the learners do
+    assert not np.array_equal(a[0], b[0]) or not np.array_equal(a[1], b[1])
+    assert not np.array_equal(b[1], none[1]) or not np.array_equal(b[0], none[0])
+    with pytest.raises(ValueError, match='integration'):
+        run_batch('q', 5.0, 2, 1, 10, 0, d=2, integration='direct_q')

@@ -76,8 +76,15 @@ def make_agent(algo: str, spec: Any, runs: int, seed: int, steps: int, d: int) -
 
 
 def run_batch(algo: str, weight: float, runs: int, episodes: int, steps: int, seed: int,
-              d: int) -> tuple[np.ndarray, np.ndarray]:
-    """Per learner and episode: steps with the ball in the strip, steps on the plate."""
+              d: int, integration: str = 'shaping') -> tuple[np.ndarray, np.ndarray]:
+    """Per learner and episode: steps with the ball in the strip, steps on the plate.
+
+    ``integration`` 'shaping' learns from r + w H(s') (the thesis); 'potential' from
+    r + gamma w H(s') - w H(s), H(s') = 0 after a fall (feedback.FeedbackConfig's
+    'potential'): a potential cannot change which policies are optimal."""
+    if integration not in ('shaping', 'potential'):
+        msg = f"integration = {integration!r} is invalid: expected 'shaping' or 'potential'"
+        raise ValueError(msg)
     env = ArmBalanceVectorEnv(runs, ball_start='random', max_episode_steps=steps)
     agent = make_agent(algo, env.spec, runs, seed, steps, d)
     inside = np.zeros((runs, episodes))
@@ -94,9 +101,16 @@ def run_batch(algo: str, weight: float, runs: int, episodes: int, steps: int, se
         episode[idx] += (terminated | truncated)[idx]
         return False
 
+    gamma = agent.q_cfg.gamma
+
     def shaped(states: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
-               next_states: np.ndarray) -> np.ndarray:
-        return rewards - weight * (next_states[:, BALL_Y] < REGION_Y)
+               next_states: np.ndarray, terminated: np.ndarray) -> np.ndarray:
+        h_next = -1.0 * (next_states[:, BALL_Y] < REGION_Y)
+        if integration == 'shaping':
+            return rewards + weight * h_next
+        h_next = np.where(terminated, 0.0, h_next)
+        h = -1.0 * (states[:, BALL_Y] < REGION_Y)
+        return rewards + weight * (gamma * h_next - h)
 
     train(agent, env, episodes, seed=seed, observer=observe,
           shaping=shaped if weight else None)
@@ -138,6 +152,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--episodes', type=int, default=300)
     parser.add_argument('--steps', type=int, default=300, help='max_episode_steps')
     parser.add_argument('--reference', action='store_true')
+    parser.add_argument('--integration', choices=('shaping', 'potential'), default='shaping',
+                        help="how the ideal H enters: r + w H(s') (the thesis) or the "
+                             "potential gamma w H(s') - w H(s)")
     parser.add_argument('--json', type=Path, default=None)
     args = parser.parse_args(argv)
     half = args.episodes // 2
@@ -152,7 +169,7 @@ def main(argv: list[str] | None = None) -> int:
             per_seed = []
             for seed in args.seeds:
                 inside, total = run_batch(algo, weight, args.runs, args.episodes, args.steps,
-                                          seed, args.d)
+                                          seed, args.d, args.integration)
                 per_seed.append({
                     'seed': seed,
                     'share': float(inside[:, half:].sum() / total[:, half:].sum()),
