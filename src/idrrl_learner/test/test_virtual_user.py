@@ -14,7 +14,7 @@ from idrrl_learner.domains.maze import DEFAULT_LAYOUT, MazeEnv, maze_spec, wrap_
 from idrrl_learner.domains.maze_code import CODE_LAYOUT, START, MazeCodeEnv, maze_code_spec
 from idrrl_learner.domains.maze_code import move as code_move
 from idrrl_learner.errors import ConfigError
-from idrrl_learner.experiments.maze_feedback import pursue_true_path
+from idrrl_learner.experiments.maze_feedback import pursue_true_path, rollout
 from idrrl_learner.experiments.virtual_user import (
     CODE_JUDGE,
     CODE_USER,
@@ -205,17 +205,8 @@ def code_greedy(obs: np.ndarray, unsafe: bool) -> int:
 
 def code_episode(driver: str, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
     """One episode of the code's maze: the pure-pursuit true-path driver or the lured one."""
-    env = MazeCodeEnv()
-    obs, _ = env.reset(seed=seed)
-    states, actions, rewards = [obs], [], []
-    while True:
-        a = pursue_true_path(obs) if driver == 'true path' else code_greedy(obs, env.unsafe)
-        obs, r, term, trunc, _ = env.step(a)
-        states.append(obs)
-        actions.append(a)
-        rewards.append(r)
-        if term or trunc:
-            return np.array(states), np.array(actions), np.array(rewards), term
+    return rollout(MazeCodeEnv(), lambda obs, env: pursue_true_path(obs) if driver == 'true path'
+                   else code_greedy(obs, env.unsafe), seed)
 
 
 CODE_DT = 100_000_000

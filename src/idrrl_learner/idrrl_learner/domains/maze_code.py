@@ -174,6 +174,8 @@ from idrrl_learner.domains.base import (
     check_can_step,
     check_reset_mask,
 )
+from idrrl_learner.domains.maze import _check_int, _check_positive
+from idrrl_learner.domains.maze import wrap_angle as wrap_angle  # part of this module's API
 from idrrl_learner.errors import ConfigError, IdrrlError
 
 DOMAIN_NAME = 'maze-code'
@@ -246,6 +248,24 @@ TRUE_PATH: tuple[Point, ...] = (
 )
 STATE_LOW: tuple[float, float, float] = (-7.0, -8.0, -math.pi)
 STATE_HIGH: tuple[float, float, float] = (8.2, 7.0, math.pi)
+
+
+def _clip_to_rectangle(lo: np.ndarray, hi: np.ndarray,
+                       axes: tuple[tuple[np.ndarray, np.ndarray, np.ndarray], ...],
+                       parallel: float) -> tuple[np.ndarray, np.ndarray]:
+    """Liang-Barsky: narrow the parameter range ``[lo, hi]`` of lines ``coord + t n`` to the
+    slabs ``|coord + t n| <= lim`` of a rectangle's axes (``|n| < parallel``: parallel to the
+    slab, inside it or never). An empty range has ``lo > hi``."""
+    for coord, n, lim in axes:
+        par = np.abs(n) < parallel
+        with np.errstate(divide='ignore', invalid='ignore'):
+            t0 = (-lim - coord) / n
+            t1 = (lim - coord) / n
+        lo = np.where(par, np.where(np.abs(coord) <= lim, lo, np.inf),
+                      np.maximum(lo, np.minimum(t0, t1)))
+        hi = np.where(par, np.where(np.abs(coord) <= lim, hi, -np.inf),
+                      np.minimum(hi, np.maximum(t0, t1)))
+    return lo, hi
 
 
 def _in_boxes(p: np.ndarray, boxes: np.ndarray) -> np.ndarray:
@@ -365,17 +385,8 @@ class CodeMazeLayout:
         near = np.hypot(cu, cv)
         # The edge line L + t n, n = heading turned by +90 degrees: clip t to the rectangle.
         nu, nv = -hv, hu
-        lo = np.full(u.shape, -np.inf)
-        hi = np.full(u.shape, np.inf)
-        for coord, n, lim in ((u, nu, a), (v, nv, b)):
-            par = np.abs(n) < 1e-12
-            with np.errstate(divide='ignore', invalid='ignore'):
-                t0 = (-lim - coord) / n
-                t1 = (lim - coord) / n
-            lo = np.where(par, np.where(np.abs(coord) <= lim, lo, np.inf),
-                          np.maximum(lo, np.minimum(t0, t1)))
-            hi = np.where(par, np.where(np.abs(coord) <= lim, hi, -np.inf),
-                          np.minimum(hi, np.maximum(t0, t1)))
+        lo, hi = _clip_to_rectangle(np.full(u.shape, -np.inf), np.full(u.shape, np.inf),
+                                    ((u, nu, a), (v, nv, b)), 1e-12)
         on_edge = np.where(lo > hi, np.inf,
                            np.where((lo <= 0.0) & (hi >= 0.0), 0.0,
                                     np.minimum(np.abs(lo), np.abs(hi))))
@@ -393,17 +404,8 @@ class CodeMazeLayout:
         half = self._frames[3]
         pu, pv = self._local(p)
         du, dv = self._rotate(q[:, 0:1] - p[:, 0:1], q[:, 1:2] - p[:, 1:2])
-        lo = np.zeros(pu.shape)
-        hi = np.ones(pu.shape)
-        for coord, n, lim in ((pu, du, half[:, 0]), (pv, dv, half[:, 1])):
-            par = np.abs(n) < 1e-15
-            with np.errstate(divide='ignore', invalid='ignore'):
-                t0 = (-lim - coord) / n
-                t1 = (lim - coord) / n
-            lo = np.where(par, np.where(np.abs(coord) <= lim, lo, np.inf),
-                          np.maximum(lo, np.minimum(t0, t1)))
-            hi = np.where(par, np.where(np.abs(coord) <= lim, hi, -np.inf),
-                          np.minimum(hi, np.maximum(t0, t1)))
+        lo, hi = _clip_to_rectangle(np.zeros(pu.shape), np.ones(pu.shape),
+                                    ((pu, du, half[:, 0]), (pv, dv, half[:, 1])), 1e-15)
         return ~(lo <= hi).any(axis=1)
 
     # --- goal, waypoints, trap ----------------------------------------------------------------
@@ -487,21 +489,6 @@ class CodeMazeLayout:
 CODE_LAYOUT = CodeMazeLayout()
 
 
-def _check_int(name: str, value: object, low: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < low:
-        msg = f'{name} = {value!r} is invalid: expected an int >= {low}'
-        raise ConfigError(msg)
-    return int(value)
-
-
-def _check_positive(name: str, value: object) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not (
-            math.isfinite(value) and value > 0):
-        msg = f'{name} = {value!r} is invalid: expected a positive finite number'
-        raise ConfigError(msg)
-    return float(value)
-
-
 def maze_code_spec(layout: CodeMazeLayout = CODE_LAYOUT,
                    max_episode_steps: int = MAX_EPISODE_STEPS) -> DomainSpec:
     """The DomainSpec of the code's maze ('maze-code')."""
@@ -522,11 +509,6 @@ def action_velocities(actions: np.ndarray | int, speed_m_s: float = SPEED_M_S,
     a = np.asarray(actions, dtype=np.int64)
     omega = np.asarray(ANGULAR_SIGNS)[a] * turn_rate_rad_s
     return np.full(a.shape, float(speed_m_s)), omega
-
-
-def wrap_angle(theta: np.ndarray) -> np.ndarray:
-    """Angles wrapped into ``[-pi, pi)``."""
-    return (np.asarray(theta) + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def move(states: np.ndarray, v_m_s: np.ndarray, omega_rad_s: np.ndarray,

@@ -1133,13 +1133,25 @@ def steer_to(obs: np.ndarray, target: tuple[float, float]) -> int:
 def scripted_episode(layout: MazeLayout, waypoints: list[tuple[float, float]], seed: int,
                      max_steps: int = 300) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
     """``(states, actions, rewards, reached)`` of the scripted driver along ``waypoints``."""
-    env = MazeEnv(layout, max_episode_steps=max_steps)
-    obs, _ = env.reset(seed=seed)
-    states, actions, rewards, k = [obs], [], [], 0
-    while True:
+    k = 0
+
+    def choose(obs: np.ndarray, _env: Any) -> int:
+        nonlocal k
         while k < len(waypoints) - 1 and math.dist(obs[:2], waypoints[k]) < 0.5:
             k += 1
-        a = steer_to(obs, waypoints[k])
+        return steer_to(obs, waypoints[k])
+
+    return rollout(MazeEnv(layout, max_episode_steps=max_steps), choose, seed)
+
+
+def rollout(env: Any, choose: Callable[[np.ndarray, Any], int], seed: int
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+    """``(states, actions, rewards, reached)`` of one episode of a single-copy maze env,
+    acting ``choose(obs, env)`` in each state."""
+    obs, _ = env.reset(seed=seed)
+    states, actions, rewards = [obs], [], []
+    while True:
+        a = choose(obs, env)
         obs, r, term, trunc, _ = env.step(a)
         states.append(obs)
         actions.append(a)
@@ -1195,17 +1207,8 @@ def pursue_true_path(obs: np.ndarray, layout: CodeMazeLayout = CODE_LAYOUT,
 def code_scripted_episode(layout: CodeMazeLayout, seed: int, max_steps: int = 1000
                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
     """``(states, actions, rewards, reached)`` of :func:`pursue_true_path` in the code's maze."""
-    env = MazeCodeEnv(max_steps, layout=layout)
-    obs, _ = env.reset(seed=seed)
-    states, actions, rewards = [obs], [], []
-    while True:
-        a = pursue_true_path(obs, layout)
-        obs, r, term, trunc, _ = env.step(a)
-        states.append(obs)
-        actions.append(a)
-        rewards.append(r)
-        if term or trunc:
-            return np.array(states), np.array(actions), np.array(rewards), term
+    return rollout(MazeCodeEnv(max_steps, layout=layout),
+                   lambda obs, _env: pursue_true_path(obs, layout), seed)
 
 
 def record_code_oracle(bags_root: Path, layout: CodeMazeLayout = CODE_LAYOUT, n: int = 6
