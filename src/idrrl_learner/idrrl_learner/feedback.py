@@ -468,11 +468,9 @@ class HumanFeedback:
         if not fresh:
             return 0
         state.sessions.append(fresh)
-        current = set(state.version_of.values())
-        samples = {v: smp for v, smp in new.items()}
-        for key, smp in state.accepted.items():
-            samples.setdefault(state.version_of[key], smp)
-        parts = [samples[v] for session in state.sessions for v in session if v in current]
+        # The current version of every accepted annotation (the new ones among them).
+        samples = {state.version_of[key]: smp for key, smp in state.accepted.items()}
+        parts = [samples[v] for session in state.sessions for v in session if v in samples]
         queued = concat_samples(parts, self.spec.n_states)
         state.direct_queue.append(queued)
         return queued.size
