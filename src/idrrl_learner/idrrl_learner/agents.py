@@ -21,7 +21,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Sequence
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -85,6 +85,18 @@ class Level:
         self._flat = self.weights.reshape(-1, n_actions)
         self._flat1d = self.weights.reshape(-1)
         self._row_base = (np.arange(num_learners, dtype=np.int64) * self.coder.n_rows)[:, None]
+
+    def __getstate__(self) -> dict[str, Any]:
+        # The flat views are rebuilt on loading: pickled, each would become a copy of the
+        # table of its own, and an update through it would no longer reach ``weights``.
+        state = dict(self.__dict__)
+        del state['_flat'], state['_flat1d']
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._flat = self.weights.reshape(-1, self.n_actions)
+        self._flat1d = self.weights.reshape(-1)
 
     def touch(self, learners: np.ndarray, tiles: np.ndarray) -> None:
         """Record that ``learners`` looked up rows ``tiles`` (B', T) (only with init_high)."""

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from idrrl_learner.agents import ReuseAgent
+from idrrl_learner.agents import Features, ReuseAgent
 from idrrl_learner.domains.base import VectorEnv
 from idrrl_learner.errors import ConfigError
 
@@ -49,6 +49,37 @@ Observer = Callable[[np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarra
 Shaping = Callable[..., np.ndarray]
 
 
+@dataclass
+class TrainState:
+    """Where :func:`train` stands between two steps: with the agent and the env (whose own
+    states go on from there), all it needs to go on as if it had not stopped.
+
+    The arrays are the loop's own (updated in place); ``obs``, ``feats`` and ``q`` are those
+    of the state each copy acts in next. ``episodes`` is the run's length in episodes.
+    """
+
+    episodes: int
+    log: TrainingLog
+    done_eps: np.ndarray
+    ep_return: np.ndarray
+    ep_shaped: np.ndarray
+    ep_len: np.ndarray
+    ep_decisions: np.ndarray
+    ep_unchanged: np.ndarray
+    obs: np.ndarray
+    feats: Features
+    q: np.ndarray
+
+    @property
+    def finished_episodes(self) -> int:
+        return int(self.done_eps.sum())
+
+
+# snapshot(state) is called after every step; it decides itself whether to keep the state
+# (experiments/snapshots.py keeps one every few minutes), and must not change it.
+Snapshot = Callable[[TrainState], None]
+
+
 def _takes_five(hook: Callable[..., Any]) -> bool:
     """Whether a shaping hook takes ``terminated`` too (a potential needs it); four-argument
     hooks of ``(states, actions, rewards, next_states)`` keep working."""
@@ -64,7 +95,8 @@ def _takes_five(hook: Callable[..., Any]) -> bool:
 
 def train(agent: ReuseAgent, env: VectorEnv, episodes: int, *, seed: int,
           progress: Callable[[int], None] | None = None,
-          observer: Observer | None = None, shaping: Shaping | None = None) -> TrainingLog:
+          observer: Observer | None = None, shaping: Shaping | None = None,
+          snapshot: Snapshot | None = None, resume: TrainState | None = None) -> TrainingLog:
     """Run ``episodes`` episodes for each of the agent's learners in ``env``.
 
     ``progress`` is called with the number of newly finished episodes (summed over learners).
@@ -76,6 +108,11 @@ def train(agent: ReuseAgent, env: VectorEnv, episodes: int, *, seed: int,
     ``shaping`` (e.g. :class:`idrrl_learner.feedback.ShapedReward`) turns each step's domain
     rewards into the rewards the agent learns from; ``log.returns`` stays the domain return and
     ``log.shaped_returns`` holds the return of the learned-from rewards.
+
+    ``snapshot`` sees the loop's :class:`TrainState` after every step. ``resume`` is such a
+    state, kept together with the agent and the env it belongs to (pickled and loaded as one):
+    the loop goes on from it, without a reset, and ends as the uninterrupted run would have
+    (``seed`` is then unused: the env's generator is in its state).
     """
     b = agent.num_learners
     if env.num_envs != b:
@@ -84,23 +121,27 @@ def train(agent: ReuseAgent, env: VectorEnv, episodes: int, *, seed: int,
     if episodes < 1:
         msg = f'episodes = {episodes} is invalid: expected >= 1'
         raise ConfigError(msg)
-    log = TrainingLog(np.zeros((b, episodes)), np.zeros((b, episodes), dtype=np.int64),
-                      np.zeros((b, episodes), dtype=bool), np.zeros((b, episodes), dtype=np.int64),
-                      np.zeros((b, episodes)),
-                      None if shaping is None else np.zeros((b, episodes)))
-    done_eps = np.zeros(b, dtype=np.int64)
-    ep_return = np.zeros(b)
-    ep_shaped = np.zeros(b)
-    ep_len = np.zeros(b, dtype=np.int64)
-    ep_decisions = np.zeros(b, dtype=np.int64)
-    ep_unchanged = np.zeros(b, dtype=np.int64)
+    if resume is None:
+        obs = env.reset(seed=seed)
+        agent.clear_traces()  # every copy starts a new episode (an earlier call may have stopped)
+        if observer is not None and observer(obs, None, None, None, obs):
+            return _empty_log(b, episodes, shaping is not None)
+        st = _start(agent, obs, episodes, shaping is not None)
+    else:
+        if resume.episodes != episodes or resume.done_eps.shape != (b,):
+            msg = (f'the state to resume is of {resume.done_eps.shape[0]} learners x '
+                   f'{resume.episodes} episodes, not {b} x {episodes}')
+            raise ConfigError(msg)
+        if (resume.log.shaped_returns is None) != (shaping is None):
+            msg = 'the state to resume was made with shaping' + (
+                ', and none is given' if shaping is None else 'out, and one is given')
+            raise ConfigError(msg)
+        st = resume
+    log = st.log
+    done_eps, ep_return, ep_shaped = st.done_eps, st.ep_return, st.ep_shaped
+    ep_len, ep_decisions, ep_unchanged = st.ep_len, st.ep_decisions, st.ep_unchanged
+    obs, feats, q = st.obs, st.feats, st.q
     shaping_gets_terminated = shaping is not None and _takes_five(shaping)
-    obs = env.reset(seed=seed)
-    agent.clear_traces()  # every copy starts a new episode (an earlier call may have stopped)
-    if observer is not None and observer(obs, None, None, None, obs):
-        return log
-    feats = agent.features(obs)
-    q = agent.q_values(feats)
     while True:
         active = done_eps < episodes
         if not active.any():
@@ -158,7 +199,27 @@ def train(agent: ReuseAgent, env: VectorEnv, episodes: int, *, seed: int,
         obs = obs2  # the state the next action is taken in (restarted copies: their start)
         if observer is not None and observer(stepped, rewards, terminated, truncated, obs2):
             break
+        if snapshot is not None:
+            st.obs, st.feats, st.q = obs, feats, q
+            snapshot(st)
     return log
+
+
+def _empty_log(b: int, episodes: int, shaped: bool) -> TrainingLog:
+    return TrainingLog(np.zeros((b, episodes)), np.zeros((b, episodes), dtype=np.int64),
+                       np.zeros((b, episodes), dtype=bool),
+                       np.zeros((b, episodes), dtype=np.int64), np.zeros((b, episodes)),
+                       np.zeros((b, episodes)) if shaped else None)
+
+
+def _start(agent: ReuseAgent, obs: np.ndarray, episodes: int, shaped: bool) -> TrainState:
+    """A new run's loop state, in the first reset's states ``obs``."""
+    b = agent.num_learners
+    feats = agent.features(obs)
+    return TrainState(episodes, _empty_log(b, episodes, shaped), np.zeros(b, dtype=np.int64),
+                      np.zeros(b), np.zeros(b), np.zeros(b, dtype=np.int64),
+                      np.zeros(b, dtype=np.int64), np.zeros(b, dtype=np.int64), obs, feats,
+                      agent.q_values(feats))
 
 
 def greedy_lengths(agent: ReuseAgent, env: Any, starts: np.ndarray, *,

@@ -74,9 +74,15 @@ def build_parser() -> argparse.ArgumentParser:
                         'ray://HOST:PORT) on that cluster (docs/setup.md, "Sweeps on Ray")')
     p.add_argument('--resume', action='store_true',
                    help='load the conditions an earlier run with the same settings saved '
-                        'under OUT/conditions/ as they finished, and run only the others (a '
-                        'run stopped part-way goes on from its first unfinished condition; '
-                        'a saved condition of other settings is refused)')
+                        'under OUT/conditions/ as they finished, and run only the others; a '
+                        'condition stopped part-way goes on from its last snapshot '
+                        '(--snapshot-minutes); a saved condition or snapshot of other '
+                        'settings is refused')
+    p.add_argument('--snapshot-minutes', type=float, default=20.0, metavar='M',
+                   help='keep each running condition\'s whole state (learners, simulators, '
+                        'the log so far) every M minutes under OUT/conditions/, so that '
+                        '--resume goes on from there after a stop instead of from episode 0 '
+                        '(0: never; default: %(default)s)')
     p.add_argument('--only', action='append', default=[], metavar='LABEL',
                    help='run only this condition (repeatable; its label as in --list\'s '
                         'plots, e.g. "Q-learning") and save it under OUT/conditions/; no '
@@ -149,6 +155,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         overrides = {k[len('idrrl.'):]: v for k, v in vars(args).items()
                      if k.startswith('idrrl.') and v is not None}
+        if args.snapshot_minutes < 0:
+            parser.error(f'--snapshot-minutes {args.snapshot_minutes}: expected M >= 0 '
+                         '(0: no snapshots)')
         if args.eval_every is not None and args.eval_every < 0:
             parser.error(f'--eval-every {args.eval_every}: expected N >= 0 (0: no evaluations)')
         idrrl = cfgmod.from_flat_dict(IDRRLConfig, {'reading': exp.reading, **overrides})
@@ -156,7 +165,8 @@ def main(argv: list[str] | None = None) -> int:
                                quick=args.quick, jobs=args.jobs, demo_sets=args.demo_sets,
                                idrrl=idrrl, use_ray=args.ray is not None,
                                ray_address=args.ray or None, eval_every=args.eval_every,
-                               resume=args.resume, only=tuple(args.only))
+                               resume=args.resume, only=tuple(args.only),
+                               snapshot_minutes=args.snapshot_minutes)
         summary = run_experiment(exp, settings)
     except IdrrlError as err:
         print(f'idrrl-experiment: error: {err}', file=sys.stderr)

@@ -56,6 +56,9 @@ class RunSettings:
     # Run (and save) only these conditions, by label, and write no summary: the parts of a
     # long experiment in separate processes or machines, summarised by a later --resume.
     only: tuple[str, ...] = ()
+    # Keep each running condition's whole state every so many minutes (experiments/
+    # snapshots.py), for --resume to go on from part-way; 0: never.
+    snapshot_minutes: float = 20.0
 
 
 def demo_seeds(settings: RunSettings, n_sets: int) -> list[int]:
@@ -146,39 +149,67 @@ def build_agent(exp: Experiment, cond: Condition, settings: RunSettings,
 
 def run_condition(exp: Experiment, cond: Condition, settings: RunSettings,
                   show_progress: bool = True) -> tuple[TrainingLog, float]:
-    """Train ``settings.runs`` learners of one condition in one vectorised batch."""
-    cache = settings.out.parent / '_demos'
-    agent, venv = build_agent(exp, cond, settings, cache)
-    bar = None
-    if show_progress:
-        from tqdm import tqdm
-        bar = tqdm(total=settings.runs * settings.episodes, desc=f'{exp.name} {cond.label}',
-                   unit='ep', leave=False, mininterval=1.0)
-    counter = None
-    if exp.count_states:
-        from idrrl_learner.experiments.visits import VisitCounter
-        counter = VisitCounter(agent, venv.spec, exp.q.tiles, settings.episodes)
+    """Train ``settings.runs`` learners of one condition in one vectorised batch.
+
+    With ``settings.snapshot_minutes`` > 0 the run's state is kept every so many minutes
+    (experiments/snapshots.py); with ``settings.resume`` a kept state is gone on from.
+    """
+    from idrrl_learner.experiments import checkpoints, snapshots
     from idrrl_learner.experiments.collisions import CollisionProbe
-    probe = CollisionProbe(agent)
+
+    cond_path = checkpoints.path_for(settings, exp.conditions.index(cond), cond)
+    snap_path = snapshots.path_for(cond_path)
+    fp = checkpoints.fingerprint(exp, cond, settings)
+    resumed: dict[str, Any] | None = None
+    if settings.resume and snap_path.exists():
+        resumed = snapshots.load(snap_path, fp)
+        objects = resumed['objects']
+    else:
+        if snap_path.exists() and settings.snapshot_minutes > 0:
+            print(f'idrrl-experiment: note: {snap_path} (an earlier run part-way) will be '
+                  'replaced; stop now and add --resume to go on from it instead',
+                  file=sys.stderr, flush=True)
+        agent, venv = build_agent(exp, cond, settings, settings.out.parent / '_demos')
+        counter = None
+        if exp.count_states:
+            from idrrl_learner.experiments.visits import VisitCounter
+            counter = VisitCounter(agent, venv.spec, exp.q.tiles, settings.episodes)
+        objects = {'agent': agent, 'venv': venv, 'counter': counter,
+                   'probe': CollisionProbe(agent)}
+    agent, venv, counter, probe = (objects[k] for k in ('agent', 'venv', 'counter', 'probe'))
     observers = [o.observe for o in (counter, probe if probe.active else None) if o is not None]
 
     def observe(*args: Any) -> bool:
         return any([o(*args) for o in observers])  # a list: every observer sees every step
 
+    snaps = None
+    if settings.snapshot_minutes > 0:
+        snaps = snapshots.Snapshots(snap_path, fp, settings.snapshot_minutes * 60, objects,
+                                    seconds_before=0.0 if resumed is None
+                                    else resumed['seconds'])
+    bar = None
+    if show_progress:
+        from tqdm import tqdm
+        done = 0 if resumed is None else resumed['train'].finished_episodes + sum(
+            int(blk.lengths.shape[1]) * settings.runs
+            for blk in resumed['context'].get('blocks', []))
+        bar = tqdm(total=settings.runs * settings.episodes, desc=f'{exp.name} {cond.label}',
+                   unit='ep', leave=False, mininterval=1.0, initial=done)
     t0 = time.perf_counter()
     every = exp.eval_every if settings.eval_every is None else settings.eval_every
     if every > 0 and exp.domain in ARM_DOMAINS:
         log = _train_with_evaluations(exp, cond, settings, agent, venv, every,
                                       None if bar is None else bar.update,
-                                      observe if observers else None)
+                                      observe if observers else None, snaps, resumed)
     else:
         log = train(agent, venv, settings.episodes, seed=settings.seed,
                     progress=None if bar is None else bar.update,
-                    observer=observe if observers else None)
+                    observer=observe if observers else None, snapshot=snaps,
+                    resume=None if resumed is None else resumed['train'])
     log.collisions = probe.metrics() if probe.active else {'collision_rate_max': 0.0}
     if bar is not None:
         bar.close()
-    seconds = time.perf_counter() - t0
+    seconds = time.perf_counter() - t0 if snaps is None else snaps.seconds()
     if counter is not None:
         from idrrl_learner.experiments.visits import with_visits
         log = with_visits(log, counter)
@@ -210,23 +241,39 @@ def eval_env_and_starts(exp: Experiment, runs: int, control_period: int = 1,
 
 def _train_with_evaluations(exp: Experiment, cond: Condition, settings: RunSettings,
                             agent: ReuseAgent, venv: Any, every: int, progress: Any,
-                            observer: Any) -> TrainingLog:
+                            observer: Any, snaps: Any = None,
+                            resumed: dict[str, Any] | None = None) -> TrainingLog:
     """Train in blocks of ``every`` episodes; after each block (and before the first), every
     learner's greedy policy runs once from each start of the fixed set (runner.greedy_lengths).
 
     Each block restarts the training copies (seed ``settings.seed + block``): a learner that
     has finished its block waits for the others, so the runs differ from unblocked ones.
+    ``snaps`` keeps the block's loop state with the blocks and evaluations so far, and
+    ``resumed`` (a loaded snapshot) goes on from them.
     """
-    eval_env, starts = eval_env_and_starts(exp, settings.runs, cond.control_period,
-                                           cond.speed_estimates)
-    blocks: list[TrainingLog] = []
-    greedy = [greedy_lengths(agent, eval_env, starts, seed=settings.seed)]
-    after = [0]
-    done = 0
+    if resumed is None:
+        eval_env, starts = eval_env_and_starts(exp, settings.runs, cond.control_period,
+                                               cond.speed_estimates)
+        blocks: list[TrainingLog] = []
+        greedy = [greedy_lengths(agent, eval_env, starts, seed=settings.seed)]
+        after = [0]
+        state = None
+    else:
+        ctx = resumed['context']
+        eval_env, starts = ctx['eval_env'], ctx['starts']
+        blocks, greedy, after = ctx['blocks'], ctx['greedy'], ctx['after']
+        state = resumed['train']
+    done = after[-1]
+
+    def keep(st: Any) -> None:
+        snaps(st, eval_env=eval_env, starts=starts, blocks=blocks, greedy=greedy, after=after)
+
     while done < settings.episodes:
         n = min(every, settings.episodes - done)
         blocks.append(train(agent, venv, n, seed=settings.seed + len(blocks),
-                            progress=progress, observer=observer))
+                            progress=progress, observer=observer,
+                            snapshot=None if snaps is None else keep, resume=state))
+        state = None
         done += n
         greedy.append(greedy_lengths(agent, eval_env, starts, seed=settings.seed + done))
         after.append(done)
@@ -247,7 +294,7 @@ def run_experiment(exp: Experiment, settings: RunSettings) -> dict[str, Any] | N
     saved by the end (by another process), and if some are not, nothing is summarised and
     None is returned.
     """
-    from idrrl_learner.experiments import checkpoints
+    from idrrl_learner.experiments import checkpoints, snapshots
 
     out = settings.out
     labels = [c.label for c in exp.conditions]
@@ -272,6 +319,7 @@ def run_experiment(exp: Experiment, settings: RunSettings) -> dict[str, Any] | N
     def finished(k: int, result: tuple[TrainingLog, float]) -> None:
         i = todo[k]
         checkpoints.save(paths[i], result[0], result[1], prints[i])
+        snapshots.path_for(paths[i]).unlink(missing_ok=True)  # saved: the part-way state goes
 
     pending = [tasks[i] for i in todo]
     if not pending:
