@@ -14,7 +14,9 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import tempfile
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any
@@ -93,3 +95,43 @@ def atomic_write_bytes(path: str | os.PathLike[str], data: bytes, overwrite: boo
     """Write ``data`` to ``path`` atomically (see the module docstring)."""
     with atomic_open(path, 'wb', overwrite=overwrite) as handle:
         handle.write(data)
+
+
+# The temporary files atomic_open makes: '.<name>.<8 random characters>.tmp' (mkstemp).
+_TEMP_NAME = re.compile(r'^\..+\.[a-z0-9_]{8}' + re.escape(TEMP_SUFFIX) + r'$')
+
+
+def is_our_temp(path: str | os.PathLike[str]) -> bool:
+    """Whether ``path`` is named like a temporary file of :func:`atomic_open`."""
+    return bool(_TEMP_NAME.match(Path(path).name))
+
+
+def remove_stale_temps(directory: str | os.PathLike[str], *,
+                       min_age_s: float = 60.0) -> list[Path]:
+    """Remove the temporary files an interrupted :func:`atomic_open` left in ``directory``.
+
+    Only files named as ours (:func:`is_our_temp`), directly in ``directory`` (not below it),
+    and not modified for ``min_age_s`` seconds: a write of another process still in progress
+    keeps its file. Returns the paths removed; a file that vanishes or cannot be removed
+    meanwhile is skipped. A missing directory has none.
+    """
+    root = Path(directory)
+    try:
+        entries = list(os.scandir(root))
+    except (FileNotFoundError, NotADirectoryError):
+        return []
+    now = time.time()
+    removed: list[Path] = []
+    for entry in entries:
+        if not _TEMP_NAME.match(entry.name):
+            continue
+        try:
+            if not entry.is_file(follow_symlinks=False):
+                continue
+            if now - entry.stat(follow_symlinks=False).st_mtime < min_age_s:
+                continue
+            os.unlink(entry.path)
+        except OSError:
+            continue
+        removed.append(root / entry.name)
+    return removed
