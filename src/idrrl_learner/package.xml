@@ -31,7 +31,9 @@
   <!-- torch, rosbags, mcap and mcap-ros2-support have no rosdep keys: they come from pip
        (requirements.txt at the repository root). So do numba (the swimmer kernel;
        optional) and ray (ray[client], for
-       the Ray backend of idrrl-experiment only; imported lazily, nothing else needs it). -->
+       the Ray backend of idrrl-experiment only; imported lazily, nothing else needs it),
+       gymnasium (idrrl_learner.gymnasium_envs, imported only by who uses it) and
+       stable-baselines3 (its tests and the SB3 baseline). -->
 
   <test_depend>python3-pytest</test_depend>
 
