@@ -179,7 +179,7 @@ def test_registry_is_consistent() -> None:
             assert claim.kind in kinds
             assert claim.a in labels and claim.b in labels
         for cond in exp.conditions:
-            assert cond.algo in ('q', 'drrl', 'idrrl')
+            assert cond.algo in ('q', 'drrl', 'idrrl', 'sb3-dqn')
             assert cond.algo != 'drrl' or cond.d >= 1
         assert 1 <= exp.quick_runs <= exp.runs
         assert 1 <= exp.quick_episodes <= exp.episodes

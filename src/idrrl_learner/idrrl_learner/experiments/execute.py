@@ -157,6 +157,8 @@ def run_condition(exp: Experiment, cond: Condition, settings: RunSettings,
     from idrrl_learner.experiments import checkpoints, snapshots
     from idrrl_learner.experiments.collisions import CollisionProbe
 
+    if cond.algo == 'sb3-dqn':  # a peer from outside the project (experiments/sb3_baseline.py)
+        return _run_sb3(exp, cond, settings, show_progress)
     cond_path = checkpoints.path_for(settings, exp.conditions.index(cond), cond)
     snap_path = snapshots.path_for(cond_path)
     fp = checkpoints.fingerprint(exp, cond, settings)
@@ -213,6 +215,26 @@ def run_condition(exp: Experiment, cond: Condition, settings: RunSettings,
     if counter is not None:
         from idrrl_learner.experiments.visits import with_visits
         log = with_visits(log, counter)
+    return log, seconds
+
+
+def _run_sb3(exp: Experiment, cond: Condition, settings: RunSettings,
+             show_progress: bool) -> tuple[TrainingLog, float]:
+    from idrrl_learner.experiments.sb3_baseline import run_sb3_condition
+
+    bar = None
+    if show_progress:
+        from tqdm import tqdm
+        bar = tqdm(total=settings.runs * settings.episodes, desc=f'{exp.name} {cond.label}',
+                   unit='ep', leave=False, mininterval=1.0)
+    log, seconds = run_sb3_condition(exp.domain, settings.runs, settings.episodes,
+                                     exp.max_episode_steps, settings.seed,
+                                     domain_kwargs(exp.domain, exp.env_kwargs),
+                                     quick=settings.quick,
+                                     progress=None if bar is None else bar.update)
+    if bar is not None:
+        bar.close()
+    log.collisions = {'collision_rate_max': 0.0}
     return log, seconds
 
 

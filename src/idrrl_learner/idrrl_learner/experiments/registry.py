@@ -20,7 +20,7 @@ class Condition:
     """One learning curve: an algorithm with its reducer and demonstrations."""
 
     label: str
-    algo: str                    # 'q', 'drrl' or 'idrrl'
+    algo: str                    # 'q', 'drrl', 'idrrl', or 'sb3-dqn' (a peer: sb3_baseline.py)
     reducer: str = 'pca'
     d: int = 0                   # DRRL's fixed dimension
     demos: str = 'good'          # demonstration quality: good, bad, random
@@ -247,6 +247,21 @@ _register(Experiment(
     conditions=(_Q, Condition('IDRRL', 'idrrl', demos='random')),
     claims=(Claim('IDRRL converges faster than Q-learning', 'faster', 'IDRRL', 'Q-learning'),),
     episodes=500, runs=10, quick_episodes=200, quick_runs=6, q=_MC_Q))
+
+# A peer the field knows (issue 15): Stable-Baselines3's DQN with RL Zoo's tuned MountainCar
+# settings (experiments/sb3_baseline.py), through the Gymnasium interface, beside the quick
+# main job's two learners on MC3D. The same episode budget for all three; DQN's cost per episode
+# is far higher (the summary's seconds say how much).
+_register(Experiment(
+    name='baseline-sb3', figure='Beyond the thesis: SB3 DQN', domain='mc3d',
+    title='MC3D: IDRRL (PCA, random demos) and Q-learning vs Stable-Baselines3 DQN '
+          '(RL Zoo MountainCar settings)',
+    conditions=(_Q, Condition('IDRRL', 'idrrl', demos='random'),
+                Condition('SB3 DQN', 'sb3-dqn')),
+    claims=(Claim('IDRRL converges faster than a tuned DQN', 'faster', 'IDRRL', 'SB3 DQN'),
+            Claim('Q-learning converges faster than a tuned DQN', 'faster', 'Q-learning',
+                  'SB3 DQN')),
+    episodes=300, runs=10, quick_episodes=3, quick_runs=2, max_episode_steps=1000, q=_MC_Q))
 
 _register(Experiment(
     name='ablation-rmax', figure='Sec 4.3.3 ablation', domain='mc3d',
