@@ -19,6 +19,7 @@ import os
 import re
 import socket
 import sys
+import threading
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import Executor, as_completed
@@ -49,14 +50,82 @@ class RayBackendError(IdrrlError):
     """Ray is missing, the cluster cannot be reached, or a task died."""
 
 
-def timed_condition(exp: Experiment, cond: Condition,
-                    settings: RunSettings) -> tuple[TrainingLog, float, float]:
-    """``run_condition`` without a progress bar, and its wall time in seconds."""
+class QueueProgress:
+    """``progress(n)`` of a condition in a worker process: finished episodes go to the
+    parent's :class:`ProgressBoard` over a queue, at most every ``interval_s`` (a put per
+    episode would cost more than a Mountain Car episode)."""
+
+    def __init__(self, queue: Any, index: int, interval_s: float = 0.5) -> None:
+        self.queue, self.index, self.interval_s = queue, index, interval_s
+        self._pending = 0
+        self._last = 0.0
+
+    def __call__(self, n: int) -> None:
+        self._pending += int(n)
+        now = time.monotonic()
+        if now - self._last >= self.interval_s:
+            self.flush()
+            self._last = now
+
+    def flush(self) -> None:
+        if self._pending:
+            self.queue.put((self.index, self._pending))
+            self._pending = 0
+
+
+class ProgressBoard:
+    """One progress line per condition (tqdm: episodes, episodes/s, ETA) in the parent
+    process, fed by the workers' :class:`QueueProgress` through ``queue`` on a thread."""
+
+    def __init__(self, tasks: Sequence[Task], queue: Any, *, show: bool = True) -> None:
+        from tqdm import tqdm
+
+        self.queue = queue
+        self.counts = [0] * len(tasks)
+        self.bars = [tqdm(total=s.runs * s.episodes, desc=f'{e.name} {c.label}', unit='ep',
+                          position=k, leave=False, mininterval=1.0, disable=not show)
+                     for k, (e, c, s) in enumerate(tasks)]
+        self._thread = threading.Thread(target=self._drain, name='progress', daemon=True)
+        self._thread.start()
+
+    def _drain(self) -> None:
+        while True:
+            item = self.queue.get()
+            if item is None:
+                return
+            index, n = item
+            self.counts[index] += n
+            self.bars[index].update(n)
+
+    def close(self) -> None:
+        self.queue.put(None)
+        self._thread.join(timeout=10)
+        for bar in self.bars:
+            bar.close()
+
+
+def timed_condition(exp: Experiment, cond: Condition, settings: RunSettings,
+                    progress: Any = None,
+                    ray_bar: bool = False) -> tuple[TrainingLog, float, float]:
+    """``run_condition`` reporting its episodes to ``progress`` (or, with ``ray_bar``, to a
+    Ray progress bar shown by the driver), and its wall time in seconds."""
     # Looked up at call time, so that a test's monkeypatch of execute.run_condition holds.
     from idrrl_learner.experiments import execute
 
+    bar = None
+    if ray_bar:
+        from ray.experimental.tqdm_ray import tqdm as ray_tqdm
+        bar = ray_tqdm(total=settings.runs * settings.episodes, desc=f'{exp.name} {cond.label}')
+        progress = bar.update
     t0 = time.perf_counter()
-    log, seconds = execute.run_condition(exp, cond, settings, show_progress=False)
+    try:
+        log, seconds = execute.run_condition(exp, cond, settings, show_progress=False,
+                                             progress=progress)
+    finally:
+        if hasattr(progress, 'flush'):
+            progress.flush()
+        if bar is not None:
+            bar.close()
     return log, seconds, time.perf_counter() - t0
 
 
@@ -67,23 +136,33 @@ def _report(exp: Experiment, cond: Condition, wall: float, done: int, total: int
 
 
 def run_in_processes(pool: Executor, tasks: Sequence[Task],
-                     on_result: OnResult | None = None) -> list[Result]:
+                     on_result: OnResult | None = None, *,
+                     show_progress: bool = True) -> list[Result]:
     """The conditions in a local process pool, reported (and passed to ``on_result`` with
-    their index) as they finish; in condition order."""
+    their index) as they finish; in condition order. Each condition's episodes show on a
+    progress line of its own while it runs."""
+    import multiprocessing
+
     results: list[Result | None] = [None] * len(tasks)
-    futures = {pool.submit(timed_condition, *t): i for i, t in enumerate(tasks)}
-    try:
-        for done, fut in enumerate(as_completed(futures), start=1):
-            i = futures[fut]
-            log, seconds, wall = fut.result()
-            results[i] = (log, seconds)
-            if on_result is not None:
-                on_result(i, results[i])
-            _report(tasks[i][0], tasks[i][1], wall, done, len(tasks), 'local process')
-    except BaseException:
-        for fut in futures:
-            fut.cancel()
-        raise
+    with multiprocessing.Manager() as manager:
+        queue = manager.Queue()
+        board = ProgressBoard(tasks, queue, show=show_progress)
+        futures = {pool.submit(timed_condition, *t, QueueProgress(queue, i)): i
+                   for i, t in enumerate(tasks)}
+        try:
+            for done, fut in enumerate(as_completed(futures), start=1):
+                i = futures[fut]
+                log, seconds, wall = fut.result()
+                results[i] = (log, seconds)
+                if on_result is not None:
+                    on_result(i, results[i])
+                _report(tasks[i][0], tasks[i][1], wall, done, len(tasks), 'local process')
+        except BaseException:
+            for fut in futures:
+                fut.cancel()
+            raise
+        finally:
+            board.close()
     return [r for r in results if r is not None]
 
 
@@ -216,7 +295,7 @@ def run_on_ray(tasks: Sequence[Task], settings: RunSettings,
     where = 'Ray' if address is None else f'Ray at {address}'
     try:
         remote = ray.remote(num_cpus=1)(timed_condition)
-        refs = {remote.remote(*t): i for i, t in enumerate(tasks)}
+        refs = {remote.remote(*t, None, True): i for i, t in enumerate(tasks)}
         results: list[Result | None] = [None] * len(tasks)
         pending = list(refs)
         try:

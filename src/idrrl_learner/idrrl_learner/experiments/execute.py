@@ -8,6 +8,7 @@ import json
 import os
 import sys
 import time
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -148,8 +149,12 @@ def build_agent(exp: Experiment, cond: Condition, settings: RunSettings,
 
 
 def run_condition(exp: Experiment, cond: Condition, settings: RunSettings,
-                  show_progress: bool = True) -> tuple[TrainingLog, float]:
+                  show_progress: bool = True,
+                  progress: Callable[[int], Any] | None = None) -> tuple[TrainingLog, float]:
     """Train ``settings.runs`` learners of one condition in one vectorised batch.
+
+    Finished episodes go to a progress bar of its own (``show_progress``) or to ``progress(n)``
+    (a worker process reporting to its parent's bars: backends.py).
 
     With ``settings.snapshot_minutes`` > 0 the run's state is kept every so many minutes
     (experiments/snapshots.py); with ``settings.resume`` a kept state is gone on from.
@@ -158,7 +163,7 @@ def run_condition(exp: Experiment, cond: Condition, settings: RunSettings,
     from idrrl_learner.experiments.collisions import CollisionProbe
 
     if cond.algo == 'sb3-dqn':  # a peer from outside the project (experiments/sb3_baseline.py)
-        return _run_sb3(exp, cond, settings, show_progress)
+        return _run_sb3(exp, cond, settings, show_progress, progress)
     cond_path = checkpoints.path_for(settings, exp.conditions.index(cond), cond)
     snap_path = snapshots.path_for(cond_path)
     fp = checkpoints.fingerprint(exp, cond, settings)
@@ -192,20 +197,20 @@ def run_condition(exp: Experiment, cond: Condition, settings: RunSettings,
     bar = None
     if show_progress:
         from tqdm import tqdm
-        done = 0 if resumed is None else resumed['train'].finished_episodes + sum(
-            int(blk.lengths.shape[1]) * settings.runs
-            for blk in resumed['context'].get('blocks', []))
+        done = 0 if resumed is None else done_before(resumed, settings.runs)
         bar = tqdm(total=settings.runs * settings.episodes, desc=f'{exp.name} {cond.label}',
                    unit='ep', leave=False, mininterval=1.0, initial=done)
+        progress = bar.update
+    elif progress is not None and resumed is not None:
+        progress(done_before(resumed, settings.runs))
     t0 = time.perf_counter()
     every = exp.eval_every if settings.eval_every is None else settings.eval_every
     if every > 0 and exp.domain in ARM_DOMAINS:
         log = _train_with_evaluations(exp, cond, settings, agent, venv, every,
-                                      None if bar is None else bar.update,
-                                      observe if observers else None, snaps, resumed)
+                                      progress, observe if observers else None, snaps,
+                                      resumed)
     else:
-        log = train(agent, venv, settings.episodes, seed=settings.seed,
-                    progress=None if bar is None else bar.update,
+        log = train(agent, venv, settings.episodes, seed=settings.seed, progress=progress,
                     observer=observe if observers else None, snapshot=snaps,
                     resume=None if resumed is None else resumed['train'])
     log.collisions = probe.metrics() if probe.active else {'collision_rate_max': 0.0}
@@ -218,8 +223,14 @@ def run_condition(exp: Experiment, cond: Condition, settings: RunSettings,
     return log, seconds
 
 
-def _run_sb3(exp: Experiment, cond: Condition, settings: RunSettings,
-             show_progress: bool) -> tuple[TrainingLog, float]:
+def done_before(resumed: dict[str, Any], runs: int) -> int:
+    """Episodes a loaded snapshot had finished (the current block's and the earlier ones)."""
+    return resumed['train'].finished_episodes + sum(
+        int(blk.lengths.shape[1]) * runs for blk in resumed['context'].get('blocks', []))
+
+
+def _run_sb3(exp: Experiment, cond: Condition, settings: RunSettings, show_progress: bool,
+             progress: Callable[[int], Any] | None) -> tuple[TrainingLog, float]:
     from idrrl_learner.experiments.sb3_baseline import run_sb3_condition
 
     bar = None
@@ -227,11 +238,11 @@ def _run_sb3(exp: Experiment, cond: Condition, settings: RunSettings,
         from tqdm import tqdm
         bar = tqdm(total=settings.runs * settings.episodes, desc=f'{exp.name} {cond.label}',
                    unit='ep', leave=False, mininterval=1.0)
+        progress = bar.update
     log, seconds = run_sb3_condition(exp.domain, settings.runs, settings.episodes,
                                      exp.max_episode_steps, settings.seed,
                                      domain_kwargs(exp.domain, exp.env_kwargs),
-                                     quick=settings.quick,
-                                     progress=None if bar is None else bar.update)
+                                     quick=settings.quick, progress=progress)
     if bar is not None:
         bar.close()
     log.collisions = {'collision_rate_max': 0.0}
