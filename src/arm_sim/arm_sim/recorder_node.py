@@ -26,14 +26,44 @@ the message only and commands are attributed by arrival (+-1 command at an episo
 Messages are split into episodes by :class:`arm_sim.recording.EpisodeSplitter` (the rule is in
 that module's docstring) and written by :class:`arm_sim.recording.EpisodeBagWriter` into
 ``<bags_root>/<run_id>/<episode:05d>/``; ``<bags_root>/<run_id>/index.json`` lists the closed
-episodes (:class:`arm_sim.recording.RunIndex`). Bag time (MCAP log time) is the node's clock at
-receipt: wall time, or sim time with ``use_sim_time:=true`` (the header stamps inside the
-messages are sim time either way). Each connection carries the publishers' offered QoS as
-reported by the graph when the bag was opened (the contract's QoS if no publisher was known).
+episodes (:class:`arm_sim.recording.RunIndex`). Each connection carries the publishers' offered
+QoS as reported by the graph when the bag was opened (the contract's QoS if no publisher was
+known).
 Open bags are flushed every ``flush_period_s`` of wall time (see the crash-loss bound in
 :mod:`arm_sim.recording`).
 
-Parameters (all read once at start):
+Bag time (MCAP log time; parameter ``log_time``, default ``stamp``): the time the messages
+carry, not the recorder's clock, so that it does not depend on how far the recorder lags (a
+recorder that logged its clock at receipt put a whole lockstep episode on 2-3 distinct times
+under CPU load, seconds away from the stamps). What is written for each message:
+
+1. a message with a ``std_msgs/Header``: its header stamp;
+2. ``rosgraph_msgs/Clock``: the time it carries;
+3. an /episode/events message written into the bag of the episode it names: its ``stamp_ns``
+   (start: the start state's stamp; end: the last state's);
+4. any other message (commands, unstamped topics, an event of another episode): the header
+   stamp of the newest /reward *published* before it (publisher source timestamps), i.e. the
+   step a command answers; without source timestamps (``executor:=events``) or before the
+   first /reward, the newest stamp received on a contract topic; before any stamp at all, the
+   recorder's clock at receipt.
+
+So in a sim-time run every state of a step, its /clock and the command answering it share the
+step's sim time, and the same holds in realtime mode (the simulator stamps sim time there too)
+and whether or not the recorder has ``use_sim_time``. The receipt time is not written
+(``EpisodeBagWriter.write`` writes one time as both log and publish time); the splitter still
+measures its waits in the publishers' time. ``log_time:=receipt`` is the former behaviour: the
+node's clock at receipt (wall time, or sim time with ``use_sim_time:=true``) for every message.
+Every stamped message's stamp is compared with the recorder's clock at receipt when that
+clock is the stamps' time base (``use_sim_time:=true``) or the bag time (``log_time:=receipt``);
+a difference beyond ``stamp_divergence_s`` (the recorder lags, or a publisher stamps in another
+time base) is warned about (at most every 10 s) and counted; each bag's ``custom_data`` has
+``log_time``, ``stamp_divergence_checked``, ``stamp_divergence_count``,
+``stamp_divergence_max_ns`` and ``stamp_divergence_threshold_ns``, and the episode's closing
+log line says them. A message placed into a later bag (late, rule 6 of
+:mod:`arm_sim.recording`) keeps its stamp, so it lies before that bag's first state.
+
+Parameters (all read once at start; a bad value or an unknown name stops the node with a
+one-line message naming the parameter and the form expected, exit status 2):
 
 | name | type | default | meaning |
 |---|---|---|---|
@@ -47,6 +77,8 @@ Parameters (all read once at start):
 | ``fsync`` | bool | true | fsync each flush (in a background thread of each bag) |
 | ``executor`` | string | ``single`` | ``single`` (2) or ``events`` (attribution by arrival) |
 | ``domain`` | string | empty | written into each bag's metadata (``custom_data``) (4) |
+| ``log_time`` | string | ``stamp`` | bag time: ``stamp`` (above) or ``receipt`` |
+| ``stamp_divergence_s`` | double | 1.0 | warn about and count stamps this far from the clock |
 
 (1) An existing run is continued: new episodes get new numbers, no bag is overwritten.
 (2) :class:`BatchingExecutor`, a SingleThreadedExecutor that takes all a ready subscription
@@ -75,11 +107,13 @@ Run it with ``ros2 run arm_sim recorder`` (or ``install/arm_sim/lib/arm_sim/reco
 from __future__ import annotations
 
 import argparse
+import bisect
 import math
 import sys
 import time
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -92,7 +126,7 @@ from rcl_interfaces.msg import (
 )
 from rclpy.clock import Clock, ClockType
 from rclpy.context import Context
-from rclpy.exceptions import InvalidHandle
+from rclpy.exceptions import InvalidHandle, ParameterException
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -101,11 +135,13 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.subscription import Subscription
 from rclpy.task import Future
 from rclpy.utilities import remove_ros_args
+from rclpy.validate_full_topic_name import validate_full_topic_name
 
 from arm_sim import interfaces
 from arm_sim.recording import (
     END_REASON_RECORDING_STOPPED,
     Action,
+    Arrival,
     CloseEpisode,
     EpisodeBagWriter,
     EpisodeRecord,
@@ -117,6 +153,7 @@ from arm_sim.recording import (
     RecordingError,
     TopicInfo,
     WriteMessage,
+    check_run_id,
     default_typestore,
     duration_dict,
     open_run,
@@ -125,6 +162,8 @@ from arm_sim.recording import (
 )
 from arm_sim.runtime import StopSignals, check_executor, make_executor, spin_node
 from idrrl_common.dds import default_to_localhost
+from idrrl_common.errors import IdrrlError
+from idrrl_common.params import check_parameter_names
 
 NODE_NAME = 'recorder'
 POLL_PERIOD_S = 0.1
@@ -146,6 +185,20 @@ TAKE_BATCH = 64
 # heavy load, repeated drops stalled a topic for several seconds).
 ACTIVE_S = 10.0
 QUIET_S = 5.0
+# Bag time (parameter log_time; the contract is in the module docstring, "Bag time").
+LOG_TIME_STAMP = 'stamp'
+LOG_TIME_RECEIPT = 'receipt'
+# A stamp further than this from the recorder's clock at receipt is warned about and counted.
+STAMP_DIVERGENCE_S = 1.0
+DIVERGENCE_WARN_PERIOD_S = 10.0
+# (source timestamp, stamp) of the /reward messages kept to give a command its step's stamp:
+# at least this much publisher time back (a command waits at most grace_s, <= 10 s), pruned
+# once the list holds REWARD_HISTORY_PRUNE entries.
+REWARD_HISTORY_NS = 30_000_000_000
+REWARD_HISTORY_PRUNE = 4096
+# Where a written message's log time came from (RecorderNode.log_time_sources).
+FROM_HEADER, FROM_CLOCK, FROM_EVENT = 'header_stamp', 'clock_time', 'event_stamp'
+FROM_STEP, FROM_NEWEST, FROM_RECEIPT = 'step_stamp', 'newest_stamp', 'receipt'
 
 
 class BatchingExecutor(SingleThreadedExecutor):
@@ -219,7 +272,8 @@ def build_parser() -> argparse.ArgumentParser:
         description=(
             'Record topics (by default the arm_sim contract topics) into one rosbag2/MCAP bag '
             'per episode under <bags_root>/<run_id>/, with an index.json. Parameters '
-            '(bags_root, run_id, topics, grace_s, flush_period_s, flush_max_messages, fsync) '
+            '(bags_root, run_id, topics, grace_s, quiet_s, flush_period_s, flush_max_messages, '
+            'fsync, executor, domain, log_time, stamp_divergence_s) '
             'are ROS parameters: pass them after --ros-args, e.g. '
             '--ros-args -p bags_root:=bags -p run_id:=demo.'
         ),
@@ -262,58 +316,159 @@ def _descriptor(description: str, kind: int, **ranges: Any) -> ParameterDescript
     return ParameterDescriptor(description=description, type=kind, read_only=True, **ranges)
 
 
+def _finite_in(lo: float, hi: float) -> Callable[[Any], bool]:
+    return lambda v: isinstance(v, float) and math.isfinite(v) and lo <= v <= hi
+
+
+def _int_in(lo: int, hi: int) -> Callable[[Any], bool]:
+    return lambda v: isinstance(v, int) and not isinstance(v, bool) and lo <= v <= hi
+
+
+def _is_run_id(value: Any) -> bool:
+    if value == '':
+        return True  # the default: the UTC start time
+    try:
+        check_run_id(value)
+    except RecordingError:
+        return False
+    return True
+
+
+def _is_topic_list(value: Any) -> bool:
+    if not isinstance(value, (list, tuple)) or not value or len(set(value)) != len(value):
+        return False
+    for name in value:
+        if not isinstance(name, str) or not name.startswith('/'):
+            return False
+        try:
+            validate_full_topic_name(name)
+        except Exception:  # noqa: BLE001 (rclpy raises InvalidTopicNameException and others)
+            return False
+    return True
+
+
+def _printable(value: Any) -> bool:
+    return isinstance(value, str) and value.isprintable()
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One parameter of the recorder: its default, type, meaning and the form it must have."""
+
+    name: str
+    default: Any
+    kind: int
+    description: str
+    expected: str
+    """The valid form, as the error message says it ("a number of seconds in [0.0, 10.0]")."""
+    check: Callable[[Any], bool]
+    ranges: dict[str, Any] = field(default_factory=dict)
+
+
+_STRING, _DOUBLE = ParameterType.PARAMETER_STRING, ParameterType.PARAMETER_DOUBLE
+_SECONDS = 'a floating-point number of seconds (with a decimal point, e.g. 0.5)'
+
+PARAMETERS: tuple[ParamSpec, ...] = (
+    ParamSpec('bags_root', 'bags', _STRING, 'directory holding the runs',
+              'a non-empty directory path', lambda v: isinstance(v, str) and bool(v.strip())),
+    ParamSpec('run_id', '', _STRING, 'run directory name (default: the UTC start time)',
+              '1-128 characters of letters, digits, ".", "_" or "-", starting with a letter '
+              'or digit (or empty: the UTC start time)', _is_run_id),
+    ParamSpec('topics', [t.name for t in interfaces.TOPICS],
+              ParameterType.PARAMETER_STRING_ARRAY,
+              'topics to record (default: the contract topics)',
+              "a non-empty list of distinct absolute topic names, e.g. ['/joint_states', "
+              "'/reward']", _is_topic_list),
+    ParamSpec('grace_s', 0.5, _DOUBLE,
+              'how long the episode splitter waits for late messages, s',
+              f'{_SECONDS} in [0.0, 10.0]', _finite_in(0.0, 10.0),
+              {'floating_point_range': [FloatingPointRange(from_value=0.0, to_value=10.0)]}),
+    ParamSpec('flush_period_s', 0.5, _DOUBLE,
+              'flush open bags at least this often (wall time, and bag time), s',
+              f'{_SECONDS} in [0.01, 10.0]', _finite_in(0.01, 10.0),
+              {'floating_point_range': [FloatingPointRange(from_value=0.01, to_value=10.0)]}),
+    ParamSpec('quiet_s', QUIET_S, _DOUBLE,
+              "with source timestamps: after this long without any message, the wall clock "
+              "ends the splitter's waits (e.g. the last episode of a run), s",
+              f'{_SECONDS} in [0.05, 600.0]', _finite_in(0.05, 600.0),
+              {'floating_point_range': [FloatingPointRange(from_value=0.05, to_value=600.0)]}),
+    ParamSpec('flush_max_messages', 200, ParameterType.PARAMETER_INTEGER,
+              'flush open bags after this many unflushed messages',
+              'an integer in [1, 100000] (no decimal point)', _int_in(1, 100_000),
+              {'integer_range': [IntegerRange(from_value=1, to_value=100_000, step=1)]}),
+    ParamSpec('fsync', True, ParameterType.PARAMETER_BOOL,
+              'fsync each flush (survive a power loss too), in a background thread',
+              'true or false', lambda v: isinstance(v, bool)),
+    ParamSpec('executor', DEFAULT_EXECUTOR, _STRING,
+              "'single' (SingleThreadedExecutor: commands attributed by source timestamp) or "
+              "'events' (EventsExecutor: cheaper, commands attributed by arrival)",
+              "'single' or 'events'", lambda v: v in ('single', 'events')),
+    ParamSpec('domain', '', _STRING,
+              "the recorded task, written into each bag's custom_data as 'domain' (e.g. "
+              "'arm-code' for the simulator's task:=code); empty: not written",
+              "a string of printable characters, e.g. 'arm-code' (or empty)", _printable),
+    ParamSpec('log_time', LOG_TIME_STAMP, _STRING,
+              "bag (MCAP log) time: 'stamp' (the messages' own sim time: header stamp, /clock "
+              "time, event stamp, or the stamp of the step a command answers) or 'receipt' "
+              "(the recorder's clock when the message arrived)",
+              f"'{LOG_TIME_STAMP}' or '{LOG_TIME_RECEIPT}'",
+              lambda v: v in (LOG_TIME_STAMP, LOG_TIME_RECEIPT)),
+    ParamSpec('stamp_divergence_s', STAMP_DIVERGENCE_S, _DOUBLE,
+              "warn about and count stamped messages whose stamp is further than this from "
+              "the recorder's clock at receipt, s",
+              f'{_SECONDS} in [0.001, 86400.0]', _finite_in(0.001, 86_400.0),
+              {'floating_point_range': [FloatingPointRange(from_value=0.001,
+                                                           to_value=86_400.0)]}),
+)
+# Literal, for idrrl-bringup's check of a parameters file (it reads this without importing).
+PARAMETER_NAMES = ('bags_root', 'run_id', 'topics', 'grace_s', 'flush_period_s', 'quiet_s',
+                   'flush_max_messages', 'fsync', 'executor', 'domain', 'log_time',
+                   'stamp_divergence_s')
+
+_TYPE_WORDS = {
+    ParameterType.PARAMETER_NOT_SET: 'no value (an empty list has no type)',
+    ParameterType.PARAMETER_BOOL: 'a bool', ParameterType.PARAMETER_INTEGER: 'an integer',
+    ParameterType.PARAMETER_DOUBLE: 'a double', ParameterType.PARAMETER_STRING: 'a string',
+    ParameterType.PARAMETER_BYTE_ARRAY: 'a byte array',
+    ParameterType.PARAMETER_BOOL_ARRAY: 'a bool array',
+    ParameterType.PARAMETER_INTEGER_ARRAY: 'an integer array',
+    ParameterType.PARAMETER_DOUBLE_ARRAY: 'a double array',
+    ParameterType.PARAMETER_STRING_ARRAY: 'a string array',
+}
+
+
+def describe_bad_parameter(spec: ParamSpec, given: Parameter | None, value: Any) -> str:
+    """``parameter NAME must be FORM, got VALUE (TYPE)``: one line."""
+    if given is not None:
+        kind = given.type_.value
+        shown = given.value
+    else:
+        kind, shown = None, value
+    if isinstance(shown, (list, tuple)):
+        shown = list(shown)
+    what = _TYPE_WORDS.get(kind, '') if kind is not None else ''
+    got = 'an empty list' if kind == ParameterType.PARAMETER_NOT_SET else (
+        f'{shown!r}' + (f' ({what})' if what else ''))
+    return f'parameter {spec.name!r} must be {spec.expected}, got {got}'
+
+
 class RecorderNode(Node):
     """Records topics into episode bags (see the module docstring)."""
 
     def __init__(self, *, context: Context | None = None,
                  parameter_overrides: list[Parameter] | None = None) -> None:
         super().__init__(NODE_NAME, context=context, parameter_overrides=parameter_overrides)
-        contract_names = [t.name for t in interfaces.TOPICS]
-        bags_root = self.declare_parameter('bags_root', 'bags', _descriptor(
-            'directory holding the runs', ParameterType.PARAMETER_STRING)).value
-        run_id = self.declare_parameter('run_id', '', _descriptor(
-            'run directory name (default: the UTC start time)',
-            ParameterType.PARAMETER_STRING)).value or utc_run_id()
-        topics = list(self.declare_parameter('topics', contract_names, _descriptor(
-            'topics to record (default: the contract topics)',
-            ParameterType.PARAMETER_STRING_ARRAY)).value)
-        grace_s = self.declare_parameter('grace_s', 0.5, _descriptor(
-            'how long the episode splitter waits for late messages, s',
-            ParameterType.PARAMETER_DOUBLE,
-            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=10.0)])).value
-        flush_period_s = self.declare_parameter('flush_period_s', 0.5, _descriptor(
-            'flush open bags at least this often (wall time, and bag time), s',
-            ParameterType.PARAMETER_DOUBLE,
-            floating_point_range=[FloatingPointRange(from_value=0.01, to_value=10.0)])).value
-        self.quiet_s = float(self.declare_parameter('quiet_s', QUIET_S, _descriptor(
-            'with source timestamps: after this long without any message, the wall clock ends '
-            'the splitter\'s waits (e.g. the last episode of a run), s',
-            ParameterType.PARAMETER_DOUBLE,
-            floating_point_range=[FloatingPointRange(from_value=0.05, to_value=600.0)])).value)
-        flush_max_messages = self.declare_parameter('flush_max_messages', 200, _descriptor(
-            'flush open bags after this many unflushed messages',
-            ParameterType.PARAMETER_INTEGER,
-            integer_range=[IntegerRange(from_value=1, to_value=100_000, step=1)])).value
-        fsync = self.declare_parameter('fsync', True, _descriptor(
-            'fsync each flush (survive a power loss too), in a background thread',
-            ParameterType.PARAMETER_BOOL)).value
-        executor = self.declare_parameter('executor', DEFAULT_EXECUTOR, _descriptor(
-            "'single' (SingleThreadedExecutor: commands attributed by source timestamp) or "
-            "'events' (EventsExecutor: cheaper, commands attributed by arrival)",
-            ParameterType.PARAMETER_STRING)).value
-        self.domain = str(self.declare_parameter('domain', '', _descriptor(
-            "the recorded task, written into each bag's custom_data as 'domain' (e.g. "
-            "'arm-code' for the simulator's task:=code); empty: not written",
-            ParameterType.PARAMETER_STRING)).value)
-        if not topics or len(set(topics)) != len(topics) or not all(
-                isinstance(t, str) and t.startswith('/') for t in topics):
-            msg = f'topics must be distinct absolute topic names, got {topics!r}'
-            raise RecordingError(msg)
-
-        try:
-            self.executor_kind = check_executor(executor)
-        except ValueError as err:
-            raise RecordingError(str(err)) from err
+        values = self._declare_parameters()
+        check_parameter_names(self)  # an unknown name is an error too (ConfigError)
+        bags_root, topics = values['bags_root'], list(values['topics'])
+        run_id = values['run_id'] or utc_run_id()
+        grace_s, flush_period_s = values['grace_s'], values['flush_period_s']
+        flush_max_messages, fsync = values['flush_max_messages'], values['fsync']
+        self.quiet_s = float(values['quiet_s'])
+        self.domain = str(values['domain'])
+        self.log_time_mode = str(values['log_time'])
+        self.divergence_ns = int(round(values['stamp_divergence_s'] * 1e9))
+        self.executor_kind = check_executor(values['executor'])
         # rclpy 7.1.6's EventsExecutor cannot call callbacks that take the message info.
         self._with_info = self.executor_kind == 'single'
         self._source_now = 0
@@ -346,6 +501,24 @@ class RecorderNode(Node):
         self._raw_subscriptions: dict[str, Any] = {}
         self._waiting_topics: list[str] = []
         self._closed = False
+        # Bag time (see the module docstring): the /reward messages' (source timestamp, stamp)
+        # in source order, the newest stamp of the contract's stamped topics, the simulator's
+        # episode of each open bag, and per bag [stamps checked, diverged, max |divergence|].
+        self._reward_source: list[int] = []
+        self._reward_stamp: list[int] = []
+        self._newest_stamp: int | None = None
+        self._bag_sim_episode: dict[int, int | None] = {}
+        self._divergence: dict[int, list[int]] = {}
+        self.log_time_sources: Counter[str] = Counter()
+        self.diverged = 0
+        self.max_divergence_ns = 0
+        self._uses_sim_time = bool(self.get_parameter('use_sim_time').value)
+        # Stamps are compared with the recorder's clock at receipt when that clock is the
+        # stamps' time base (use_sim_time: the graph's /clock), or when it is the bag time
+        # (log_time:=receipt). A recorder on wall time writing sim-time stamps does not compare
+        # (every stamp would be decades away).
+        self._checks_divergence = (self._uses_sim_time
+                                   or self.log_time_mode == LOG_TIME_RECEIPT)
         # Subscription order: the SingleThreadedExecutor takes one message from each ready
         # subscription per wait, in creation order. With source timestamps (rule 3 of the
         # splitter) the order of headerless messages does not matter; without them (the
@@ -380,6 +553,22 @@ class RecorderNode(Node):
             f'recording {len(topics)} topic(s) into {self.run.run_dir}'
             + (f'; waiting for {self._waiting_topics} to appear' if self._waiting_topics
                else ''))
+
+    def _declare_parameters(self) -> dict[str, Any]:
+        """Declare every parameter of :data:`PARAMETERS`; a bad value is a RecordingError of
+        one line naming the parameter and the form it must have (main: exit status 2)."""
+        values: dict[str, Any] = {}
+        for spec in PARAMETERS:
+            given = self._parameter_overrides.get(spec.name)
+            try:
+                value = self.declare_parameter(spec.name, spec.default, _descriptor(
+                    spec.description, spec.kind, **spec.ranges)).value
+            except (ParameterException, TypeError, ValueError) as err:
+                raise RecordingError(describe_bad_parameter(spec, given, None)) from err
+            if value is None or not spec.check(value):
+                raise RecordingError(describe_bad_parameter(spec, given, value))
+            values[spec.name] = value
+        return values
 
     # -- subscriptions -----------------------------------------------------------------------
 
@@ -475,10 +664,81 @@ class RecorderNode(Node):
             waits_from = max(now, source_ns or 0)
         else:
             now = waits_from = time.monotonic_ns()
+        # Arrival.log_time_ns is the recorder's clock at receipt; the time written is chosen
+        # by _log_time when the message is written.
         arrival = self.inspector.arrival(
             topic, type_name, raw, log_time_ns=self.get_clock().now().nanoseconds,
             arrival_ns=waits_from, source_ns=source_ns)
+        if arrival.stamp_ns is not None and topic in interfaces.TOPICS_BY_NAME:
+            if self._newest_stamp is None or arrival.stamp_ns > self._newest_stamp:
+                self._newest_stamp = arrival.stamp_ns
+            if topic == self.splitter.reward_topic and arrival.source_ns is not None:
+                self._note_reward(arrival.source_ns, arrival.stamp_ns)
         self._apply(self.splitter.push(arrival, now))
+
+    def _note_reward(self, source_ns: int, stamp_ns: int) -> None:
+        """Keep the /reward's (source timestamp, stamp): a command's log time (_log_time)."""
+        sources = self._reward_source
+        if sources and source_ns < sources[-1]:
+            i = bisect.bisect_right(sources, source_ns)
+        else:
+            i = len(sources)
+        sources.insert(i, source_ns)
+        self._reward_stamp.insert(i, stamp_ns)
+        if len(sources) >= REWARD_HISTORY_PRUNE:
+            # Keep everything published within REWARD_HISTORY_NS of the newest, and the entry
+            # before that (the step of a command published just after it).
+            cut = bisect.bisect_left(sources, sources[-1] - REWARD_HISTORY_NS) - 1
+            if cut > 0:
+                del sources[:cut]
+                del self._reward_stamp[:cut]
+
+    def _log_time(self, number: int, a: Arrival) -> tuple[int, str]:
+        """The bag (log) time of a message written into bag ``number``, and its source.
+
+        The contract of the module docstring ("Bag time"): with ``log_time:=receipt`` the
+        recorder's clock at receipt; otherwise the header stamp, /clock's time, an episode
+        event's stamp, else the stamp of the newest /reward published before the message
+        (the step a command answers), else the newest stamp received, else the receipt time.
+        """
+        if self.log_time_mode == LOG_TIME_RECEIPT:
+            return a.log_time_ns, FROM_RECEIPT
+        if a.stamp_ns is not None:
+            return a.stamp_ns, FROM_CLOCK if a.stamp_from_clock else FROM_HEADER
+        event = a.event
+        if (event is not None and event.stamp_ns is not None and event.episode is not None
+                and event.episode == self._bag_sim_episode.get(number)):
+            return event.stamp_ns, FROM_EVENT
+        if a.source_ns is not None:
+            i = bisect.bisect_right(self._reward_source, a.source_ns) - 1
+            if i >= 0:
+                return self._reward_stamp[i], FROM_STEP
+        if self._newest_stamp is not None:
+            return self._newest_stamp, FROM_NEWEST
+        return a.log_time_ns, FROM_RECEIPT
+
+    def _check_divergence(self, number: int, a: Arrival) -> None:
+        """Count (per bag) and warn about a stamp far from the recorder's clock at receipt."""
+        if a.stamp_ns is None or not self._checks_divergence:
+            return
+        stats = self._divergence.setdefault(number, [0, 0, 0])
+        gap = a.log_time_ns - a.stamp_ns  # > 0: received after its stamp (the recorder lags)
+        stats[0] += 1
+        stats[2] = max(stats[2], abs(gap))
+        self.max_divergence_ns = max(self.max_divergence_ns, abs(gap))
+        if abs(gap) <= self.divergence_ns:
+            return
+        stats[1] += 1
+        self.diverged += 1
+        clock = 'sim time, /clock' if self._uses_sim_time else 'wall time'
+        written = ('written at its stamp' if self.log_time_mode == LOG_TIME_STAMP
+                   else 'written at the receipt time (log_time:=receipt)')
+        self.get_logger().warning(
+            f'{a.topic}: received {gap / 1e9:+.3f} s from its stamp {a.stamp_ns} ns on the '
+            f"recorder's clock ({clock}), beyond stamp_divergence_s "
+            f'{self.divergence_ns / 1e9:g}: the recorder lags the graph, or the publisher '
+            f'stamps in another time base; {written}; {self.diverged} such message(s) so far',
+            throttle_duration_sec=DIVERGENCE_WARN_PERIOD_S)
 
     def _apply(self, actions: Sequence[Action]) -> None:
         for action in actions:
@@ -496,6 +756,8 @@ class RecorderNode(Node):
                   'partial': str(action.partial).lower()}
         if self.domain:
             custom['domain'] = self.domain
+        custom['log_time'] = self.log_time_mode
+        self._bag_sim_episode[action.number] = action.sim_episode
         try:
             self._writers[action.number] = EpisodeBagWriter(
                 path, [self._topic_info(t) for t in self._types], flush=self.flush_policy,
@@ -516,21 +778,31 @@ class RecorderNode(Node):
             self.get_logger().error(f'no open bag for episode {action.number}: dropped a '
                                     f'{arrival.topic} message', throttle_duration_sec=5.0)
             return
+        log_time_ns, source = self._log_time(action.number, arrival)
         try:
             if not writer.has_topic(arrival.topic):
                 writer.add_topic(self._topic_info(arrival.topic))
-            writer.write(arrival.topic, arrival.type_name, arrival.log_time_ns, arrival.raw)
+            writer.write(arrival.topic, arrival.type_name, log_time_ns, arrival.raw)
         except (RecordingError, OSError) as err:
             self.errors['write_failed'] += 1
             self.get_logger().error(f'writing {arrival.topic} to episode {action.number} '
                                     f'failed: {err}', throttle_duration_sec=5.0)
             return
         self.written[arrival.topic] += 1
+        self.log_time_sources[source] += 1
+        self._check_divergence(action.number, arrival)
 
     def _close(self, action: CloseEpisode) -> None:
         writer = self._writers.pop(action.number, None)
+        self._bag_sim_episode.pop(action.number, None)
+        checked, diverged, worst = self._divergence.pop(action.number, (0, 0, 0))
         if writer is None:
             return
+        writer.update_custom_data({
+            'stamp_divergence_checked': str(checked),
+            'stamp_divergence_count': str(diverged),
+            'stamp_divergence_max_ns': str(worst),
+            'stamp_divergence_threshold_ns': str(self.divergence_ns)})
         try:
             info = writer.close()
             record = EpisodeRecord.from_close(action.summary, info, self.run.run_dir)
@@ -544,7 +816,10 @@ class RecorderNode(Node):
         self.get_logger().info(
             f'episode {s.number} closed: {record.message_count} messages, steps {s.steps}, '
             f'return {s.return_}, end {s.end_reason}'
-            + (f', {s.late_messages} late' if s.late_messages else ''))
+            + (f', {s.late_messages} late' if s.late_messages else '')
+            + f'; bag time {self.log_time_mode}: {diverged} of {checked} stamp(s) checked '
+            f"more than {self.divergence_ns / 1e9:g} s from the recorder's clock at receipt "
+            f'(max {worst / 1e9:.3f} s)')
 
     def _clock_now(self, topic: str, source_ns: int | None) -> int:
         """The splitter's clock with source timestamps: how far every dense topic has come.
@@ -634,6 +909,10 @@ class RecorderNode(Node):
         for topic in sorted(self.received):
             log.info(f'{topic}: received {self.received[topic]}, '
                      f'written {self.written[topic]}')
+        log.info(f'bag time ({self.log_time_mode}) from: {dict(self.log_time_sources)}; '
+                 f'{self.diverged} stamp(s) more than {self.divergence_ns / 1e9:g} s from the '
+                 f"recorder's clock at receipt (max {self.max_divergence_ns / 1e9:.3f} s"
+                 + ('' if self._checks_divergence else '; not compared: wall clock') + ')')
         rejects = dict(self.inspector.rejects)
         if rejects or self.errors:
             log.warning(f'rejected for splitting: {rejects}; errors: {dict(self.errors)}')
@@ -726,8 +1005,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     rclpy.init(args=full_argv, signal_handler_options=SignalHandlerOptions.NO)
     try:
         node = RecorderNode()
-    except RecordingError as err:
-        print(f'{NODE_NAME}: {err}', file=sys.stderr)
+    except IdrrlError as err:  # RecordingError, ConfigError (unknown parameter names)
+        text = str(err)
+        print(text if text.startswith(f'{NODE_NAME}:') else f'{NODE_NAME}: {text}',
+              file=sys.stderr)
         rclpy.try_shutdown()
         return 2
     if args.duration_s is not None:

@@ -144,9 +144,13 @@ def test_two_episodes_become_two_bags_with_exact_counts(context: Context,
         meta = yaml.safe_load((bag / 'metadata.yaml').read_text())
         assert meta['rosbag2_bagfile_information']['version'] == 9
         # The domain parameter marks the bags (the reel reads the task from it).
+        # The recorder runs on wall time here (no use_sim_time): its clock is not compared
+        # with the sim-time stamps (nothing checked, nothing counted).
         assert meta['rosbag2_bagfile_information']['custom_data'] == {
             'run_id': 't1', 'episode': str(record.number), 'sim_episode': str(sim_episode),
-            'partial': 'false', 'domain': 'arm-code'}
+            'partial': 'false', 'domain': 'arm-code', 'log_time': 'stamp',
+            'stamp_divergence_checked': '0', 'stamp_divergence_count': '0',
+            'stamp_divergence_max_ns': '0', 'stamp_divergence_threshold_ns': '1000000000'}
         log_times: dict[str, list[int]] = defaultdict(list)
         stamps: dict[str, list[int]] = defaultdict(list)
         with RosbagsReader(bag) as reader:
@@ -156,6 +160,17 @@ def test_two_episodes_become_two_bags_with_exact_counts(context: Context,
                 log_times[conn.topic].append(log_time)
                 if conn.topic in STAMPED:
                     stamps[conn.topic].append(rec.header_stamp_ns(raw))
+                elif conn.topic == ifc.CLOCK:
+                    stamps[conn.topic].append(rec.clock_time_ns(raw))
+        # Bag time is sim time, though the recorder's clock is wall time: each stamped
+        # message at its stamp, /clock at its time, the events at the stamps they name, and
+        # each command at the stamp of the state it answers (all but the last).
+        state_stamps = [record.start_ns + k * STEP_NS for k in range(steps + 1)]
+        for topic in (*STAMPED, ifc.CLOCK):
+            assert log_times[topic] == stamps[topic] == state_stamps, topic
+        assert log_times[ifc.COMMANDS] == state_stamps[:-1]
+        assert log_times[ifc.EPISODE_EVENTS] == [record.start_ns, record.end_ns]
+        assert (record.bag_start_ns, record.bag_end_ns) == (record.start_ns, record.end_ns)
         assert qos[ifc.EPISODE_EVENTS][0].durability.name == 'TRANSIENT_LOCAL'
         assert qos[ifc.CLOCK][0].reliability.name == 'BEST_EFFORT'
         for topic, times in log_times.items():
