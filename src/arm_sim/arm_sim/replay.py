@@ -8,12 +8,17 @@ Inputs (:func:`expand_inputs`, :func:`open_bag`)
     project records, or SQLite; anything ``rosbags`` reads, metadata versions up to 9) or a
     single ``.mcap`` / ``.db3`` file. A recorder *run* directory (one holding ``index.json``,
     see :mod:`arm_sim.recording`) stands for its episode bags in index order. A bag whose
-    writer did not close it (no ``metadata.yaml``) is refused, naming
-    :func:`arm_sim.recording.salvage`. Metadata and QoS are read with ``rosbags``; the
-    messages of MCAP storage with the ``mcap`` reader (CRCs checked; it opens a file in about
-    a millisecond, which matters between two bags), other storage with ``rosbags``. Messages are
-    the CDR bytes stored in the bag and are published as they are: nothing is decoded or
-    re-encoded. A corrupt chunk is found when playback reaches it (:class:`ReplayError`).
+    writer did not close it (no ``metadata.yaml``) is refused, naming ``idrrl-bag recover``.
+    Of a run directory, the episodes that cannot be played are skipped, each with a
+    :class:`SkippedEpisode` saying why (the caller prints them): an episode directory the
+    index does not list (its recorder did not close it), an indexed episode whose bag is
+    missing, and one whose bag does not open (truncated, corrupt). A run with no playable
+    episode is an error; a bag named on its own that does not open is an error too.
+    Metadata and QoS are read with ``rosbags``; the messages of MCAP storage with the
+    ``mcap`` reader (CRCs checked; it opens a file in about a millisecond, which matters
+    between two bags), other storage with ``rosbags``. Messages are the CDR bytes stored in
+    the bag and are published as they are: nothing is decoded or re-encoded. A corrupt chunk
+    is found when playback reaches it (:class:`ReplayError`).
 
 Timeline (:func:`make_plan`)
     The bags play one after another on one timeline: bag ``i`` occupies the positions
@@ -171,13 +176,36 @@ class BagSource:
         return self.end_ns - self.start_ns
 
 
-def expand_inputs(paths: Iterable[str | Path]) -> list[Path]:
-    """The bags named by ``paths``: a run directory (``index.json``) becomes its episode bags.
+@dataclass(frozen=True)
+class SkippedEpisode:
+    """An episode of a run directory that is not played, and why."""
 
-    Raises:
-        ReplayError: A path does not exist, or a run index is unreadable.
-    """
-    out: list[Path] = []
+    run_dir: Path
+    number: int | None
+    path: Path
+    reason: str
+
+    def describe(self) -> str:
+        which = f'episode {self.number}' if self.number is not None else 'a bag'
+        return f'skipped {which} of run {self.run_dir} ({self.path}): {self.reason}'
+
+
+class _Input(NamedTuple):
+    path: Path
+    run_dir: Path | None
+    number: int | None
+
+
+def _unindexed_reason(path: Path) -> str:
+    if (path / METADATA_NAME).is_file():
+        return ('not in the run index (a recovered or copied bag?); name its directory to '
+                'play it')
+    return (f'not in the run index and no {METADATA_NAME}: its recorder did not close it; '
+            f'`idrrl-bag recover {path}` makes a playable bag of what it holds')
+
+
+def _expand(paths: Iterable[str | Path], skipped: list[SkippedEpisode]) -> list[_Input]:
+    out: list[_Input] = []
     for raw in paths:
         path = Path(raw)
         if not path.exists():
@@ -189,16 +217,45 @@ def expand_inputs(paths: Iterable[str | Path]) -> list[Path]:
             except RunIndexError as err:
                 msg = f'run directory {path} has an unusable index: {err}'
                 raise ReplayError(msg) from err
+            found: list[tuple[int, _Input | SkippedEpisode]] = []
+            for e in index.episodes:
+                bag = index.run_dir / e.path
+                if bag.exists():
+                    found.append((e.number, _Input(bag, path, e.number)))
+                else:
+                    found.append((e.number, SkippedEpisode(
+                        path, e.number, bag, 'its bag is missing (listed in the run index)')))
+            for bag in index.unindexed():
+                found.append((int(bag.name), SkippedEpisode(path, int(bag.name), bag,
+                                                            _unindexed_reason(bag))))
+            # Index order for the played ones; the skipped ones are reported in number order.
+            out += [item for _, item in found if isinstance(item, _Input)]
+            skipped += sorted((item for _, item in found if isinstance(item, SkippedEpisode)),
+                              key=lambda s: s.number if s.number is not None else -1)
             if not index.episodes:
-                msg = f'run directory {path} has no closed episode in {INDEX_NAME}'
+                msg = (f'run directory {path} has no closed episode in {INDEX_NAME}'
+                       + ''.join(f'; {s.describe()}' for s in skipped if s.run_dir == path))
                 raise ReplayError(msg)
-            out += [index.run_dir / e.path for e in index.episodes]
         else:
-            out.append(path)
-    if not out:
+            out.append(_Input(path, None, None))
+    if not out and not skipped:
         msg = 'no bag given'
         raise ReplayError(msg)
     return out
+
+
+def expand_inputs(paths: Iterable[str | Path],
+                  skipped: list[SkippedEpisode] | None = None) -> list[Path]:
+    """The bags named by ``paths``: a run directory (``index.json``) becomes its episode bags.
+
+    Episodes of a run that are not played (see the module docstring) are appended to
+    ``skipped`` when it is given.
+
+    Raises:
+        ReplayError: A path does not exist, or a run index is unreadable or lists nothing.
+    """
+    sink: list[SkippedEpisode] = [] if skipped is None else skipped
+    return [item.path for item in _expand(paths, sink)]
 
 
 def _reader(path: Path) -> Any:
@@ -215,7 +272,7 @@ def open_bag(path: str | Path) -> BagSource:
         raise ReplayError(msg)
     if path.is_dir() and not (path / METADATA_NAME).is_file():
         msg = (f'{path} is not a closed bag: it has no {METADATA_NAME} (a recorder that did '
-               'not close it? arm_sim.recording.salvage recovers what it holds)')
+               f'not close it? `idrrl-bag recover {path}` salvages what it holds)')
         raise ReplayError(msg)
     if path.is_file() and path.suffix not in _BAG_FILE_SUFFIXES:
         msg = (f'{path} is not a bag: expected a bag directory, a run directory or a '
@@ -262,9 +319,33 @@ def _mcap_files(path: Path) -> tuple[Path, ...]:
         raise ReplayError(msg) from err
 
 
-def open_bags(paths: Iterable[str | Path]) -> list[BagSource]:
-    """:func:`expand_inputs` then :func:`open_bag` for each."""
-    return [open_bag(p) for p in expand_inputs(paths)]
+def open_bags(paths: Iterable[str | Path],
+              skipped: list[SkippedEpisode] | None = None) -> list[BagSource]:
+    """:func:`expand_inputs` then :func:`open_bag` for each.
+
+    An episode of a run directory whose bag does not open is skipped (appended to
+    ``skipped``, with the reason); a bag named on its own that does not open raises, and so
+    does a run directory none of whose episodes opens.
+    """
+    sink: list[SkippedEpisode] = [] if skipped is None else skipped
+    first = len(sink)
+    sources: list[BagSource] = []
+    runs: set[Path] = set()
+    for item in _expand(paths, sink):
+        if item.run_dir is None:
+            sources.append(open_bag(item.path))
+            continue
+        runs.add(item.run_dir)
+        try:
+            sources.append(open_bag(item.path))
+        except ReplayError as err:
+            sink.append(SkippedEpisode(item.run_dir, item.number, item.path, str(err)))
+    sink[first:] = sorted(sink[first:], key=lambda s: (str(s.run_dir), s.number or -1))
+    if not sources:
+        why = '; '.join(s.describe() for s in sink[first:])
+        msg = f'nothing to play: no episode of {", ".join(map(str, sorted(runs)))} opens: {why}'
+        raise ReplayError(msg)
+    return sources
 
 
 # --------------------------------------------------------------------------------------------

@@ -25,6 +25,15 @@ or ``toggle`` toggles, ``pause``, ``resume``, ``quit``. Stdin is read only when 
 terminal of a background job (reading it would stop the process) and not with
 ``--disable-keyboard-controls``.
 
+Of a run directory, the episodes that cannot be played (not in the run index: a recorder
+that did not close them; a missing bag; a bag that does not open) are skipped, each named
+on stderr with the reason (``idrrl-replay: warning: skipped episode 3 ...``) before playing
+starts, and counted in the closing line.
+
+The node declares no parameters of its own: a ``-p name:=value`` it does not know (only
+rclpy's ``use_sim_time`` is) is an error, as is a bad value of ``use_sim_time`` or malformed
+ROS arguments: one line on stderr, exit status 2.
+
 Ends: after the last message (or never, with ``--loop``), on ``quit``, or on Ctrl-C (clean:
 the node is destroyed, exit status 0). Before exiting it waits up to
 :data:`ACK_TIMEOUT_S` for reliable subscribers to acknowledge what was published. Exit status:
@@ -47,7 +56,7 @@ from typing import IO, Any
 import rclpy
 from rclpy.context import Context
 from rclpy.duration import Duration
-from rclpy.exceptions import ROSInterruptException
+from rclpy.exceptions import ParameterException, ROSInterruptException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -64,10 +73,13 @@ from arm_sim.replay import (
     ReplayOptions,
     ReplayPlan,
     ReplayQos,
+    SkippedEpisode,
     make_plan,
     open_bags,
 )
 from idrrl_common.dds import default_to_localhost
+from idrrl_common.errors import ConfigError
+from idrrl_common.params import check_parameter_names
 
 PROG = 'idrrl-replay'
 NODE_NAME = 'idrrl_replay'
@@ -105,7 +117,16 @@ class ReplayNode(Node):
     def __init__(self, plan: ReplayPlan, options: ReplayOptions, control: PlaybackControl, *,
                  context: Context | None = None, log: Callable[[str], None] | None = None
                  ) -> None:
-        super().__init__(NODE_NAME, context=context)
+        try:
+            super().__init__(NODE_NAME, context=context)
+        except ParameterException as err:  # e.g. -p use_sim_time:=maybe
+            msg = f'{NODE_NAME}: bad parameter value: {err}'
+            raise ConfigError(msg) from err
+        try:
+            check_parameter_names(self)  # it declares none: any -p but rclpy's is unknown
+        except BaseException:
+            super().destroy_node()
+            raise
         self._log = log or (lambda text: self.get_logger().info(text))
         self.control = control
         self._pubs: dict[str, Any] = {}
@@ -352,20 +373,35 @@ def describe_plan(plan: ReplayPlan, options: ReplayOptions) -> list[str]:
     return lines
 
 
+def _first_line(err: BaseException) -> str:
+    """rcl's message without its source location (``..., at /path/arguments.c:356``)."""
+    text = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+    return text.split(', at /')[0]
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Console-script entry point; ``argv`` excludes the program name (like argparse)."""
     full_argv = [sys.argv[0], *(sys.argv[1:] if argv is None else argv)]
-    args = build_parser().parse_args(remove_ros_args(full_argv)[1:])
+    try:
+        own_argv = remove_ros_args(full_argv)[1:]
+    except Exception as err:  # malformed --ros-args: rclpy's RCLInvalidROSArgsError
+        print(f'{PROG}: error: bad ROS arguments: {_first_line(err)}', file=sys.stderr)
+        return EXIT_BAD_INPUT
+    args = build_parser().parse_args(own_argv)
 
     def say(text: str) -> None:
         print(f'[{PROG}] {text}', flush=True)
 
+    skipped: list[SkippedEpisode] = []
     try:
         options = options_from_args(args)
-        plan = make_plan(open_bags(args.bags), options)
+        plan = make_plan(open_bags(args.bags, skipped), options)
     except ReplayError as err:
         print(f'{PROG}: error: {err}', file=sys.stderr)
         return EXIT_BAD_INPUT
+    finally:
+        for item in skipped:
+            print(f'{PROG}: warning: {item.describe()}', file=sys.stderr, flush=True)
     for line in describe_plan(plan, options):
         say(line)
     control = PlaybackControl(paused=options.start_paused)
@@ -375,14 +411,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     if options.start_paused:
         say('paused: press Enter (or call ~/resume) to start')
     default_to_localhost()   # before rclpy.init: DDS stays on loopback unless asked
-    rclpy.init(args=full_argv)
+    try:
+        rclpy.init(args=full_argv)
+    except Exception as err:  # malformed --ros-args (rclpy's RCLInvalidROSArgsError, ...)
+        print(f'{PROG}: error: bad ROS arguments: {_first_line(err)}', file=sys.stderr)
+        return EXIT_BAD_INPUT
     stats: PlaybackStats | None = None
     try:
         stats = play(plan, options, control=control,
                      wait_for_subscribers_s=args.wait_for_subscribers, log=say)
     except KeyboardInterrupt:  # during the setup, before playing
         say('interrupted')
-    except ReplayError as err:
+    except (ReplayError, ConfigError) as err:
         print(f'{PROG}: error: {err}', file=sys.stderr)
         return EXIT_BAD_INPUT
     except Exception as err:  # an rclpy failure while playing
@@ -394,7 +434,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         how = 'stopped' if stats.interrupted else 'done'
         say(f'{how}: {stats.messages} message(s) published'
             f'{f", {stats.loops} loop(s)" if options.loop else ""}'
-            f'{f", {stats.clock_ticks} clock tick(s)" if options.clock_hz else ""}')
+            f'{f", {stats.clock_ticks} clock tick(s)" if options.clock_hz else ""}'
+            f'{f", {len(skipped)} episode(s) skipped (see the warnings)" if skipped else ""}')
     return EXIT_OK
 
 

@@ -917,3 +917,182 @@ def test_a_topic_lagging_far_beyond_the_grace_period_is_still_attributed_exactly
         assert [truth[t] for t in commands_of(run, number)] == [number] * 5
     assert all(s.late_messages == 0 for s in run.closed.values())
     assert [run.closed[n].end_reason for n in range(3)] == ['fell'] * 3
+
+
+# -- recovery of a bag killed mid-episode (idrrl-bag recover) ---------------------------------
+
+def _kill_writer_mid_episode(bag: Path, count: int = 173, max_messages: int = 50) -> int:
+    """Run the writer child until it reports, SIGKILL it; returns the flushed count."""
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p))
+    proc = subprocess.Popen(
+        [sys.executable, '-c', _CHILD, str(bag), str(count), str(max_messages), str(10**12),
+         str(MS)], stdout=subprocess.PIPE, text=True, env=env)
+    try:
+        ready, _, _ = select.select([proc.stdout], [], [], 25.0)
+        assert ready, 'the writer process did not report'
+        written, flushed = map(int, proc.stdout.readline().split())
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.kill()
+        proc.wait(timeout=10)
+    assert proc.returncode == -signal.SIGKILL and written == count and 0 < flushed < count
+    return flushed
+
+
+def test_recover_after_sigkill_gives_a_closed_bag_every_reader_reads(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from mcap.reader import NonSeekingReader
+    from rosbags.highlevel import AnyReader
+
+    from arm_sim import bag_tool
+
+    index = rec.open_run(tmp_path, 'killed')
+    bag = index.run_dir / '00000'
+    flushed = _kill_writer_mid_episode(bag)
+    original = (bag / '00000_0.mcap').read_bytes()
+    with pytest.raises(Exception, match='magic|footer|metadata'):
+        RosbagsReader(bag).open()  # what kill -9 leaves: unreadable to rosbags
+
+    assert bag_tool.main(['recover', str(bag), '--min-age', '0']) == 0
+    out = capsys.readouterr().out
+    assert f'{flushed} message(s) recovered' in out and '00000.damaged' in out
+    # The damaged original is kept, byte for byte, beside the recovered bag.
+    assert (index.run_dir / '00000.damaged' / '00000_0.mcap').read_bytes() == original
+    with AnyReader([bag]) as reader:
+        texts = [reader.deserialize(raw, conn.msgtype).data
+                 for conn, _, raw in reader.messages()]
+    assert texts == [str(i) for i in range(flushed)]
+    with (bag / '00000_0.mcap').open('rb') as f:
+        seeking = make_reader(f)
+        summary = seeking.get_summary()
+        assert summary is not None and summary.statistics.message_count == flushed
+        assert len(list(seeking.iter_messages())) == flushed
+    with (bag / '00000_0.mcap').open('rb') as f:
+        assert len(list(NonSeekingReader(f, validate_crcs=True).iter_messages())) == flushed
+    meta = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    assert meta['message_count'] == flushed and meta['version'] == 9
+    assert meta['custom_data']['recovered_from'] == '00000.damaged'
+    assert meta['topics_with_message_count'][0]['message_count'] == flushed
+    # The run index now lists it as a recovered episode; the next episode number moves on.
+    again = rec.RunIndex.load(index.run_dir)
+    assert [(e.number, e.end_reason, e.message_count) for e in again.episodes] == [
+        (0, rec.END_REASON_RECOVERED, flushed)]
+    assert again.next_number() == 1
+    # A second recover finds nothing to do.
+    assert bag_tool.main(['recover', str(bag), '--min-age', '0']) == 0
+    assert 'nothing to recover' in capsys.readouterr().out
+
+
+def test_recover_refuses_to_overwrite_and_a_fresh_bag(tmp_path: Path,
+                                                      capsys: pytest.CaptureFixture[str]
+                                                      ) -> None:
+    from arm_sim import bag_tool
+
+    bag = tmp_path / 'b'
+    writer = write_sample_bag(bag, steps=30)
+    writer.abort()
+    before = (bag / 'b_0.mcap').read_bytes()
+    assert bag_tool.main(['recover', str(bag)]) == 2  # just written: a live recorder?
+    assert 'still writing' in capsys.readouterr().err
+    (tmp_path / 'b.damaged').mkdir()
+    assert bag_tool.main(['recover', str(bag), '--min-age', '0']) == 2
+    err = capsys.readouterr().err
+    assert 'b.damaged exists already' in err and len(err.strip().splitlines()) == 1
+    assert (bag / 'b_0.mcap').read_bytes() == before and not (bag / 'metadata.yaml').exists()
+    out = tmp_path / 'out'
+    assert bag_tool.main(['recover', str(bag), '--output', str(out), '--min-age', '0']) == 0
+    assert (bag / 'b_0.mcap').read_bytes() == before  # --output leaves the original alone
+    with RosbagsReader(out) as reader:
+        assert reader.message_count == writer.message_count
+
+
+def _flip_chunk(path: Path, which: int) -> tuple[int, int]:
+    """Flip bytes in the middle of chunk ``which``; returns its (start, end) log time."""
+    data = bytearray(path.read_bytes())
+    with path.open('rb') as f:
+        chunk = make_reader(f).get_summary().chunk_indexes[which]
+    mid = chunk.chunk_start_offset + chunk.chunk_length // 2
+    for k in range(6):
+        data[mid + k] ^= 0xA5
+    path.write_bytes(bytes(data))
+    return chunk.message_start_time, chunk.message_end_time
+
+
+def write_compressed_mcap(path: Path, compression: str, count: int = 300) -> None:
+    """A third-party style MCAP (foxglove writer, compressed chunks, no rosbag2 extras)."""
+    from mcap.writer import CompressionType
+    from mcap.writer import Writer as McapWriter
+
+    msgdef, _ = TS.generate_msgdef('std_msgs/msg/String', ros_version=2)
+    with path.open('wb') as f:
+        w = McapWriter(f, chunk_size=2000, compression=CompressionType[compression.upper()])
+        w.start(profile='ros2', library='third party')
+        sid = w.register_schema('std_msgs/msg/String', 'ros2msg', msgdef.encode())
+        cid = w.register_channel('/chatter', 'cdr', sid)
+        for i in range(count):
+            w.add_message(cid, log_time=1000 + 10 * i, publish_time=1000 + 10 * i,
+                          data=string_cdr(f'hello {i} ' * 5), sequence=i)
+        w.finish()
+
+
+@pytest.mark.parametrize('compression', ['zstd', 'lz4', 'none'])
+def test_salvage_and_recover_skip_a_damaged_chunk_and_count_what_it_lost(
+        tmp_path: Path, compression: str, capsys: pytest.CaptureFixture[str]) -> None:
+    from arm_sim import bag_tool
+
+    path = tmp_path / 'x.mcap'
+    if compression == 'none':  # our own writer: uncompressed chunks with CRCs
+        with EpisodeBagWriter(tmp_path / 'own', flush=FlushPolicy(max_messages=20,
+                                                                  fsync=False)) as writer:
+            for i in range(300):
+                writer.write('/chatter', 'std_msgs/msg/String', 1000 + 10 * i,
+                             string_cdr(f'hello {i} ' * 5))
+        os.replace(tmp_path / 'own' / 'own_0.mcap', path)
+    else:
+        write_compressed_mcap(path, compression)
+    start, end = _flip_chunk(path, 2)
+    lost = (end - start) // 10 + 1
+    seen: list[str] = []
+    report = rec.salvage(path, on_message=lambda t, ty, s, d: seen.append(
+        TS.deserialize_cdr(d, ty).data))
+    assert not report.complete and report.stopped_by is None  # read to the footer
+    assert [(d.start_ns, d.end_ns, d.message_count) for d in report.damaged] == [
+        (start, end, lost)]
+    assert report.message_count == 300 - lost == len(seen)
+    assert seen == [f'hello {i} ' * 5 for i in range(300) if not start <= 1000 + 10 * i <= end]
+    out = tmp_path / 'fixed.mcap'
+    assert bag_tool.main(['recover', str(path), '-o', str(out), '--min-age', '0']) == 0
+    assert f'{lost} message(s) lost' in capsys.readouterr().out
+    again = rec.salvage(out)
+    assert again.complete and again.message_count == 300 - lost
+
+
+def test_chunk_data_bounds_what_a_corrupt_size_can_allocate() -> None:
+    import zstandard
+
+    payload = b'x' * 10_000
+    assert rec.chunk_data('zstd', zstandard.compress(payload), len(payload), 0) == payload
+    with pytest.raises(rec.DamagedChunkError, match='claims'):
+        rec.chunk_data('', payload, 2**62, 0)
+    with pytest.raises(rec.DamagedChunkError, match='header says'):  # more than claimed
+        rec.chunk_data('zstd', zstandard.compress(payload), 100, 0)
+    with pytest.raises(rec.DamagedChunkError, match='more than lz4 can expand'):
+        rec.chunk_data('lz4', b'\x04"M\x18' + b'\x00' * 20, 10**8, 0)
+    with pytest.raises(rec.DamagedChunkError, match='does not decompress'):
+        rec.chunk_data('lz4', b'\x04"M\x18' + b'\xff' * 20, 100, 0)
+    with pytest.raises(rec.DamagedChunkError, match='unsupported chunk compression'):
+        rec.chunk_data('brotli', payload, len(payload), 0)
+
+
+def test_custom_data_added_before_closing_is_in_the_metadata(tmp_path: Path) -> None:
+    from arm_sim.recording import EpisodeBagWriter, RecordingError
+
+    bag = tmp_path / 'ep'
+    writer = EpisodeBagWriter(bag, custom_data={'domain': 'arm'})
+    writer.update_custom_data({'stamp_divergence_count': 3})
+    writer.close()
+    meta = yaml.safe_load((bag / 'metadata.yaml').read_text())
+    custom = meta['rosbag2_bagfile_information']['custom_data']
+    assert custom == {'domain': 'arm', 'stamp_divergence_count': '3'}
+    with pytest.raises(RecordingError, match='closed'):
+        writer.update_custom_data({'x': 'y'})

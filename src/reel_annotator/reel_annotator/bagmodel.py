@@ -10,7 +10,13 @@ What can be opened (:func:`open_path`)
       directories without ``index.json`` is a run of unindexed episodes only;
     * an **episode bag directory** (rosbag2: ``metadata.yaml`` and ``*.mcap``; several files of
       a split bag are merged into one timeline) -> :class:`EpisodeBag`;
-    * a single **.mcap file** -> :class:`EpisodeBag`.
+    * a single **.mcap file** -> :class:`EpisodeBag`;
+    * a **sqlite3** rosbag2 bag (``metadata.yaml`` with storage ``sqlite3`` and ``*.db3``
+      files, or a single ``.db3`` file) -> :class:`EpisodeBag` (``storage == 'sqlite3'``):
+      ``rosbags`` opens it (metadata, connections, message definitions); the timeline is one
+      query of log time and row id per file (no message data), a message is one query by row
+      id. The database is opened read-only and immutable (no ``-shm``/``-wal`` file is made).
+      Compressed sqlite3 bags are refused with a message saying so.
 
     Anything else (missing, empty, not a bag, corrupt) raises :class:`BagOpenError` naming the
     path and what is wrong.
@@ -37,6 +43,19 @@ Truncated or unindexed files (salvage)
     ``warnings`` says how far the read got. The same linear read serves a complete file
     without usable message indexes (``salvaged`` False, with a warning).
 
+Damaged chunks
+    Every chunk is read and checked at open (``verify_chunks=True``, the default: its CRC,
+    and the decompression of a zstd/lz4 chunk, bounded in size). A damaged chunk -- one of
+    our uncompressed chunks failing its CRC, a compressed one with flipped bytes -- is left
+    out: the bag opens with the readable chunks, :attr:`EpisodeBag.damaged` lists each
+    damaged chunk (:class:`arm_sim.recording.DamagedChunk`: byte offset, log-time range,
+    messages lost, why) and ``warnings`` names it. Seeking into its range shows the last
+    readable message before it. The linear read (salvage) skips a damaged chunk the same way
+    and goes on with the next record (counting its messages from the message indexes that
+    follow it). A chunk found damaged only later (``verify_chunks=False``, or the file changed
+    after the open) gives a :class:`DecodedMessage` with ``msg=None`` and ``error`` set.
+    Errors: only those of :mod:`reel_annotator.errors` (``BAG_MODEL_ERRORS``).
+
 Decoding on demand
     :meth:`EpisodeBag.message` reads one message's chunk (an LRU cache of decompressed chunks,
     bounded in bytes) and decodes its CDR with the rosbags ROS2_JAZZY typestore. A type the
@@ -54,7 +73,8 @@ API (the contract shared with the GUI; deviations from the first draft are marke
     class BagOpenError(ReelError)
     TopicTrack(name, type_name, qos_yaml, stamps_ns)     .count, .qos_profiles() *added*
     EpisodeBag: path, run_id, episode, start_ns, end_ns, tracks, salvaged, warnings,
-                mcap_paths *added*, message_count *added*, duration_ns *added*
+                mcap_paths *added*, message_count *added*, duration_ns *added*,
+                damaged *added*, storage *added* ('mcap' or 'sqlite3')
         message(topic, index) -> DecodedMessage
         latest_at(topic, t_ns) -> DecodedMessage | None   (last message with stamp <= t_ns)
         index_at(topic, t_ns) -> int   *added* (index of latest_at, -1 if none)
@@ -84,31 +104,33 @@ import contextlib
 import io
 import math
 import os
+import sqlite3
 import struct
 import threading
-import zlib
 from collections import OrderedDict
 from collections.abc import Iterator
-from dataclasses import dataclass, fields, is_dataclass
+from dataclasses import dataclass, field, fields, is_dataclass
 from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
 import yaml
 from mcap.data_stream import ReadDataStream
-from mcap.exceptions import McapError
 from mcap.opcode import Opcode
 from mcap.reader import SeekingReader
-from mcap.records import Channel, Chunk, Footer, Header, Message, Schema
+from mcap.records import Channel, Chunk, Footer, Header, Message, MessageIndex, Schema
 from mcap.stream_reader import StreamReader
 
 from arm_sim import interfaces
 from arm_sim.recording import (
     INDEX_NAME,
     METADATA_NAME,
+    DamagedChunk,
+    DamagedChunkError,
     RecordingError,
     RunIndex,
     check_run_id,
+    chunk_data,
     default_typestore,
 )
 from reel_annotator.errors import BagOpenError, BagReadError, UnknownTopicError
@@ -125,6 +147,8 @@ __all__ = [
 
 MCAP_MAGIC = b'\x89MCAP0\r\n'
 MCAP_SUFFIX = '.mcap'
+SQLITE_SUFFIX = '.db3'
+_SQLITE_BLOCK = -2  # _Block.offset of the messages of a sqlite3 file (offsets are row ids)
 DEFAULT_MESSAGE_CACHE = 256
 DEFAULT_CHUNK_CACHE_BYTES = 64 * 2**20
 DEFAULT_SERIES_LIMIT = 500_000
@@ -264,6 +288,7 @@ class _FileIndex:
     warnings: list[str]
     stats_start_ns: int | None = None
     stats_end_ns: int | None = None
+    damaged: list[DamagedChunk] = field(default_factory=list)
 
 
 @dataclass(frozen=True)
@@ -311,9 +336,30 @@ def _pread(handle: IO[bytes], length: int, offset: int) -> bytes:
     return handle.read(length)
 
 
+def _verify_chunk(handle: IO[bytes], offset: int, length: int) -> str | None:
+    """None if the chunk record at ``offset`` reads, decompresses and matches its CRC; else
+    why not."""
+    try:
+        record = _pread(handle, length, offset)
+        if len(record) != length or not record or record[0] != Opcode.CHUNK:
+            return 'no chunk record where the chunk index points'
+        chunk = Chunk.read(ReadDataStream(io.BytesIO(record[_RECORD_PREFIX.size:])))
+        chunk_data(chunk.compression, chunk.data, chunk.uncompressed_size,
+                   chunk.uncompressed_crc)
+    except DamagedChunkError as err:
+        return str(err)
+    except Exception as err:  # a broken chunk header raises anything from mcap's parser
+        return f'its header does not parse: {type(err).__name__}: {err}'
+    return None
+
+
 def _index_from_summary(handle: IO[bytes], file_no: int, blocks: list[_Block],
-                        size: int) -> _FileIndex:
-    """Index a complete file from its summary and message indexes (nothing decoded)."""
+                        size: int, verify: bool = True) -> _FileIndex:
+    """Index a complete file from its summary and message indexes (nothing decoded).
+
+    With ``verify`` every chunk is read and checked (CRC, decompression) first; the messages
+    of a damaged chunk are left out of the index and the chunk is listed in ``damaged``.
+    """
     try:
         handle.seek(0)  # SeekingReader checks the leading magic where the handle stands
         summary = SeekingReader(handle).get_summary()
@@ -329,6 +375,7 @@ def _index_from_summary(handle: IO[bytes], file_no: int, blocks: list[_Block],
         raise _NeedLinearScan('it has no chunk index')
     pieces: dict[int, _Pieces] = {cid: _Pieces() for cid in channels}
     total = 0
+    damaged: list[DamagedChunk] = []
     for ci in summary.chunk_indexes:
         if not ci.message_index_offsets:
             if expected is None:
@@ -340,14 +387,23 @@ def _index_from_summary(handle: IO[bytes], file_no: int, blocks: list[_Block],
         if start + ci.message_index_length > size:
             raise _NeedLinearScan(f'the message index of the chunk at {ci.chunk_start_offset} '
                                   'lies past the end of the file')
+        buf = _pread(handle, ci.message_index_length, start)
+        why = _verify_chunk(handle, ci.chunk_start_offset, ci.chunk_length) if verify else None
+        if why is not None:
+            lost = _parse_message_indexes(buf, -1, {cid: _Pieces() for cid in channels})
+            total += lost
+            damaged.append(DamagedChunk(ci.chunk_start_offset, ci.message_start_time,
+                                        ci.message_end_time, lost, why))
+            continue
         block = len(blocks)
         blocks.append(_Block(file_no, ci.chunk_start_offset, ci.chunk_length))
-        buf = _pread(handle, ci.message_index_length, start)
         total += _parse_message_indexes(buf, block, pieces)
     if expected is not None and total != expected:
         raise _NeedLinearScan(f'its message indexes list {total} messages but its statistics '
                               f'{expected}')
     parts = {cid: p.finish() for cid, p in pieces.items()}
+    if damaged:  # the statistics' range includes what was lost: the tracks give the range
+        return _FileIndex(channels, parts, True, [], None, None, damaged)
     return _FileIndex(channels, parts, True, [],
                       stats.message_start_time if stats and expected else None,
                       stats.message_end_time if stats and expected else None)
@@ -404,31 +460,11 @@ def _parse_message_indexes(buf: bytes, block: int, pieces: dict[int, _Pieces]) -
 
 def _chunk_records(chunk: Chunk) -> bytes:
     """The uncompressed records of a chunk, CRC-checked (BagReadError if not usable)."""
-    data = chunk.data
-    if chunk.compression == 'zstd':
-        try:
-            import zstandard
-        except ImportError as err:
-            msg = 'the bag has zstd-compressed chunks but the zstandard module is missing'
-            raise BagReadError(msg) from err
-        data = zstandard.decompress(data, chunk.uncompressed_size)
-    elif chunk.compression == 'lz4':
-        try:
-            import lz4.frame
-        except ImportError as err:
-            msg = 'the bag has lz4-compressed chunks but the lz4 module is missing'
-            raise BagReadError(msg) from err
-        data = lz4.frame.decompress(data)
-    elif chunk.compression:
-        msg = f'unsupported chunk compression {chunk.compression!r}'
-        raise BagReadError(msg)
-    if len(data) != chunk.uncompressed_size:
-        msg = (f'chunk holds {len(data)} bytes, its header says {chunk.uncompressed_size}')
-        raise BagReadError(msg)
-    if chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
-        msg = f'chunk CRC mismatch (stored {chunk.uncompressed_crc:#010x})'
-        raise BagReadError(msg)
-    return data
+    try:
+        return chunk_data(chunk.compression, chunk.data, chunk.uncompressed_size,
+                          chunk.uncompressed_crc)
+    except DamagedChunkError as err:
+        raise BagReadError(str(err)) from err
 
 
 def _walk_chunk(data: bytes, block: int, channels: dict[int, _ChannelMeta],
@@ -471,17 +507,27 @@ def _index_by_scan(handle: IO[bytes], file_no: int, blocks: list[_Block],
     good_end = 0
     records = reader.records
     position = handle.tell()
+    damaged: list[DamagedChunk] = []
+    last_damaged = False
     while True:
         try:
             record = next(records)
         except StopIteration:
             complete = footer_seen
             break
-        except (McapError, EOFError, struct.error, ValueError, UnicodeDecodeError,
-                MemoryError) as err:
+        except Exception as err:  # a cut or broken record ends the read (McapError, ...)
             stopped = f'{type(err).__name__}: {err}' if str(err) else type(err).__name__
             break
         start, position = position, handle.tell()
+        if isinstance(record, MessageIndex):
+            if last_damaged:  # the index of a damaged chunk: count what it held
+                old = damaged[-1]
+                damaged[-1] = DamagedChunk(old.offset, old.start_ns, old.end_ns,
+                                           (old.message_count or 0) + len(record.records),
+                                           old.reason)
+            good_end = position
+            continue
+        last_damaged = False
         if isinstance(record, Header):
             pass
         elif isinstance(record, Schema):
@@ -489,23 +535,24 @@ def _index_by_scan(handle: IO[bytes], file_no: int, blocks: list[_Block],
         elif isinstance(record, Channel):
             channels[record.id] = _channel_meta(record, schemas)
         elif isinstance(record, Chunk):
-            try:
-                data = _chunk_records(record)
-            except BagReadError as err:
-                stopped = f'chunk at byte {start}: {err}'
-                break
-            block = len(blocks)
-            blocks.append(_Block(file_no, start, position - start))
-            # Messages of a chunk are kept only if the whole chunk parses.
+            # Messages of a chunk are kept only if the whole chunk parses; a damaged chunk
+            # is skipped (its record framing is intact: the next record is where it says).
             chunk_found: dict[int, list[tuple[int, int]]] = {}
             chunk_blocks: dict[int, list[int]] = {}
+            block = len(blocks)
+            blocks.append(_Block(file_no, start, position - start))
             try:
+                data = _chunk_records(record)
                 _walk_chunk(data, block, channels, schemas, chunk_found, chunk_blocks)
-            except (BagReadError, McapError, EOFError, struct.error, ValueError,
-                    UnicodeDecodeError) as err:
+            except Exception as err:  # BagReadError, or anything from a broken inner record
                 blocks.pop()
-                stopped = f'chunk at byte {start}: {err}'
-                break
+                why = str(err) if isinstance(err, BagReadError) else (
+                    f'its records do not parse: {type(err).__name__}: {err}')
+                damaged.append(DamagedChunk(start, record.message_start_time,
+                                            record.message_end_time, None, why))
+                last_damaged = True
+                good_end = position
+                continue
             for cid, entries in chunk_found.items():
                 found.setdefault(cid, []).extend(entries)
                 blocks_of.setdefault(cid, []).extend(chunk_blocks[cid])
@@ -536,7 +583,7 @@ def _index_by_scan(handle: IO[bytes], file_no: int, blocks: list[_Block],
         why = f' ({stopped})' if stopped else ''
         warnings.insert(0, f'truncated: its writer did not finish it; read {chunks} complete '
                         f'chunks, up to byte {good_end} of {size}{why}')
-    return _FileIndex(channels, parts, complete, warnings)
+    return _FileIndex(channels, parts, complete, warnings, damaged=damaged)
 
 
 # --------------------------------------------------------------------------------------------
@@ -544,11 +591,14 @@ def _index_by_scan(handle: IO[bytes], file_no: int, blocks: list[_Block],
 # --------------------------------------------------------------------------------------------
 
 def _bag_files(path: Path) -> tuple[Path, list[Path], dict[str, Any] | None, list[str]]:
-    """(bag directory, MCAP files, rosbag2 metadata or None, warnings) of a dir or a file."""
+    """(bag directory, storage files, rosbag2 metadata or None, warnings) of a dir or a file.
+
+    The files are MCAP files, or the ``.db3`` files of a sqlite3 bag."""
     warnings: list[str] = []
     if path.is_file():
-        if path.suffix != MCAP_SUFFIX:
-            msg = f'{path} is not a bag: expected a {MCAP_SUFFIX} file or a bag directory'
+        if path.suffix not in (MCAP_SUFFIX, SQLITE_SUFFIX):
+            msg = (f'{path} is not a bag: expected a {MCAP_SUFFIX} or {SQLITE_SUFFIX} file or '
+                   'a bag directory')
             raise BagOpenError(msg)
         return path.parent, [path], None, warnings
     if not path.is_dir():
@@ -565,7 +615,16 @@ def _bag_files(path: Path) -> tuple[Path, list[Path], dict[str, Any] | None, lis
         except (OSError, UnicodeDecodeError, yaml.YAMLError, KeyError, TypeError) as err:
             warnings.append(f'{METADATA_NAME} is unreadable and was ignored: {err}')
             metadata = None
-    files = sorted(p for p in path.glob(f'*{MCAP_SUFFIX}') if p.is_file())
+    storage = str(metadata.get('storage_identifier') or '') if metadata is not None else ''
+    if storage not in ('', 'mcap', 'sqlite3'):
+        msg = (f'{path} is a rosbag2 bag of storage {storage!r}, which the reel cannot read '
+               '(it reads mcap and sqlite3)')
+        raise BagOpenError(msg)
+    suffix = MCAP_SUFFIX
+    if storage == 'sqlite3' or (not storage and not any(path.glob(f'*{MCAP_SUFFIX}'))
+                                and any(path.glob(f'*{SQLITE_SUFFIX}'))):
+        suffix = SQLITE_SUFFIX
+    files = sorted(p for p in path.glob(f'*{suffix}') if p.is_file())
     if metadata is not None:
         listed = metadata.get('relative_file_paths') or []
         if listed and all(isinstance(p, str) for p in listed):
@@ -578,7 +637,7 @@ def _bag_files(path: Path) -> tuple[Path, list[Path], dict[str, Any] | None, lis
         warnings.append(f'no usable {METADATA_NAME}: the recorder did not close this bag')
     if not files:
         what = 'an empty directory' if not any(path.iterdir()) else 'a directory'
-        msg = f'{path} is not a bag: {what} without any {MCAP_SUFFIX} file'
+        msg = f'{path} is not a bag: {what} without any {suffix} file'
         raise BagOpenError(msg)
     return path, files, metadata, warnings
 
@@ -672,10 +731,15 @@ class EpisodeBag:
     def __init__(self, path: str | os.PathLike[str], *, run_id: str | None = None,
                  episode: int | None = None, typestore: Any = None,
                  message_cache: int = DEFAULT_MESSAGE_CACHE,
-                 chunk_cache_bytes: int = DEFAULT_CHUNK_CACHE_BYTES) -> None:
+                 chunk_cache_bytes: int = DEFAULT_CHUNK_CACHE_BYTES,
+                 verify_chunks: bool = True) -> None:
         self.path = Path(path)
         self._lock = threading.RLock()
+        self._verify = bool(verify_chunks)
+        self.damaged: tuple[DamagedChunk, ...] = ()
+        self.storage = 'mcap'
         self._handles: list[IO[bytes]] = []
+        self._sqlite: dict[int, sqlite3.Connection] = {}
         self._blocks: list[_Block] = []
         self._locations: dict[str, _Locations] = {}
         self._message_cache: OrderedDict[tuple[str, int], DecodedMessage] = OrderedDict()
@@ -715,9 +779,20 @@ class EpisodeBag:
         merged: dict[str, tuple[_ChannelMeta, list[_Parts]]] = {}
         starts: list[int] = []
         ends: list[int] = []
-        for file_no, mcap_path in enumerate(files):
-            index = self._index_file(file_no, mcap_path, warnings, multi=len(files) > 1)
+        damaged: list[DamagedChunk] = []
+        sqlite = bool(files) and files[0].suffix == SQLITE_SUFFIX
+        if sqlite:
+            self.storage = 'sqlite3'
+            indexes = self._index_sqlite(bag_dir, files, metadata)
+        else:
+            indexes = (self._index_file(i, f, warnings, multi=len(files) > 1)
+                       for i, f in enumerate(files))
+        for file_no, index in enumerate(indexes):
             salvaged = salvaged or not index.complete
+            label = f'{files[file_no].name}: ' if len(files) > 1 else ''
+            for d in index.damaged:
+                damaged.append(d)
+                warnings.append(f'{label}{d.describe()}; its messages are left out')
             if index.stats_start_ns is not None and index.stats_end_ns is not None:
                 starts.append(index.stats_start_ns)
                 ends.append(index.stats_end_ns)
@@ -769,7 +844,65 @@ class EpisodeBag:
         if not nonempty:
             warnings.append('the bag holds no messages')
         self.salvaged = salvaged
+        self.damaged = tuple(damaged)
         self.warnings = tuple(warnings)
+
+    def _index_sqlite(self, bag_dir: Path, files: list[Path],
+                      metadata: dict[str, Any] | None) -> list[_FileIndex]:
+        """Index a sqlite3 bag: rosbags opens it (metadata, connections, message
+        definitions); the timeline is one query per file (log time and row id of every
+        message, no data), a message one query by row id."""
+        from rosbags.rosbag2 import Reader
+        from rosbags.rosbag2.storage_sqlite3 import Sqlite3Reader
+
+        reader: Any = Reader(bag_dir) if metadata is not None else Sqlite3Reader(files[0])
+        try:
+            reader.open()
+        except Exception as err:  # rosbags raises ReaderError, apsw errors, KeyError...
+            msg = (f'{self.path} is not a readable sqlite3 bag: {type(err).__name__}: {err}')
+            raise BagOpenError(msg) from err
+        try:
+            compression = getattr(reader, 'compression_format', None)
+            if compression:
+                msg = (f'{self.path} is a compressed sqlite3 bag ({compression}, '
+                       f'{getattr(reader, "compression_mode", "")} mode): the reel reads '
+                       'uncompressed sqlite3 bags; decompress or convert it to MCAP first')
+                raise BagOpenError(msg)
+            formats = {'MSG': 'ros2msg', 'IDL': 'ros2idl'}
+            defs = {c.topic: (formats.get(c.msgdef.format.name, ''), c.msgdef.data.encode())
+                    for c in reader.connections}
+        finally:
+            reader.close()
+        out: list[_FileIndex] = []
+        for file_no, path in enumerate(files):
+            try:
+                db = sqlite3.connect(f'{path.resolve().as_uri()}?mode=ro&immutable=1',
+                                     uri=True, check_same_thread=False)
+                self._sqlite[file_no] = db
+                columns = {row[1] for row in db.execute('PRAGMA table_info(topics)')}
+                qos = 'offered_qos_profiles' if 'offered_qos_profiles' in columns else "''"
+                topics = db.execute(f'SELECT id, name, type, {qos} FROM topics').fetchall()
+                rows = np.asarray(db.execute(
+                    'SELECT topic_id, timestamp, id FROM messages ORDER BY timestamp, id'
+                ).fetchall(), dtype=np.int64).reshape(-1, 3)
+            except (sqlite3.Error, ValueError, OverflowError) as err:
+                msg = f'{path} is not a readable sqlite3 bag: {type(err).__name__}: {err}'
+                raise BagOpenError(msg) from err
+            block = len(self._blocks)
+            self._blocks.append(_Block(file_no, _SQLITE_BLOCK, 0))
+            channels: dict[int, _ChannelMeta] = {}
+            parts: dict[int, _Parts] = {}
+            for tid, name, type_name, qos_yaml in topics:
+                encoding, data = defs.get(name, ('', b''))
+                channels[tid] = _ChannelMeta(str(name), str(type_name), qos_yaml or None,
+                                             encoding, data)
+                mine = rows[rows[:, 0] == tid]
+                n = int(mine.shape[0])
+                parts[tid] = _Parts(mine[:, 1].copy(), mine[:, 2].copy(),
+                                    np.asarray([block] if n else [], dtype=np.int32),
+                                    np.asarray([n] if n else [], dtype=np.int64))
+            out.append(_FileIndex(channels, parts, True, []))
+        return out
 
     def _index_file(self, file_no: int, mcap_path: Path, warnings: list[str],
                     multi: bool) -> _FileIndex:
@@ -792,7 +925,7 @@ class EpisodeBag:
         n_blocks = len(self._blocks)
         if _ends_with_magic(handle, size):
             try:
-                return _index_from_summary(handle, file_no, self._blocks, size)
+                return _index_from_summary(handle, file_no, self._blocks, size, self._verify)
             except _NeedLinearScan as why:
                 del self._blocks[n_blocks:]
                 index = _index_by_scan(handle, file_no, self._blocks, size)
@@ -844,7 +977,12 @@ class EpisodeBag:
             if cached is not None:
                 self._message_cache.move_to_end(key)
                 return cached
-            decoded = self._decode(track, index)
+            self._check_open()
+            try:
+                decoded = self._decode(track, index)
+            except BagReadError as err:  # found damaged now (unverified, or the file changed)
+                decoded = DecodedMessage(topic, track.type_name, int(track.stamps_ns[index]),
+                                         index, None, b'', {}, f'unreadable: {err}')
             if self._message_cache_size:
                 self._message_cache[key] = decoded
                 if len(self._message_cache) > self._message_cache_size:
@@ -930,6 +1068,10 @@ class EpisodeBag:
             with contextlib.suppress(OSError):
                 handle.close()
         self._handles = []
+        for db in self._sqlite.values():
+            with contextlib.suppress(sqlite3.Error):
+                db.close()
+        self._sqlite = {}
 
     def _check_open(self) -> None:
         if self._closed:
@@ -954,7 +1096,7 @@ class EpisodeBag:
             data = _chunk_records(chunk)
         except BagReadError as err:
             raise BagReadError(f'{where}: {err}') from err
-        except (OSError, McapError, EOFError, struct.error, ValueError) as err:
+        except Exception as err:  # OSError, McapError, struct.error, MemoryError, ...
             msg = f'{where} cannot be read: {type(err).__name__}: {err}'
             raise BagReadError(msg) from err
         if self._chunk_cache_limit:
@@ -967,14 +1109,25 @@ class EpisodeBag:
         return data
 
     def _read_raw(self, topic: str, index: int) -> tuple[int, bytes]:
+        """``(log time, bytes)`` of one message; :class:`BagReadError` whatever goes wrong
+        (the indexes of a damaged file can point anywhere)."""
         self._check_open()
+        try:
+            return self._read_raw_unchecked(topic, index)
+        except BagReadError:
+            raise
+        except Exception as err:  # struct.error, OverflowError, MemoryError, ...
+            msg = f'{topic}[{index}] cannot be read: {type(err).__name__}: {err}'
+            raise BagReadError(msg) from err
+
+    def _read_raw_unchecked(self, topic: str, index: int) -> tuple[int, bytes]:
         loc = self._locations[topic]
         block_no = loc.block(index)
         offset = int(loc.offsets[index])
         block = self._blocks[block_no]
         if block.offset >= 0:
             data = self._chunk_data(block_no)
-            if offset + _MESSAGE_HEADER.size > len(data):
+            if not 0 <= offset <= len(data) - _MESSAGE_HEADER.size:
                 msg = f'{topic}[{index}]: message offset {offset} is outside its chunk'
                 raise BagReadError(msg)
             opcode, length, _, _, log_time, _ = _MESSAGE_HEADER.unpack_from(data, offset)
@@ -983,6 +1136,17 @@ class EpisodeBag:
                 msg = f'{topic}[{index}]: no message record at offset {offset} of its chunk'
                 raise BagReadError(msg)
             return log_time, bytes(data[offset + _MESSAGE_HEADER.size:end])
+        if block.offset == _SQLITE_BLOCK:
+            try:
+                row = self._sqlite[block.file].execute(
+                    'SELECT timestamp, data FROM messages WHERE id = ?', (offset,)).fetchone()
+            except (sqlite3.Error, KeyError) as err:
+                msg = f'{topic}[{index}]: row {offset} of {self.mcap_paths[block.file]}: {err}'
+                raise BagReadError(msg) from err
+            if row is None:
+                msg = f'{topic}[{index}]: row {offset} is gone from {self.mcap_paths[block.file]}'
+                raise BagReadError(msg)
+            return int(row[0]), bytes(row[1])
         handle = self._handles[block.file]
         try:
             handle.seek(offset)
@@ -990,8 +1154,11 @@ class EpisodeBag:
             opcode, length, _, _, log_time, _ = _MESSAGE_HEADER.unpack(head)
             if opcode != Opcode.MESSAGE:
                 raise ValueError(f'opcode {opcode:#04x} instead of a message')
-            payload = handle.read(length - (_MESSAGE_HEADER.size - _RECORD_PREFIX.size))
-        except (OSError, struct.error, ValueError) as err:
+            want = length - (_MESSAGE_HEADER.size - _RECORD_PREFIX.size)
+            if not 0 <= want <= os.fstat(handle.fileno()).st_size:
+                raise ValueError(f'message length {length} does not fit the file')
+            payload = handle.read(want)
+        except Exception as err:  # OSError, struct.error, ValueError, MemoryError...
             msg = f'{topic}[{index}]: unreadable message at byte {offset}: {err}'
             raise BagReadError(msg) from err
         return log_time, payload
@@ -1251,7 +1418,8 @@ def open_path(path: str | os.PathLike[str], **kwargs: Any) -> RunSource | Episod
     if p.is_dir():
         if (p / INDEX_NAME).is_file():
             return RunSource(p)
-        if (p / METADATA_NAME).is_file() or any(p.glob(f'*{MCAP_SUFFIX}')):
+        if (p / METADATA_NAME).is_file() or any(p.glob(f'*{MCAP_SUFFIX}')) or any(
+                p.glob(f'*{SQLITE_SUFFIX}')):
             return EpisodeBag(p, **kwargs)
         if any(c.is_dir() and c.name.isdigit() for c in p.iterdir()):
             return RunSource(p)

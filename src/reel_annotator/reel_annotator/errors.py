@@ -4,6 +4,21 @@ Messages name the offending path or value and what was expected; wrapping code b
 message first and then raises ``X(msg) from err``. Annotation problems (a bad span, a
 malformed or newer annotation file) are :class:`idrrl_learner.annotations.AnnotationError`,
 shared with the learner.
+
+The bag model (:mod:`reel_annotator.bagmodel`) raises only these, whatever a file holds (the
+boundary maps everything its libraries raise on damaged input -- ``McapError``,
+``ZstdError``, lz4's ``RuntimeError``, ``struct.error``, ``ValueError``, ``MemoryError``,
+``OverflowError``, sqlite errors -- to them; the fuzz test ``test_bag_fuzz.py`` holds it to
+that):
+
+* opening (``open_path``, ``EpisodeBag(...)``, ``RunSource(...)``, ``open_episode``):
+  :class:`BagOpenError`;
+* reading an open bag: ``message``/``latest_at``/``messages_between`` return a
+  ``DecodedMessage`` whose ``error`` says why a message is unreadable (a chunk found
+  damaged after the open) and raise :class:`BagReadError` only on a closed bag; ``raw`` and
+  ``series`` raise :class:`BagReadError`; a topic the bag lacks is
+  :class:`UnknownTopicError`; an index out of range or not an int is the caller's mistake
+  (``IndexError`` / ``TypeError``).
 """
 
 from __future__ import annotations
@@ -35,3 +50,7 @@ class UnknownTopicError(ReelError, KeyError):
 
 class SenderError(ReelError):
     """Publishing or exporting annotations failed (closed sender, existing export path)."""
+
+
+BAG_MODEL_ERRORS: tuple[type[Exception], ...] = (BagOpenError, BagReadError, UnknownTopicError)
+"""Everything the bag model raises for what a file holds (see the module docstring)."""

@@ -79,7 +79,10 @@ def reward_series(path: str | os.PathLike[str],
     """
     try:
         # A sequential read: no decoded-message cache, a small chunk cache.
-        bag = EpisodeBag(path, message_cache=0, chunk_cache_bytes=READER_CHUNK_CACHE_BYTES)
+        # Not verified at open: this read touches every chunk anyway, and a damaged one only
+        # makes its /reward messages count as unreadable (the note says how many).
+        bag = EpisodeBag(path, message_cache=0, chunk_cache_bytes=READER_CHUNK_CACHE_BYTES,
+                         verify_chunks=False)
     except ReelError as err:
         return None, f'/reward cannot be read: {err}'
     with bag:

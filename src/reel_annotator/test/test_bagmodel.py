@@ -448,7 +448,8 @@ def test_linear_scan_gives_the_same_timeline_as_the_indexes(run: RecordedRun,
         assert [scanned.message(ODOM, i).raw for i in range(len(decoded))] == decoded
 
 
-def test_a_corrupt_chunk_is_reported_on_read(tmp_path: Path) -> None:
+def test_a_crc_damaged_chunk_is_left_out_with_a_warning_naming_its_range(tmp_path: Path
+                                                                          ) -> None:
     bag_dir = tmp_path / 'b'
     with EpisodeBagWriter(bag_dir, flush=FlushPolicy(max_messages=2, fsync=False)) as writer:
         for i in range(6):
@@ -458,11 +459,24 @@ def test_a_corrupt_chunk_is_reported_on_read(tmp_path: Path) -> None:
     at = data.find(b'payload-3')
     data[at] ^= 0xFF
     mcap.write_bytes(bytes(data))
-    with EpisodeBag(bag_dir) as bag:  # the indexes are intact: the timeline is complete
-        assert bag.tracks[EVENTS].count == 6
+    with EpisodeBag(bag_dir) as bag:  # the chunk of messages 2 and 3 fails its CRC
+        assert not bag.salvaged
+        np.testing.assert_array_equal(bag.tracks[EVENTS].stamps_ns, [10, 11, 14, 15])
+        assert [(d.start_ns, d.end_ns, d.message_count) for d in bag.damaged] == [(12, 13, 2)]
+        assert any('log time 12 to 13 ns, 2 messages lost' in w and 'CRC mismatch' in w
+                   for w in bag.warnings)
+        # Seeking into the damaged range shows the last readable message before it.
+        assert bag.latest_at(EVENTS, 13).msg.data == 'payload-1'
+        assert [m.msg.data for m in bag.messages_between(EVENTS, 0, 99)] == [
+            'payload-0', 'payload-1', 'payload-4', 'payload-5']
+    with EpisodeBag(bag_dir, verify_chunks=False) as bag:  # not checked at open:
+        assert bag.tracks[EVENTS].count == 6 and bag.damaged == ()
         assert bag.message(EVENTS, 0).msg.data == 'payload-0'
+        broken = bag.message(EVENTS, 3)  # an error result, not an exception
+        assert broken.msg is None and broken.raw == b'' and 'CRC mismatch' in broken.error
+        assert broken.log_time_ns == 13
         with pytest.raises(BagReadError, match='CRC mismatch'):
-            bag.message(EVENTS, 3)
+            bag.raw(EVENTS, 3)
 
 
 # -- runs ------------------------------------------------------------------------------------
@@ -525,7 +539,8 @@ def _write(path: Path, data: bytes) -> Path:
     (lambda d: d / 'missing', 'does not exist'),
     (lambda d: (d / 'empty').mkdir() or d / 'empty', 'empty directory'),
     (lambda d: _write(d / 'x' / 'notes.txt', b'hello') and d / 'x', 'is not a bag or a run'),
-    (lambda d: _write(d / 'notes.txt', b'hello'), 'is not a bag: expected a .mcap file'),
+    (lambda d: _write(d / 'notes.txt', b'hello'),
+     r'is not a bag: expected a \.mcap or \.db3 file'),
     (lambda d: _write(d / 'zero.mcap', b''), r'is empty \(0 bytes\)'),
     (lambda d: _write(d / 'junk.mcap', bytes(range(256)) * 4), 'is not an MCAP file'),
     (lambda d: _write(d / 'bag' / 'bag_0.mcap', b''), r'is empty \(0 bytes\)'),
