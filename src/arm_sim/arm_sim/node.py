@@ -71,7 +71,10 @@ state carries a terminal status for it) and starts the next; fails (``success`` 
 
 Parameters are those of :class:`arm_sim.sim_core.SimConfig` (read-only: read at start; load
 them with ``--ros-args --params-file config/arm_sim.yaml`` or ``-p name:=value``). An invalid
-value stops the node at start with a message naming the parameter, exit status 2.
+value stops the node at start with a message naming the parameter, exit status 2; so does a
+parameter name the node does not declare (a typo: the message says what it may have meant).
+A resumed run starts at ``first_episode`` and continues the run's sequence of start states
+(:class:`arm_sim.sim_core.SimConfig`).
 
 Speed and loss (docs/performance.md). The node is spun by rclpy's EventsExecutor (parameter
 ``executor``, :mod:`arm_sim.runtime`), and each state is serialized once into ready CDR bytes
@@ -157,6 +160,7 @@ from arm_sim.sim_core import (
 )
 from idrrl_common.dds import default_to_localhost
 from idrrl_common.errors import ConfigError
+from idrrl_common.params import check_parameter_names
 
 NODE_NAME = 'arm_sim'
 EXIT_CONFIG_ERROR = 2
@@ -422,7 +426,8 @@ class ArmSimNode(Node):
         if self.unmatched_start_topics():
             self.get_logger().info(
                 f'waiting for {c.start_subscribers} subscriber(s) on each of '
-                f'{", ".join(START_TOPICS)} before episode 1 (start_subscribers)')
+                f'{", ".join(START_TOPICS)} before episode {c.first_episode} '
+                '(start_subscribers)')
             self._start_timer = self.create_timer(START_POLL_S, self._on_start_poll,
                                                   clock=self._steady)
         else:
@@ -448,13 +453,10 @@ class ArmSimNode(Node):
                 raise ConfigError(msg) from err
             value = param.value
             values[f.name] = tuple(value) if isinstance(default, tuple) else value
-        # A misspelt name in a params file would otherwise be ignored without a word. Only a
-        # warning: a '/**' section may carry parameters meant for other nodes.
-        known = set(SimConfig.parameter_names()) | {'use_sim_time'}
-        unknown = sorted(set(getattr(self, '_parameter_overrides', {})) - known)
-        if unknown:
-            self.get_logger().warning(
-                f'ignoring unknown parameters {unknown}; known: {sorted(known)}')
+        # A misspelt name (-p sede:=1, a typo in a params file) would otherwise be ignored
+        # without a word: an error (ConfigError naming it and what it may have meant). A
+        # '/**' section reaches every node, so what it holds must be known to each.
+        check_parameter_names(self)
         return SimConfig(**values)
 
     # --- the first episode ----------------------------------------------------------------
@@ -473,7 +475,7 @@ class ArmSimNode(Node):
             waited = time.monotonic() - self._start_wait_since
             self.get_logger().info(
                 f'{self.config.start_subscribers} subscriber(s) matched after {waited:.1f} s: '
-                'starting episode 1')
+                f'starting episode {self.config.first_episode}')
             self._publish(self.core.begin())
             return
         now = time.monotonic()
@@ -482,7 +484,7 @@ class ArmSimNode(Node):
             self.get_logger().warning(
                 f'still waiting after {now - self._start_wait_since:.0f} s for '
                 f'{self.config.start_subscribers} subscriber(s) on {", ".join(missing)} before '
-                'episode 1')
+                f'episode {self.config.first_episode}')
 
     # --- publishing -----------------------------------------------------------------------
 
@@ -585,7 +587,8 @@ class ArmSimNode(Node):
             return response
         if not self.core.started:
             response.success = False
-            response.message = ('episode 1 has not started yet: waiting for '
+            response.message = (f'episode {self.config.first_episode} has not started yet: '
+                                'waiting for '
                                 f'{self.config.start_subscribers} subscriber(s) on '
                                 f'{", ".join(self.unmatched_start_topics())}')
             return response

@@ -19,7 +19,9 @@ and no two states share one. ``dt`` is fixed at the thesis's 0.01 s.
 
 Episodes
 --------
-Numbered from 1. :meth:`SimCore.begin` starts episode 1; :meth:`SimCore.step` advances it; when
+Numbered from 1 (from ``first_episode`` in a resumed run: the start states then continue the
+sequence of the run, see :class:`SimConfig`). :meth:`SimCore.begin` starts the first episode;
+:meth:`SimCore.step` advances it; when
 a step ends it (the ball fell: terminated; ``max_episode_steps`` reached: truncated), or
 :meth:`SimCore.reset` ends it (reason ``'reset'``), the core emits the end event and at once
 the next episode's start event and start state, unless ``max_episodes`` episodes have ended:
@@ -126,6 +128,10 @@ COMMAND_TOLERANCE = 1e-9
 REJECT_REASONS = ('wrong_length', 'non_finite', 'neutral', 'not_an_action')
 # Seeds are int64 ROS parameters; -1 asks for fresh OS entropy.
 SEED_ENTROPY = -1
+# Resuming draws and discards the starts of the episodes before first_episode (~1 s per 10^6
+# episodes): bounded so that a wrong value cannot keep the node busy for hours.
+MAX_FIRST_EPISODE = 10**8
+_SKIP_CHUNK = 65536
 _INT64_MAX = 2**63 - 1
 
 
@@ -183,6 +189,14 @@ class SimConfig:
         'Seed of the start-state generator (one generator for the whole run); -1: fresh OS '
         'entropy.',
         default=0, low=SEED_ENTROPY, high=_INT64_MAX,
+    )
+    first_episode: int = _doc(
+        'Number of the first episode (a resumed run continues with the episode after those it '
+        'has done: idrrl-bringup sets it from the run). The start states continue the run '
+        "too: episode k's start is the k-th draw of the seed's generator, whatever episode "
+        'the simulator started at (the starts of episodes 1 .. first_episode - 1 are drawn '
+        'and discarded first), so a resumed run sees the starts an uninterrupted one would.',
+        default=1, low=1, high=_INT64_MAX,
     )
     max_episode_steps: int = _doc(
         'Steps after which an episode is truncated (6000 = 60 s, the thesis; the '
@@ -249,6 +263,9 @@ class SimConfig:
                  f'one of {BALL_STARTS}')
         _require(_is_int(self.seed) and self.seed >= SEED_ENTROPY, 'seed', self.seed,
                  f'an integer >= 0, or {SEED_ENTROPY} for fresh OS entropy')
+        _require(_is_int(self.first_episode) and 1 <= self.first_episode <= MAX_FIRST_EPISODE,
+                 'first_episode', self.first_episode,
+                 f'an integer in 1..{MAX_FIRST_EPISODE} (the episode number to start at)')
         _require(_is_int(self.max_episode_steps) and self.max_episode_steps >= 1,
                  'max_episode_steps', self.max_episode_steps, 'an integer >= 1')
         _require(_is_int(self.max_episodes) and self.max_episodes >= 0, 'max_episodes',
@@ -531,7 +548,11 @@ class SimCore:
         # A batch of one, as ArmBalanceEnv and CodeArmVectorEnv keep it.
         self._state = np.zeros((1, N_STATE if self._code is None else task_code.N_SIM_STATE))
         self.sim_time_ns = 0
-        self.episode = 0  # 0 until begin()
+        # The episodes before first_episode were run by an earlier process of the run: their
+        # starts are drawn (and discarded) so that the next draw is episode first_episode's.
+        self._skip_starts(config.first_episode - 1)
+        self._began = False
+        self.episode = config.first_episode - 1  # the first episode's number - 1 until begin()
         self.steps = 0
         self.episode_return = 0.0
         self.episodes_ended = 0
@@ -544,7 +565,23 @@ class SimCore:
 
     @property
     def started(self) -> bool:
-        return self.episode > 0
+        return self._began
+
+    def _skip_starts(self, count: int) -> None:
+        """Draw the start states of ``count`` episodes and discard them.
+
+        Each start is one fixed-size draw (``sample_start``), so drawing them in batches
+        leaves the generator where ``count`` single draws would.
+        """
+        while count > 0:
+            n = min(count, _SKIP_CHUNK)
+            self._sample_starts(n)
+            count -= n
+
+    def _sample_starts(self, count: int) -> np.ndarray:
+        if self._code is not None:
+            return task_code.sample_start(self._rng, count, self._code)
+        return sample_start(self._rng, count, self.params, self.config.ball_start)
 
     @property
     def n_actions(self) -> int:
@@ -558,10 +595,12 @@ class SimCore:
         return self._state[0].copy()
 
     def begin(self) -> list[Output]:
-        """Start episode 1 at sim time 0: its start event and start state."""
+        """Start the first episode (``first_episode``, default 1) at sim time 0: its start
+        event and start state."""
         if self.started:
             msg = 'SimCore.begin called twice; it starts the first episode only'
             raise IdrrlError(msg)
+        self._began = True
         return self._start_episode()
 
     def step(self, action: int | None) -> list[Output]:
@@ -640,10 +679,7 @@ class SimCore:
         self.episode += 1
         self.steps = 0
         self.episode_return = 0.0
-        if self._code is not None:
-            self._state = task_code.sample_start(self._rng, 1, self._code)
-        else:
-            self._state = sample_start(self._rng, 1, self.params, self.config.ball_start)
+        self._state = self._sample_starts(1)
         start = EpisodeEvent('start', self.episode, self.sim_time_ns, 0, 0.0, 'running')
         return [start, self._snapshot(STATUS_START, 0.0)]
 

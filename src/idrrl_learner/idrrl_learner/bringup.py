@@ -9,7 +9,7 @@ imported here), and gives all three ONE ROS 2 parameters file:
 |---|---|---|---|
 | ``recorder`` | ``arm_sim recorder`` | ``recorder:`` | ``run_id``, ``bags_root`` |
 | ``arm_sim`` | ``arm_sim arm_sim`` | ``arm_sim:`` | ``max_episodes`` (1), |
-| | | | ``start_subscribers`` (3) |
+| | | | ``start_subscribers`` (3), ``first_episode`` (5) |
 | ``learner`` | ``idrrl_learner learner`` | ``learner:`` | ``run_id``, ``runs_root``, |
 | | | | ``max_episodes`` (1), ``command_subscribers`` (2), |
 | | | | ``feedback.bags_root`` (4) |
@@ -22,6 +22,14 @@ they are published, not the event alone from the transient-local history and the
 later from a re-publication: that opened a spurious partial episode), unless the file sets it
 or gives the recorder ``topics`` without all of :data:`SIM_START_TOPICS`. (4) The recorder's bags
 root, unless the file sets it: annotations are resolved against the bags this bringup records.
+(5) Only when the learner resumes (``resume: true``), unless the file sets it: the run's
+committed episode count (``learner.json``) + 1, so that the simulator numbers its episodes on
+and continues the run's sequence of start states instead of replaying the first ones.
+
+Parameter names: every key of the file must be a parameter its node declares (a ``/**`` key:
+one every node declares), or the run does not start (exit 2) and the message names the key and
+the declared names closest to it. The learner's names come from its parameter table, the
+simulator's from ``SimConfig``, the recorder's from its source (:func:`declared_parameters`).
 
 Each child runs ``EXE --ros-args --params-file FILE [-p name:=value ...]``. The file is checked
 before anything starts (:func:`parse_params`): it must exist and parse as YAML, every top-level
@@ -97,7 +105,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NamedTuple, TextIO
@@ -278,18 +286,33 @@ def _section_name(key: Any, source: str) -> str:
     return name
 
 
-def _flatten(prefix: str, value: Any, out: dict[str, Any], where: str) -> None:
+# A parameters file is a few hundred names at most, a few levels deep. Bounds that no real file
+# reaches: YAML aliases can make a small file a mapping that refers to itself (endless
+# recursion) or doubles at every level (2^n names from n lines).
+MAX_NESTING = 16
+MAX_PARAMETERS = 10_000
+
+
+def _flatten(prefix: str, value: Any, out: dict[str, Any], where: str, depth: int = 0) -> None:
     if isinstance(value, dict):
         if not value and prefix:
             msg = f'{where}: parameter {prefix!r} is an empty mapping, expected a value'
+            raise BringupError(msg)
+        if depth >= MAX_NESTING:
+            msg = (f'{where}: parameter {prefix!r} is nested more than {MAX_NESTING} levels '
+                   'deep (a YAML alias that refers to itself?)')
             raise BringupError(msg)
         for key, sub in value.items():
             if not isinstance(key, str) or not key:
                 msg = f'{where}: parameter name {key!r} under {prefix or PARAMS_KEY!r} is not a ' \
                       'non-empty string'
                 raise BringupError(msg)
-            _flatten(f'{prefix}.{key}' if prefix else key, sub, out, where)
+            _flatten(f'{prefix}.{key}' if prefix else key, sub, out, where, depth + 1)
         return
+    if len(out) >= MAX_PARAMETERS:
+        msg = (f'{where}: more than {MAX_PARAMETERS} parameters (YAML aliases expanding?); a '
+               'node declares a few hundred at most')
+        raise BringupError(msg)
     if value is None:
         msg = f'{where}: parameter {prefix!r} has no value (null); give one or delete the line'
         raise BringupError(msg)
@@ -317,7 +340,7 @@ def parse_params(text: str, source: str = '<params>') -> dict[str, dict[str, Any
     try:
         doc = yaml.safe_load(text)
     except yaml.YAMLError as err:
-        msg = f'{source} is not valid YAML: {err}'
+        msg = f'{source} is not valid YAML: {" ".join(str(err).split())}'  # one line
         raise BringupError(msg) from err
     if doc is None:
         msg = (f'{source} is empty; expected sections {", ".join(sorted(KNOWN_SECTIONS))} with '
@@ -366,6 +389,99 @@ def load_params(path: str | os.PathLike[str]) -> ParamsFile:
         msg = f'cannot read the parameters file {path}: {err}'
         raise BringupError(msg) from err
     return ParamsFile(path, parse_params(text, str(path)))
+
+
+# --- parameter names: a key no node declares is an error, not silently ignored -------------
+
+def _recorder_parameter_names() -> frozenset[str]:
+    """The names the recorder declares, read from its source without importing it.
+
+    arm_sim.recorder_node declares each parameter inline (``self.declare_parameter('name',
+    ...)``) and keeps no table of them; its module's source is parsed for those calls with
+    literal names. ``PARAMETER_NAMES`` in the module, should it define one, wins.
+    """
+    import ast
+    import importlib.util
+
+    try:
+        spec = importlib.util.find_spec('arm_sim.recorder_node')
+    except (ImportError, ValueError):
+        spec = None
+    if spec is None or spec.origin is None:
+        return frozenset()
+    try:
+        tree = ast.parse(Path(spec.origin).read_text(encoding='utf-8'))
+    except (OSError, UnicodeDecodeError, SyntaxError):
+        return frozenset()
+    names: set[str] = set()
+    for node in ast.walk(tree):
+        if (isinstance(node, ast.Assign) and len(node.targets) == 1
+                and isinstance(node.targets[0], ast.Name)
+                and node.targets[0].id == 'PARAMETER_NAMES'):
+            try:
+                value = ast.literal_eval(node.value)
+            except ValueError:
+                continue
+            if isinstance(value, tuple | list | set | frozenset):
+                return frozenset(str(v) for v in value)
+        if (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
+                and node.func.attr == 'declare_parameter' and node.args
+                and isinstance(node.args[0], ast.Constant)
+                and isinstance(node.args[0].value, str)):
+            names.add(node.args[0].value)
+    return frozenset(names)
+
+
+_DECLARED: dict[str, frozenset[str]] = {}
+
+
+def declared_parameters() -> dict[str, frozenset[str]]:
+    """Node name -> the parameter names it declares (computed once per process).
+
+    The learner's from its parameter table (``idrrl_learner.node.parameter_table``), the
+    simulator's from its config (``arm_sim.sim_core.SimConfig``), the recorder's from its
+    source (:func:`_recorder_parameter_names`). A node whose names cannot be had is left out
+    (then its own start-up check is the only one).
+    """
+    if not _DECLARED:
+        from arm_sim.sim_core import SimConfig
+        from idrrl_learner.node import parameter_table
+
+        _DECLARED[LEARNER] = frozenset(parameter_table())
+        _DECLARED[SIM] = frozenset(SimConfig.parameter_names())
+        recorder = _recorder_parameter_names()
+        if recorder:
+            _DECLARED[RECORDER] = recorder
+    return dict(_DECLARED)
+
+
+def check_parameter_names(params: ParamsFile,
+                          declared: Mapping[str, Iterable[str]] | None = None) -> None:
+    """BringupError naming every parameter of the file that its node does not declare.
+
+    A node's own section is checked against its names; a ``/**`` key reaches every node, so it
+    must be one that each of them declares. The message says what each unknown name may have
+    meant (:func:`idrrl_common.params.describe_unknown`).
+    """
+    from idrrl_common.params import describe_unknown, unknown_names
+
+    known = {n: frozenset(v) for n, v in (declared_parameters() if declared is None
+                                          else declared).items()}
+    problems = []
+    for node in KNOWN_SECTIONS:
+        if node not in known:
+            continue
+        section = unknown_names(params.sections.get(node, {}), known[node])
+        if section:
+            problems.append(describe_unknown(f'{params.path}, section {node!r}', section,
+                                             known[node]))
+        wild = unknown_names(params.sections.get(WILDCARD_SECTION, {}), known[node])
+        if wild:
+            problems.append(describe_unknown(
+                f'{params.path}, section {WILDCARD_SECTION!r} (it applies to every node; '
+                f'{node!r} does not know it)', wild, known[node]))
+    if problems:
+        raise BringupError('; '.join(problems))
 
 
 def default_params_path() -> Path:
@@ -518,10 +634,16 @@ def make_plan(params: ParamsFile, *, run_id: str | None = None,
                         'stop it with Ctrl-C')
 
     run_dir = runs / run_id
-    if _from_file(params, LEARNER, 'resume', bool):
+    first_episode: int | None = None
+    resume = bool(_from_file(params, LEARNER, 'resume', bool))
+    if resume:
         if not exists(run_dir):
             msg = f'learner.resume is true but the run directory {run_dir} does not exist'
             raise BringupError(msg)
+        first_episode, why = resumed_first_episode(run_dir)
+        if first_episode is None:
+            warnings.append(f'{why}: the simulator starts at episode 1 and replays the run\'s '
+                            'first start states (the learner checks the run itself)')
     elif exists(run_dir):
         msg = (f'the run directory {run_dir} exists already: choose another --run-id (or set '
                'resume: true in the learner section to continue it)')
@@ -550,6 +672,10 @@ def make_plan(params: ParamsFile, *, run_id: str | None = None,
     if episodes is not None:
         overrides[SIM]['max_episodes'] = episodes
         overrides[LEARNER]['max_episodes'] = episodes
+    if first_episode is not None and params.value(SIM, 'first_episode') is None:
+        # The resumed run continues: the simulator numbers its episodes on from those done
+        # and draws their start states, not the run's first ones again.
+        overrides[SIM]['first_episode'] = first_episode
     if seed is not None:
         if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
             msg = f'--seed {seed!r} is invalid: expected an integer >= 0'
@@ -559,6 +685,20 @@ def make_plan(params: ParamsFile, *, run_id: str | None = None,
         overrides[LEARNER]['seed'] = seed
     _agree_on_task(params, task, overrides)
     return RunPlan(params, run_id, runs, bags, episodes, overrides, tuple(warnings))
+
+
+def resumed_first_episode(run_dir: Path) -> tuple[int | None, str]:
+    """The simulator's first episode for resuming ``run_dir``: the committed episode count of
+    its ``learner.json`` + 1 (the learner resumes after those), or (None, why not)."""
+    sidecar = run_dir / 'learner.json'
+    try:
+        meta = json.loads(sidecar.read_text(encoding='utf-8'))
+        done = meta['episodes_done']
+    except (OSError, UnicodeDecodeError, ValueError, TypeError, KeyError) as err:
+        return None, f'cannot read the episodes done from {sidecar} ({type(err).__name__})'
+    if isinstance(done, bool) or not isinstance(done, int) or done < 0:
+        return None, f'{sidecar} has episodes_done = {done!r}, not an integer >= 0'
+    return done + 1, ''
 
 
 ARM_TASK_DOMAINS = {'text': '', 'code': 'arm-code'}  # the recorder's domain tag per arm task
@@ -585,6 +725,11 @@ def _agree_on_task(params: ParamsFile, task: str | None,
         task = sim_task or learner_task or None
     if task is None:
         return
+    if task not in ARM_TASK_DOMAINS:
+        which = 'arm_sim.task' if sim_task else 'learner.task'
+        msg = (f'{params.path}: {which} {task!r} is invalid: expected one of '
+               f'{", ".join(ARM_TASK_DOMAINS)}')
+        raise BringupError(msg)
     sim_noop = _from_file(params, SIM, 'noop', bool)
     learner_noop = _from_file(params, LEARNER, 'noop', bool)
     if sim_noop is not None and learner_noop is not None and sim_noop != learner_noop:
@@ -1117,6 +1262,7 @@ def main(argv: Sequence[str] | None = None, *, outcome: list[str] | None = None)
     cwd = Path.cwd()
     try:
         params = load_params(args.params if args.params is not None else default_params_path())
+        check_parameter_names(params)
         plan = make_plan(params, run_id=args.run_id, runs_root=args.runs_root,
                          bags_root=args.bags_root, episodes=args.episodes, cwd=cwd,
                          task=args.task, seed=args.seed)

@@ -84,9 +84,39 @@ def save_agent(agent: ReuseAgent, path: str | Path, *, overwrite: bool = True) -
     for key, value in agent.extra_state().items():
         arrays[f'state.{key}'] = np.asarray(value)
     path = Path(path)
+    _verify_restorable(agent, path)
     with atomic_open(path, 'wb', overwrite=overwrite) as fh:
         np.savez(fh, **arrays)
     return path
+
+
+def _verify_restorable(agent: ReuseAgent, path: Path) -> None:
+    """CheckpointError if a checkpoint of ``agent`` could not be loaded back, or would load
+    an agent that cannot act (non-finite weights): then nothing is written, and the run keeps
+    its last good checkpoint.
+
+    The reducers are rebuilt from their state dicts in memory, as :func:`load_agent` does
+    (it refuses non-finite entries). The weights are summed first (a table of 10^7 floats in
+    milliseconds): a NaN or inf anywhere makes the sum non-finite, and only then is the table
+    searched for the first one.
+    """
+    for i, reducer in enumerate(agent.reducers):
+        try:
+            REDUCERS[reducer.kind].from_state_dict(reducer.state_dict())
+        except IdrrlError as err:
+            msg = (f'not saving checkpoint {path}: reducer {i} ({reducer.kind!r}) could not be '
+                   f'loaded back: {err}')
+            raise CheckpointError(msg) from err
+    for j, level in enumerate(agent.levels):
+        w = level.weights
+        with np.errstate(over='ignore', invalid='ignore'):
+            total = float(np.sum(w))
+        if np.isfinite(total) or np.all(np.isfinite(w)):
+            continue
+        first = tuple(int(k) for k in np.argwhere(~np.isfinite(w))[0])
+        msg = (f'not saving checkpoint {path}: level {j} weights hold {w[first]} at {first} '
+               f'({int(np.count_nonzero(~np.isfinite(w)))} non-finite of {w.size})')
+        raise CheckpointError(msg)
 
 
 def load_agent(path: str | Path, *, expected_config: Any = None,

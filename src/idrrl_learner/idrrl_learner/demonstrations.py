@@ -32,6 +32,7 @@ import numpy as np
 from idrrl_learner.atomic import atomic_open
 from idrrl_learner.domains.base import Env
 from idrrl_learner.errors import ConfigError, DemonstrationError
+from idrrl_learner.validation import MAX_ABS_STATE
 
 FORMAT_VERSION = 1
 FILE_MAGIC = 'idrrl-demonstrations'
@@ -95,6 +96,12 @@ class Demonstrations:
         if not np.all(np.isfinite(states)):
             row = int(np.argwhere(~np.isfinite(states))[0, 0])
             msg = f'states hold a non-finite value in row {row}'
+            raise DemonstrationError(msg)
+        if np.any(np.abs(states) > MAX_ABS_STATE):
+            row, col = (int(i) for i in np.argwhere(np.abs(states) > MAX_ABS_STATE)[0])
+            msg = (f'states hold an implausible value in row {row}, column {col}: '
+                   f'{states[row, col]:g} is outside [-{MAX_ABS_STATE:g}, {MAX_ABS_STATE:g}] '
+                   '(validation.MAX_ABS_STATE); no domain has states of that size')
             raise DemonstrationError(msg)
         n = states.shape[0]
         index = np.asarray(self.episode_index)

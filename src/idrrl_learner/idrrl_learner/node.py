@@ -100,7 +100,8 @@ from rclpy.parameter import Parameter
 from rclpy.task import Future
 from rclpy.utilities import remove_ros_args
 
-from arm_sim import interfaces
+from arm_sim import interfaces, task_code
+from arm_sim.physics import FALL_REWARD, JOINT_NAMES, STEP_REWARD, ArmParams
 from arm_sim.runtime import (
     DEFAULT_EXECUTOR,
     EXECUTOR_HELP,
@@ -109,7 +110,9 @@ from arm_sim.runtime import (
     spin_node,
     wait_for_acks,
 )
+from idrrl_common.atomic import remove_stale_temps
 from idrrl_common.dds import default_to_localhost
+from idrrl_common.params import check_parameter_names
 from idrrl_learner.annotations import ANNOTATION_TOPIC, annotation_qos_profile
 from idrrl_learner.arm_tasks import TASKS, ArmTask, StateLayout, arm_task
 from idrrl_learner.config import flat_fields, from_flat_dict
@@ -131,6 +134,7 @@ from idrrl_learner.online import (
     config_from_parameters,
     new_run_id,
 )
+from idrrl_learner.validation import first_outside
 
 NODE_NAME = 'learner'
 
@@ -142,6 +146,11 @@ ARM_TILE_DEFAULTS: dict[str, Any] = {
     'tiles.intervals': 8,
     'tiles.memory_size': 2**18,
 }
+
+# The code task's joints have no limits: from rest at 0 with 0.5 rad/s^2 a joint gets at most
+# a T^2 / 2 = 2,500 rad away in the code's 100 s episode (see state_ranges).
+CODE_JOINT_RAD = 0.5 * 0.5 * (task_code.DEFAULT_MAX_EPISODE_STEPS * 0.01) ** 2
+MAX_CODE_JOINT_RAD = 1e6
 
 # Parameters of the node itself (not of what is learned): name -> (type, default, help).
 NODE_PARAMETERS: dict[str, tuple[type, Any, str]] = {
@@ -188,6 +197,11 @@ NODE_PARAMETERS: dict[str, tuple[type, Any, str]] = {
                            'raised the best number of starts that balance (and not every start '
                            'does): a learner locked into a push at a start does not recover '
                            '(idrrl-train then starts the next seed); 0: never.'),
+    'bounds.code_joint_rad': (float, CODE_JOINT_RAD, "Task 'code' only: the plausible range "
+                              '+-this of each joint angle, rad (the code has no joint limits; '
+                              'default: the farthest a joint gets from rest in the code\'s '
+                              '100 s episode). A state outside is dropped (out_of_range); '
+                              'at most 1e6.'),
     'keep_checkpoints': (str, 'last', "Per-episode checkpoints kept as checkpoints/<k>.npz (the "
                          "agent before episode k, for offline replay: idrrl-offline): 'last' "
                          "none (only checkpoint.npz), 'all', or the N newest (a string: '3')."),
@@ -201,6 +215,8 @@ COMMAND_RETRY_PERIOD_S = 0.05
 # At a normal end, how long the node waits for its commands to be acknowledged (KEEP_ALL: a
 # recorder that lags behind would otherwise lose the last ones).
 COMMAND_ACK_TIMEOUT_S = 10.0
+# Exit status of a start refused for its settings (as arm_sim's): a bad or unknown parameter.
+EXIT_CONFIG_ERROR = 2
 
 
 # --- parameters ------------------------------------------------------------------------------
@@ -296,12 +312,108 @@ def _finite(values: Sequence[float], reason: str, what: str) -> np.ndarray:
     return np.array(values, dtype=np.float64)
 
 
+# --- plausible ranges of the state fields (README, "Plausible ranges") ----------------------
+# A value outside is not a state of the arm (a corrupt or hostile message): it is dropped and
+# counted as 'out_of_range', as a NaN is as 'non_finite'. The ranges come from the physics:
+# the simulator clips joints at their limits and speeds at their velocity limits (a real arm's
+# encoders may read a little beyond: JOINT_MARGIN of the range); a ball still on the plate is
+# within the plate's half-sizes and moves at most sqrt(2 g side) along each axis
+# (ArmParams.ball_speed_bound_m_s), and the last state of a fall is off the plate by one step's
+# travel (< 4 cm): BALL_POSITION_FACTOR and BALL_SPEED_FACTOR leave room for both. The code
+# task's joints have no limits: from rest at 0 with accel_rad_s2 = 0.5 a joint gets at most
+# a T^2 / 2 = 2,500 rad away in the code's 100 s episode (parameter bounds.code_joint_rad).
+JOINT_MARGIN = 0.05
+BALL_POSITION_FACTOR = 2.0
+BALL_SPEED_FACTOR = 2.0
+# Rewards: +1 per step on the plate, -1000 for the fall, 0 at a start (both tasks).
+REWARD_RANGE = (min(FALL_REWARD, 0.0), max(STEP_REWARD, 0.0))
+# Episode numbers are float64 on /reward: integers are exact up to 2^53.
+MAX_EPISODE_NUMBER = 2**53
+
+
+class StateRanges(NamedTuple):
+    """The plausible range of each state field of a layout: joint fields, then ball fields."""
+
+    joint_names: tuple[str, ...]
+    joint_low: tuple[float, ...]
+    joint_high: tuple[float, ...]
+    ball_names: tuple[str, ...]
+    ball_low: tuple[float, ...]
+    ball_high: tuple[float, ...]
+
+    @property
+    def low(self) -> np.ndarray:
+        return np.array(self.joint_low + self.ball_low)
+
+    @property
+    def high(self) -> np.ndarray:
+        return np.array(self.joint_high + self.ball_high)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return self.joint_names + self.ball_names
+
+
+def state_ranges(task: str, layout: StateLayout, *,
+                 code_joint_rad: float = CODE_JOINT_RAD) -> StateRanges:
+    """The plausible range of each field of ``layout`` for arm task ``task`` ('text' or
+    'code'); see the comment above and the README's table."""
+    if task == 'text':
+        arm = ArmParams()
+        plate = (arm.plate_size_x_m, arm.plate_size_y_m)
+        speed = arm.ball_speed_bound_m_s
+    else:
+        code = task_code.CodeArmParams()
+        plate = (code.plate_size_m, code.plate_size_m)
+        speed = (code.ball_speed_bound_m_s, code.ball_speed_bound_m_s)
+    half = (0.5 * plate[0], 0.5 * plate[1])
+    ball = {'ball_x_m': BALL_POSITION_FACTOR * half[0], 'ball_y_m': BALL_POSITION_FACTOR * half[1],
+            'ball_vx_m_s': BALL_SPEED_FACTOR * speed[0],
+            'ball_vy_m_s': BALL_SPEED_FACTOR * speed[1]}
+    low: list[float] = []
+    high: list[float] = []
+    for name in layout.fields[:layout.n_joint_fields]:
+        velocity = name.endswith('_vel_rad_s')
+        joint = name[:-len('_vel_rad_s')] if velocity else name[:-len('_rad')]
+        if task != 'text':
+            lo, hi = -code_joint_rad, code_joint_rad
+        elif velocity:
+            v = ArmParams().velocity_limit_rad_s[JOINT_NAMES.index(joint)] * (1.0 + JOINT_MARGIN)
+            lo, hi = -v, v
+        else:
+            i = JOINT_NAMES.index(joint)
+            lo, hi = ArmParams().position_lower_rad[i], ArmParams().position_upper_rad[i]
+            pad = JOINT_MARGIN * (hi - lo)
+            lo, hi = lo - pad, hi + pad
+        low.append(lo)
+        high.append(hi)
+    ball_names = layout.fields[layout.n_joint_fields:]
+    return StateRanges(tuple(layout.fields[:layout.n_joint_fields]), tuple(low), tuple(high),
+                       tuple(ball_names), tuple(-ball[n] for n in ball_names),
+                       tuple(ball[n] for n in ball_names))
+
+
+def _in_range(values: Sequence[float], names: Sequence[str], low: Sequence[float],
+              high: Sequence[float], what: str) -> np.ndarray:
+    bad = first_outside(values, low, high)
+    if bad is not None:
+        value = values[bad]
+        if not math.isfinite(value):
+            raise Rejected('non_finite', f'{what} holds a non-finite value: {list(values)}')
+        raise Rejected('out_of_range', f'{what}: {names[bad]} = {value!r} is outside its '
+                       f'plausible range [{low[bad]:g}, {high[bad]:g}]')
+    return np.array(values, dtype=np.float64)
+
+
 TEXT_LAYOUT = arm_task('text').layout
+TEXT_RANGES = state_ranges('text', TEXT_LAYOUT)
 
 
-def parse_joint_state(msg: Any, layout: StateLayout = TEXT_LAYOUT) -> np.ndarray:
+def parse_joint_state(msg: Any, layout: StateLayout = TEXT_LAYOUT,
+                      ranges: StateRanges | None = None) -> np.ndarray:
     """The joint fields of ``layout`` (joints found by name; default the text's: angles then
-    velocities of joint_2_l .. joint_5_b, shape (8,))."""
+    velocities of joint_2_l .. joint_5_b, shape (8,)), each within ``ranges``
+    (:func:`state_ranges`; the node passes its task's; None checks finiteness only)."""
     names = list(msg.name)
     pos, vel = list(msg.position), list(msg.velocity)
     if len(pos) != len(names) or len(vel) != len(names):
@@ -313,15 +425,23 @@ def parse_joint_state(msg: Any, layout: StateLayout = TEXT_LAYOUT) -> np.ndarray
     missing = [j for j in layout.joints if j not in index]
     if missing:
         raise Rejected('missing_joint', f'joints {missing} missing from {names}')
-    return _finite(layout.joint_values(index, pos, vel), 'non_finite',
-                   f'joint state of {list(layout.joints)}')
+    values = layout.joint_values(index, pos, vel)
+    what = f'joint state of {list(layout.joints)}'
+    if ranges is None:
+        return _finite(values, 'non_finite', what)
+    return _in_range(values, ranges.joint_names, ranges.joint_low, ranges.joint_high, what)
 
 
-def parse_ball(msg: Any, layout: StateLayout = TEXT_LAYOUT) -> np.ndarray:
+def parse_ball(msg: Any, layout: StateLayout = TEXT_LAYOUT,
+               ranges: StateRanges | None = None) -> np.ndarray:
     """The ball fields of ``layout`` (default all four: x, y in m, plate frame, and vx, vy in
-    m/s, shape (4,))."""
+    m/s, shape (4,)), each within ``ranges`` (as for :func:`parse_joint_state`)."""
     p, v = msg.pose.pose.position, msg.twist.twist.linear
-    return _finite(layout.ball_values(p.x, p.y, v.x, v.y), 'non_finite', 'ball odometry')
+    values = layout.ball_values(p.x, p.y, v.x, v.y)
+    if ranges is None:
+        return _finite(values, 'non_finite', 'ball odometry')
+    return _in_range(values, ranges.ball_names, ranges.ball_low, ranges.ball_high,
+                     'ball odometry')
 
 
 def parse_reward(msg: Any) -> RewardPart:
@@ -329,10 +449,15 @@ def parse_reward(msg: Any) -> RewardPart:
     r, status, episode = msg.vector.x, msg.vector.y, msg.vector.z
     if not math.isfinite(r):
         raise Rejected('non_finite', f'reward {r}')
+    if not REWARD_RANGE[0] <= r <= REWARD_RANGE[1]:
+        raise Rejected('out_of_range', f'reward = {r!r} is outside its plausible range '
+                       f'[{REWARD_RANGE[0]:g}, {REWARD_RANGE[1]:g}]')
     if not math.isfinite(status) or status not in _STATUSES:
         raise Rejected('unknown_status', f'status {status}: expected one of {_STATUSES}')
-    if not math.isfinite(episode) or episode != int(episode) or episode < 0:
-        raise Rejected('bad_episode', f'episode number {episode}: expected an integer >= 0')
+    if (not math.isfinite(episode) or episode != int(episode) or episode < 0
+            or episode > MAX_EPISODE_NUMBER):
+        raise Rejected('bad_episode', f'episode number {episode}: expected an integer in '
+                       f'[0, 2^53]')
     return RewardPart(float(r), int(status), int(episode))
 
 
@@ -429,8 +554,17 @@ class LearnerNode(Node):
         table = parameter_table()
         values: dict[str, Any] = {}
         for name, (ptype, default, help_text) in table.items():
-            self.declare_parameter(name, _to_ros(default), _descriptor(name, ptype, help_text))
+            try:
+                self.declare_parameter(name, _to_ros(default),
+                                       _descriptor(name, ptype, help_text))
+            except ParameterException as err:
+                hint = (' (write floating-point values with a decimal point, e.g. 1.0)'
+                        if ptype is float else '')
+                msg = f'invalid parameter {name}: {err}{hint}'
+                raise ConfigError(msg) from err
             values[name] = self.get_parameter(name).value
+        # A misspelt name (-p algoo:=q, a typo in a params file) is an error, not ignored.
+        check_parameter_names(self)
         fields = flat_fields(OnlineConfig)
         requested: dict[str, Any] = {}
         defaults: dict[str, Any] = {}
@@ -477,6 +611,13 @@ class LearnerNode(Node):
         self._balanced_counts: list[int] | None = None
         self.task = self._read_task(values)
         spec = self.task.spec
+        code_joint_rad = float(values['bounds.code_joint_rad'])
+        if not (math.isfinite(code_joint_rad) and 0.0 < code_joint_rad <= MAX_CODE_JOINT_RAD):
+            msg = (f'bounds.code_joint_rad = {code_joint_rad!r} is invalid: expected rad in '
+                   f'(0, {MAX_CODE_JOINT_RAD:g}]')
+            raise ConfigError(msg)
+        self.ranges = state_ranges(self.task.name, self.task.layout,
+                                   code_joint_rad=code_joint_rad)
         runs_root = Path(str(values['runs_root'])).expanduser()
         run_id = str(values['run_id'])
         keep = str(values['keep_checkpoints'])
@@ -492,6 +633,11 @@ class LearnerNode(Node):
             if conflicts:
                 msg = f'cannot resume {run_dir.path} with other settings: ' + '; '.join(conflicts)
                 raise ConfigError(msg)
+            # The temporary files of saves a crash interrupted (never the committed files).
+            stale = remove_stale_temps(run_dir.path) + remove_stale_temps(run_dir.checkpoints_dir)
+            if stale:
+                log.info(f'removed {len(stale)} stale temporary file(s) of interrupted saves: '
+                         f'{", ".join(p.name for p in stale)}')
             self.learner = OnlineLearner.resume(run_dir, expected_spec=spec)
             log.info(f'resumed run {run_dir.path} at episode {self.learner.episodes_done} '
                      f'(segment {self.learner.segment}, phase {self.learner.phase}, '
@@ -505,6 +651,7 @@ class LearnerNode(Node):
             demos = None
             if values['demo_file'] and config.needs_demonstrations:
                 demos = Demonstrations.load(str(values['demo_file']))
+                self._check_demo_ranges(demos, str(values['demo_file']))
             elif values['demo_file']:
                 log.warning(f"algo 'q' needs no demonstrations: ignoring {values['demo_file']}")
             self.learner = OnlineLearner(spec, config, run_dir, demonstrations=demos)
@@ -523,11 +670,13 @@ class LearnerNode(Node):
             on_drop=self._drop)
         layout = self.task.layout
 
+        ranges = self.ranges
+
         def joints(msg: Any) -> np.ndarray:
-            return parse_joint_state(msg, layout)
+            return parse_joint_state(msg, layout, ranges)
 
         def ball(msg: Any) -> np.ndarray:
-            return parse_ball(msg, layout)
+            return parse_ball(msg, layout, ranges)
 
         for topic, part, parse in ((interfaces.JOINT_STATES, 'joints', joints),
                                    (interfaces.BALL_ODOM, 'ball', ball),
@@ -548,6 +697,22 @@ class LearnerNode(Node):
             self._setup_feedback(values, spec, run_dir.run_id)
         if self.max_episodes and self.learner.episodes_done >= self.max_episodes:
             self._finish_run(self.learner)
+
+    def _check_demo_ranges(self, demos: Demonstrations, path: str) -> None:
+        """ConfigError unless every demonstration state is within the fields' plausible
+        ranges (a reducer fitted on anything else would not describe the arm)."""
+        states = np.asarray(demos.states)
+        low, high = self.ranges.low, self.ranges.high
+        if states.shape[1] != low.shape[0]:
+            return  # the learner refuses the width itself, with its own message
+        outside = (states < low) | (states > high)
+        if outside.any():
+            row, col = (int(i) for i in np.argwhere(outside)[0])
+            msg = (f'demo_file {path}: state {row} has {self.ranges.names[col]} = '
+                   f'{float(states[row, col])!r} outside its plausible range [{low[col]:g}, '
+                   f'{high[col]:g}] ({int(outside.any(axis=1).sum())} of {len(states)} states '
+                   'are outside); refusing to fit the reducer on them')
+            raise ConfigError(msg)
 
     @staticmethod
     def _read_task(values: dict[str, Any]) -> ArmTask:
@@ -875,6 +1040,13 @@ def _positive_seconds(text: str) -> float:
     return value
 
 
+def _one_line(err: BaseException) -> str:
+    text = str(err) or type(err).__name__
+    if isinstance(err, OSError) and err.filename is not None and str(err.filename) not in text:
+        text = f'{text}: {err.filename}'
+    return ' '.join(text.split())
+
+
 def _parameters_epilog() -> str:
     lines = ['ROS parameters (set with --ros-args -p NAME:=VALUE):']
     for name, (ptype, default, help_text) in parameter_table().items():
@@ -905,13 +1077,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(remove_ros_args(full_argv)[1:])
 
     default_to_localhost()   # before rclpy.init: DDS stays on loopback unless asked
-    rclpy.init(args=full_argv)
+    try:
+        rclpy.init(args=full_argv)
+    except RuntimeError as err:  # rcl's RCLError, e.g. a --params-file that is not valid YAML
+        print(f'{NODE_NAME}: error: {_one_line(err)}', file=sys.stderr)
+        return EXIT_CONFIG_ERROR
     try:
         node = LearnerNode()
-    except (IdrrlError, ParameterException) as err:
-        print(f'{NODE_NAME}: error: {err}', file=sys.stderr)
+    except (IdrrlError, ParameterException, OSError) as err:
+        # A bad parameter value, or a run directory that cannot be made or read (runs_root
+        # unwritable, ...): one line, no traceback.
+        print(f'{NODE_NAME}: error: {_one_line(err)}', file=sys.stderr)
         rclpy.try_shutdown()
-        return 1
+        return EXIT_CONFIG_ERROR
     try:
         if args.duration_s is not None:
             node.stop_after(args.duration_s)

@@ -104,7 +104,7 @@ from idrrl_learner.errors import (
     StateError,
 )
 from idrrl_learner.reducers import Reducer, make_reducer
-from idrrl_learner.validation import as_states
+from idrrl_learner.validation import MAX_ABS_STATE, as_states
 
 ALGOS = ('idrrl', 'drrl', 'q')
 PHASE_DEMO = 'demo'
@@ -441,7 +441,7 @@ def _build_learning_agent(spec: DomainSpec, config: OnlineConfig, states: np.nda
         kw['standardize'] = family.standardize
     try:
         reducer: Reducer = make_reducer(config.reducer, **kw).fit(states)
-    except ReducerError as err:
+    except (ReducerError, StateError) as err:
         msg = f'cannot fit reducer {config.reducer!r} on {len(states)} demonstration states: {err}'
         raise ConfigError(msg) from err
     if config.algo == 'drrl':
@@ -608,7 +608,7 @@ class OnlineLearner:
             msg = ('start_episode called while episode '
                    f'{self.episodes_done} is running; step it to its end or abort_episode()')
             raise IdrrlError(msg)
-        s = as_states(state, self.n_input).reshape(1, -1)
+        s = as_states(state, self.n_input, max_abs=MAX_ABS_STATE).reshape(1, -1)
         self._s_task = s[0].copy()
         if self._speeds is not None:
             s = self._speeds.start(s[0]).reshape(1, -1)
@@ -655,7 +655,12 @@ class OnlineLearner:
         if not np.isfinite(r):
             msg = f'reward must be finite, got {r}'
             raise StateError(msg)
-        s2 = as_states(next_state, self.n_input, 'next_state').reshape(1, -1)
+        if abs(r) > MAX_ABS_STATE:
+            msg = (f'reward = {r:g} is implausible: expected within +-{MAX_ABS_STATE:g} '
+                   '(validation.MAX_ABS_STATE)')
+            raise StateError(msg)
+        s2 = as_states(next_state, self.n_input, 'next_state',
+                       max_abs=MAX_ABS_STATE).reshape(1, -1)
         s2_task = s2[0].copy()
         term = bool(terminated)
         r_learn = r

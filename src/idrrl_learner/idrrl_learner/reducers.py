@@ -34,7 +34,7 @@ from typing import Any, ClassVar, Self
 import numpy as np
 
 from idrrl_learner.errors import ConfigError, ReducerError
-from idrrl_learner.validation import as_states
+from idrrl_learner.validation import MAX_ABS_STATE, as_states
 
 STATE_DICT_VERSION = 1
 
@@ -170,7 +170,8 @@ class Reducer(ABC):
             msg = f'fit needs states of shape (N, n) with N, n >= 1, got shape {arr.shape}'
             raise ReducerError(msg)
         width = self._fit_width(arr.shape[1])
-        x = as_states(arr, width, 'fit state')
+        # StateError for a NaN, an inf or an implausible magnitude, naming where it is.
+        x = as_states(arr, width, 'fit state', max_abs=MAX_ABS_STATE)
         distinct = int(np.unique(x, axis=0).shape[0])
         if distinct < self.min_distinct_states:
             msg = (
@@ -181,7 +182,25 @@ class Reducer(ABC):
         self._fit(x)
         self._n = width
         self._code_low, self._code_high = self._fit_bounds(x)
+        bad = self._non_finite_entries()
+        if bad:
+            # Unusable (a checkpoint of it could never be loaded): refuse, and stay unfitted.
+            self._n = None
+            msg = (f'{type(self).__name__} fit on {x.shape[0]} states gave non-finite '
+                   f'{", ".join(bad)} (the states span {float(x.min()):g} .. '
+                   f'{float(x.max()):g}); refusing the fit')
+            raise ReducerError(msg)
         return self
+
+    def _non_finite_entries(self) -> list[str]:
+        """The numeric entries of :meth:`state_dict` holding NaN or inf (from_state_dict
+        refuses those)."""
+        bad = []
+        for key, value in self.state_dict().items():
+            arr = np.asarray(value)
+            if arr.dtype.kind == 'f' and not np.all(np.isfinite(arr)):
+                bad.append(repr(key))
+        return bad
 
     def _fit_width(self, width: int) -> int:
         """The width fit() accepts; a reducer constructed for a fixed n overrides this."""

@@ -6,6 +6,7 @@ second. The real graph is tests/test_graph_e2e.py."""
 from __future__ import annotations
 
 import datetime
+import json
 import signal
 import sys
 import textwrap
@@ -732,3 +733,25 @@ def test_finishing_conditions_match_the_nodes_log_lines(condition: StartConditio
                                                         line: str) -> None:
     assert condition.pattern.search(line)
     assert not condition.pattern.search(line.replace('shutting down', 'idling'))
+
+
+def test_bringup_resumes_the_simulator_after_the_committed_episodes(tmp_path: Path) -> None:
+    from idrrl_learner.bringup import SIM, ParamsFile, make_plan, parse_params
+
+    run = tmp_path / 'runs' / 'r'
+    run.mkdir(parents=True)
+    (run / 'learner.json').write_text(json.dumps({'episodes_done': 7}))
+    text = 'learner:\n  ros__parameters:\n    resume: true\n    run_id: r\n'
+    params = ParamsFile(tmp_path / 'p.yaml', parse_params(text))
+    plan = make_plan(params, runs_root=tmp_path / 'runs', cwd=tmp_path)
+    assert plan.overrides[SIM]['first_episode'] == 8
+    # A new run starts at 1 (the node's default: nothing passed).
+    new = ParamsFile(tmp_path / 'p.yaml', parse_params(
+        'learner:\n  ros__parameters:\n    run_id: other\n'))
+    assert 'first_episode' not in make_plan(new, runs_root=tmp_path / 'runs',
+                                            cwd=tmp_path).overrides[SIM]
+    # A run record that cannot be read: a warning, the learner refuses the run itself.
+    (run / 'learner.json').write_text('{not json')
+    plan = make_plan(params, runs_root=tmp_path / 'runs', cwd=tmp_path)
+    assert 'first_episode' not in plan.overrides[SIM]
+    assert any('cannot read the episodes done' in w for w in plan.warnings)
