@@ -153,9 +153,12 @@ def test_reel_annotations_reach_the_live_learner_and_shape_its_reward(
     assert len(snapshot) >= 1, 'the ball never entered the strip in run A: choose another'
     assert window.send_to_learner()
     saved = bags / 'A' / ANNOTATIONS_FILE
-    # Read now: closing the window below flushes the newest revision into this file.
-    saved_set = load_annotations(saved) if saved.exists() else None
-    saved_revision = saved_set.revision if saved_set is not None else -1
+    # "Send to learner" saves first: the file holds exactly the revision sent.
+    saved_set = load_annotations(saved)
+    assert saved_set.revision == snapshot.revision
+    # Moved aside so that the learner cannot load it at start: what it applies below can only
+    # have come over the topic.
+    saved.rename(saved.with_name(saved.name + '.aside'))
     try:
         out = _run(tmp_path, 'B', {**FEEDBACK, 'feedback.bags_root': str(bags)})
     finally:
@@ -176,9 +179,6 @@ def test_reel_annotations_reach_the_live_learner_and_shape_its_reward(
 
     learner_lines = [line for line in out.splitlines() if line.startswith('[learner]')]
     log = '\n'.join(learner_lines)
-    # The reel's autosave may have written an older revision to bags/A/annotations.json (the
-    # learner loads it at start); the newest revision can only have come from the topic.
-    assert saved_revision < snapshot.revision
     assert (f"feedback (topic): feedback of run 'A' revision {snapshot.revision} for learner "
             f'0: applied; {len(snapshot)} annotations accepted, rejected: none; '
             f'{expected_samples} samples' in log), log

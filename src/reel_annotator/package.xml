@@ -25,6 +25,8 @@
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <!-- One writer per annotation file (session.py): a second reel window opens read-only. -->
+  <exec_depend>python3-filelock</exec_depend>
   <!-- PySide6, pyqtgraph, rosbags, mcap and mcap-ros2-support come from pip
        (requirements.txt at the repository root). -->
 

@@ -33,6 +33,14 @@ Saving is atomic (:func:`save_annotations`: temporary file in the same directory
 rename, directory fsync): a crash or kill at any moment leaves the old file or the new one,
 never a part. Leftover temporary files (``.annotations.json.*.tmp``) are ignored by
 :func:`load_annotations`.
+
+Bounds (hostile or broken input is refused with :class:`AnnotationError` naming the limit,
+before any expensive work): every integer (``revision``, ``episode``, the times) lies in
+``[0, 2**63 - 1]`` and a JSON integer literal of more than 20 characters is refused while
+parsing; ``|reward| <= MAX_ABS_REWARD`` (1e6); a set holds at most :data:`MAX_ANNOTATIONS`
+(10,000); a document (file or message) is at most :data:`MAX_DOCUMENT_BYTES` (8 MiB).
+:func:`loads` and :func:`load_annotations` raise nothing but :class:`AnnotationError`
+(fuzzed by the tests).
 """
 
 from __future__ import annotations
@@ -61,7 +69,21 @@ ANNOTATION_QOS_DEPTH = 100
 
 _ID = re.compile(r'[A-Za-z0-9_-]{1,64}')
 _RUN_ID = re.compile(r'[A-Za-z0-9][A-Za-z0-9._-]{0,127}')
-_MAX_NS = 2**63 - 1
+MAX_INT = 2**63 - 1
+"""The largest revision, episode and time (ns) a document may hold: 64-bit signed."""
+_MAX_NS = MAX_INT
+MAX_ABS_REWARD = 1e6
+"""Rewards lie in ``[-MAX_ABS_REWARD, MAX_ABS_REWARD]`` (the reel's editor has the same)."""
+MAX_ANNOTATIONS = 10_000
+"""The most annotations one set (one run) may hold."""
+MAX_DOCUMENT_BYTES = 8 * 1024 * 1024
+"""The largest document, file or topic message (UTF-8 bytes). A full set of
+MAX_ANNOTATIONS annotations with the longest ids and run id is about 5 MB indented."""
+# A JSON integer literal longer than this cannot be in range (19 digits and a sign): refused
+# while parsing, before Python converts it (a 5,000-digit literal would otherwise raise
+# ValueError from int(), past Python's int_max_str_digits).
+_MAX_INT_CHARS = 20
+_BRIEF_CHARS = 60
 
 
 class AnnotationError(IdrrlError, ValueError):
@@ -73,20 +95,45 @@ def new_id() -> str:
     return uuid.uuid4().hex
 
 
+def brief(value: Any) -> str:
+    """``repr(value)`` for an error message, cut to a readable length.
+
+    Safe for any value: a huge integer (whose ``repr`` Python refuses beyond 4,300 digits) is
+    described by its size, a long string or container is cut.
+    """
+    if isinstance(value, int) and not isinstance(value, bool) and \
+            value.bit_length() > 4 * _BRIEF_CHARS:
+        return f'an integer of {value.bit_length()} bits'
+    try:
+        text = repr(value)
+    except Exception as err:  # noqa: BLE001 -- a message must never fail
+        return f'<{type(value).__name__}: unprintable, {type(err).__name__}>'
+    if len(text) > _BRIEF_CHARS:
+        text = f'{text[:_BRIEF_CHARS]}... ({len(text)} characters)'
+    return text
+
+
 def _require_int(name: str, value: Any, minimum: int = 0) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or not minimum <= value <= _MAX_NS:
-        msg = f'{name} must be an integer in [{minimum}, 2**63), got {value!r}'
+        msg = f'{name} must be an integer in [{minimum}, 2**63), got {brief(value)}'
         raise AnnotationError(msg)
     return value
 
 
 def _require_reward(value: Any) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
-        msg = f'reward must be a finite number, got {value!r}'
+        msg = f'reward must be a finite number, got {brief(value)}'
         raise AnnotationError(msg)
-    reward = float(value)
+    try:
+        reward = float(value)
+    except OverflowError:  # an int too large for a double
+        reward = math.inf
     if not math.isfinite(reward):
-        msg = f'reward must be a finite number, got {value!r}'
+        msg = f'reward must be a finite number, got {brief(value)}'
+        raise AnnotationError(msg)
+    if abs(reward) > MAX_ABS_REWARD:
+        msg = (f'reward must lie in [-{MAX_ABS_REWARD:g}, {MAX_ABS_REWARD:g}] '
+               f'(MAX_ABS_REWARD), got {brief(value)}')
         raise AnnotationError(msg)
     return reward
 
@@ -95,9 +142,17 @@ def check_run_id(run_id: Any) -> str:
     """A run id as the recorder names run directories: ``[A-Za-z0-9][A-Za-z0-9._-]{0,127}``."""
     if not isinstance(run_id, str) or not _RUN_ID.fullmatch(run_id):
         msg = (f'run_id must be 1-128 letters, digits, ".", "_" or "-" starting with a letter '
-               f'or digit, got {run_id!r}')
+               f'or digit, got {brief(run_id)}')
         raise AnnotationError(msg)
     return run_id
+
+
+def check_document_size(size: int, what: str = 'annotation document') -> None:
+    """Refuse a document of more than :data:`MAX_DOCUMENT_BYTES` bytes."""
+    if size > MAX_DOCUMENT_BYTES:
+        msg = (f'{what} is {size:,} bytes, over the limit of {MAX_DOCUMENT_BYTES:,} bytes '
+               f'(MAX_DOCUMENT_BYTES; a set holds at most {MAX_ANNOTATIONS:,} annotations)')
+        raise AnnotationError(msg)
 
 
 @dataclass(frozen=True)
@@ -122,7 +177,7 @@ class Annotation:
 
     def __post_init__(self) -> None:
         if not isinstance(self.id, str) or not _ID.fullmatch(self.id):
-            msg = f'annotation id must be 1-64 of [A-Za-z0-9_-], got {self.id!r}'
+            msg = f'annotation id must be 1-64 of [A-Za-z0-9_-], got {brief(self.id)}'
             raise AnnotationError(msg)
         check_run_id(self.run_id)
         _require_int('episode', self.episode)
@@ -166,7 +221,7 @@ class Annotation:
         missing = [k for k in ('id', 'run_id', 'episode', 'start_ns', 'end_ns', 'reward',
                                'created_ns', 'edited_ns') if k not in doc]
         if missing:
-            msg = f'annotation {doc.get("id", "?")!r} lacks {missing}'
+            msg = f'annotation {brief(doc.get("id", "?"))} lacks {missing}'
             raise AnnotationError(msg)
         return cls(doc['id'], doc['run_id'], doc['episode'], doc['start_ns'], doc['end_ns'],
                    doc['reward'], doc['created_ns'], doc['edited_ns'])
@@ -185,6 +240,10 @@ class AnnotationSet:
         check_run_id(self.run_id)
         _require_int('revision', self.revision)
         anns = tuple(self.annotations)
+        if len(anns) > MAX_ANNOTATIONS:
+            msg = (f'run {self.run_id!r} has {len(anns):,} annotations, more than the '
+                   f'{MAX_ANNOTATIONS:,} a set may hold (MAX_ANNOTATIONS)')
+            raise AnnotationError(msg)
         object.__setattr__(self, 'annotations', anns)
         seen: set[str] = set()
         for ann in anns:
@@ -223,11 +282,12 @@ class AnnotationSet:
             raise AnnotationError(msg)
         fmt = doc.get('format')
         if fmt != ANNOTATION_FORMAT:
-            msg = f'not an annotation document: format {fmt!r}, expected {ANNOTATION_FORMAT!r}'
+            msg = (f'not an annotation document: format {brief(fmt)}, expected '
+                   f'{ANNOTATION_FORMAT!r}')
             raise AnnotationError(msg)
         version = doc.get('version')
         if isinstance(version, bool) or not isinstance(version, int) or version < 1:
-            msg = f'annotation document version must be an integer >= 1, got {version!r}'
+            msg = f'annotation document version must be an integer >= 1, got {brief(version)}'
             raise AnnotationError(msg)
         if version > ANNOTATION_VERSION:
             msg = (f'annotation document version {version} is newer than this reader '
@@ -236,6 +296,10 @@ class AnnotationSet:
         anns = doc.get('annotations')
         if not isinstance(anns, list):
             msg = f'"annotations" must be a list, got {type(anns).__name__}'
+            raise AnnotationError(msg)
+        if len(anns) > MAX_ANNOTATIONS:
+            msg = (f'the document has {len(anns):,} annotations, more than the '
+                   f'{MAX_ANNOTATIONS:,} a set may hold (MAX_ANNOTATIONS)')
             raise AnnotationError(msg)
         return cls(doc.get('run_id'), doc.get('revision'),
                    tuple(Annotation.from_json(a) for a in anns))
@@ -250,14 +314,54 @@ def dumps(aset: AnnotationSet, *, indent: int | None = None) -> str:
     return json.dumps(aset.to_json(), indent=indent, separators=separators, allow_nan=False)
 
 
-def loads(text: str | bytes) -> AnnotationSet:
-    """Parse and validate a JSON document (:class:`AnnotationError` says what is wrong)."""
+def _parse_int(literal: str) -> int:
+    if len(literal) > _MAX_INT_CHARS:
+        msg = (f'an integer of {len(literal.lstrip("-"))} digits is out of range (integers are '
+               f'at most 2**63 - 1, 19 digits)')
+        raise AnnotationError(msg)
+    return int(literal)
+
+
+def _parse_constant(name: str) -> float:
+    msg = f'{name} is not a number an annotation document may hold (numbers must be finite)'
+    raise AnnotationError(msg)
+
+
+def loads(text: str | bytes | bytearray) -> AnnotationSet:
+    """Parse and validate a JSON document (:class:`AnnotationError` says what is wrong).
+
+    The only error raised is :class:`AnnotationError`: also for a document over
+    :data:`MAX_DOCUMENT_BYTES`, an out-of-range integer literal of any length, nesting too
+    deep for the parser, or input that is not text.
+    """
+    if isinstance(text, bytes | bytearray):
+        size = len(text)
+    elif isinstance(text, str):
+        size = len(text)
+        if MAX_DOCUMENT_BYTES < size * 4 and size <= MAX_DOCUMENT_BYTES:
+            # Only then can the UTF-8 form be over the limit while the text is not.
+            size = len(text.encode('utf-8', 'surrogatepass'))
+    else:
+        msg = f'an annotation document must be JSON text, got {type(text).__name__}'
+        raise AnnotationError(msg)
+    check_document_size(size)
     try:
-        doc = json.loads(text)
-    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError, TypeError) as err:
-        msg = f'annotation document is not valid JSON: {err}'
+        doc = json.loads(text, parse_int=_parse_int, parse_constant=_parse_constant)
+    except AnnotationError:
+        raise
+    except (ValueError, RecursionError, TypeError) as err:
+        # ValueError covers json.JSONDecodeError and UnicodeDecodeError.
+        msg = f'annotation document is not valid JSON: {brief_error(err)}'
         raise AnnotationError(msg) from err
     return AnnotationSet.from_json(doc)
+
+
+def brief_error(err: BaseException) -> str:
+    """``str(err)`` cut to a readable length (a JSON error may quote the input)."""
+    text = str(err)
+    if len(text) > 4 * _BRIEF_CHARS:
+        text = f'{text[:4 * _BRIEF_CHARS]}...'
+    return text or type(err).__name__
 
 
 def annotations_path(run_dir: str | os.PathLike[str]) -> Path:
@@ -265,10 +369,44 @@ def annotations_path(run_dir: str | os.PathLike[str]) -> Path:
     return Path(run_dir) / ANNOTATIONS_FILE
 
 
+def file_text(aset: AnnotationSet) -> str:
+    """The document as the file holds it: the set's keys one per line, then one annotation
+    per line (readable and diffable).
+
+    Written by formatting, not by ``json.dumps(indent=...)`` (which falls back to the
+    pure-Python encoder: half a second for 10,000 annotations): every value is already
+    validated, ids and run ids need no escaping, and a float's ``repr`` is what ``json``
+    writes for it.
+    """
+    if not isinstance(aset, AnnotationSet):
+        msg = f'file_text takes an AnnotationSet, got {type(aset).__name__}'
+        raise AnnotationError(msg)
+    head = (f'{{\n "format": "{ANNOTATION_FORMAT}",\n "version": {ANNOTATION_VERSION},\n'
+            f' "run_id": "{aset.run_id}",\n "revision": {aset.revision},\n "annotations": [')
+    rows = ',\n'.join(
+        f'  {{"id": "{a.id}", "run_id": "{a.run_id}", "episode": {a.episode}, '
+        f'"start_ns": {a.start_ns}, "end_ns": {a.end_ns}, "reward": {a.reward!r}, '
+        f'"created_ns": {a.created_ns}, "edited_ns": {a.edited_ns}}}'
+        for a in aset.annotations)
+    return f'{head}\n{rows}\n ]\n}}\n' if rows else f'{head}\n ]\n}}\n'
+
+
+# One writer per annotation file: the reel's session (reel_annotator/session.py) and the
+# virtual user hold ``.<name>.lock`` beside it (filelock) while they may write it.
+LOCK_SUFFIX = '.lock'
+
+
+def lock_path(path: str | os.PathLike[str]) -> Path:
+    """The write lock of an annotation file: ``.<name>.lock`` beside it."""
+    p = Path(path)
+    return p.with_name(f'.{p.name}{LOCK_SUFFIX}')
+
+
 def save_annotations(path: str | os.PathLike[str], aset: AnnotationSet) -> None:
-    """Write ``aset`` to ``path`` atomically, replacing the previous file."""
-    text = dumps(aset, indent=1) + '\n'
-    atomic_write_bytes(path, text.encode('utf-8'), overwrite=True)
+    """Write ``aset`` to ``path`` atomically (as :func:`file_text`), replacing the file."""
+    data = file_text(aset).encode('utf-8')
+    check_document_size(len(data), f'annotation file {path} would be')
+    atomic_write_bytes(path, data, overwrite=True)
 
 
 def load_annotations(path: str | os.PathLike[str]) -> AnnotationSet:
@@ -279,7 +417,12 @@ def load_annotations(path: str | os.PathLike[str]) -> AnnotationSet:
     """
     p = Path(path)
     try:
-        data = p.read_bytes()
+        with p.open('rb') as handle:
+            # Never read more than the limit (+1 to see that there is more).
+            data = handle.read(MAX_DOCUMENT_BYTES + 1)
+            if len(data) > MAX_DOCUMENT_BYTES:
+                size = os.fstat(handle.fileno()).st_size
+                check_document_size(max(size, len(data)), f'annotation file {p}')
     except OSError as err:
         msg = f'cannot read annotation file {p}: {err}'
         raise AnnotationError(msg) from err

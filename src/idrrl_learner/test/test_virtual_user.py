@@ -162,6 +162,23 @@ def test_a_session_reads_bags_and_writes_the_annotation_file(tmp_path) -> None:
     assert len({a.id for a in aset2.annotations}) == len(aset2.annotations)
 
 
+def test_a_session_does_not_write_while_a_reel_window_holds_the_file(tmp_path,
+                                                                     monkeypatch) -> None:
+    from filelock import FileLock
+
+    from idrrl_learner.annotations import AnnotationError, lock_path
+    from idrrl_learner.experiments import virtual_user as vu
+
+    run_dir, _ = record(tmp_path, steer(DEFAULT_LAYOUT.goal), 8)
+    monkeypatch.setattr(vu, 'LOCK_TIMEOUT_S', 0.2)
+    path = annotations_path(run_dir)
+    with FileLock(lock_path(path), thread_local=False):   # what an open reel window holds
+        with pytest.raises(AnnotationError, match='open for writing elsewhere'):
+            review_session(run_dir, 8, CFG)
+        assert not path.exists()
+    assert review_session(run_dir, 8, CFG).revision == 1   # free again: it writes
+
+
 def test_the_five_minute_bound(tmp_path) -> None:
     run_dir, _ = record(tmp_path, steer(DEFAULT_LAYOUT.goal), 0)
     record(tmp_path, steer((2.5, 9.5)), 1)

@@ -58,6 +58,10 @@ from reel_annotator.window_outputs import OutputChannels, choose_topics
 
 WINDOW_TITLE = 'Reel annotator'
 PAN_STEP = 0.05
+# The reward graph draws each shaded span as two pyqtgraph items (~7 ms each to add here):
+# an episode with more spans than this shows them in the timeline and the table only, so
+# that opening a run with thousands of annotations stays within seconds.
+MAX_PLOT_BANDS = 100
 
 
 def format_bag_time(t_ns: int) -> str:
@@ -326,11 +330,17 @@ class MainWindow(QMainWindow):
         self.table_model.editRefused.connect(self._refused)
         self.table.setModel(self.table_model)
         self.table.selectionModel().selectionChanged.connect(self._on_table_selection)
-        if self.session.load_error:
+        if self.session.read_only:
+            self._show_error('Annotations opened read-only', self.session.read_only)
+            self.save_label.setText('READ-ONLY')
+            self.save_label.setToolTip(self.session.read_only)
+        elif self.session.load_error:
             self._show_error('Annotation file not loaded', self.session.load_error)
             self.save_label.setText('autosave OFF')
         else:
             self.save_label.setText(f'annotations: {target.path.name}')
+        if self.session.read_only and self.session.load_error:
+            self.last_error = f'{self.session.read_only}\n{self.session.load_error}'
         if result.source is not None:
             for entry in result.source.episodes:
                 if entry.start_ns is not None and entry.end_ns is not None:
@@ -371,7 +381,9 @@ class MainWindow(QMainWindow):
         self._on_position(self.playback.position_ns)
         name = f'run {self.source.run_id}, episode {self.episode}' if self.source else \
             str(bag.path)
-        self.setWindowTitle(f'{WINDOW_TITLE} — {name}')
+        read_only = ' [READ-ONLY: open for editing in another window]' if \
+            self.session.read_only else ''
+        self.setWindowTitle(f'{WINDOW_TITLE} — {name}{read_only}')
         notes = []
         if bag.salvaged:
             notes.append('SALVAGED (truncated bag): ' + '; '.join(bag.warnings))
@@ -379,6 +391,9 @@ class MainWindow(QMainWindow):
             notes.append('; '.join(result.warnings))
         if result.reward_note:
             notes.append(result.reward_note)
+        if self.session.removed_temps:
+            notes.append(f'removed {len(self.session.removed_temps)} stale temporary file(s) '
+                         'of interrupted annotation saves')
         if not result.wants_rewards:
             self.rewardsShown.emit()
         self.info_label.setText(' | '.join(notes) or
@@ -386,10 +401,15 @@ class MainWindow(QMainWindow):
         self.info_label.setToolTip('\n'.join(result.warnings))
         self._set_enabled(True)
 
+    # Actions that change the annotations or send them: off in a read-only window.
+    _WRITING_ACTIONS = ('save', 'send', 'delete', 'apply_value')
+
     def _set_enabled(self, on: bool) -> None:
+        read_only = self.session is not None and self.session.read_only is not None
         for name, action in self.actions.items():
             if name not in ('open', 'quit', 'shortcuts', 'undo', 'redo'):
-                action.setEnabled(on)
+                writing = name in self._WRITING_ACTIONS or name.startswith('preset_')
+                action.setEnabled(on and not (read_only and writing))
         if self.store is not None:
             refresh_undo_actions(self.store, self.actions['undo'], self.actions['redo'])
 
@@ -529,9 +549,12 @@ class MainWindow(QMainWindow):
             if self.timeline.selection() is not None:
                 self.timeline.set_selection(None)
             return
-        with store.group():
-            for ann_id in ids:
-                store.remove(ann_id)
+        try:
+            with store.group():
+                for ann_id in ids:
+                    store.remove(ann_id)
+        except AnnotationError as err:
+            self._refused(str(err))
 
     def _on_span_edited(self, ann_id: str, start_ns: int, end_ns: int) -> None:
         try:
@@ -589,7 +612,11 @@ class MainWindow(QMainWindow):
             return
         spans = self.store.for_episode(self.episode)
         self.timeline.set_spans(spans)
-        self.reward_plot.set_annotations(spans)
+        too_many = len(spans) > MAX_PLOT_BANDS
+        self.reward_plot.set_annotations([] if too_many else spans)
+        self.reward_plot.setToolTip(
+            f'{len(spans)} annotations in this episode: the reward graph shades at most '
+            f'{MAX_PLOT_BANDS}; all are in the timeline and the table' if too_many else '')
 
     def _select_table_rows(self, ids: list[str]) -> None:
         if self.table_model is None or self._syncing_selection:
@@ -656,11 +683,22 @@ class MainWindow(QMainWindow):
         self.info_label.setText('autosave failed: ' + message)
 
     def send_to_learner(self) -> bool:
-        """Publish the store's snapshot on /reward_annotations (the sender stays up so that
-        a learner started later still gets it: transient local)."""
-        if self.store is None:
+        """Save, then publish the saved snapshot on /reward_annotations (the sender stays up
+        so that a learner started later still gets it: transient local).
+
+        Nothing is sent unless the snapshot is durably in the annotation file first: a
+        revision the learner has seen is then never reused for other content, even if the
+        reel is killed right after sending.
+        """
+        if self.session is None:
             return False
-        snapshot = self.store.snapshot()
+        try:
+            snapshot = self.session.save_for_send()
+        except (AnnotationError, OSError) as err:
+            self._show_error('Not sent', f'the annotations were not saved, so nothing was '
+                             f'sent: {err}')
+            return False
+        self.save_label.setText(f'saved rev {snapshot.revision} at {time.strftime("%H:%M:%S")}')
         try:
             self.outputs.send(snapshot)
         except Exception as err:  # rclpy and the sender raise several types

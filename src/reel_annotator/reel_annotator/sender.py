@@ -64,6 +64,7 @@ from idrrl_learner.annotations import (
     AnnotationError,
     AnnotationSet,
     annotation_qos_profile,
+    check_document_size,
     dumps,
     loads,
 )
@@ -149,6 +150,10 @@ class AnnotationSender:
             msg = f'publish takes an AnnotationSet, got {type(aset).__name__}'
             raise SenderError(msg)
         text = dumps(aset)
+        try:
+            check_document_size(len(text.encode('utf-8')), 'the annotation message')
+        except AnnotationError as err:
+            raise SenderError(str(err)) from err
         with self._lock:
             if self._closed:
                 msg = 'the annotation sender is closed'
@@ -187,7 +192,9 @@ def create_annotation_subscription(
     ``callback`` gets each valid :class:`AnnotationSet` (every one, in arrival order: keep
     the newest per run with :class:`idrrl_learner.annotations.LatestSnapshots`). A message
     that is not a valid document is dropped and ``on_reject(reason)`` called (default: a
-    warning in the node's log, throttled to one per 5 s).
+    warning in the node's log, throttled to one per 5 s). ``loads`` raises nothing but
+    :class:`AnnotationError` (also for a message over ``MAX_DOCUMENT_BYTES``, an integer of
+    5,000 digits, bad UTF-8), so no message can end the subscriber.
     """
     from std_msgs.msg import String
 

@@ -14,8 +14,23 @@ The annotation file (never inside a bag directory):
 * a lone ``.mcap`` file: ``<file>.annotations.json`` beside it (beside its directory if that
   is a rosbag2 bag directory).
 
-A file that cannot be loaded (corrupt, of a newer format version, of another run) is never
-overwritten: the session starts empty with autosave off and says why in ``load_error``.
+A file that cannot be loaded (corrupt, of a newer format version, of another run, over the
+size limit) is never overwritten: the session starts empty with autosave off and says why in
+``load_error``.
+
+One writer per file
+    The session holds a cross-process lock (:mod:`filelock`, ``flock`` on
+    ``.<file name>.lock`` beside the annotation file) for as long as it is open. A second
+    session on the same file (another reel window, in this process or another) opens
+    **read-only**: it loads and shows the file, refuses every change and never writes, and
+    ``read_only`` says why. The lock goes with the process, so a crashed reel leaves no lock
+    behind. The writer removes the stale temporary files of interrupted saves at start
+    (:func:`idrrl_common.atomic.remove_stale_temps`).
+
+Sending
+    :meth:`AnnotationSession.save_for_send` returns the snapshot that is durably in the file
+    (saved first if needed); only that may be published, so a revision that reached the
+    learner is never reused for other content after a crash.
 """
 
 from __future__ import annotations
@@ -26,13 +41,26 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from idrrl_learner.annotations import ANNOTATIONS_FILE, AnnotationError, AnnotationSet
+from filelock import FileLock, Timeout
+
+from idrrl_common.atomic import remove_stale_temps
+from idrrl_learner.annotations import (
+    ANNOTATIONS_FILE,
+    AnnotationError,
+    AnnotationSet,
+)
+from idrrl_learner.annotations import lock_path as _lock_path
 from reel_annotator.store import AnnotationStore, AutoSaver, StoreEvent
 
 INDEX_FILE = 'index.json'
 METADATA_FILE = 'metadata.yaml'
 SIDE_SUFFIX = '.annotations.json'
 AUTOSAVE_DEBOUNCE_S = 0.5
+
+
+def lock_path(path: Path) -> Path:
+    """The write lock of an annotation file: ``.<name>.lock`` beside it."""
+    return _lock_path(path)
 
 
 @dataclass(frozen=True)
@@ -81,11 +109,31 @@ class AnnotationSession:
         self.target = target
         self.store = AnnotationStore(target.run_id)
         self.load_error: str | None = None
+        self.read_only: str | None = None
+        """Why this session may not write (another holds the lock), or None."""
+        self.removed_temps: list[Path] = []
         self._debounce_s = debounce_s
         self._on_saved = on_saved
         self._on_error = on_error
         self.autosaver: AutoSaver | None = None
         self.autosave = True
+        self._lock: FileLock | None = FileLock(lock_path(target.path), thread_local=False)
+        try:
+            self._lock.acquire(timeout=0)
+        except Timeout:
+            self._lock = None
+            self.read_only = (f'another reel window or process is editing {target.path} '
+                              '(it holds the write lock); this window shows the file as it '
+                              'is and cannot change it. Close the other window and reopen to '
+                              'edit.')
+            self.autosave = False
+        except OSError as err:  # e.g. a read-only directory: nothing could be saved either
+            self._lock = None
+            self.read_only = f'cannot take the write lock of {target.path}: {err}'
+            self.autosave = False
+        else:
+            self.removed_temps = remove_stale_temps(target.path.parent,
+                                                    names={target.path.name})
         if target.path.exists():
             try:
                 self.store.load(target.path)
@@ -93,6 +141,8 @@ class AnnotationSession:
                 self.load_error = (f'{err}. Autosave is off so that {target.path} is not '
                                    'overwritten; fix or move the file and reopen.')
                 self.autosave = False
+        if self.read_only is not None:
+            self.store.set_read_only(self.read_only)
         # The saver starts with the first change: opening and closing a run without editing
         # writes nothing.
         self._unsubscribe = self.store.subscribe(self._first_change)
@@ -122,6 +172,8 @@ class AnnotationSession:
 
     def save_now(self) -> bool:
         """Write the file now (also without autosave, e.g. File > Save); True if written."""
+        if self.read_only is not None:
+            return False
         if self.autosaver is not None:
             self.autosaver.flush()
             return self.autosaver.last_error is None
@@ -130,8 +182,29 @@ class AnnotationSession:
         self.store.save(self.target.path)
         return True
 
+    def save_for_send(self) -> AnnotationSet:
+        """The snapshot to publish: durably in the file when this returns (saved if needed).
+
+        Raises :class:`AnnotationError` when this session may not write (read-only, or a file
+        it could not load) and ``OSError``/:class:`AnnotationError` when the save fails:
+        then nothing may be sent, since a revision sent but not saved could be reused for
+        other content after a crash.
+        """
+        if self.read_only is not None:
+            msg = f'read-only: {self.read_only}'
+            raise AnnotationError(msg)
+        if not self.autosave:
+            msg = f'the annotation file was not loaded, so nothing can be saved: {self.load_error}'
+            raise AnnotationError(msg)
+        return self.store.persist(self.target.path)
+
     def close(self) -> None:
-        """Flush pending changes and stop autosaving."""
+        """Flush pending changes, stop autosaving and release the write lock."""
         self._unsubscribe()
-        if self.autosaver is not None:
-            self.autosaver.close()
+        try:
+            if self.autosaver is not None:
+                self.autosaver.close()
+        finally:
+            if self._lock is not None:
+                lock, self._lock = self._lock, None
+                lock.release()

@@ -17,6 +17,22 @@ non-numeric reward, a negative time or episode, an unknown id, and - when bounds
 for the episode (``episode_bounds`` or :meth:`set_episode_bounds`, the bag's first and last
 log time) - a span that does not lie within them.
 
+Bounds
+    A run holds at most :data:`~idrrl_learner.annotations.MAX_ANNOTATIONS` annotations (an
+    add beyond it is refused), rewards lie within ``MAX_ABS_REWARD`` and every integer in
+    ``[0, 2**63)`` (the document's bounds, ``docs/annotations.md``).
+
+Read-only
+    :meth:`set_read_only` (the session does it when another window holds the run's write
+    lock) makes every change raise :class:`AnnotationError` with the reason; reading, loading
+    and snapshots still work.
+
+Saving
+    :meth:`save` is serialised (one save at a time per store, the snapshot taken inside), so
+    an older snapshot never replaces a newer one on disk. :meth:`persist` returns the
+    snapshot that is on disk, saving first if needed: what "Send to learner" publishes, so a
+    revision that was sent is always durable and is never reused for other content.
+
 Groups
     ``with store.group():`` merges the changes made inside into one undo step and one event
     per annotation (e.g. a drag that updates a span many times; or several spans deleted at
@@ -36,6 +52,7 @@ API (contract shared with the GUI; *added* marks additions to the first draft)::
     load(path) / save(path)
     revision *added*, dirty *added* (changed since the last load/save), group() *added*,
     set_episode_bounds(episode, start_ns, end_ns) *added*, replace_all(aset) *added*
+    persist(path) -> AnnotationSet *added*, set_read_only(reason) / read_only *added*
     AutoSaver(store, path, debounce_s=0.5): flush(), close(), last_error *added*
 """
 
@@ -52,6 +69,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from idrrl_learner.annotations import (
+    MAX_ANNOTATIONS,
     Annotation,
     AnnotationError,
     AnnotationSet,
@@ -90,6 +108,8 @@ class AnnotationStore:
         self.run_id = run_id
         self._clock = clock
         self._lock = threading.RLock()
+        self._save_lock = threading.RLock()  # one save at a time, snapshot taken inside
+        self._read_only: str | None = None
         self._items: dict[str, Annotation] = {}
         self._undo: list[_Change] = []
         self._redo: list[_Change] = []
@@ -113,6 +133,21 @@ class AnnotationStore:
     def dirty(self) -> bool:
         """Changed since the last :meth:`load`/:meth:`save` (or since creation)."""
         return self._revision != self._saved_revision
+
+    @property
+    def read_only(self) -> str | None:
+        """Why changes are refused (None: the store is editable)."""
+        return self._read_only
+
+    def set_read_only(self, reason: str | None) -> None:
+        """Refuse every change from now on with ``reason`` (None: editable again)."""
+        with self._lock:
+            self._read_only = reason
+
+    def _check_writable(self) -> None:
+        if self._read_only is not None:
+            msg = f'read-only: {self._read_only}'
+            raise AnnotationError(msg)
 
     @property
     def can_undo(self) -> bool:
@@ -186,6 +221,11 @@ class AnnotationStore:
         now = self._now()
         ann = Annotation(new_id(), self.run_id, episode, start_ns, end_ns, reward, now, now)
         with self._lock:
+            self._check_writable()
+            if len(self._items) >= MAX_ANNOTATIONS:
+                msg = (f'run {self.run_id!r} has {len(self._items):,} annotations, the most a '
+                       f'run may hold (MAX_ANNOTATIONS); delete some first')
+                raise AnnotationError(msg)
             self._check_bounds(ann)
             self._commit(((ann.id, None, ann),))
         self._emit()
@@ -195,6 +235,7 @@ class AnnotationStore:
                reward: float | None = None) -> Annotation:
         """Change the span and/or reward; ``edited_ns`` becomes the clock. Same values: no-op."""
         with self._lock:
+            self._check_writable()
             old = self.get(ann_id)
             changes: dict[str, Any] = {}
             if start_ns is not None:
@@ -217,6 +258,7 @@ class AnnotationStore:
 
     def remove(self, ann_id: str) -> None:
         with self._lock:
+            self._check_writable()
             old = self.get(ann_id)
             self._commit(((ann_id, old, None),))
         self._emit()
@@ -229,6 +271,7 @@ class AnnotationStore:
                 raise AnnotationError(msg)
             if not self._undo:
                 return False
+            self._check_writable()
             change = self._undo.pop()
             self._apply(tuple((i, after, before) for i, before, after in change.items))
             self._redo.append(change)
@@ -243,6 +286,7 @@ class AnnotationStore:
                 raise AnnotationError(msg)
             if not self._redo:
                 return False
+            self._check_writable()
             change = self._redo.pop()
             self._apply(change.items)
             self._undo.append(change)
@@ -273,6 +317,7 @@ class AnnotationStore:
         The revision becomes ``max(current + 1, aset.revision)``.
         """
         with self._lock:
+            self._check_writable()
             self._replace(aset)
         self._emit()
 
@@ -305,13 +350,34 @@ class AnnotationStore:
         self._emit()
 
     def save(self, path: str | os.PathLike[str]) -> AnnotationSet:
-        """Save the current snapshot atomically; returns what was saved."""
-        with self._lock:
-            aset = self.snapshot()
-        save_annotations(path, aset)
-        with self._lock:
-            self._saved_revision = max(self._saved_revision, aset.revision)
+        """Save the current snapshot atomically; returns what was saved.
+
+        Saves are serialised and each takes its snapshot when its turn comes, so concurrent
+        saves (the autosave timer and the GUI thread) end with the newest one on disk.
+        """
+        with self._save_lock:
+            with self._lock:
+                self._check_writable()
+                aset = self.snapshot()
+            save_annotations(path, aset)
+            with self._lock:
+                self._saved_revision = max(self._saved_revision, aset.revision)
         return aset
+
+    def persist(self, path: str | os.PathLike[str]) -> AnnotationSet:
+        """The current snapshot, durably on disk at ``path`` when this returns.
+
+        Saves first unless the snapshot is already the saved (or loaded) one and the file
+        exists: a run that was only opened is not rewritten. Raises what :meth:`save` raises
+        (``OSError``, :class:`AnnotationError`); then nothing may be sent.
+        """
+        with self._save_lock:
+            with self._lock:
+                aset = self.snapshot()
+                clean = aset.revision == self._saved_revision
+            if clean and os.path.isfile(path):
+                return aset
+            return self.save(path)
 
     # -- events ------------------------------------------------------------------------------
 

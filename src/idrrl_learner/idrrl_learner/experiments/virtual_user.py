@@ -107,9 +107,11 @@ import numpy as np
 from arm_sim.recording import RunIndex
 from idrrl_learner.annotations import (
     Annotation,
+    AnnotationError,
     AnnotationSet,
     annotations_path,
     load_annotations,
+    lock_path,
     save_annotations,
 )
 from idrrl_learner.domains.maze import DEFAULT_LAYOUT
@@ -478,7 +480,7 @@ def review_session(run_dir: str | Path, after_episode: int, cfg: VirtualUserConf
     known = {a.id for a in held.annotations}
     merged = tuple(held.annotations) + tuple(a for a in new if a.id not in known)
     aset = AnnotationSet(run_id, held.revision + 1, merged)
-    save_annotations(path, aset)
+    _save_locked(path, aset)
     report.revision = aset.revision
     return report
 
@@ -515,3 +517,25 @@ def summarize_sessions(reports: Sequence[SessionReport]) -> dict[str, Any]:
                                             for r in reps)),
         }
     return out
+
+
+LOCK_TIMEOUT_S = 5.0
+
+
+def _save_locked(path: Path, aset: AnnotationSet) -> None:
+    """Save under the file's write lock (annotations.lock_path), as the reel does: a reel
+    window open on the run keeps the lock, and the virtual user then refuses to write rather
+    than replace that window's work."""
+    from filelock import FileLock, Timeout
+
+    lock = FileLock(lock_path(path), thread_local=False)
+    try:
+        lock.acquire(timeout=LOCK_TIMEOUT_S)
+    except Timeout:
+        msg = (f'{path} is open for writing elsewhere (a reel window holds {lock_path(path)}); '
+               'close it, then run the virtual user again')
+        raise AnnotationError(msg) from None
+    try:
+        save_annotations(path, aset)
+    finally:
+        lock.release()
