@@ -17,7 +17,7 @@ import os
 import re
 import tempfile
 import time
-from collections.abc import Iterator
+from collections.abc import Collection, Iterator
 from pathlib import Path
 from typing import IO, Any
 
@@ -98,7 +98,7 @@ def atomic_write_bytes(path: str | os.PathLike[str], data: bytes, overwrite: boo
 
 
 # The temporary files atomic_open makes: '.<name>.<8 random characters>.tmp' (mkstemp).
-_TEMP_NAME = re.compile(r'^\..+\.[a-z0-9_]{8}' + re.escape(TEMP_SUFFIX) + r'$')
+_TEMP_NAME = re.compile(r'^\.(?P<dest>.+)\.[a-z0-9_]{8}' + re.escape(TEMP_SUFFIX) + r'$')
 
 
 def is_our_temp(path: str | os.PathLike[str]) -> bool:
@@ -106,14 +106,16 @@ def is_our_temp(path: str | os.PathLike[str]) -> bool:
     return bool(_TEMP_NAME.match(Path(path).name))
 
 
-def remove_stale_temps(directory: str | os.PathLike[str], *,
-                       min_age_s: float = 60.0) -> list[Path]:
+def remove_stale_temps(directory: str | os.PathLike[str], *, min_age_s: float = 60.0,
+                       names: Collection[str] | None = None) -> list[Path]:
     """Remove the temporary files an interrupted :func:`atomic_open` left in ``directory``.
 
     Only files named as ours (:func:`is_our_temp`), directly in ``directory`` (not below it),
     and not modified for ``min_age_s`` seconds: a write of another process still in progress
-    keeps its file. Returns the paths removed; a file that vanishes or cannot be removed
-    meanwhile is skipped. A missing directory has none.
+    keeps its file. With ``names``, only the temporary files of those destinations (e.g.
+    ``{'annotations.json'}``: a directory other programs write into too). Returns the paths
+    removed; a file that vanishes or cannot be removed meanwhile is skipped. A missing
+    directory has none.
     """
     root = Path(directory)
     try:
@@ -123,7 +125,8 @@ def remove_stale_temps(directory: str | os.PathLike[str], *,
     now = time.time()
     removed: list[Path] = []
     for entry in entries:
-        if not _TEMP_NAME.match(entry.name):
+        match = _TEMP_NAME.match(entry.name)
+        if match is None or (names is not None and match.group('dest') not in names):
             continue
         try:
             if not entry.is_file(follow_symlinks=False):

@@ -82,3 +82,13 @@ def test_stale_temps_of_ours_are_removed_and_nothing_else(tmp_path: Path) -> Non
     assert remove_stale_temps(tmp_path) == [tmp]
     assert not tmp.exists() and nested.exists() and all(p.exists() for p in theirs)
     assert remove_stale_temps(tmp_path / 'missing') == []
+
+
+def test_stale_temps_can_be_limited_to_named_destinations(tmp_path: Path) -> None:
+    ours = _interrupted_write(tmp_path / 'annotations.json')
+    other = _interrupted_write(tmp_path / 'index.json')
+    old = time.time() - 3600
+    for p in (ours, other):
+        os.utime(p, (old, old))
+    assert remove_stale_temps(tmp_path, names={'annotations.json'}) == [ours]
+    assert other.exists()

@@ -51,10 +51,10 @@ learner:
 recorder:
   ros__parameters:
     bags_root: bags
-    # Bag time (MCAP log time) on the simulator's clock (/clock), as `ros2 bag record
-    # --use-sim-time` does: a lockstep run goes several times faster than real time, and the
-    # reel then shows and plays an episode at the pace it had in the simulation (98 steps =
-    # 0.98 s), not compressed to the wall time it took. Header stamps are sim time either way.
+    # Bag time (MCAP log time) is the messages' own sim time (header stamps; the recorder's
+    # log_time: stamp), so the reel plays an episode at its simulated pace (98 steps = 0.98 s).
+    # use_sim_time makes the recorder's clock sim time too: it is the clock the stamps are
+    # compared with (a recorder lagging more than stamp_divergence_s is warned about).
     use_sim_time: true
     # How long a start event waits for its start state before it opens a partial episode.
     # idrrl-bringup makes the simulator begin only once the recorder is matched
