@@ -328,3 +328,19 @@ def test_cli_list_and_missing_name(capsys: pytest.CaptureFixture[str]) -> None:
     listed = capsys.readouterr().out
     assert all(name in listed for name in EXPERIMENTS)
     assert main([]) == 2
+
+
+def test_plots_are_written_as_png_pdf_and_svg_with_the_switches_marked(tmp_path: Path) -> None:
+    from idrrl_learner.experiments.plotting import plot_experiment, switch_episodes
+
+    dims = np.array([[1] * 3 + [2] * 4 + [3] * 3, [1] * 5 + [2] * 5, [1] * 10])
+    # d=2: first at episodes 4 and 6 (2 of 3 runs): median 5; d=3 reached by 1 of 3: unmarked.
+    assert switch_episodes(dims) == [(2, 5.0)]
+    log = fake_log(-100.0, 3, 10)
+    log.dims = dims
+    out = plot_experiment(EXPERIMENTS['main'], {'IDRRL': log, 'Q-learning': fake_log(-90, 3, 10)},
+                          tmp_path / 'plot.png')
+    for ext in ('png', 'pdf', 'svg'):
+        assert out.with_suffix(f'.{ext}').stat().st_size > 1000
+    assert 'd=2' in out.with_suffix('.svg').read_text()
+    assert not list(tmp_path.glob('*.tmp*'))
