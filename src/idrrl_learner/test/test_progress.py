@@ -56,3 +56,50 @@ def test_jobs_above_one_show_a_line_per_condition(tmp_path: Path, capsys: object
     for cond in exp.conditions:
         assert f'main {cond.label}' in err   # its progress line
         assert f'{cond.label} finished in' in err
+
+
+def test_curves_grow_as_conditions_finish_and_within_a_condition(
+        tmp_path: Path, monkeypatch: object) -> None:
+    import csv
+
+    import numpy as np
+    import pytest
+
+    from idrrl_learner.experiments import execute
+    from idrrl_learner.runner import TrainState
+
+    exp = EXPERIMENTS['main']
+    real = execute.run_condition
+    calls: list[str] = []
+
+    def dies_on_the_second(e, cond, s, show_progress=True, progress=None):  # type: ignore[no-untyped-def]
+        calls.append(cond.label)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(e, cond, s, show_progress, progress)
+
+    monkeypatch.setattr(execute, 'run_condition', dies_on_the_second)  # type: ignore[attr-defined]
+    out = tmp_path / 'o'
+    settings = RunSettings(runs=2, episodes=3, seed=0, out=out, quick=True,
+                           snapshot_minutes=0.0)
+    with pytest.raises(KeyboardInterrupt):
+        run_experiment(exp, settings)
+    with (out / 'curves.csv').open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert {r['condition'] for r in rows} == {exp.conditions[0].label} and len(rows) == 3
+
+    # Within a condition: episodes averaged over the runs that finished them.
+    log = execute.TrainingLog(np.array([[-5.0, -6.0, 0.0], [-7.0, 0.0, 0.0]]),
+                              np.array([[5, 6, 0], [7, 0, 0]]), np.zeros((2, 3), dtype=bool),
+                              np.ones((2, 3), dtype=np.int64), np.zeros((2, 3)))
+    state = TrainState(3, log, np.array([2, 1]), np.zeros(2), np.zeros(2),
+                       np.zeros(2, dtype=np.int64), np.zeros(2, dtype=np.int64),
+                       np.zeros(2, dtype=np.int64), np.zeros((2, 4)), None, np.zeros((2, 5)))
+    live = execute.LiveCurve(tmp_path / 'c.live.csv', 'IDRRL', every_s=3600.0)
+    live(state)
+    assert live.written == 0
+    live.write(state)
+    with (tmp_path / 'c.live.csv').open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert [(r['episode'], r['runs'], float(r['return_mean'])) for r in rows] == [
+        ('0', '2', -6.0), ('1', '1', -6.0)]

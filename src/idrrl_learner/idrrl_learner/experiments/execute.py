@@ -210,9 +210,17 @@ def run_condition(exp: Experiment, cond: Condition, settings: RunSettings,
                                       progress, observe if observers else None, snaps,
                                       resumed)
     else:
+        live = LiveCurve(cond_path.with_suffix('.live.csv'), cond.label)
+        hooks = [h for h in (snaps, live) if h is not None]
+
+        def each_step(state: Any) -> None:
+            for hook in hooks:
+                hook(state)
+
         log = train(agent, venv, settings.episodes, seed=settings.seed, progress=progress,
-                    observer=observe if observers else None, snapshot=snaps,
+                    observer=observe if observers else None, snapshot=each_step,
                     resume=None if resumed is None else resumed['train'])
+        cond_path.with_suffix('.live.csv').unlink(missing_ok=True)  # the condition is whole
     log.collisions = probe.metrics() if probe.active else {'collision_rate_max': 0.0}
     if bar is not None:
         bar.close()
@@ -353,6 +361,9 @@ def run_experiment(exp: Experiment, settings: RunSettings) -> dict[str, Any] | N
         i = todo[k]
         checkpoints.save(paths[i], result[0], result[1], prints[i])
         snapshots.path_for(paths[i]).unlink(missing_ok=True)  # saved: the part-way state goes
+        found[i] = result
+        # curves.csv as it goes: the conditions finished so far, in condition order.
+        _write_curves(out / 'curves.csv', {labels[j]: found[j][0] for j in sorted(found)})
 
     pending = [tasks[i] for i in todo]
     if not pending:
@@ -664,21 +675,51 @@ def _json_default(o: Any) -> Any:
     raise TypeError(f'not JSON serialisable: {type(o).__name__}')
 
 
-def _write_curves(path: Path, logs: dict[str, TrainingLog]) -> None:
-    """Per condition and episode: mean and SEM of return and length, goal rate, mean dim."""
+def _write_curves(path: Path, logs: dict[str, TrainingLog],
+                  done: dict[str, np.ndarray] | None = None) -> None:
+    """Per condition and episode: mean and SEM of return and length, goal rate, mean dim.
+
+    With ``done`` (label -> episodes each run has finished: a condition still running), an
+    episode's row averages the runs that have finished it, and episodes none has are left out.
+    """
     with atomic_open(path, 'wb', overwrite=True) as raw:
         lines: list[list[Any]] = [['condition', 'episode', 'runs', 'return_mean', 'return_sem',
                                    'length_mean', 'goal_rate', 'dim_mean']]
         for label, log in logs.items():
-            rm, rs = stats.mean_sem(log.returns)
-            lm = log.lengths.mean(axis=0)
-            gr = log.reached.mean(axis=0)
-            dm = log.dims.mean(axis=0)
+            finished = None if done is None or label not in done else done[label]
             for e in range(log.returns.shape[1]):
-                lines.append([label, e, log.returns.shape[0], f'{rm[e]:.4f}', f'{rs[e]:.4f}',
-                              f'{lm[e]:.2f}', f'{gr[e]:.4f}', f'{dm[e]:.3f}'])
+                rows = slice(None) if finished is None else np.flatnonzero(finished > e)
+                r = log.returns[rows, e]
+                if r.size == 0:
+                    continue
+                sem = r.std(ddof=1) / np.sqrt(r.size) if r.size > 1 else 0.0
+                lines.append([label, e, r.size, f'{r.mean():.4f}', f'{sem:.4f}',
+                              f'{log.lengths[rows, e].mean():.2f}',
+                              f'{log.reached[rows, e].mean():.4f}',
+                              f'{log.dims[rows, e].mean():.3f}'])
         text = _csv_text(lines)
         raw.write(text.encode())
+
+
+class LiveCurve:
+    """``train``'s per-step hook that writes a running condition's curve (curves.csv's
+    columns, over the runs that have finished each episode) every ``every_s`` seconds, so a
+    user can watch it grow (e.g. ``watch tail OUT/conditions/NN-label.live.csv``)."""
+
+    def __init__(self, path: Path, label: str, every_s: float = 30.0) -> None:
+        self.path, self.label, self.every_s = path, label, every_s
+        self._next = time.monotonic() + every_s
+        self.written = 0
+
+    def __call__(self, state: Any) -> None:
+        if time.monotonic() >= self._next:
+            self.write(state)
+
+    def write(self, state: Any) -> None:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        _write_curves(self.path, {self.label: state.log}, {self.label: state.done_eps})
+        self.written += 1
+        self._next = time.monotonic() + self.every_s
 
 
 def _csv_text(rows: list[list[Any]]) -> str:
