@@ -20,7 +20,7 @@ STAMP := $(VENV)/.stamp-$(REQ_SHA)
 COLCON_BUILD_ARGS := --symlink-install --base-paths ../src --event-handlers console_cohesion-
 PYTEST_ARGS ?=
 
-.PHONY: help setup build run train evaluate experiment test bench lint clean
+.PHONY: help setup build run train evaluate reel experiment test bench lint clean
 
 help:
 	@echo 'make setup  create .venv ($(PYTHON)) and install requirements.txt (once per content)'
@@ -29,6 +29,8 @@ help:
 	@echo 'make train  setup + build, then train the arm through the graph until its greedy policy'
 	@echo '            balances 60 s from every start (or 3,000 episodes); TRAIN_RUN_ID=... names it'
 	@echo 'make evaluate RUN=runs/ID  balance time per start of a run'"'"'s checkpoint'
+	@echo 'make reel RUN=bags/ID  open a recorded run (or an episode bag) in the reel annotator'
+	@echo 'Every command by name in your shell: source scripts/activate'
 	@echo 'make experiment  setup + build, then idrrl-experiment main --quick (in-process MC3D)'
 	@echo 'make test   setup + build, then pytest over src/*/test and tests/'
 	@echo 'make bench  setup + build, then every bench/*.py'
@@ -70,6 +72,10 @@ RUN ?=
 evaluate: build
 	@test -n "$(RUN)" || { echo 'make evaluate: give RUN=runs/<id> (or a checkpoint .npz)'; exit 2; }
 	$(WS_ENV) scripts/ros2-run.sh idrrl_learner idrrl-evaluate $(RUN) --curve
+
+reel: build
+	@test -n "$(RUN)" || { echo 'make reel: give RUN=bags/<id> (a run, an episode bag or an .mcap)'; exit 2; }
+	$(WS_ENV) scripts/ros2-run.sh reel_annotator reel $(RUN)
 
 experiment: build
 	$(WS_ENV) scripts/ros2-run.sh idrrl_learner idrrl-experiment main --quick --out results/main

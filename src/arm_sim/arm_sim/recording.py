@@ -131,9 +131,10 @@ Run index (:class:`RunIndex`) — ``index.json``, format ``idrrl-run-index`` ver
     reason is
     ``no_end_event`` (superseded) or ``recording_stopped`` (recorder shut down).
     ``bag_start_ns``/``bag_end_ns`` are the bag's log-time range (the messages' own sim
-    time: recorder_node.py, "Bag time"). The file is rewritten atomically after each episode closes; episodes are listed
-    in closing order. Episode directories without an entry are bags of a recorder that did not
-    close them: see :meth:`RunIndex.unindexed` and :func:`salvage`.
+    time: recorder_node.py, "Bag time"). The file is rewritten atomically after each episode
+    closes; episodes are listed in closing order. Episode directories without an entry are
+    bags of a recorder that did not close them: see :meth:`RunIndex.unindexed` and
+    :func:`salvage`.
 """
 
 from __future__ import annotations
