@@ -103,3 +103,28 @@ def test_curves_grow_as_conditions_finish_and_within_a_condition(
         rows = list(csv.DictReader(fh))
     assert [(r['episode'], r['runs'], float(r['return_mean'])) for r in rows] == [
         ('0', '2', -6.0), ('1', '1', -6.0)]
+
+
+def test_tensorboard_gets_each_conditions_curve(tmp_path: Path) -> None:
+    import numpy as np
+    import pytest
+
+    pytest.importorskip('tensorboard')
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    import dataclasses
+
+    from idrrl_learner.experiments.execute import load_logs
+
+    exp = dataclasses.replace(EXPERIMENTS['main'], max_episode_steps=100)
+    settings = RunSettings(runs=2, episodes=3, seed=0, out=tmp_path / 'o', quick=True,
+                           snapshot_minutes=0.0, tensorboard=tmp_path / 'tb')
+    run_experiment(exp, settings)
+    logs = load_logs(tmp_path / 'o' / 'runs.npz')
+    for cond in exp.conditions:
+        acc = EventAccumulator(str(tmp_path / 'tb' / 'main' / cond.label.replace(' ', '-')))
+        acc.Reload()
+        events = acc.Scalars('return/mean')
+        assert [e.step for e in events] == [0, 1, 2]
+        np.testing.assert_allclose([e.value for e in events],
+                                   logs[cond.label].returns.mean(axis=0), rtol=1e-6)

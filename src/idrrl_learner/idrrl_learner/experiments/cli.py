@@ -83,6 +83,9 @@ def build_parser() -> argparse.ArgumentParser:
                         'the log so far) every M minutes under OUT/conditions/, so that '
                         '--resume goes on from there after a stop instead of from episode 0 '
                         '(0: never; default: %(default)s)')
+    p.add_argument('--tensorboard', type=Path, default=None, metavar='DIR',
+                   help='log each condition\'s learning curve to TensorBoard under DIR as it '
+                        'grows (tensorboard --logdir DIR)')
     p.add_argument('--only', action='append', default=[], metavar='LABEL',
                    help='run only this condition (repeatable; its label as in --list\'s '
                         'plots, e.g. "Q-learning") and save it under OUT/conditions/; no '
@@ -166,7 +169,8 @@ def main(argv: list[str] | None = None) -> int:
                                idrrl=idrrl, use_ray=args.ray is not None,
                                ray_address=args.ray or None, eval_every=args.eval_every,
                                resume=args.resume, only=tuple(args.only),
-                               snapshot_minutes=args.snapshot_minutes)
+                               snapshot_minutes=args.snapshot_minutes,
+                               tensorboard=args.tensorboard)
         summary = run_experiment(exp, settings)
     except IdrrlError as err:
         print(f'idrrl-experiment: error: {err}', file=sys.stderr)

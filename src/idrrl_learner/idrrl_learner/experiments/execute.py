@@ -60,6 +60,8 @@ class RunSettings:
     # Keep each running condition's whole state every so many minutes (experiments/
     # snapshots.py), for --resume to go on from part-way; 0: never.
     snapshot_minutes: float = 20.0
+    # Log each condition's learning curve to TensorBoard under this directory as it grows.
+    tensorboard: Path | None = None
 
 
 def demo_seeds(settings: RunSettings, n_sets: int) -> list[int]:
@@ -211,7 +213,9 @@ def run_condition(exp: Experiment, cond: Condition, settings: RunSettings,
                                       resumed)
     else:
         live = LiveCurve(cond_path.with_suffix('.live.csv'), cond.label)
-        hooks = [h for h in (snaps, live) if h is not None]
+        board = None if settings.tensorboard is None else TensorBoardCurve(
+            settings.tensorboard / exp.name / _slug(cond.label))
+        hooks = [h for h in (snaps, live, board) if h is not None]
 
         def each_step(state: Any) -> None:
             for hook in hooks:
@@ -221,6 +225,8 @@ def run_condition(exp: Experiment, cond: Condition, settings: RunSettings,
                     observer=observe if observers else None, snapshot=each_step,
                     resume=None if resumed is None else resumed['train'])
         cond_path.with_suffix('.live.csv').unlink(missing_ok=True)  # the condition is whole
+        if board is not None:
+            board.close(log)
     log.collisions = probe.metrics() if probe.active else {'collision_rate_max': 0.0}
     if bar is not None:
         bar.close()
@@ -229,6 +235,11 @@ def run_condition(exp: Experiment, cond: Condition, settings: RunSettings,
         from idrrl_learner.experiments.visits import with_visits
         log = with_visits(log, counter)
     return log, seconds
+
+
+def _slug(label: str) -> str:
+    import re
+    return re.sub(r'[^A-Za-z0-9]+', '-', label).strip('-') or 'condition'
 
 
 def done_before(resumed: dict[str, Any], runs: int) -> int:
@@ -699,6 +710,39 @@ def _write_curves(path: Path, logs: dict[str, TrainingLog],
                               f'{log.dims[rows, e].mean():.3f}'])
         text = _csv_text(lines)
         raw.write(text.encode())
+
+
+class TensorBoardCurve:
+    """``train``'s per-step hook that logs a condition's learning curve to TensorBoard as it
+    grows (``idrrl-experiment --tensorboard DIR``; then ``tensorboard --logdir DIR``): for each
+    episode every run has finished, the mean over runs of return, length, goal reached and
+    dimension learned in, under ``DIR/<experiment>/<condition>``."""
+
+    def __init__(self, log_dir: Path, every_s: float = 10.0) -> None:
+        from torch.utils.tensorboard import SummaryWriter
+
+        self.writer = SummaryWriter(log_dir=str(log_dir))
+        self.every_s = every_s
+        self.logged = 0          # episodes written so far
+        self._next = time.monotonic() + every_s
+
+    def __call__(self, state: Any) -> None:
+        if time.monotonic() >= self._next:
+            self.write(state.log, int(state.done_eps.min()))
+            self._next = time.monotonic() + self.every_s
+
+    def write(self, log: TrainingLog, upto: int) -> None:
+        for e in range(self.logged, upto):
+            self.writer.add_scalar('return/mean', float(log.returns[:, e].mean()), e)
+            self.writer.add_scalar('length/mean', float(log.lengths[:, e].mean()), e)
+            self.writer.add_scalar('goal_rate', float(log.reached[:, e].mean()), e)
+            self.writer.add_scalar('dim/mean', float(log.dims[:, e].mean()), e)
+        self.logged = max(self.logged, upto)
+        self.writer.flush()
+
+    def close(self, log: TrainingLog) -> None:
+        self.write(log, log.returns.shape[1])
+        self.writer.close()
 
 
 class LiveCurve:
