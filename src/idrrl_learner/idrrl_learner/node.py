@@ -46,6 +46,12 @@ at the first state it sees. After each episode the run is checkpointed and one l
 With ``max_episodes`` reached, the node stops acting and, if ``shutdown_when_done``, exits
 with status 0.
 
+Live learning curve: after each episode the node publishes ``/learner/episode``
+(std_msgs/Float64MultiArray, reliable, depth 100) with ``data`` = [episode, return, steps,
+dimension, epsilon, shaped return, feedback samples] (the order is also the layout's label),
+so that PlotJuggler or Foxglove plot the run while it learns (``/learner/episode.data[1]``:
+the return).
+
 Shutdown (Ctrl-C, SIGTERM, ``--duration-s``): the checkpoint of the completed episodes is
 already on disk (written after each one); the running episode is discarded, the CSV closed,
 and the process exits with status 0. At a normal end (``max_episodes``, ``--duration-s``) the
@@ -277,6 +283,12 @@ def _ros_type_name(ptype: type) -> str:
 
 
 # --- message parsing (pure: attribute access only) -------------------------------------------
+
+# The live learning curve (module docstring, "Live learning curve").
+EPISODE_TOPIC = '/learner/episode'
+EPISODE_FIELDS = ('episode', 'return', 'steps', 'dim', 'epsilon', 'shaped_return',
+                  'feedback_samples')
+
 
 class Rejected(Exception):
     """A message failed validation; ``reason`` is the counter it is dropped under."""
@@ -691,6 +703,9 @@ class LearnerNode(Node):
         self._cmd_pub = self.create_publisher(
             self._cmd_type, interfaces.COMMANDS,
             interfaces.qos_profile(interfaces.COMMAND_QOS))
+        from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+        self._episode_msg = (Float64MultiArray, MultiArrayDimension)
+        self._episode_pub = self.create_publisher(Float64MultiArray, EPISODE_TOPIC, 100)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(COMMAND_RETRY_PERIOD_S, self._retry_command, clock=steady)
         if values['feedback.enabled']:
@@ -888,6 +903,18 @@ class LearnerNode(Node):
                                                  self._on_blocked)
         self.commands_sent += 1
 
+    def _publish_episode(self, learner: OnlineLearner, rec: Any) -> None:
+        """The episode's numbers on /learner/episode (EPISODE_FIELDS order)."""
+        array, dim = self._episode_msg
+        q_cfg = getattr(learner.agent, 'q_cfg', None)
+        epsilon = float(q_cfg.epsilon) if q_cfg is not None else math.nan
+        shaped = rec.episode_return if rec.shaped_return is None else rec.shaped_return
+        msg = array(data=[float(rec.episode), float(rec.episode_return), float(rec.steps),
+                          float(rec.dim), epsilon, float(shaped), float(rec.feedback_samples)])
+        msg.layout.dim = [dim(label=','.join(EPISODE_FIELDS), size=len(EPISODE_FIELDS),
+                              stride=len(EPISODE_FIELDS))]
+        self._episode_pub.publish(msg)
+
     def _on_blocked(self, attempts: int, blocked_s: float) -> None:
         self.get_logger().warning(
             f'a command subscriber is {blocked_s:.1f} s behind: the command waited for its '
@@ -903,6 +930,7 @@ class LearnerNode(Node):
         rec = learner.last_record
         if rec is None:
             return
+        self._publish_episode(learner, rec)
         parts = [f'episode {rec.episode} ({rec.phase}, {rec.algo}): return '
                  f'{rec.episode_return:g}, {rec.steps} steps, d={rec.dim}, unchanged '
                  f'{rec.unchanged_fraction:.2f}, {rec.reason}']

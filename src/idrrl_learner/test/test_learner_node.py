@@ -497,3 +497,34 @@ def test_sigterm_exits_cleanly_with_the_completed_episodes_on_disk(context: Cont
     rows = read_episodes(run.episodes_csv)
     assert resumed.episodes_done == len(rows) >= 2
     resumed.close()
+
+
+def test_each_episode_is_published_for_live_plots(context: Context, tmp_path: Path) -> None:
+    from std_msgs.msg import Float64MultiArray
+
+    got: list[list[float]] = []
+    labels: list[str] = []
+
+    def take(msg: Float64MultiArray) -> None:
+        got.append(list(msg.data))
+        labels.append(msg.layout.dim[0].label)
+
+    listener = rclpy.create_node('episode_listener', context=context)
+    listener.create_subscription(Float64MultiArray, learner_node.EPISODE_TOPIC, take, 100)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(listener)
+    try:
+        run_learner_against_sim(context, learner_parameters(tmp_path, 'r9'))
+        spin_until(executor, lambda: len(got) >= 3, timeout_s=10.0)
+    finally:
+        listener.destroy_node()
+        executor.shutdown()
+    rows = read_episodes(RunDirectory.of(tmp_path, 'r9').episodes_csv)
+    assert len(got) == len(rows) == 3
+    for data, row in zip(got, rows, strict=True):
+        fields = dict(zip(learner_node.EPISODE_FIELDS, data, strict=True))
+        assert fields['episode'] == int(row['episode'])
+        assert fields['return'] == pytest.approx(float(row['return']))
+        assert fields['steps'] == int(row['steps']) and fields['dim'] == int(row['dim'])
+        assert 0.0 <= fields['epsilon'] <= 1.0
+    assert labels[0] == ','.join(learner_node.EPISODE_FIELDS)

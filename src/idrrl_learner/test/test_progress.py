@@ -110,9 +110,9 @@ def test_tensorboard_gets_each_conditions_curve(tmp_path: Path) -> None:
     import pytest
 
     pytest.importorskip('tensorboard')
-    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
-
     import dataclasses
+
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     from idrrl_learner.experiments.execute import load_logs
 
