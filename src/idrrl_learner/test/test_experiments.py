@@ -212,6 +212,9 @@ def test_outputs_are_valid_json_when_the_statistics_degenerate(
     assert data['claims'][0]['t'] is None
     assert data['claims'][0]['p'] == 0.0
     assert data['claims'][0]['holds'] is True
+    # A quick run's verdict says what it is worth, in the summary, the table and the output.
+    assert data['claims'][0]['verdict'] == 'quick: not a test of the claim'
+    assert '| quick: not a test of the claim (yes) |' in (out / 'table.md').read_text()
 
 
 def test_summary_reports_the_q_settings_that_were_used(

@@ -187,6 +187,8 @@ def main(argv: list[str] | None = None) -> int:
               f'goal rate {c["goal_rate_final"]:.2f}  {c["steps_per_second"]:,.0f} steps/s')
     for claim in summary['claims']:
         mark = 'holds' if claim['holds'] else 'DOES NOT HOLD'
+        if 'verdict' in claim:
+            mark = f'{claim["verdict"]}; {"held" if claim["holds"] else "did not hold"} here'
         print(f'  [{mark}] {claim["text"]} ({claim["metric"]}: {claim["a_mean"]:.1f} vs '
               f'{claim["b_mean"]:.1f}, p={claim["p"]:.3g})')
     print(f'summary: {out / "summary.json"}')

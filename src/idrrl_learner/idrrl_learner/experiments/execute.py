@@ -468,9 +468,16 @@ def summarise(exp: Experiment, settings: RunSettings, logs: dict[str, TrainingLo
         'idrrl_config': to_flat_dict(dataclasses.replace(
             settings.idrrl or cfg_for_reading(IDRRLConfig, exp.reading), q=exp.q)),
         'conditions': conds,
-        'claims': [evaluate_claim(c, metrics) for c in exp.claims],
+        'claims': [{**evaluate_claim(c, metrics),
+                    **({'verdict': QUICK_VERDICT} if settings.quick else {})}
+                   for c in exp.claims],
         **extra,
     }
+
+
+# What a claim's verdict means in a --quick run: a few runs and episodes check that the
+# experiment runs, not whether the thesis's claim holds.
+QUICK_VERDICT = 'quick: not a test of the claim'
 
 
 def _length_metrics(log: TrainingLog, k_final: int) -> dict[str, float]:

@@ -29,8 +29,15 @@ def claims_table(summary: dict[str, Any]) -> str:
         lines.append(
             f'| {c["text"]} | {c["metric"]} | {c["a"]}: {c["a_mean"]:.1f} vs '
             f'{c["b"]}: {c["b_mean"]:.1f} | {c["p"]:.3g} | '
-            f'{"yes" if c["holds"] else "**no**"} |')
+            f'{_verdict(c)} |')
     return '\n'.join(lines)
+
+
+def _verdict(claim: dict[str, Any]) -> str:
+    """yes / **no**, or a quick run's 'quick: not a test of the claim' beside what it saw."""
+    seen = 'yes' if claim['holds'] else 'no'
+    return f'{claim["verdict"]} ({seen})' if 'verdict' in claim else (
+        'yes' if claim['holds'] else '**no**')
 
 
 def experiment_markdown(summary: dict[str, Any]) -> str:
