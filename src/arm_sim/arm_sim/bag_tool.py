@@ -54,6 +54,7 @@ from arm_sim.recording import (
     recover_bag,
     salvage,
 )
+from idrrl_common.cli import ArgumentParser
 
 PROG = 'idrrl-bag'
 EXIT_OK = 0
@@ -67,10 +68,8 @@ class BagToolError(RecordingError):
     """A path given to ``idrrl-bag`` is not a usable bag (exit status 2)."""
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> Any:  # exit status 2 like every bad input
-        self.print_usage(sys.stderr)
-        self.exit(EXIT_BAD_INPUT, f'{self.prog}: error: {message}\n')
+class _Parser(ArgumentParser):
+    """One-line errors (idrrl_common.cli), exit status 2 like every bad input."""
 
 
 def _seconds(text: str) -> float:

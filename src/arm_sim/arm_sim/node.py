@@ -158,6 +158,7 @@ from arm_sim.sim_core import (
     command_to_action,
     stamp_parts,
 )
+from idrrl_common.cli import ArgumentParser
 from idrrl_common.dds import default_to_localhost
 from idrrl_common.errors import ConfigError
 from idrrl_common.params import check_parameter_names
@@ -199,7 +200,7 @@ def _positive_seconds(text: str) -> float:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = ArgumentParser(
         prog=NODE_NAME,
         description=(
             'Ball-balancing arm simulator node: publishes /joint_states, /ball/odom, /reward, '

@@ -161,6 +161,7 @@ from arm_sim.recording import (
     utc_run_id,
 )
 from arm_sim.runtime import StopSignals, check_executor, make_executor, spin_node
+from idrrl_common.cli import ArgumentParser
 from idrrl_common.dds import default_to_localhost
 from idrrl_common.errors import IdrrlError
 from idrrl_common.params import check_parameter_names
@@ -267,7 +268,7 @@ def _positive_seconds(text: str) -> float:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = ArgumentParser(
         prog=NODE_NAME,
         description=(
             'Record topics (by default the arm_sim contract topics) into one rosbag2/MCAP bag '

@@ -77,6 +77,7 @@ from arm_sim.replay import (
     make_plan,
     open_bags,
 )
+from idrrl_common.cli import ArgumentParser
 from idrrl_common.dds import default_to_localhost
 from idrrl_common.errors import ConfigError
 from idrrl_common.params import check_parameter_names
@@ -311,10 +312,8 @@ def _positive(text: str) -> float:
     return value
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> Any:  # exit status 2 like every bad input, with usage
-        self.print_usage(sys.stderr)
-        self.exit(EXIT_BAD_INPUT, f'{self.prog}: error: {message}\n')
+class _Parser(ArgumentParser):
+    """One-line errors (idrrl_common.cli), exit status 2 like every bad input."""
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -92,3 +92,15 @@ def test_stale_temps_can_be_limited_to_named_destinations(tmp_path: Path) -> Non
         os.utime(p, (old, old))
     assert remove_stale_temps(tmp_path, names={'annotations.json'}) == [ours]
     assert other.exists()
+
+
+def test_a_bad_option_is_one_line_pointing_to_help(capsys: pytest.CaptureFixture[str]) -> None:
+    from idrrl_common.cli import ArgumentParser
+
+    parser = ArgumentParser(prog='tool')
+    parser.add_argument('--runs', type=int)
+    with pytest.raises(SystemExit) as stop:
+        parser.parse_args(['--runs', 'many'])
+    assert stop.value.code == 2
+    err = capsys.readouterr().err
+    assert err == "tool: error: argument --runs: invalid int value: 'many' (see tool --help)\n"

@@ -112,6 +112,7 @@ from typing import Any, NamedTuple, TextIO
 
 import yaml
 
+from idrrl_common.cli import ArgumentParser
 from idrrl_learner.errors import ConfigError
 
 PROG = 'idrrl-bringup'
@@ -1215,7 +1216,7 @@ def _positive_seconds(text: str) -> float:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = ArgumentParser(
         prog=PROG, formatter_class=argparse.RawDescriptionHelpFormatter,
         description=('Start the arm simulator, the IDRRL learner and the episode recorder with '
                      'one parameters file; stop them cleanly at the end of the run or on '

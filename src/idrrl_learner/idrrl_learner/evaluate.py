@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from idrrl_common.cli import ArgumentParser
 from idrrl_learner.atomic import atomic_open
 from idrrl_learner.errors import ConfigError, IdrrlError
 
@@ -246,7 +247,7 @@ def plot_run(run_dir: Path, out: Path | None = None, *, limit_s: float = DEFAULT
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(
         prog='idrrl-evaluate',
         description="Run a saved arm learner's greedy policy once from each start of its "
                     "task's fixed set and print how long it balances the ball.")

@@ -117,6 +117,7 @@ from arm_sim.runtime import (
     wait_for_acks,
 )
 from idrrl_common.atomic import remove_stale_temps
+from idrrl_common.cli import ArgumentParser
 from idrrl_common.dds import default_to_localhost
 from idrrl_common.params import check_parameter_names
 from idrrl_learner.annotations import ANNOTATION_TOPIC, annotation_qos_profile
@@ -1085,7 +1086,7 @@ def _parameters_epilog() -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = ArgumentParser(
         prog=NODE_NAME, formatter_class=argparse.RawDescriptionHelpFormatter,
         description=('Online IDRRL learner for the ball-balancing arm: subscribes to the '
                      "simulator's state topics, publishes acceleration commands, keeps a run "

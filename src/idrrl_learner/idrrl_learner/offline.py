@@ -71,6 +71,7 @@ from arm_sim.recording import (
     default_typestore,
 )
 from arm_sim.sim_core import task_of_domain
+from idrrl_common.cli import ArgumentParser
 from idrrl_learner.agents import ReuseAgent
 from idrrl_learner.arm_tasks import ArmTask, arm_task
 from idrrl_learner.checkpoint import load_agent
@@ -510,7 +511,7 @@ def format_check(check: EpisodeCheck) -> list[str]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = ArgumentParser(
         prog=PROG, description=(
             "Offline regression of the learner: feed recorded episodes to the learner "
             "restored from the checkpoint taken before each (the run must keep them: "

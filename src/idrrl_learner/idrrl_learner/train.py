@@ -32,6 +32,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from idrrl_common.cli import ArgumentParser
 from idrrl_learner.errors import IdrrlError
 
 PROG = 'idrrl-train'
@@ -76,7 +77,7 @@ def outcome(run_dir: Path, seed: int, exit_status: int) -> Attempt:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(
         prog=PROG, formatter_class=argparse.RawDescriptionHelpFormatter,
         description='Train the arm through the ROS graph (idrrl-bringup) until the greedy '
                     'policy balances the ball from every start; a run that stalls is '

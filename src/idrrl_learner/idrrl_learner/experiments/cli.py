@@ -7,6 +7,7 @@ import dataclasses
 import sys
 from pathlib import Path
 
+from idrrl_common.cli import ArgumentParser
 from idrrl_learner import config as cfgmod
 from idrrl_learner.config import IDRRLConfig, QLearningConfig
 from idrrl_learner.errors import IdrrlError
@@ -34,7 +35,7 @@ ANALYSES = {
 
 def build_parser() -> argparse.ArgumentParser:
     names = ', '.join([*EXPERIMENTS, *ANALYSES])
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(
         prog='idrrl-experiment',
         description='Run a named IDRRL experiment with many seeded runs; writes summary.json, '
                     f'curves.csv and plot.png under --out. Experiments: {names}.')

@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from idrrl_common.cli import ArgumentParser
 from idrrl_learner.errors import CheckpointError, ConfigError, IdrrlError
 from idrrl_learner.online import OnlineLearner, RunDirectory, read_episodes
 
@@ -219,7 +220,7 @@ def plot(comparison: Comparison, path: Path, title: str) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=PROG, description=__doc__.split('\n\n')[0])
+    p = ArgumentParser(prog=PROG, description=__doc__.split('\n\n')[0])
     p.add_argument('run_dir', type=Path, help='the learner run directory, runs/<run_id>')
     p.add_argument('--params', type=Path, required=True,
                    help='the parameters file the run was started with (its arm_sim: section)')
