@@ -935,10 +935,29 @@ def summary_lines(plan: RunPlan, cwd: Path, reel: Path | None = None) -> list[st
         f'  bags:           {bags}  ({_bag_status(plan.bag_dir)})',
         f'  annotate:       ros2 run {REEL_PACKAGE} {REEL_EXECUTABLE} {shlex.quote(bags)}',
     ]
-    if reel is not None:
+    repo = _checkout_of(reel)
+    if repo is not None:
+        # A full path to the installed script fails from a plain shell (its packages are not
+        # on the path): name the two ways that work in this checkout.
+        quoted = shlex.quote(bags)
+        where = 'this checkout' if repo.resolve() == cwd.resolve() else _shown(repo, cwd)
+        lines.append(f'                  (in {where}: make reel RUN={quoted}, or '
+                     f'source scripts/activate, then reel {quoted})')
+    elif reel is not None:
         lines.append(f'                  (without the ros2 CLI: {shlex.quote(str(reel))} '
                      f'{shlex.quote(bags)})')
     return lines
+
+
+def _checkout_of(reel: Path | None) -> Path | None:
+    """The repository whose workspace installed ``reel`` (``REPO/ros2_ws/install/...``) if it
+    has scripts/activate, else None."""
+    if reel is None:
+        return None
+    for parent in reel.parents:
+        if parent.name == 'ros2_ws' and (parent.parent / 'scripts' / 'activate').is_file():
+            return parent.parent
+    return None
 
 
 # --------------------------------------------------------------------------------------------

@@ -561,6 +561,14 @@ def test_summary_lines_report_what_exists(tmp_path: Path) -> None:
     assert '(2 episode row(s))' in text
     assert '2 episode bag(s), 1 in index.json; NOT closed (no metadata.yaml): 00001' in text
     assert '/i/lib/reel_annotator/reel bags/r1' in text
+    # Installed by this checkout's workspace: the commands that work from a plain shell.
+    repo = tmp_path / 'repo'
+    (repo / 'scripts').mkdir(parents=True)
+    (repo / 'scripts' / 'activate').write_text('')
+    reel = repo / 'ros2_ws' / 'install' / 'reel_annotator' / 'lib' / 'reel_annotator' / 'reel'
+    text = '\n'.join(summary_lines(p, tmp_path, reel=reel))
+    assert '(in repo: make reel RUN=bags/r1, or source scripts/activate, then reel bags/r1)' \
+        in text
 
 
 # --- main() without processes ----------------------------------------------------------------
