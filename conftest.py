@@ -37,6 +37,12 @@ os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 if 'ROS_DOMAIN_ID' not in os.environ or _xdist_worker_index() is not None:
     os.environ['ROS_DOMAIN_ID'] = _domain_id()
 os.environ.setdefault('QT_QPA_PLATFORM', 'offscreen')
+# The reel keeps its layout and last path in $XDG_CONFIG_HOME/idrrl/reel.ini: tests (and the
+# processes they start) write into a directory of their own, never the user's settings.
+if 'IDRRL_TEST_CONFIG_HOME' not in os.environ:
+    import tempfile
+    os.environ['IDRRL_TEST_CONFIG_HOME'] = tempfile.mkdtemp(prefix='idrrl-test-config-')
+    os.environ['XDG_CONFIG_HOME'] = os.environ['IDRRL_TEST_CONFIG_HOME']
 
 
 # --- fixtures shared by the ROS tests ---------------------------------------------------------

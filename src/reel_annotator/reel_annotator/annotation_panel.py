@@ -132,6 +132,12 @@ class AnnotationTableModel(QAbstractTableModel):
                 return i
         return -1
 
+    def refresh_times(self) -> None:
+        """The origin of the times changed (the time convention): redraw every row."""
+        if self._rows:
+            self.dataChanged.emit(self.index(0, 0),
+                                  self.index(len(self._rows) - 1, len(COLUMNS) - 1))
+
     def _seconds(self, ann: Any, t_ns: int) -> float:
         origin = self._origin(ann.episode)
         return (t_ns - (origin or 0)) / 1e9

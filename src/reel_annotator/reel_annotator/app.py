@@ -6,22 +6,55 @@ be opened (missing, empty, corrupt, not a bag) prints a message naming it and wh
 on stderr and exits with status 2; from File > Open the same message appears in a dialog.
 ``--quit-after-ms N`` closes the window after N ms (smoke tests). PySide6 is imported inside
 the functions that need it so that ``--help`` is fast and works without Qt libraries; set
-``QT_QPA_PLATFORM=offscreen`` to run without a display.
+``QT_QPA_PLATFORM=offscreen`` to run without a display. Without a display (no ``DISPLAY`` nor
+``WAYLAND_DISPLAY``) and without a platform that needs none, ``reel`` says so and what to do
+and exits with status 3, before Qt would abort with its xcb message.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
+
+from idrrl_common.cli import ArgumentParser
 
 if TYPE_CHECKING:
     from reel_annotator.main_window import MainWindow
 
 WINDOW_TITLE = 'Reel annotator'
 EXIT_BAD_PATH = 2
+EXIT_NO_DISPLAY = 3
+# Qt platforms that draw without a display server.
+HEADLESS_PLATFORMS = ('offscreen', 'minimal', 'vnc', 'eglfs', 'linuxfb', 'vkkhrdisplay')
+NO_DISPLAY_MESSAGE = (
+    'reel: no display: neither DISPLAY nor WAYLAND_DISPLAY is set{platform}, so Qt cannot '
+    'open a window. Run it in a desktop session (or ssh -X), or start a virtual one '
+    '(xvfb-run reel ...), or render without one: QT_QPA_PLATFORM=offscreen reel ... '
+    'On Debian/Ubuntu the Qt xcb platform also needs libxcb-cursor0 (apt install '
+    'libxcb-cursor0 libxcb-icccm4 libxcb-keysyms1 libxkbcommon-x11-0).')
+
+
+def missing_display(environ: dict[str, str] | os._Environ[str] | None = None) -> str | None:
+    """Why the GUI cannot start here (a message for the user), or None if it can.
+
+    Only Linux and other X11/Wayland systems need a display server; macOS and Windows
+    always have one.
+    """
+    env = os.environ if environ is None else environ
+    if sys.platform in ('darwin', 'win32'):
+        return None
+    platform = env.get('QT_QPA_PLATFORM', '').split(':', 1)[0].strip().lower()
+    if platform in HEADLESS_PLATFORMS:
+        return None
+    if env.get('DISPLAY') or env.get('WAYLAND_DISPLAY'):
+        return None
+    shown = f' (QT_QPA_PLATFORM={env["QT_QPA_PLATFORM"]})' if env.get('QT_QPA_PLATFORM') \
+        else ''
+    return NO_DISPLAY_MESSAGE.format(platform=shown)
 
 
 def _non_negative_ms(text: str) -> int:
@@ -37,7 +70,7 @@ def _non_negative_ms(text: str) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = ArgumentParser(
         prog='reel',
         description='Annotate recorded episodes with human reward (the movie-reel interface).',
     )
@@ -80,14 +113,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     from PySide6.QtWidgets import QApplication
 
     from reel_annotator.main_window import MainWindow
+    from reel_annotator.settings import user_settings
 
-    app = QApplication.instance() or QApplication([sys.argv[0]])
+    app = QApplication.instance()
+    if app is None:
+        problem = missing_display()
+        if problem is not None:
+            print(problem, file=sys.stderr)
+            return EXIT_NO_DISPLAY
+        app = QApplication([sys.argv[0]])
     # Quit when this window closes, explicitly: Qt's "last window closed" quit is a posted
     # event that would reach whatever event loop runs next if main() returns first (an
     # embedding application, the tests).
     quit_on_close = app.quitOnLastWindowClosed()
     app.setQuitOnLastWindowClosed(False)
-    window = MainWindow()
+    window = MainWindow(settings=user_settings())
     window.closed.connect(app.quit)
     status = {'code': 0}
 

@@ -1,10 +1,12 @@
 """The reel's main window: assembly of the timeline, reward graph, state views, episode list,
 annotation table and editor, and the glue between them.
 
-Layout: the timeline on top with the reward graph under it (one time axis, one playhead);
-the run's episodes on the left (only for a run); the state views on the right (tabs); the
-annotation table and the reward editor at the bottom. Actions and shortcuts are in
-:mod:`reel_annotator.window_actions`.
+Layout (timeline first, :meth:`MainWindow.apply_default_layout`): the time pane across the
+whole width on top -- a banner for a salvaged or damaged bag, the timeline, the reward graph
+under it (one time axis, one playhead); under it one row of docks: the run's episodes (only for
+a run), the state views (tabs), the annotation editor and table. The docks' layout, the window
+geometry, the time convention and the last opened path are kept in ``settings`` (View > Reset
+layout restores the default). Actions and shortcuts are in :mod:`reel_annotator.window_actions`.
 
 Data flow: the :class:`~reel_annotator.loader.BagLoader` worker opens bags and hands them
 over by signal; the :class:`~reel_annotator.playback.PlaybackController` owns the playhead;
@@ -21,12 +23,13 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from PySide6.QtCore import QItemSelectionModel, Qt, Signal
-from PySide6.QtGui import QCloseEvent
+from PySide6.QtCore import QByteArray, QItemSelectionModel, QSettings, Qt, Signal
+from PySide6.QtGui import QCloseEvent, QShowEvent
 from PySide6.QtWidgets import (
     QAbstractItemView,
     QDockWidget,
     QFileDialog,
+    QHeaderView,
     QLabel,
     QListWidget,
     QListWidgetItem,
@@ -35,6 +38,7 @@ from PySide6.QtWidgets import (
     QSplitter,
     QTableView,
     QTabWidget,
+    QToolBar,
     QVBoxLayout,
     QWidget,
 )
@@ -47,11 +51,13 @@ from reel_annotator.annotation_panel import (
     RewardEditor,
     refresh_undo_actions,
 )
+from reel_annotator.banner import BagBanner, banner_lines
 from reel_annotator.loader import BagLoader, LoadResult
 from reel_annotator.playback import PlaybackController
 from reel_annotator.reward_plot import RewardPlot
 from reel_annotator.session import AnnotationSession, annotation_target
 from reel_annotator.timeline import TimelineView
+from reel_annotator.timemap import format_seconds
 from reel_annotator.views import StateView, views_for
 from reel_annotator.window_actions import SHORTCUTS, build_actions
 from reel_annotator.window_outputs import OutputChannels, choose_topics
@@ -63,12 +69,31 @@ PAN_STEP = 0.05
 # that opening a run with thousands of annotations stays within seconds.
 MAX_PLOT_BANDS = 100
 
+# The default layout (apply_default_layout): the docks' row under the time pane is this
+# fraction of the window's height, and the episodes, state and annotation docks share its
+# width in these fractions.
+DOCK_HEIGHT_FRACTION = 0.27
+DOCK_WIDTH_FRACTIONS = (0.16, 0.42, 0.42)
+EPISODE_DOCK_MIN_W = 170  # "  12  250 steps  R -861  [3 ann.]" fits
+# Bump when the docks change, so that a saved layout of another version is not restored.
+LAYOUT_VERSION = 2
+SETTINGS_GEOMETRY = 'window/geometry'
+SETTINGS_STATE = 'window/state'
+SETTINGS_LAST_PATH = 'paths/last_opened'
+SETTINGS_ABSOLUTE_TIME = 'time/absolute'
+
+
+def _as_bool(value: Any) -> bool:
+    """A QSettings value as a bool (an INI file gives back the string 'true'/'false')."""
+    if isinstance(value, str):
+        return value.strip().lower() in ('1', 'true', 'yes', 'on')
+    return bool(value)
+
 
 def format_bag_time(t_ns: int) -> str:
-    """Bag time in seconds with all nine decimals (no rounding of the playhead)."""
-    sign = '-' if t_ns < 0 else ''
-    sec, nsec = divmod(abs(int(t_ns)), 10**9)
-    return f'{sign}{sec}.{nsec:09d} s'
+    """Bag time in seconds with all nine decimals (the status bar's tooltip: the exact
+    playhead)."""
+    return format_seconds(t_ns, 9)
 
 
 _GUI_GC: Any = None
@@ -98,6 +123,10 @@ class MainWindow(QMainWindow):
     ``sender_factory()`` (default :class:`reel_annotator.sender.AnnotationSender`) and
     ``publisher_factory(bag, topics)`` (default
     :class:`reel_annotator.ros_publish.PlaybackPublisher`).
+
+    ``settings``: where the window keeps its geometry, dock layout, time convention and last
+    opened path (the ``reel`` command passes :func:`reel_annotator.settings.user_settings`);
+    None keeps nothing (tests, embedding).
     """
 
     loadFinished = Signal(bool, str)  # ok, message (error text when not ok)
@@ -110,8 +139,11 @@ class MainWindow(QMainWindow):
     def __init__(self, *, clock: Callable[[], int] | None = None,
                  autosave_debounce_s: float = 0.5,
                  sender_factory: Callable[[], Any] | None = None,
-                 publisher_factory: Callable[[Any, Sequence[str]], Any] | None = None) -> None:
+                 publisher_factory: Callable[[Any, Sequence[str]], Any] | None = None,
+                 settings: QSettings | None = None) -> None:
         super().__init__()
+        self.settings = settings
+        self.absolute_time = False
         collect_garbage_in_the_gui_thread()
         self.setWindowTitle(WINDOW_TITLE)
         self.resize(1280, 820)
@@ -143,22 +175,32 @@ class MainWindow(QMainWindow):
         self.timeline = TimelineView()
         self.reward_plot = RewardPlot()
         self.splitter = QSplitter(Qt.Orientation.Vertical)
+        self.splitter.setObjectName('time-pane-splitter')
         self.splitter.addWidget(self.timeline)
         self.splitter.addWidget(self.reward_plot)
         self.splitter.setStretchFactor(0, 3)
         self.splitter.setStretchFactor(1, 2)
-        self.setCentralWidget(self.splitter)
+        self.splitter.setChildrenCollapsible(False)
+        self.banner = BagBanner()
+        # The time pane: the damaged-bag banner over the timeline over the reward graph, the
+        # whole width of the window (the docks sit under it, see apply_default_layout).
+        self.time_pane = QWidget()
+        pane_layout = QVBoxLayout(self.time_pane)
+        pane_layout.setContentsMargins(0, 0, 0, 0)
+        pane_layout.setSpacing(0)
+        pane_layout.addWidget(self.banner)
+        pane_layout.addWidget(self.splitter, 1)
+        self.setCentralWidget(self.time_pane)
 
         self.episode_list = QListWidget()
-        self.episode_dock = self._dock('Episodes', self.episode_list,
-                                       Qt.DockWidgetArea.LeftDockWidgetArea)
+        self.episode_dock = self._dock('Episodes', self.episode_list)
         self.episode_dock.hide()
         self.view_tabs = QTabWidget()
-        self.state_dock = self._dock('State', self.view_tabs,
-                                     Qt.DockWidgetArea.RightDockWidgetArea)
+        self.state_dock = self._dock('State', self.view_tabs)
         self.table = QTableView()
         self.table.setSelectionBehavior(QAbstractItemView.SelectionBehavior.SelectRows)
-        self.table.horizontalHeader().setStretchLastSection(True)
+        # Columns share the dock's width (no horizontal scrolling in the default layout).
+        self.table.horizontalHeader().setSectionResizeMode(QHeaderView.ResizeMode.Stretch)
         self.table.verticalHeader().setDefaultSectionSize(20)
         self.editor = RewardEditor()
         bottom = QWidget()
@@ -166,19 +208,16 @@ class MainWindow(QMainWindow):
         bottom_layout.setContentsMargins(0, 0, 0, 0)
         bottom_layout.addWidget(self.editor)
         bottom_layout.addWidget(self.table, 1)
-        self.annotation_dock = self._dock('Annotations', bottom,
-                                          Qt.DockWidgetArea.BottomDockWidgetArea)
-        self.resizeDocks([self.episode_dock, self.state_dock], [200, 400],
-                         Qt.Orientation.Horizontal)
-        self.resizeDocks([self.annotation_dock], [230], Qt.Orientation.Vertical)
+        self.annotation_dock = self._dock('Annotations', bottom)
+        self._layout_applied = False
+        self._banner_source: tuple[Any, list[str]] | None = None
 
         self.time_label = QLabel()
-        self.elapsed_label = QLabel()
         self.speed_label = QLabel()
         self.info_label = QLabel()
         self.save_label = QLabel()
         status = self.statusBar()
-        for label in (self.time_label, self.elapsed_label, self.speed_label):
+        for label in (self.time_label, self.speed_label):
             status.addPermanentWidget(label)
         status.addWidget(self.info_label, 1)
         status.addPermanentWidget(self.save_label)
@@ -201,6 +240,7 @@ class MainWindow(QMainWindow):
             'zoom_out': self.timeline.zoom_out, 'zoom_fit': self.timeline.zoom_fit,
             'pan_left': lambda: self.timeline.pan_fraction(-PAN_STEP),
             'pan_right': lambda: self.timeline.pan_fraction(PAN_STEP),
+            'reset_layout': self.reset_layout, 'absolute_time': self.set_absolute_time,
         })
 
         self.timeline.playheadMoved.connect(self.playback.set_position)
@@ -222,15 +262,96 @@ class MainWindow(QMainWindow):
         self._autosave_failed.connect(self._on_autosave_failed)
         self._update_status()
         self._set_enabled(False)
+        self._layout_applied = self._restore_settings()
+        if self.absolute_time:
+            self.set_absolute_time(True)
 
-    def _dock(self, title: str, widget: QWidget, area: Qt.DockWidgetArea) -> QDockWidget:
+    def _dock(self, title: str, widget: QWidget) -> QDockWidget:
         dock = QDockWidget(title, self)
         dock.setObjectName(title.lower())
         dock.setWidget(widget)
         dock.setFeatures(QDockWidget.DockWidgetFeature.DockWidgetMovable
                          | QDockWidget.DockWidgetFeature.DockWidgetFloatable)
-        self.addDockWidget(area, dock)
+        self.addDockWidget(Qt.DockWidgetArea.BottomDockWidgetArea, dock)
         return dock
+
+    # -- layout and settings -------------------------------------------------------------------
+
+    def apply_default_layout(self) -> None:
+        """Timeline first: the time pane (timeline over the reward graph) across the whole
+        width on top; the episodes, the state views and the annotations side by side in one
+        row under it, :data:`DOCK_HEIGHT_FRACTION` of the window high. The timeline gets the
+        height of all its rows (up to :data:`TIMELINE_MAX_FIT_ROWS`), the reward graph the
+        rest of the pane. Also View > Reset layout."""
+        self._layout_applied = True
+        docks = (self.episode_dock, self.state_dock, self.annotation_dock)
+        for dock in docks:
+            dock.setFloating(False)
+            self.addDockWidget(Qt.DockWidgetArea.BottomDockWidgetArea, dock)
+        self.splitDockWidget(self.episode_dock, self.state_dock, Qt.Orientation.Horizontal)
+        self.splitDockWidget(self.state_dock, self.annotation_dock, Qt.Orientation.Horizontal)
+        self.state_dock.show()
+        self.annotation_dock.show()
+        self.episode_dock.setVisible(self.source is not None)
+        for toolbar in self.findChildren(QToolBar):
+            self.addToolBar(Qt.ToolBarArea.TopToolBarArea, toolbar)
+            toolbar.show()
+        width, height = max(self.width(), 640), max(self.height(), 480)
+        self.resizeDocks(list(docks), [int(width * f) for f in DOCK_WIDTH_FRACTIONS],
+                         Qt.Orientation.Horizontal)
+        self.resizeDocks([self.state_dock], [int(height * DOCK_HEIGHT_FRACTION)],
+                         Qt.Orientation.Vertical)
+        self._fit_timeline_rows()
+
+    def _fit_timeline_rows(self) -> None:
+        """Give the timeline the height of its rows and the reward graph the rest."""
+        total = sum(self.splitter.sizes()) or self.splitter.height() or 400
+        rows = min(self.timeline.content_height(), int(total * 0.7))
+        self.splitter.setSizes([rows, max(total - rows, self.reward_plot.minimumHeight())])
+
+    def reset_layout(self) -> None:
+        """View > Reset layout: the default layout now and at the next start."""
+        self.apply_default_layout()
+        if self.settings is not None:
+            self.settings.remove(SETTINGS_STATE)
+            self.settings.sync()
+
+    def _restore_settings(self) -> bool:
+        """Window geometry and dock layout from ``self.settings``; True if a layout was
+        restored (an unreadable or older one is ignored: the default layout is used)."""
+        settings = self.settings
+        if settings is None:
+            return False
+        self.absolute_time = _as_bool(settings.value(SETTINGS_ABSOLUTE_TIME, False))
+        geometry = settings.value(SETTINGS_GEOMETRY)
+        if isinstance(geometry, QByteArray) and not geometry.isEmpty():
+            self.restoreGeometry(geometry)
+        state = settings.value(SETTINGS_STATE)
+        return isinstance(state, QByteArray) and not state.isEmpty() and \
+            bool(self.restoreState(state, LAYOUT_VERSION))
+
+    def save_settings(self) -> None:
+        """Write the window geometry, the dock layout and the time convention (on close)."""
+        settings = self.settings
+        if settings is None:
+            return
+        settings.setValue(SETTINGS_GEOMETRY, self.saveGeometry())
+        settings.setValue(SETTINGS_STATE, self.saveState(LAYOUT_VERSION))
+        settings.setValue(SETTINGS_ABSOLUTE_TIME, bool(self.absolute_time))
+        settings.sync()
+
+    @property
+    def last_opened_path(self) -> str | None:
+        """The path of the last bag or run that opened (from the settings)."""
+        if self.settings is None:
+            return None
+        value = self.settings.value(SETTINGS_LAST_PATH)
+        return str(value) if value else None
+
+    def showEvent(self, event: QShowEvent) -> None:  # noqa: N802 (Qt API)
+        super().showEvent(event)
+        if not self._layout_applied:
+            self.apply_default_layout()
 
     # -- opening -----------------------------------------------------------------------------
 
@@ -276,7 +397,10 @@ class MainWindow(QMainWindow):
                 self.open_episode(numbers[i])
 
     def open_dialog(self) -> None:
-        path = QFileDialog.getExistingDirectory(self, 'Open a run or an episode bag directory')
+        last = self.last_opened_path
+        start = str(Path(last).parent) if last else ''
+        path = QFileDialog.getExistingDirectory(self, 'Open a run or an episode bag directory',
+                                                start)
         if path:
             self.open_path(path)
 
@@ -366,9 +490,7 @@ class MainWindow(QMainWindow):
             raise RuntimeError(msg)
         self.session.set_episode_bounds(self.episode, bag.start_ns, bag.end_ns)
         self.timeline.set_bag(bag)
-        total = sum(self.splitter.sizes()) or 600
-        rows = min(self.timeline.content_height(), int(total * 0.65))
-        self.splitter.setSizes([rows, max(total - rows, 120)])
+        self._fit_timeline_rows()
         self.playback.set_bounds(bag.start_ns, bag.end_ns,
                                  [t.stamps_ns for t in bag.tracks.values()])
         self._shown_request = self._wanted_request
@@ -384,6 +506,8 @@ class MainWindow(QMainWindow):
         read_only = ' [READ-ONLY: open for editing in another window]' if \
             self.session.read_only else ''
         self.setWindowTitle(f'{WINDOW_TITLE} — {name}{read_only}')
+        self._banner_source = (bag, list(result.warnings))
+        self.banner.set_lines(banner_lines(bag, result.warnings, self.format_time))
         notes = []
         if bag.salvaged:
             notes.append('SALVAGED (truncated bag): ' + '; '.join(bag.warnings))
@@ -400,6 +524,9 @@ class MainWindow(QMainWindow):
                                 f'{bag.message_count} messages, {len(bag.tracks)} topics')
         self.info_label.setToolTip('\n'.join(result.warnings))
         self._set_enabled(True)
+        if self.settings is not None:
+            opened = result.source.path if result.source is not None else bag.path
+            self.settings.setValue(SETTINGS_LAST_PATH, str(opened))
 
     # Actions that change the annotations or send them: off in a read-only window.
     _WRITING_ACTIONS = ('save', 'send', 'delete', 'apply_value')
@@ -407,7 +534,8 @@ class MainWindow(QMainWindow):
     def _set_enabled(self, on: bool) -> None:
         read_only = self.session is not None and self.session.read_only is not None
         for name, action in self.actions.items():
-            if name not in ('open', 'quit', 'shortcuts', 'undo', 'redo'):
+            if name not in ('open', 'quit', 'shortcuts', 'undo', 'redo', 'reset_layout',
+                            'absolute_time'):
                 writing = name in self._WRITING_ACTIONS or name.startswith('preset_')
                 action.setEnabled(on and not (read_only and writing))
         if self.store is not None:
@@ -432,7 +560,10 @@ class MainWindow(QMainWindow):
             self.episode_dock.hide()
             self.episode_list.blockSignals(False)
             return
-        self.episode_dock.show()
+        if self.episode_dock.isHidden():
+            self.episode_dock.show()
+            width = max(EPISODE_DOCK_MIN_W, int(self.width() * DOCK_WIDTH_FRACTIONS[0]))
+            self.resizeDocks([self.episode_dock], [width], Qt.Orientation.Horizontal)
         counts: dict[int, int] = {}
         for ann in self.store.all():
             counts[ann.episode] = counts.get(ann.episode, 0) + 1
@@ -457,6 +588,8 @@ class MainWindow(QMainWindow):
         self.open_episode(int(item.data(Qt.ItemDataRole.UserRole)))
 
     def _episode_origin(self, episode: int) -> int | None:
+        if self.absolute_time:
+            return 0
         if self.bag is not None and episode == self.episode:
             return int(self.bag.start_ns)
         if self.source is not None:
@@ -488,14 +621,46 @@ class MainWindow(QMainWindow):
         self.actions['reverse'].blockSignals(True)
         self.actions['reverse'].setChecked(self.playback.reverse)
         self.actions['reverse'].blockSignals(False)
-        self.actions['play'].setText('Pause' if self.playback.playing else 'Play')
+        label = 'Pause' if self.playback.playing else 'Play'
+        self.actions['play'].setText(label)
+        self.actions['play'].setIconText(label)
+        self._update_status()
+
+    # -- time convention ----------------------------------------------------------------------
+
+    def format_time(self, t_ns: int) -> str:
+        """A bag time as the window shows times: episode time (seconds from the bag start)
+        with milliseconds, ``'12.345 s'``, or absolute bag time with View > Absolute bag
+        time."""
+        origin = 0 if self.absolute_time or self.bag is None else int(self.bag.start_ns)
+        return format_seconds(int(t_ns) - origin)
+
+    def time_name(self) -> str:
+        return 'bag time' if self.absolute_time else 'episode time'
+
+    def set_absolute_time(self, on: bool) -> None:
+        """Show times as absolute bag time (True) or episode time (False, the default) in
+        the ruler, the reward graph, the table, the status bar and the banner."""
+        self.absolute_time = bool(on)
+        action = self.actions['absolute_time']
+        if action.isChecked() != self.absolute_time:
+            action.blockSignals(True)
+            action.setChecked(self.absolute_time)
+            action.blockSignals(False)
+        self.timeline.set_absolute_time(self.absolute_time)
+        self.reward_plot.set_absolute_time(self.absolute_time)
+        if self.table_model is not None:
+            self.table_model.refresh_times()
+        if self._banner_source is not None:
+            self.banner.set_lines(banner_lines(*self._banner_source, self.format_time))
         self._update_status()
 
     def _update_status(self) -> None:
         t = self.playback.position_ns
+        self.time_label.setText(f'{self.time_name()} {self.format_time(t)}')
         origin = self.bag.start_ns if self.bag is not None else 0
-        self.time_label.setText(f'bag time {format_bag_time(t)}')
-        self.elapsed_label.setText(f'elapsed {(t - origin) / 1e9:.3f} s')
+        self.time_label.setToolTip(f'playhead: bag (log) time {format_bag_time(t)}, '
+                                   f'{format_seconds(t - origin, 9)} from the episode start')
         state = 'playing' if self.playback.playing else 'paused'
         self.speed_label.setText(f'{self.playback.status_text()} {state}')
 
@@ -787,6 +952,7 @@ class MainWindow(QMainWindow):
         box.open()
 
     def closeEvent(self, event: QCloseEvent) -> None:  # noqa: N802 (Qt API)
+        self.save_settings()
         self.playback.pause()
         self._stop_publishing()
         if self.session is not None:

@@ -22,6 +22,7 @@ import pyqtgraph as pg
 from PySide6.QtCore import Signal
 from PySide6.QtWidgets import QGraphicsItem, QWidget
 
+from reel_annotator.time_axis import TimeAxis
 from reel_annotator.timeline_items import LABEL_W, reward_colour
 from reel_annotator.timemap import ViewRange
 
@@ -29,7 +30,8 @@ PLAYHEAD_PEN = pg.mkPen('#d01c1c', width=1)
 
 
 class RewardPlot(pg.GraphicsLayoutWidget):
-    """See the module docstring. Times on the x axis are seconds from the bag start."""
+    """See the module docstring. Times on the x axis are seconds from the bag start,
+    labelled by :class:`~reel_annotator.time_axis.TimeAxis` in the reel's time convention."""
 
     playheadRequested = Signal(object)  # int ns
 
@@ -39,8 +41,9 @@ class RewardPlot(pg.GraphicsLayoutWidget):
         self.ci.layout.setContentsMargins(0, 2, 0, 0)
         self.ci.layout.setSpacing(0)
         self._origin_ns = 0
+        self.time_axis = TimeAxis()
         self.reward_plot = self.addPlot(row=0, col=0)
-        self.return_plot = self.addPlot(row=1, col=0)
+        self.return_plot = self.addPlot(row=1, col=0, axisItems={'bottom': self.time_axis})
         for plot, label in ((self.reward_plot, 'reward'), (self.return_plot, 'return')):
             plot.setMenuEnabled(False)
             plot.setMouseEnabled(x=False, y=False)
@@ -50,11 +53,9 @@ class RewardPlot(pg.GraphicsLayoutWidget):
             plot.setLabel('left', label)
             plot.layout.setContentsMargins(0, 0, 0, 0)
             plot.getViewBox().setDefaultPadding(0.0)
-            for name in ('left', 'bottom'):
-                plot.getAxis(name).setCacheMode(QGraphicsItem.CacheMode.DeviceCoordinateCache)
+            plot.getAxis('left').setCacheMode(QGraphicsItem.CacheMode.DeviceCoordinateCache)
         self.return_plot.setXLink(self.reward_plot)
         self.reward_plot.hideAxis('bottom')
-        self.return_plot.setLabel('bottom', 'time from bag start', units='s')
         self.reward_curve = self.reward_plot.plot([], [], pen=pg.mkPen('#4060a0', width=1),
                                                   symbol=None)
         self.return_curve = self.return_plot.plot([], [], pen=pg.mkPen('#207040', width=1))
@@ -84,6 +85,7 @@ class RewardPlot(pg.GraphicsLayoutWidget):
         """Plot ``series`` (columns 'stamp_ns', 'reward', 'return'; None: nothing to plot,
         ``note`` says why)."""
         self._origin_ns = int(origin_ns)
+        self.time_axis.set_origin(self._origin_ns)
         if series is None or 'reward' not in series or len(series['stamp_ns']) == 0:
             self.reward_curve.setData([], [])
             self.return_curve.setData([], [])
@@ -162,6 +164,20 @@ class RewardPlot(pg.GraphicsLayoutWidget):
         self.reward_plot.setXRange((view.start_ns - self._origin_ns) / 1e9,
                                    (view.end_ns - self._origin_ns) / 1e9, padding=0.0)
         self._place_labels()
+
+    def set_absolute_time(self, on: bool) -> None:
+        """Label the time axis in absolute bag time (True) or episode time."""
+        self.time_axis.set_absolute(on)
+
+    def time_labels(self) -> list[str]:
+        """The time axis's tick labels for the current range (what it draws)."""
+        axis = self.time_axis
+        lo, hi = self.x_range_s()
+        size = max(1.0, float(axis.geometry().width()))
+        labels = []
+        for spacing, values in axis.tickValues(lo, hi, size):
+            labels.extend(axis.tickStrings(values, axis.scale, spacing))
+        return labels
 
     def x_range_s(self) -> tuple[float, float]:
         lo, hi = self.reward_plot.getViewBox().viewRange()[0]

@@ -36,15 +36,18 @@ from reel_annotator.timeline_items import (
     BACKGROUND,
     EDGE_GRAB_PX,
     LABEL_W,
-    LANE_H,
     ROW_H,
     RULER_H,
+    SUBLANE_H,
     LabelsItem,
     PlayheadItem,
     RulerItem,
     SelectionItem,
     SpanItem,
     TopicRowItem,
+    assign_lanes,
+    lane_height,
+    lane_top,
 )
 from reel_annotator.timemap import (
     TimeMap,
@@ -56,6 +59,8 @@ from reel_annotator.timemap import (
     zoom_around,
 )
 
+# The timeline keeps room for this many topic rows at least (a bag with more scrolls them).
+MAX_FIT_ROWS = 10
 CLICK_SLOP_PX = 3  # a press that moves less than this is a click
 WHEEL_ZOOM_PER_NOTCH = 0.8
 WHEEL_PAN_PER_NOTCH = 0.1  # of the span
@@ -105,12 +110,13 @@ class TimelineView(QGraphicsView):
         self.setMouseTracking(True)
         self.setFocusPolicy(Qt.FocusPolicy.StrongFocus)
         self.setRenderHint(QPainter.RenderHint.Antialiasing, False)
-        self.setMinimumHeight(RULER_H + LANE_H + 2 * ROW_H)
+        self._lane_count = 1
         self._bag_range = (0, 1_000_000_000)
         self._view = ViewRange(*self._bag_range)
         self._playhead_ns = 0
         self._selection: tuple[int, int] | None = None
         self._annotation_mode = False
+        self._absolute_time = False
         self._row_scroll = 0.0
         self._rows: list[TopicRowItem] = []
         self._spans: dict[str, SpanItem] = {}
@@ -122,6 +128,7 @@ class TimelineView(QGraphicsView):
         for item in (self._labels, self._ruler, self._selection_item, self._playhead):
             self._scene.addItem(item)
         self._scene.selectionChanged.connect(self._on_scene_selection)
+        self._update_minimum_height()
         self._relayout()
 
     # -- content -------------------------------------------------------------------------
@@ -146,6 +153,7 @@ class TimelineView(QGraphicsView):
                 self._rows.append(row)
         self._playhead_ns = self._bag_range[0]
         self._view = fit_view(*self._bag_range)
+        self._update_minimum_height()
         self._relayout()
         self.viewChanged.emit(self._view)
         self.selectionChanged.emit(None)
@@ -165,7 +173,6 @@ class TimelineView(QGraphicsView):
         for ann_id in list(self._spans):
             if ann_id not in wanted:
                 self._scene.removeItem(self._spans.pop(ann_id))
-        tmap = self.time_map()
         for ann_id, span in wanted.items():
             item = self._spans.get(ann_id)
             if item is None:
@@ -174,7 +181,23 @@ class TimelineView(QGraphicsView):
                 self._spans[ann_id] = item
             else:
                 item.set_values(span.start_ns, span.end_ns, span.reward)
-            item.relayout(tmap)
+        self._assign_lanes()
+
+    def _assign_lanes(self) -> None:
+        """Stack overlapping spans in sub-lanes (a whole-episode span no longer hides a
+        fine one inside it); the lane grows and the rows move down when needed."""
+        lanes = assign_lanes([(i.ann_id, i.start_ns, i.end_ns) for i in self._spans.values()])
+        for ann_id, item in self._spans.items():
+            item.lane = lanes[ann_id]
+        count = max([1, *(lane + 1 for lane in lanes.values())])
+        if count != self._lane_count:
+            self._lane_count = count
+            self._update_minimum_height()
+            self._relayout()
+        else:
+            tmap = self.time_map()
+            for item in self._spans.values():
+                item.relayout(tmap)
 
     def span_item(self, ann_id: str) -> SpanItem:
         return self._spans[ann_id]
@@ -237,6 +260,26 @@ class TimelineView(QGraphicsView):
         self.viewport().setCursor(Qt.CursorShape.IBeamCursor if on
                                   else Qt.CursorShape.ArrowCursor)
 
+    # -- time convention ---------------------------------------------------------------------
+
+    @property
+    def absolute_time(self) -> bool:
+        return self._absolute_time
+
+    def set_absolute_time(self, on: bool) -> None:
+        """Label the ruler in absolute bag time (True) or episode time (False, the default:
+        seconds from the bag start)."""
+        self._absolute_time = bool(on)
+        self._relayout()
+
+    def label_origin_ns(self) -> int:
+        """The time the ruler's labels count from: the bag start, or 0 for absolute time."""
+        return 0 if self._absolute_time else self._bag_range[0]
+
+    def ruler_labels(self) -> list[str]:
+        """The labels of the ruler's major ticks as drawn now (for tests and tools)."""
+        return self._ruler.labels()
+
     # -- view range --------------------------------------------------------------------------
 
     def view_range(self) -> ViewRange:
@@ -286,15 +329,23 @@ class TimelineView(QGraphicsView):
     def row_y(self, topic: str) -> float:
         """The y pixel of the middle of a topic's row."""
         index = self.topics.index(topic)
-        return RULER_H + LANE_H + index * ROW_H - self._row_scroll + ROW_H / 2
+        return RULER_H + self.lane_height() + index * ROW_H - self._row_scroll + ROW_H / 2
 
     @staticmethod
     def ruler_y() -> float:
         return RULER_H / 2
 
-    @staticmethod
-    def lane_y() -> float:
-        return RULER_H + LANE_H / 2
+    def lane_y(self, lane: int = 0) -> float:
+        """The y pixel of the middle of a sub-lane of the annotation lane (0: the top)."""
+        return RULER_H + lane_top(lane) + SUBLANE_H / 2
+
+    def lane_height(self) -> float:
+        """The annotation lane's height: one sub-lane per level of overlapping spans."""
+        return lane_height(self._lane_count)
+
+    @property
+    def lane_count(self) -> int:
+        return self._lane_count
 
     def row_item(self, topic: str) -> TopicRowItem:
         return self._rows[self.topics.index(topic)]
@@ -316,7 +367,7 @@ class TimelineView(QGraphicsView):
     # -- layout ------------------------------------------------------------------------------
 
     def _scene_height(self) -> float:
-        return float(max(self.viewport().height(), RULER_H + LANE_H))
+        return float(max(self.viewport().height(), RULER_H + self.lane_height()))
 
     def _rows_height(self) -> float:
         return len(self._rows) * ROW_H
@@ -326,7 +377,7 @@ class TimelineView(QGraphicsView):
         height = self._scene_height()
         self._scene.setSceneRect(QRectF(0, 0, width, height))
         tmap = self.time_map()
-        top = RULER_H + LANE_H
+        top = RULER_H + self.lane_height()
         max_scroll = max(0.0, self._rows_height() - (height - top))
         self._row_scroll = min(max(self._row_scroll, 0.0), max_scroll)
         labels = []
@@ -337,8 +388,8 @@ class TimelineView(QGraphicsView):
             if visible:
                 row.relayout(tmap, y)
                 labels.append((y, row.name, f'{len(row.stamps_ns)}'))
-        self._labels.relayout(height, labels)
-        self._ruler.relayout(tmap, self._bag_range[0], self._bag_range)
+        self._labels.relayout(height, labels, self.lane_height())
+        self._ruler.relayout(tmap, self.label_origin_ns(), self._bag_range, self.lane_height())
         for item in self._spans.values():
             item.relayout(tmap)
         self._relayout_selection()
@@ -355,9 +406,15 @@ class TimelineView(QGraphicsView):
             self._selection_item.relayout(x0, x1, self._scene_height())
         self._ruler.update()
 
+    def _update_minimum_height(self) -> None:
+        """Never less high than all rows (up to MAX_FIT_ROWS of them; more scroll), so a
+        splitter or a small window cannot cut rows off."""
+        rows = min(len(self._rows), MAX_FIT_ROWS)
+        self.setMinimumHeight(int(RULER_H + self.lane_height() + max(rows, 2) * ROW_H + 8))
+
     def content_height(self) -> int:
         """Pixels needed to show every row (a layout hint for the window)."""
-        return int(RULER_H + LANE_H + self._rows_height() + 8)
+        return int(RULER_H + self.lane_height() + self._rows_height() + 8)
 
     def resizeEvent(self, event: QResizeEvent) -> None:  # noqa: N802 (Qt API)
         super().resizeEvent(event)
@@ -396,9 +453,9 @@ class TimelineView(QGraphicsView):
         if y < RULER_H:
             self._drag = {'mode': self._ruler_grab(x), 'x': x, 't': t, 'moved': False,
                           'sel': self._selection}
-        elif y < RULER_H + LANE_H or self._annotation_mode:
+        elif y < RULER_H + self.lane_height() or self._annotation_mode:
             self._drag = {'mode': 'new', 'x': x, 't': t, 'moved': False, 'sel': None,
-                          'click_sets_playhead': y >= RULER_H + LANE_H}
+                          'click_sets_playhead': y >= RULER_H + self.lane_height()}
         else:
             self._drag = {'mode': 'scrub', 'x': x}
             self._user_playhead(t)

@@ -10,6 +10,7 @@ changes. Dense message ticks are one cached painted item per topic row
 from __future__ import annotations
 
 import zlib
+from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -23,16 +24,20 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
-from reel_annotator.timemap import TimeMap, ruler_ticks
+from reel_annotator.timemap import Tick, TimeMap, format_offset, ruler_ticks
 
 if TYPE_CHECKING:
     from reel_annotator.timeline import TimelineView
 
 LABEL_W = 190  # topic-name column
 RULER_H = 30
-LANE_H = 26  # the annotation lane under the ruler
+LANE_H = 26  # the annotation lane under the ruler, with one sub-lane
+SUBLANE_H = 20  # the pitch of the sub-lanes overlapping spans are stacked in
+MAX_LANES = 6  # more levels of overlap share the last sub-lane
 ROW_H = 20
 EDGE_GRAB_PX = 5  # how close to a span edge a press resizes instead of moving
+MIN_MAJOR_PX = 90.0  # the narrowest spacing of labelled ruler ticks
+MIN_LABEL_STEP_NS = 1_000_000  # labels have at least milliseconds (a 1 ms step's decimals)
 
 BACKGROUND = QColor('#fbfbfb')
 RULER_BG = QColor('#ececec')
@@ -56,6 +61,40 @@ def reward_colour(reward: float, alpha: int = 255) -> QColor:
     colour = QColor(base)
     colour.setAlpha(alpha)
     return colour
+
+
+def lane_height(count: int) -> float:
+    """The annotation lane's height with ``count`` sub-lanes (1: :data:`LANE_H`)."""
+    return float(LANE_H + (max(1, min(count, MAX_LANES)) - 1) * SUBLANE_H)
+
+
+def lane_top(lane: int) -> float:
+    """The top of sub-lane ``lane`` below the ruler."""
+    return 3.0 + min(max(lane, 0), MAX_LANES - 1) * SUBLANE_H
+
+
+def assign_lanes(spans: list[tuple[str, int, int]]) -> dict[str, int]:
+    """Sub-lanes ``{id: lane}`` for spans ``(id, start_ns, end_ns)`` so that no two spans of
+    one lane overlap (spans that only touch may share one).
+
+    Longer spans go first at equal starts, so a span that contains others is on top (lane 0)
+    and the ones inside it below; each span takes the topmost free lane. Beyond
+    :data:`MAX_LANES` levels spans share the last lane.
+    """
+    lane_ends: list[int] = []
+    lanes: dict[str, int] = {}
+    for ann_id, start, end in sorted(spans, key=lambda s: (s[1], -s[2], s[0])):
+        free = [k for k, lane_end in enumerate(lane_ends) if start >= lane_end]
+        if free:
+            lane = free[0]
+        elif len(lane_ends) < MAX_LANES:
+            lane = len(lane_ends)
+            lane_ends.append(end)
+        else:
+            lane = MAX_LANES - 1
+        lane_ends[lane] = max(lane_ends[lane], end)
+        lanes[ann_id] = lane
+    return lanes
 
 
 def occupied_runs(stamps_ns: np.ndarray, tmap: TimeMap) -> tuple[np.ndarray, np.ndarray]:
@@ -146,13 +185,16 @@ class LabelsItem(QGraphicsItem):
         super().__init__()
         self._rect = QRectF()
         self._rows: list[tuple[float, str, str]] = []
+        self._lane_h = float(LANE_H)
         self.setZValue(5)
         self.setAcceptedMouseButtons(Qt.MouseButton.NoButton)
 
-    def relayout(self, height: float, rows: list[tuple[float, str, str]]) -> None:
+    def relayout(self, height: float, rows: list[tuple[float, str, str]],
+                 lane_h: float = LANE_H) -> None:
         self.prepareGeometryChange()
         self._rect = QRectF(0, 0, LABEL_W, height)
         self._rows = rows
+        self._lane_h = lane_h
         self.update()
 
     def boundingRect(self) -> QRectF:  # noqa: N802
@@ -167,12 +209,12 @@ class LabelsItem(QGraphicsItem):
         painter.setFont(font)
         painter.drawText(QRectF(6, 0, LABEL_W - 12, RULER_H),
                          Qt.AlignmentFlag.AlignVCenter | Qt.AlignmentFlag.AlignLeft, 'time')
-        painter.drawText(QRectF(6, RULER_H, LABEL_W - 12, LANE_H),
+        painter.drawText(QRectF(6, RULER_H, LABEL_W - 12, self._lane_h),
                          Qt.AlignmentFlag.AlignVCenter | Qt.AlignmentFlag.AlignLeft,
                          'annotations')
         metrics = painter.fontMetrics()
         for y, name, count in self._rows:
-            if y + ROW_H < RULER_H + LANE_H:
+            if y + ROW_H < RULER_H + self._lane_h:
                 continue
             box = QRectF(6, y, LABEL_W - 12, ROW_H)
             room = int(box.width() - metrics.horizontalAdvance(count) - 8)
@@ -194,20 +236,43 @@ class RulerItem(QGraphicsItem):
         self._tmap: TimeMap | None = None
         self._origin_ns = 0
         self._bag = (0, 0)
+        self._lane_h = float(LANE_H)
         self.selection_px: tuple[float, float] | None = None
         self.setZValue(4)
         self.setAcceptedMouseButtons(Qt.MouseButton.NoButton)  # the view handles the ruler
 
-    def relayout(self, tmap: TimeMap, origin_ns: int, bag: tuple[int, int]) -> None:
+    def relayout(self, tmap: TimeMap, origin_ns: int, bag: tuple[int, int],
+                 lane_h: float = LANE_H) -> None:
         self.prepareGeometryChange()
         self._tmap = tmap
         self._origin_ns = origin_ns
         self._bag = bag
-        self._rect = QRectF(tmap.x0_px, 0, tmap.width_px, RULER_H + LANE_H)
+        self._lane_h = lane_h
+        self._rect = QRectF(tmap.x0_px, 0, tmap.width_px, RULER_H + lane_h)
         self.update()
 
     def boundingRect(self) -> QRectF:  # noqa: N802
         return self._rect
+
+    def ticks(self, text_width: Callable[[str], float] | None = None) -> list[Tick]:
+        """The ruler's ticks; major ones at least as far apart as their longest label
+        (``text_width``: pixels of a text, default 6 per character) plus a gap."""
+        tmap = self._tmap
+        if tmap is None:
+            return []
+        width = text_width or (lambda text: 6.0 * len(text))
+        widest = max(width(format_offset(t - self._origin_ns, MIN_LABEL_STEP_NS))
+                     for t in (tmap.view.start_ns, tmap.view.end_ns))
+        spacing = max(MIN_MAJOR_PX, widest + 16.0)
+        ticks = ruler_ticks(tmap, self._origin_ns, spacing)
+        # A finer step has longer labels (more decimals): widen once if they need it.
+        longest = max((width(t.label) for t in ticks if t.major), default=0.0)
+        if longest + 16.0 > spacing:
+            ticks = ruler_ticks(tmap, self._origin_ns, longest + 16.0)
+        return ticks
+
+    def labels(self) -> list[str]:
+        return [t.label for t in self.ticks() if t.major]
 
     def paint(self, painter: QPainter, option: QStyleOptionGraphicsItem,
               widget: QWidget | None = None) -> None:
@@ -216,7 +281,7 @@ class RulerItem(QGraphicsItem):
             return
         rect = self._rect
         painter.fillRect(QRectF(rect.left(), 0, rect.width(), RULER_H), RULER_BG)
-        painter.fillRect(QRectF(rect.left(), RULER_H, rect.width(), LANE_H), LANE_BG)
+        painter.fillRect(QRectF(rect.left(), RULER_H, rect.width(), self._lane_h), LANE_BG)
         x0 = max(rect.left(), tmap.stamp_to_x(self._bag[0]))
         x1 = min(rect.right(), tmap.stamp_to_x(self._bag[1]))
         if x0 > rect.left():
@@ -234,7 +299,7 @@ class RulerItem(QGraphicsItem):
         font = QFont(painter.font())
         font.setPointSizeF(8.0)
         painter.setFont(font)
-        for tick in ruler_ticks(tmap, self._origin_ns):
+        for tick in self.ticks(painter.fontMetrics().horizontalAdvance):
             x = tmap.stamp_to_x(tick.t_ns)
             painter.setPen(QPen(QColor(70, 70, 70) if tick.major else QColor(150, 150, 150), 0))
             length = 10 if tick.major else 4
@@ -243,8 +308,8 @@ class RulerItem(QGraphicsItem):
                 painter.drawText(QPointF(x + 3, 12), tick.label)
         painter.setPen(QPen(QColor(0, 0, 0, 60), 0))
         painter.drawLine(QLineF(rect.left(), RULER_H - 0.5, rect.right(), RULER_H - 0.5))
-        painter.drawLine(QLineF(rect.left(), RULER_H + LANE_H - 0.5, rect.right(),
-                                RULER_H + LANE_H - 0.5))
+        painter.drawLine(QLineF(rect.left(), RULER_H + self._lane_h - 0.5, rect.right(),
+                                RULER_H + self._lane_h - 0.5))
 
 
 class SelectionItem(QGraphicsItem):
@@ -322,6 +387,7 @@ class SpanItem(QGraphicsItem):
         self._rect = QRectF()
         self._drag: tuple[str, float, int, int] | None = None  # mode, press x, start, end
         self._moved = False
+        self.lane = 0  # the sub-lane (the timeline assigns it)
         self.setZValue(6)
         self.setFlag(QGraphicsItem.GraphicsItemFlag.ItemIsSelectable, True)
         self.setAcceptHoverEvents(True)
@@ -341,7 +407,7 @@ class SpanItem(QGraphicsItem):
         if x1 - x0 < 3.0:  # a span of a few ns stays visible and grabbable
             mid = 0.5 * (x0 + x1)
             x0, x1 = mid - 1.5, mid + 1.5
-        self._rect = QRectF(x0, RULER_H + 3, x1 - x0, LANE_H - 6)
+        self._rect = QRectF(x0, RULER_H + lane_top(self.lane), x1 - x0, SUBLANE_H - 2)
         self.update()
 
     def boundingRect(self) -> QRectF:  # noqa: N802

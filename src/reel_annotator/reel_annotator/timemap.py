@@ -150,26 +150,33 @@ class Tick:
     label: str  # '' for minor ticks
 
 
-def format_offset(offset_ns: int, step_ns: int) -> str:
-    """A ruler label for ``offset_ns`` from the bag start with the precision ``step_ns`` needs.
+MIN_DECIMALS = 3  # the reel's one time convention: seconds with (at least) milliseconds
 
-    Below a minute: seconds with as many decimals as the step has (``'1.5 s'``,
-    ``'0.00015 s'``); from a minute on: ``m:ss`` (plus decimals for sub-second steps).
-    """
-    sign = '-' if offset_ns < 0 else ''
-    offset = abs(offset_ns)
-    decimals = _decimals(step_ns)
-    if offset < NS_PER_MIN and step_ns < NS_PER_MIN:
-        return f'{sign}{offset / NS_PER_S:.{decimals}f} s'
-    minutes, rest = divmod(offset, NS_PER_MIN)
-    if minutes >= 60:
-        hours, minutes = divmod(minutes, 60)
-        head = f'{hours}:{minutes:02d}'
-    else:
-        head = f'{minutes}'
-    seconds = rest / NS_PER_S
-    width = 3 + decimals if decimals else 2
-    return f'{sign}{head}:{seconds:0{width}.{decimals}f}'
+
+def format_seconds(t_ns: int, decimals: int = MIN_DECIMALS) -> str:
+    """``t_ns`` as seconds with ``decimals`` decimals, rounded to the nearest (half away from
+    zero), in exact integer arithmetic (wall-clock stamps near 1.7e18 ns keep their digits):
+    ``format_seconds(12_345_678_901) == '12.346 s'``."""
+    if not 0 <= decimals <= 9:
+        msg = f'decimals must be 0..9, got {decimals!r}'
+        raise TimeMapError(msg)
+    t = int(t_ns)
+    unit = 10 ** (9 - decimals)
+    q, r = divmod(abs(t), unit)
+    if 2 * r >= unit:
+        q += 1
+    sign = '-' if t < 0 and q else ''
+    if decimals == 0:
+        return f'{sign}{q} s'
+    whole, frac = divmod(q, 10**decimals)
+    return f'{sign}{whole}.{frac:0{decimals}d} s'
+
+
+def format_offset(offset_ns: int, step_ns: int) -> str:
+    """A ruler label for ``offset_ns`` (from the bag start, or from 0 for absolute bag time):
+    seconds with milliseconds, plus the decimals a finer step needs (``'1.500 s'``,
+    ``'65.000 s'``, ``'0.000150 s'``); never minutes or SI prefixes."""
+    return format_seconds(offset_ns, max(MIN_DECIMALS, _decimals(step_ns)))
 
 
 def ruler_ticks(tmap: TimeMap, origin_ns: int, min_major_px: float = 90.0) -> list[Tick]:

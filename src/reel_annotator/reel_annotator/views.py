@@ -232,7 +232,7 @@ class ArmCanvas(QWidget):
         super().__init__()
         self.state: ArmState | None = None
         self.caption = 'no state yet'
-        self.setMinimumSize(320, 200)
+        self.setMinimumSize(320, 160)
 
     def set_state(self, state: ArmState | None, caption: str) -> None:
         self.state = state
@@ -446,14 +446,17 @@ class StatePlotView(_LazyView):
         super().__init__(bag)
         import pyqtgraph as pg
 
+        from reel_annotator.time_axis import TimeAxis
+
         self._pg = pg
         self._widget = _ShowAware(self.refresh)
         layout = QVBoxLayout(self._widget)
         layout.setContentsMargins(2, 2, 2, 2)
         self.combo = _topic_combo(bag)
-        self.plot = pg.PlotWidget(background='w')
+        self.time_axis = TimeAxis()
+        self.time_axis.set_origin(getattr(bag, 'start_ns', 0))
+        self.plot = pg.PlotWidget(background='w', axisItems={'bottom': self.time_axis})
         self.plot.addLegend(offset=(5, 5), labelTextSize='7pt')
-        self.plot.setLabel('bottom', 'time from bag start', units='s')
         self.plot.showGrid(x=True, y=True, alpha=0.2)
         self.cursor = pg.InfiniteLine(angle=90, pen=pg.mkPen('#d01c1c'))
         self.note = QLabel('')

@@ -30,6 +30,7 @@ class Command:
     tip: str
     checkable: bool = False
     toolbar: bool = False
+    short: str = ''  # the toolbar's text (default: ``text``), short so the bar fits 1024 px
 
 
 COMMANDS: tuple[Command, ...] = (
@@ -51,18 +52,20 @@ COMMANDS: tuple[Command, ...] = (
             'delete the selected annotation(s)'),
     Command('annotation_mode', '&Annotation mode', ('A',), 'Edit',
             'drag over the topic rows selects a span to annotate', checkable=True,
-            toolbar=True),
+            toolbar=True, short='Annotate'),
     Command('apply_value', 'Apply editor value', (), 'Edit',
             'give the selection the reward in the editor (Enter in the timeline or the '
             'value field)'),
-    Command('play', '&Play/Pause', ('Space',), 'Playback', 'play or pause', toolbar=True),
+    Command('play', '&Play/Pause', ('Space',), 'Playback', 'play or pause', toolbar=True,
+            short='Play'),
     Command('prev', 'Previous message', ('Left',), 'Playback', 'step to the previous message',
-            toolbar=True),
+            toolbar=True, short='< Msg'),
     Command('next', 'Next message', ('Right',), 'Playback', 'step to the next message',
-            toolbar=True),
+            toolbar=True, short='Msg >'),
     Command('start', 'Go to start', ('Home',), 'Playback', 'jump to the bag start',
-            toolbar=True),
-    Command('end', 'Go to end', ('End',), 'Playback', 'jump to the bag end', toolbar=True),
+            toolbar=True, short='|<'),
+    Command('end', 'Go to end', ('End',), 'Playback', 'jump to the bag end', toolbar=True,
+            short='>|'),
     Command('slower', 'Slower', ('[',), 'Playback', 'halve the speed (down to 1/16x)',
             toolbar=True),
     Command('faster', 'Faster', (']',), 'Playback', 'double the speed (up to 16x)',
@@ -77,11 +80,18 @@ COMMANDS: tuple[Command, ...] = (
     Command('publish', 'Publish topics during playback...', (), 'Playback',
             'publish chosen topics with their recorded QoS, plus /clock', checkable=True),
     Command('zoom_in', 'Zoom &in', ('+', '='), 'View', 'zoom in around the playhead',
-            toolbar=True),
-    Command('zoom_out', 'Zoom &out', ('-',), 'View', 'zoom out', toolbar=True),
-    Command('zoom_fit', 'Zoom to &fit', ('F',), 'View', 'show the whole episode', toolbar=True),
+            toolbar=True, short='Zoom +'),
+    Command('zoom_out', 'Zoom &out', ('-',), 'View', 'zoom out', toolbar=True,
+            short='Zoom -'),
+    Command('zoom_fit', 'Zoom to &fit', ('F',), 'View', 'show the whole episode', toolbar=True,
+            short='Fit'),
     Command('pan_left', 'Pan left', ('Shift+Left',), 'View', 'pan 5% to the left'),
     Command('pan_right', 'Pan right', ('Shift+Right',), 'View', 'pan 5% to the right'),
+    Command('absolute_time', '&Absolute bag time', (), 'View',
+            'show times as absolute bag (log) time instead of episode time (seconds from the '
+            'bag start)', checkable=True),
+    Command('reset_layout', '&Reset layout', (), 'View',
+            'the default layout: the timeline across the top, the docks in one row under it'),
 )
 
 # (keys, what) for the README and the Help menu.
@@ -113,6 +123,8 @@ def build_actions(window: MainWindow, handlers: dict[str, Callable[..., None]]
         action.setToolTip(f'{cmd.tip} ({", ".join(cmd.keys)})' if cmd.keys else cmd.tip)
         action.setStatusTip(cmd.tip)
         action.setCheckable(cmd.checkable)
+        if cmd.short:
+            action.setIconText(cmd.short)
         handler = handlers[cmd.name]
         if cmd.checkable:
             action.toggled.connect(handler)

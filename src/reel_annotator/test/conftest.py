@@ -16,6 +16,20 @@ from reel_annotator.sample_run import record_arm_run
 LOAD_TIMEOUT_MS = 20_000
 
 
+@pytest.fixture(autouse=True)
+def private_settings(tmp_path_factory: pytest.TempPathFactory,
+                     monkeypatch: pytest.MonkeyPatch) -> Path:
+    """Every test keeps the reel's QSettings in its own directory, never the user's: in this
+    process (QSettings.setPath) and in the ``reel`` processes it starts (XDG_CONFIG_HOME)."""
+    from PySide6.QtCore import QSettings
+
+    where = tmp_path_factory.mktemp('settings')
+    for fmt in (QSettings.Format.IniFormat, QSettings.Format.NativeFormat):
+        QSettings.setPath(fmt, QSettings.Scope.UserScope, str(where))
+    monkeypatch.setenv('XDG_CONFIG_HOME', str(where))
+    return where
+
+
 @pytest.fixture(scope='session')
 def recorded_runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     """Two runs, never modified: 'run' (3 complete episodes) and 'crashed' (its second and

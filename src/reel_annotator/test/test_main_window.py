@@ -64,7 +64,9 @@ def test_open_a_run_shows_its_episodes_topics_views_and_rewards(qtbot: Any,
     assert len(x) == bag.tracks[ifc.REWARD].count and y[-1] == pytest.approx(
         window.source.episodes[0].return_)
     assert window.reward_plot.x_range_s()[0] < 0 < window.reward_plot.x_range_s()[1]
-    assert 'bag time' in window.time_label.text() and '>> 1x' in window.speed_label.text()
+    # One time convention (issue 15): the playhead reads in episode time by default.
+    assert window.time_label.text() == 'episode time 0.000 s'
+    assert '>> 1x' in window.speed_label.text()
     assert not (run_dir / ANNOTATIONS_FILE).exists()  # opening writes nothing
 
 

@@ -122,17 +122,19 @@ def test_minor_step_divides_the_major_step(major: int) -> None:
     assert 2 <= major // minor <= 6
 
 
+# One time convention (issue 15): seconds with milliseconds, more decimals only for a finer
+# step; no m:ss (these were '0 s', '1.5 s', '1:05', '1:00.5', '2:00', '3:02:00' before).
 @pytest.mark.parametrize(('offset', 'step', 'text'), [
-    (0, NS_PER_S, '0 s'),
-    (1_500_000_000, 500 * MS, '1.5 s'),
-    (1_230_000_000, 10 * MS, '1.23 s'),
+    (0, NS_PER_S, '0.000 s'),
+    (1_500_000_000, 500 * MS, '1.500 s'),
+    (1_230_000_000, 10 * MS, '1.230 s'),
     (150_000, 50_000, '0.00015 s'),
-    (42 * NS_PER_S, 2 * NS_PER_S, '42 s'),
-    (65 * NS_PER_S, 5 * NS_PER_S, '1:05'),
-    (60 * NS_PER_S + 500 * MS, 500 * MS, '1:00.5'),
-    (2 * NS_PER_MIN, NS_PER_MIN, '2:00'),
-    (3 * 3600 * NS_PER_S + 2 * NS_PER_MIN, 10 * NS_PER_MIN, '3:02:00'),
-    (-2 * NS_PER_S, NS_PER_S, '-2 s'),
+    (42 * NS_PER_S, 2 * NS_PER_S, '42.000 s'),
+    (65 * NS_PER_S, 5 * NS_PER_S, '65.000 s'),
+    (60 * NS_PER_S + 500 * MS, 500 * MS, '60.500 s'),
+    (2 * NS_PER_MIN, NS_PER_MIN, '120.000 s'),
+    (3 * 3600 * NS_PER_S + 2 * NS_PER_MIN, 10 * NS_PER_MIN, '10920.000 s'),
+    (-2 * NS_PER_S, NS_PER_S, '-2.000 s'),
 ])
 def test_tick_labels(offset: int, step: int, text: str) -> None:
     assert format_offset(offset, step) == text
@@ -144,7 +146,7 @@ def test_ruler_ticks_are_aligned_to_the_bag_start_and_labelled() -> None:
     ticks = ruler_ticks(tmap, origin, min_major_px=90.0)
     majors = [t for t in ticks if t.major]
     assert [t.t_ns - origin for t in majors] == [k * 100 * MS for k in range(10)]
-    assert majors[0].label == '0.0 s' and majors[3].label == '0.3 s'
+    assert majors[0].label == '0.000 s' and majors[3].label == '0.300 s'
     assert all(t.label == '' for t in ticks if not t.major)
     assert all(tmap.view.contains(t.t_ns) for t in ticks)
     minors = [t.t_ns for t in ticks]
