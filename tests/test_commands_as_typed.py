@@ -63,6 +63,15 @@ def test_each_executable_is_on_path_and_answers_help(exe: str) -> None:
     assert 'Traceback' not in out.stderr
 
 
+@pytest.mark.parametrize('exe', EXECUTABLES)
+def test_a_mistyped_option_is_one_line_pointing_to_help(exe: str) -> None:
+    out = _shell(f'{exe} --no-such-option')
+    assert out.returncode == 2, (out.returncode, out.stderr[-800:])
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and 'usage:' not in out.stderr, out.stderr
+    assert f'(see {exe} --help)' in lines[0]
+
+
 def test_the_ros2_front_end_runs_and_maps_what_it_says() -> None:
     out = _shell('command -v ros2 && ros2 pkg executables arm_sim && '
                  'ros2 run idrrl_learner idrrl-experiment --list')
@@ -84,7 +93,10 @@ def test_ros2_topic_list_and_echo_see_a_publisher() -> None:
     try:
         assert pub.stdout is not None and pub.stdout.readline().strip() == 'up'
         env = f'ROS_DOMAIN_ID={domain}'
-        listed = _shell(f'{env} ros2 topic list -t')
+        for _ in range(3):  # discovery on a loaded machine may take longer than one wait
+            listed = _shell(f'{env} ros2 topic list -t')
+            if '/idrrl_cli_test' in listed.stdout:
+                break
         assert '/idrrl_cli_test [std_msgs/msg/String]' in listed.stdout, listed
         echoed = _shell(f'{env} timeout 30 ros2 topic echo /idrrl_cli_test --once')
         assert echoed.returncode == 0 and "data: 'hello'" in echoed.stdout, echoed

@@ -21,7 +21,7 @@ MAINS = [('arm_sim.node', []), ('arm_sim.recorder_node', []), ('idrrl_learner.no
          ('arm_sim.replay_node', [str(BAGS), '--disable-keyboard-controls'])]
 
 
-class _AtInit(Exception):
+class _AtInit(BaseException):  # not an Exception: a main's error handling must not catch it
     def __init__(self, value: str | None) -> None:
         super().__init__(value)
         self.value = value

@@ -29,7 +29,8 @@ from pathlib import Path
 from idrrl_common.dds import default_to_localhost
 
 PROG = 'ros2'
-DISCOVERY_WAIT_S = 1.5
+# How long `topic list` / `topic echo` wait for discovery (there is no ros2 daemon here).
+DISCOVERY_WAIT_S = 2.5
 
 _USAGE = """usage: ros2 COMMAND ...
 commands provided here (the ROS 2 CLI is not installed):
