@@ -12,6 +12,8 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/config', ['config/bringup.yaml', 'config/train-arm.yaml']),
+        # For apt installs (ros2 launch); the wheels have no launch: idrrl-bringup is used there.
+        ('share/' + package_name + '/launch', ['launch/bringup.launch.py']),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
