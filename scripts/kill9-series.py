@@ -5,11 +5,13 @@ leaves on disk, over many seeded trials (docs/reliability.md).
 Per trial, at a time drawn from the trial's seed:
 
 - ``recorder``: ``idrrl-bringup`` runs a short lockstep run (the default config, 6 episodes)
-  and the recorder process gets SIGKILL. Afterwards every episode bag is opened with rosbags
+  and the recorder process gets SIGKILL, 0-4 s after the run's first episode closed.
+  Afterwards every episode bag is opened with rosbags
   (AnyReader) and mcap (seeking reader); those that do not open are given to
   ``idrrl-bag recover`` and opened again. Counted: episodes readable at once, episodes
   truncated, recovered and readable after, messages recovered.
-- ``learner``: the same run, the learner process gets SIGKILL. Then its checkpoint is loaded
+- ``learner``: the same run, the learner process gets SIGKILL (0-4 s after the first
+  episode closed). Then its checkpoint is loaded
   (idrrl_learner.checkpoint.load_agent), learner.json and episodes.csv are compared, and the
   run is resumed (``learner.resume: true``) to its 6 episodes. Counted: checkpoint loads,
   resumed run completes, episodes logged twice or missing, episodes re-run (lost work).
@@ -70,12 +72,13 @@ def _bringup(out: Path, run_id: str, extra_params: Path | None, bags: Path) -> s
 def _kill_when(target_pattern: str, delay_s: float, proc: subprocess.Popen,
                run_bags: Path) -> dict[str, Any]:
     """SIGKILL the process matching ``target_pattern`` ``delay_s`` after the run's first
-    episode bag appears (the graph is up and stepping)."""
+    episode was closed (its index lists it: the graph is up and stepping, which a kill while
+    the simulator still waits for the learner would not show)."""
     t0 = time.monotonic()
     pid = None
-    while time.monotonic() - t0 < 90.0 and proc.poll() is None:
+    while time.monotonic() - t0 < 120.0 and proc.poll() is None:
         found = _pids(target_pattern)
-        if found and run_bags.is_dir() and any(p.is_dir() for p in run_bags.iterdir()):
+        if found and _indexed(run_bags) >= 1:
             pid = found[0]
             break
         time.sleep(0.05)
@@ -89,6 +92,13 @@ def _kill_when(target_pattern: str, delay_s: float, proc: subprocess.Popen,
     except ProcessLookupError:
         return {'killed': False, 'why': 'target gone before the kill'}
     return {'killed': True, 'after_s': round(delay_s, 3)}
+
+
+def _indexed(run_bags: Path) -> int:
+    try:
+        return len(json.loads((run_bags / 'index.json').read_text()).get('episodes', []))
+    except (OSError, ValueError, AttributeError):
+        return 0
 
 
 def _finish(proc: subprocess.Popen) -> tuple[int, str]:
@@ -123,7 +133,7 @@ def trial_recorder(out: Path, k: int, rng: random.Random) -> dict[str, Any]:
     run_id = f'k9rec-{k}'
     bags = out / 'bags'
     proc = _bringup(out, run_id, None, bags)
-    kill = _kill_when(f"lib/arm_sim/recorder .*run_id:='{run_id}'", rng.uniform(0.0, 6.0),
+    kill = _kill_when(f"lib/arm_sim/recorder .*run_id:='{run_id}'", rng.uniform(0.0, 4.0),
                       proc, bags / run_id)
     code, text = _finish(proc)
     rec: dict[str, Any] = {'trial': k, **kill, 'bringup_exit': code}
@@ -168,7 +178,7 @@ def trial_learner(out: Path, k: int, rng: random.Random) -> dict[str, Any]:
     run_id = f'k9lrn-{k}'
     proc = _bringup(out, run_id, None, out / 'bags')
     kill = _kill_when(f"lib/idrrl_learner/learner .*run_id:='{run_id}'",
-                      rng.uniform(0.0, 6.0), proc, out / 'bags' / run_id)
+                      rng.uniform(0.0, 4.0), proc, out / 'bags' / run_id)
     code, _ = _finish(proc)
     rec: dict[str, Any] = {'trial': k, **kill, 'bringup_exit': code}
     run = out / 'runs' / run_id
