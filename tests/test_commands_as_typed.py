@@ -128,3 +128,20 @@ def test_each_python_snippet_of_the_readme_runs(k: int, tmp_path: Path) -> None:
                          env=_plain_env(), input=code, capture_output=True, text=True,
                          timeout=600, check=False)
     assert out.returncode == 0, f'snippet {k} failed:\n{code}\n{out.stderr[-2000:]}'
+
+
+def test_the_readme_lists_every_experiment_as_list_does() -> None:
+    """The README's experiments table is ``idrrl-experiment --list``, row for row."""
+    from idrrl_learner.experiments.cli import format_listing, listing
+    table = re.findall(r'^\| `([^`]+)` \| (.*?) \| (.*) \|$',
+                       README.split('### Experiments', 1)[1].split('\n## ', 1)[0], re.M)
+    assert table == listing()
+    out = _shell('COLUMNS=100 idrrl-experiment --list')
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.rstrip('\n') == format_listing(width=100)
+    firsts = [line for line in out.stdout.splitlines() if not line.startswith(' ')]
+    assert [line.split()[0] for line in firsts] == [r[0] for r in listing()]
+    # aligned: every row's figure starts in the same column, and no line is wider than asked
+    assert len({line.index(r[1].split()[0], len(r[0])) for line, r in zip(firsts, listing(),
+                                                                          strict=True)}) == 1
+    assert max(len(line) for line in out.stdout.splitlines()) <= 100

@@ -27,6 +27,7 @@ from PySide6.QtCore import QByteArray, QItemSelectionModel, QSettings, Qt, Signa
 from PySide6.QtGui import QCloseEvent, QShowEvent
 from PySide6.QtWidgets import (
     QAbstractItemView,
+    QDialog,
     QDockWidget,
     QFileDialog,
     QHeaderView,
@@ -52,6 +53,7 @@ from reel_annotator.annotation_panel import (
     refresh_undo_actions,
 )
 from reel_annotator.banner import BagBanner, banner_lines
+from reel_annotator.icons import icon
 from reel_annotator.loader import BagLoader, LoadResult
 from reel_annotator.playback import PlaybackController
 from reel_annotator.reward_plot import RewardPlot
@@ -59,7 +61,7 @@ from reel_annotator.session import AnnotationSession, annotation_target
 from reel_annotator.timeline import TimelineView
 from reel_annotator.timemap import format_seconds
 from reel_annotator.views import StateView, views_for
-from reel_annotator.window_actions import SHORTCUTS, build_actions
+from reel_annotator.window_actions import build_actions, shortcuts_dialog
 from reel_annotator.window_outputs import OutputChannels, choose_topics
 
 WINDOW_TITLE = 'Reel annotator'
@@ -157,6 +159,7 @@ class MainWindow(QMainWindow):
         self.table_model: AnnotationTableModel | None = None
         self.reward_dialog: RewardDialog | None = None
         self.error_dialog: QMessageBox | None = None
+        self.shortcuts_dialog: QDialog | None = None
         self.last_error: str | None = None
         self._wanted_request = 0
         self._shown_request = 0
@@ -624,6 +627,7 @@ class MainWindow(QMainWindow):
         label = 'Pause' if self.playback.playing else 'Play'
         self.actions['play'].setText(label)
         self.actions['play'].setIconText(label)
+        self.actions['play'].setIcon(icon('pause' if self.playback.playing else 'play'))
         self._update_status()
 
     # -- time convention ----------------------------------------------------------------------
@@ -946,10 +950,11 @@ class MainWindow(QMainWindow):
         self.error_dialog = box
 
     def show_shortcuts(self) -> None:
-        text = '\n'.join(f'{keys:<28} {what}' for keys, what in SHORTCUTS)
-        box = QMessageBox(QMessageBox.Icon.Information, 'Keyboard shortcuts', text,
-                          QMessageBox.StandardButton.Ok, self)
-        box.open()
+        """Help > Keyboard shortcuts: a two-column table (keys, what), non-modal."""
+        if self.shortcuts_dialog is None:
+            self.shortcuts_dialog = shortcuts_dialog(self)
+        self.shortcuts_dialog.show()
+        self.shortcuts_dialog.raise_()
 
     def closeEvent(self, event: QCloseEvent) -> None:  # noqa: N802 (Qt API)
         self.save_settings()

@@ -13,9 +13,21 @@ from typing import TYPE_CHECKING
 
 from PySide6.QtCore import Qt
 from PySide6.QtGui import QAction, QKeySequence
-from PySide6.QtWidgets import QToolBar
+from PySide6.QtWidgets import (
+    QAbstractItemView,
+    QDialog,
+    QDialogButtonBox,
+    QHeaderView,
+    QTableWidget,
+    QTableWidgetItem,
+    QToolBar,
+    QToolButton,
+    QVBoxLayout,
+    QWidget,
+)
 
 from reel_annotator.annotation_panel import PRESETS, make_undo_actions
+from reel_annotator.icons import PAINTERS, icon
 
 if TYPE_CHECKING:
     from reel_annotator.main_window import MainWindow
@@ -133,6 +145,8 @@ def build_actions(window: MainWindow, handlers: dict[str, Callable[..., None]]
         window.addAction(action)
         menus[cmd.menu].addAction(action)
         if cmd.toolbar:
+            if cmd.name in PAINTERS:
+                action.setIcon(icon(cmd.name))
             toolbar.addAction(action)
         actions[cmd.name] = action
     for value, key in PRESETS:
@@ -151,6 +165,46 @@ def build_actions(window: MainWindow, handlers: dict[str, Callable[..., None]]
     shortcuts.triggered.connect(window.show_shortcuts)
     menus['Help'].addAction(shortcuts)
     actions['shortcuts'] = shortcuts
-    for button in toolbar.findChildren(type(toolbar.widgetForAction(actions['play']))):
+    # Icons only (the name and the keys are in each tooltip), except the annotation mode,
+    # whose state matters when dragging: its button says "Annotate" beside its icon.
+    toolbar.setToolButtonStyle(Qt.ToolButtonStyle.ToolButtonIconOnly)
+    for button in toolbar.findChildren(QToolButton):
         button.setFocusPolicy(Qt.FocusPolicy.NoFocus)
+    annotate = toolbar.widgetForAction(actions['annotation_mode'])
+    if isinstance(annotate, QToolButton):
+        annotate.setToolButtonStyle(Qt.ToolButtonStyle.ToolButtonTextBesideIcon)
     return actions
+
+
+def shortcuts_dialog(parent: QWidget) -> QDialog:
+    """Help > Keyboard shortcuts: :data:`SHORTCUTS` as a read-only table, keys then action."""
+    dialog = QDialog(parent)
+    dialog.setWindowTitle('Keyboard shortcuts')
+    dialog.setObjectName('shortcuts-dialog')
+    table = QTableWidget(len(SHORTCUTS), 2, dialog)
+    table.setObjectName('shortcuts-table')
+    table.setHorizontalHeaderLabels(['Keys', 'Action'])
+    table.verticalHeader().setVisible(False)
+    table.setEditTriggers(QAbstractItemView.EditTrigger.NoEditTriggers)
+    table.setSelectionMode(QAbstractItemView.SelectionMode.NoSelection)
+    table.setFocusPolicy(Qt.FocusPolicy.NoFocus)
+    table.verticalHeader().setDefaultSectionSize(table.fontMetrics().height() + 8)
+    table.setAlternatingRowColors(True)
+    for row, (keys, what) in enumerate(SHORTCUTS):
+        key_item = QTableWidgetItem(keys)
+        font = key_item.font()
+        font.setBold(True)
+        key_item.setFont(font)
+        table.setItem(row, 0, key_item)
+        table.setItem(row, 1, QTableWidgetItem(what))
+    header = table.horizontalHeader()
+    header.setSectionResizeMode(0, QHeaderView.ResizeMode.ResizeToContents)
+    header.setSectionResizeMode(1, QHeaderView.ResizeMode.Stretch)
+    buttons = QDialogButtonBox(QDialogButtonBox.StandardButton.Close, dialog)
+    buttons.rejected.connect(dialog.close)
+    layout = QVBoxLayout(dialog)
+    layout.addWidget(table)
+    layout.addWidget(buttons)
+    rows_h = (table.fontMetrics().height() + 8) * len(SHORTCUTS)
+    dialog.resize(600, min(760, 90 + rows_h))
+    return dialog

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import shutil
 import sys
+import textwrap
 from pathlib import Path
 
 from idrrl_common.cli import ArgumentParser
@@ -112,14 +114,36 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def listing() -> list[tuple[str, str, str]]:
+    """(name, figure, title) of every experiment and analysis, in registry order."""
+    rows = [(exp.name, exp.figure, exp.title) for exp in EXPERIMENTS.values()]
+    rows += [(name, figure, title) for name, (figure, title) in ANALYSES.items()]
+    return rows
+
+
+def format_listing(width: int | None = None) -> str:
+    """``--list``: name, figure and title in aligned columns, long cells wrapped in theirs."""
+    rows = listing()
+    name_w = max(len(r[0]) for r in rows)
+    fig_w = min(max(len(r[1]) for r in rows), 22)
+    indent = name_w + fig_w + 4
+    width = width or max(shutil.get_terminal_size((100, 24)).columns, indent + 40)
+    lines = []
+    for name, figure, title in rows:
+        figs = textwrap.wrap(figure, fig_w, break_on_hyphens=False) or ['']
+        titles = textwrap.wrap(title, width - indent, break_on_hyphens=False) or ['']
+        for k in range(max(len(figs), len(titles))):
+            cells = (name if k == 0 else '', figs[k] if k < len(figs) else '',
+                     titles[k] if k < len(titles) else '')
+            lines.append(f'{cells[0]:<{name_w}}  {cells[1]:<{fig_w}}  {cells[2]}'.rstrip())
+    return '\n'.join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.list or not args.name:
-        for exp in EXPERIMENTS.values():
-            print(f'{exp.name:8s} {exp.figure:16s} {exp.title}')
-        for name, (figure, title) in ANALYSES.items():
-            print(f'{name:8s} {figure:16s} {title}')
+        print(format_listing())
         return 0 if args.list else 2
     if args.name in ('fig5.4', 'fig5.5', 'maze-layout'):
         from idrrl_learner.experiments.maze_feedback import run_from_cli
