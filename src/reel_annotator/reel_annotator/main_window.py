@@ -66,11 +66,6 @@ from reel_annotator.window_outputs import OutputChannels, choose_topics
 
 WINDOW_TITLE = 'Reel annotator'
 PAN_STEP = 0.05
-# The reward graph draws each shaded span as two pyqtgraph items (~7 ms each to add here):
-# an episode with more spans than this shows them in the timeline and the table only, so
-# that opening a run with thousands of annotations stays within seconds.
-MAX_PLOT_BANDS = 100
-
 # The default layout (apply_default_layout): the docks' row under the time pane is this
 # fraction of the window's height, and the episodes, state and annotation docks share its
 # width in these fractions.
@@ -781,11 +776,7 @@ class MainWindow(QMainWindow):
             return
         spans = self.store.for_episode(self.episode)
         self.timeline.set_spans(spans)
-        too_many = len(spans) > MAX_PLOT_BANDS
-        self.reward_plot.set_annotations([] if too_many else spans)
-        self.reward_plot.setToolTip(
-            f'{len(spans)} annotations in this episode: the reward graph shades at most '
-            f'{MAX_PLOT_BANDS}; all are in the timeline and the table' if too_many else '')
+        self.reward_plot.set_annotations(spans)
 
     def _select_table_rows(self, ids: list[str]) -> None:
         if self.table_model is None or self._syncing_selection:

@@ -19,7 +19,8 @@ from typing import Any
 
 import numpy as np
 import pyqtgraph as pg
-from PySide6.QtCore import Signal
+from PySide6.QtCore import QLineF, QRectF, Qt, Signal
+from PySide6.QtGui import QColor, QPainter, QPen
 from PySide6.QtWidgets import QGraphicsItem, QWidget
 
 from reel_annotator.time_axis import TimeAxis
@@ -27,6 +28,92 @@ from reel_annotator.timeline_items import LABEL_W, reward_colour
 from reel_annotator.timemap import ViewRange
 
 PLAYHEAD_PEN = pg.mkPen('#d01c1c', width=1)
+LABEL_MIN_PX = 24.0  # a span narrower than this on screen gets no reward label
+MAX_LABELS = 60  # labels drawn at once (the widest visible spans)
+
+
+class SpanBands(pg.GraphicsObject):
+    """Every annotation span of the episode as one item: shaded bands over the row's whole
+    height, coloured by the reward's sign, with their edges.
+
+    One ``LinearRegionItem`` and one ``TextItem`` per span (what this replaced) cost 4 ms
+    each to create and 0.2 ms each per repaint: 0.4 s to add a span to an episode of 100,
+    and the reel refused to shade more than 100. Here a repaint draws only the spans in view,
+    as one ``drawRects`` call per colour (``bench/reward_bands.py`` measures both).
+    """
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.setZValue(-10)
+        # The playhead moving over the bands repaints them: blit from a pixmap instead.
+        self.setCacheMode(QGraphicsItem.CacheMode.DeviceCoordinateCache)
+        self.x0 = np.zeros(0)
+        self.x1 = np.zeros(0)
+        self.reward = np.zeros(0)
+        self._max_len = 0.0
+
+    def count(self) -> int:
+        return int(self.x0.size)
+
+    def set_spans(self, x0: np.ndarray, x1: np.ndarray, reward: np.ndarray) -> None:
+        """The spans, in seconds on the plot's x axis (sorted here by start)."""
+        order = np.argsort(x0, kind='stable')
+        self.prepareGeometryChange()
+        self.x0, self.x1, self.reward = x0[order], np.maximum(x1[order], x0[order]), reward[order]
+        self._max_len = float((self.x1 - self.x0).max()) if self.x0.size else 0.0
+        self.update()
+
+    def visible(self, lo: float, hi: float, min_width: float = 0.0) -> np.ndarray:
+        """Indices of the spans overlapping [lo, hi] whose visible part is at least
+        ``min_width`` wide, widest first."""
+        if self.x0.size == 0:
+            return np.zeros(0, dtype=np.int64)
+        # Spans start before hi; those starting before lo - the longest span end before lo.
+        first = int(np.searchsorted(self.x0, lo - self._max_len, side='left'))
+        last = int(np.searchsorted(self.x0, hi, side='right'))
+        idx = np.arange(first, last)
+        width = np.minimum(self.x1[idx], hi) - np.maximum(self.x0[idx], lo)
+        keep = (self.x1[idx] >= lo) & (width >= min_width)
+        idx, width = idx[keep], width[keep]
+        return idx[np.argsort(-width, kind='stable')]
+
+    def boundingRect(self) -> QRectF:  # noqa: N802 (Qt API)
+        vb = self.getViewBox()
+        if self.x0.size == 0 or vb is None:
+            return QRectF()
+        (_, _), (y0, y1) = vb.viewRange()
+        lo, hi = float(self.x0[0]), float(self.x1.max())
+        return QRectF(lo, y0, max(hi - lo, 1e-9), y1 - y0)
+
+    def viewRangeChanged(self) -> None:  # noqa: N802 (pyqtgraph API)
+        self.prepareGeometryChange()
+        super().viewRangeChanged()
+
+    def paint(self, painter: QPainter, *args: Any) -> None:
+        vb = self.getViewBox()
+        if self.x0.size == 0 or vb is None:
+            return
+        (x0, x1), (y0, y1) = vb.viewRange()
+        idx = self.visible(x0, x1)
+        if idx.size == 0:
+            return
+        sign = np.sign(self.reward[idx])
+        for value in (-1.0, 0.0, 1.0):
+            mine = idx[sign == value]
+            if mine.size == 0:
+                continue
+            colour_of = reward_colour(value)
+            fill = QColor(colour_of)
+            fill.setAlpha(60)
+            edge = QPen(QColor(colour_of.red(), colour_of.green(), colour_of.blue(), 160))
+            edge.setCosmetic(True)
+            painter.setPen(Qt.PenStyle.NoPen)
+            painter.setBrush(fill)
+            painter.drawRects([QRectF(a, y0, max(b - a, 0.0), y1 - y0)
+                               for a, b in zip(self.x0[mine], self.x1[mine], strict=True)])
+            painter.setPen(edge)
+            painter.drawLines([QLineF(a, y0, a, y1) for a in self.x0[mine]]
+                              + [QLineF(b, y0, b, y1) for b in self.x1[mine]])
 
 
 class RewardPlot(pg.GraphicsLayoutWidget):
@@ -70,7 +157,9 @@ class RewardPlot(pg.GraphicsLayoutWidget):
             line = pg.InfiniteLine(angle=90, pen=PLAYHEAD_PEN, movable=False)
             plot.addItem(line, ignoreBounds=True)
             self._playheads.append(line)
-        self._bands: list[Any] = []
+        self.bands = SpanBands()
+        self.reward_plot.addItem(self.bands, ignoreBounds=True)
+        self._labels: list[pg.TextItem] = []
         self._outliers: list[Any] = []
         self._outlier_text: list[str] = []
         self.note = pg.TextItem('', color='#808080', anchor=(0, 0))
@@ -136,27 +225,19 @@ class RewardPlot(pg.GraphicsLayoutWidget):
 
     def set_annotations(self, spans: Iterable[Any]) -> None:
         """Shade each annotation's span (objects with start_ns, end_ns, reward)."""
-        for band, label in self._bands:
-            self.reward_plot.removeItem(band)
-            self.reward_plot.removeItem(label)
-        self._bands = []
-        for span in spans:
-            x0 = (span.start_ns - self._origin_ns) / 1e9
-            x1 = (span.end_ns - self._origin_ns) / 1e9
-            band = pg.LinearRegionItem((x0, x1), movable=False,
-                                       brush=reward_colour(span.reward, 60),
-                                       pen=pg.mkPen(reward_colour(span.reward, 160)))
-            band.setZValue(-10)
-            label = pg.TextItem(f'{span.reward:+g}', color=reward_colour(span.reward),
-                                anchor=(0.5, 0))
-            label.setPos((x0 + x1) / 2, 0)
-            self.reward_plot.addItem(band, ignoreBounds=True)
-            self.reward_plot.addItem(label, ignoreBounds=True)
-            self._bands.append((band, label))
+        spans = list(spans)
+        self.bands.set_spans(
+            np.array([(s.start_ns - self._origin_ns) / 1e9 for s in spans], dtype=np.float64),
+            np.array([(s.end_ns - self._origin_ns) / 1e9 for s in spans], dtype=np.float64),
+            np.array([s.reward for s in spans], dtype=np.float64))
         self._place_labels()
 
     def band_count(self) -> int:
-        return len(self._bands)
+        return self.bands.count()
+
+    def label_texts(self) -> list[str]:
+        """The reward labels shown now (only over spans wide enough on screen for one)."""
+        return [label.toPlainText() for label in self._labels if label.isVisible()]
 
     # -- shared axis and playhead ---------------------------------------------------------------
 
@@ -192,10 +273,26 @@ class RewardPlot(pg.GraphicsLayoutWidget):
         return float(self._playheads[0].value())
 
     def _place_labels(self) -> None:
-        (x0, _), (_, y1) = self.reward_plot.getViewBox().viewRange()
+        """Label the visible spans at least :data:`LABEL_MIN_PX` wide, at most
+        :data:`MAX_LABELS` of them (the widest), from a pool of reused text items."""
+        vb = self.reward_plot.getViewBox()
+        (x0, x1), (_, y1) = vb.viewRange()
         self.note.setPos(x0, y1)
-        for _, label in self._bands:
-            label.setPos(label.pos().x(), y1)
+        px_per_s = max(1.0, vb.width()) / max(x1 - x0, 1e-12)
+        chosen = self.bands.visible(x0, x1, min_width=LABEL_MIN_PX / px_per_s)
+        chosen = chosen[:MAX_LABELS]
+        while len(self._labels) < len(chosen):
+            label = pg.TextItem('', anchor=(0.5, 0))
+            self.reward_plot.addItem(label, ignoreBounds=True)
+            self._labels.append(label)
+        for label, k in zip(self._labels, chosen, strict=False):
+            reward = float(self.bands.reward[k])
+            label.setText(f'{reward:+g}', color=reward_colour(reward))
+            left, right = max(self.bands.x0[k], x0), min(self.bands.x1[k], x1)
+            label.setPos((left + right) / 2, y1)
+            label.setVisible(True)
+        for label in self._labels[len(chosen):]:
+            label.setVisible(False)
 
     def _on_click(self, event: Any) -> None:
         for plot in (self.reward_plot, self.return_plot):

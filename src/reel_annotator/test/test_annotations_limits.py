@@ -21,6 +21,7 @@ from idrrl_learner.annotations import (
     save_annotations,
 )
 from reel_annotator import store as store_module
+from reel_annotator.reward_plot import MAX_LABELS
 from reel_annotator.store import AnnotationStore
 
 MS = 1_000_000
@@ -100,8 +101,9 @@ def test_a_file_at_the_annotation_limit_opens_within_5_s(qtbot: Any, open_window
     assert len(window.store) == MAX_ANNOTATIONS
     assert window.table_model.rowCount() == MAX_ANNOTATIONS
     assert cpu < OPEN_LIMIT_S
-    assert window.reward_plot.band_count() == 0  # too many to shade: said in the tooltip
-    assert 'the reward graph shades at most' in window.reward_plot.toolTip()
+    # every span of the episode is shaded (one item for all of them), labels only a few
+    assert window.reward_plot.band_count() == len(window.store.for_episode(window.episode))
+    assert len(window.reward_plot.label_texts()) <= MAX_LABELS
     t0, c0 = time.perf_counter(), time.process_time()
     window.store.update(window.store.for_episode(window.episode)[0].id, reward=0.5)
     edit_s, edit_cpu = time.perf_counter() - t0, time.process_time() - c0
@@ -132,18 +134,30 @@ def test_the_store_refuses_annotations_beyond_the_limit(
         store.update(first.id if first.id in store else store.all()[0].id, reward=2e6)
 
 
-def test_an_episode_with_few_spans_is_shaded_in_the_reward_graph(open_window: OpenWindow,
-                                                                  run_dir: Path) -> None:
-    from reel_annotator.main_window import MAX_PLOT_BANDS
-
+def test_every_span_is_shaded_and_the_widest_visible_ones_labelled(
+        open_window: OpenWindow, run_dir: Path) -> None:
     window = open_window(run_dir)
     bag = window.bag
+    step = (bag.end_ns - bag.start_ns) // 2500  # 500 narrow spans in the first 40%
     with window.store.group():
-        for i in range(MAX_PLOT_BANDS):
-            window.store.add(0, bag.start_ns + i * MS, bag.start_ns + i * MS, 1.0)
-    assert window.reward_plot.band_count() == MAX_PLOT_BANDS
-    assert window.reward_plot.toolTip() == ''
-    window.store.add(0, bag.start_ns, bag.start_ns + MS, 1.0)  # one more than it shades
-    assert window.reward_plot.band_count() == 0
-    assert f'{MAX_PLOT_BANDS + 1} annotations in this episode' in window.reward_plot.toolTip()
-    assert window.timeline.span_item(window.store.all()[0].id) is not None
+        for i in range(500):
+            window.store.add(0, bag.start_ns + 2 * i * step, bag.start_ns + (2 * i + 1) * step,
+                             -1.0)
+    wide = window.store.add(0, bag.start_ns + 1500 * step, bag.start_ns + 2200 * step, 0.5)
+    assert window.reward_plot.band_count() == 501
+    window.actions['zoom_fit'].trigger()
+    plot = window.reward_plot
+    # The whole episode in view: the narrow spans are sub-pixel, so only the wide one has a
+    # label; every span is in view (and drawn).
+    assert plot.label_texts() == ['+0.5']
+    assert plot.bands.visible(*plot.x_range_s()).size == 501
+    # Zoomed into the first 10 narrow spans: each is now wide enough for its label.
+    lo = (bag.start_ns - plot._origin_ns) / 1e9
+    hi = lo + 20 * step / 1e9
+    plot.reward_plot.setXRange(lo, hi, padding=0.0)
+    plot._place_labels()
+    assert plot.reward_plot.getViewBox().width() / 20 >= 24  # px per span in this view
+    assert plot.label_texts() == ['-1'] * 10
+    assert plot.bands.visible(lo, hi).size in (10, 11)  # the 11th touching hi
+    window.store.remove(wide.id)
+    assert plot.band_count() == 500
