@@ -125,7 +125,7 @@ def train(agent: ReuseAgent, env: VectorEnv, episodes: int, *, seed: int,
         obs = env.reset(seed=seed)
         agent.clear_traces()  # every copy starts a new episode (an earlier call may have stopped)
         if observer is not None and observer(obs, None, None, None, obs):
-            return _empty_log(b, episodes, shaping is not None)
+            return empty_log(b, episodes, shaping is not None)
         st = _start(agent, obs, episodes, shaping is not None)
     else:
         if resume.episodes != episodes or resume.done_eps.shape != (b,):
@@ -205,7 +205,9 @@ def train(agent: ReuseAgent, env: VectorEnv, episodes: int, *, seed: int,
     return log
 
 
-def _empty_log(b: int, episodes: int, shaped: bool) -> TrainingLog:
+def empty_log(b: int, episodes: int, shaped: bool = False) -> TrainingLog:
+    """A log of ``b`` runs x ``episodes`` episodes, all zero (with a shaped-return array
+    if ``shaped``), filled in as the episodes end."""
     return TrainingLog(np.zeros((b, episodes)), np.zeros((b, episodes), dtype=np.int64),
                        np.zeros((b, episodes), dtype=bool),
                        np.zeros((b, episodes), dtype=np.int64), np.zeros((b, episodes)),
@@ -216,7 +218,7 @@ def _start(agent: ReuseAgent, obs: np.ndarray, episodes: int, shaped: bool) -> T
     """A new run's loop state, in the first reset's states ``obs``."""
     b = agent.num_learners
     feats = agent.features(obs)
-    return TrainState(episodes, _empty_log(b, episodes, shaped), np.zeros(b, dtype=np.int64),
+    return TrainState(episodes, empty_log(b, episodes, shaped), np.zeros(b, dtype=np.int64),
                       np.zeros(b), np.zeros(b), np.zeros(b, dtype=np.int64),
                       np.zeros(b, dtype=np.int64), np.zeros(b, dtype=np.int64), obs, feats,
                       agent.q_values(feats))

@@ -49,9 +49,23 @@ def directory(settings: RunSettings) -> Path:
     return settings.out / 'conditions'
 
 
+def slug(label: str, lower: bool = True) -> str:
+    """A condition label as a file name: runs of other characters become one '-' (kept in
+    its case with ``lower=False``, for names a person reads, such as TensorBoard's runs)."""
+    name = re.sub(r'[^A-Za-z0-9]+', '-', label).strip('-') or 'condition'
+    return name.lower() if lower else name
+
+
 def path_for(settings: RunSettings, index: int, cond: Condition) -> Path:
-    slug = re.sub(r'[^A-Za-z0-9]+', '-', cond.label).strip('-').lower() or 'condition'
-    return directory(settings) / f'{index:02d}-{slug}.npz'
+    return directory(settings) / f'{index:02d}-{slug(cond.label)}.npz'
+
+
+def mismatch(saved: dict[str, str], now: dict[str, str]) -> tuple[list[str], str]:
+    """The fingerprint fields that differ (sorted) and the first three as 'k: saved .., now
+    ..' text; ([], '') when the two match."""
+    differ = sorted(k for k in set(now) | set(saved) if now.get(k) != saved.get(k))
+    details = '; '.join(f'{k}: saved {saved.get(k)!r}, now {now.get(k)!r}' for k in differ[:3])
+    return differ, details
 
 
 def fingerprint(exp: Experiment, cond: Condition, settings: RunSettings) -> dict[str, str]:
@@ -124,11 +138,8 @@ def load(path: Path, fp: dict[str, str]) -> tuple[TrainingLog, float]:
     if meta.get('format') != FORMAT:
         msg = f'{path}: format {meta.get("format")!r}, expected {FORMAT}'
         raise CheckpointError(msg)
-    saved = meta.get('fingerprint', {})
-    differ = sorted(k for k in set(fp) | set(saved) if fp.get(k) != saved.get(k))
+    differ, details = mismatch(meta.get('fingerprint', {}), fp)
     if differ:
-        details = '; '.join(f'{k}: saved {saved.get(k)!r}, now {fp.get(k)!r}'
-                            for k in differ[:3])
         msg = (f'{path} was made with other settings ({", ".join(differ)}: {details}); '
                'run without --resume, or with another --out, to start again')
         raise CheckpointError(msg)

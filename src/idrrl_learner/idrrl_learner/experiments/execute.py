@@ -214,7 +214,7 @@ def run_condition(exp: Experiment, cond: Condition, settings: RunSettings,
     else:
         live = LiveCurve(cond_path.with_suffix('.live.csv'), cond.label)
         board = None if settings.tensorboard is None else TensorBoardCurve(
-            settings.tensorboard / exp.name / _slug(cond.label))
+            settings.tensorboard / exp.name / checkpoints.slug(cond.label, lower=False))
         hooks = [h for h in (snaps, live, board) if h is not None]
 
         def each_step(state: Any) -> None:
@@ -235,11 +235,6 @@ def run_condition(exp: Experiment, cond: Condition, settings: RunSettings,
         from idrrl_learner.experiments.visits import with_visits
         log = with_visits(log, counter)
     return log, seconds
-
-
-def _slug(label: str) -> str:
-    import re
-    return re.sub(r'[^A-Za-z0-9]+', '-', label).strip('-') or 'condition'
 
 
 def done_before(resumed: dict[str, Any], runs: int) -> int:

@@ -18,10 +18,8 @@ from __future__ import annotations
 import time
 from typing import Any
 
-import numpy as np
-
 from idrrl_learner.errors import ConfigError
-from idrrl_learner.runner import TrainingLog
+from idrrl_learner.runner import TrainingLog, empty_log
 
 ALGO = 'sb3-dqn'
 # RL Baselines3 Zoo, hyperparams/dqn.yml, MountainCar-v0.
@@ -54,9 +52,7 @@ def run_sb3_condition(domain: str, runs: int, episodes: int, max_episode_steps: 
 
     from idrrl_learner import gymnasium_envs
 
-    log = TrainingLog(np.zeros((runs, episodes)), np.zeros((runs, episodes), dtype=np.int64),
-                      np.zeros((runs, episodes), dtype=bool),
-                      np.zeros((runs, episodes), dtype=np.int64), np.zeros((runs, episodes)))
+    log = empty_log(runs, episodes)
 
     class Episodes(BaseCallback):  # type: ignore[misc]
         """Logs each finished episode; stops learning after ``episodes``."""

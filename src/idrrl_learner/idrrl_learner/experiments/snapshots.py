@@ -29,6 +29,7 @@ from typing import Any
 
 from idrrl_learner.atomic import atomic_open
 from idrrl_learner.errors import IdrrlError
+from idrrl_learner.experiments import checkpoints
 from idrrl_learner.runner import TrainState
 
 FORMAT = 1
@@ -103,12 +104,8 @@ def load(path: Path, fingerprint: dict[str, str]) -> dict[str, Any]:
         got = payload.get('format') if isinstance(payload, dict) else type(payload).__name__
         msg = f'{path}: snapshot format {got!r}, expected {FORMAT}; delete it to start again'
         raise SnapshotError(msg)
-    saved = payload.get('fingerprint', {})
-    differ = sorted(k for k in set(fingerprint) | set(saved)
-                    if fingerprint.get(k) != saved.get(k))
+    differ, details = checkpoints.mismatch(payload.get('fingerprint', {}), fingerprint)
     if differ:
-        details = '; '.join(f'{k}: saved {saved.get(k)!r}, now {fingerprint.get(k)!r}'
-                            for k in differ[:3])
         msg = (f'{path} was made with other settings ({details}); delete it, or use '
                'another --out, to start the condition again')
         raise SnapshotError(msg)
