@@ -54,10 +54,12 @@ REWARD = '/reward'
 EVENTS = '/episode/events'
 COMMANDS = '/acceleration_controller/commands'
 CLOCK = '/clock'
-CONTRACT_TOPICS = {JOINT_STATES, BALL_ODOM, REWARD, EVENTS, COMMANDS, CLOCK}
+MARKERS = '/arm/markers'
+CONTRACT_TOPICS = {JOINT_STATES, BALL_ODOM, REWARD, EVENTS, COMMANDS, CLOCK, MARKERS}
 STATE_TOPICS = (JOINT_STATES, BALL_ODOM, REWARD)
 STATUS_RUNNING, STATUS_TERMINATED, STATUS_TRUNCATED, STATUS_START = 0, 1, 2, 3
 ACCEL = 0.5
+MARKERS_EVERY = 5  # the simulator's default markers_every_n_steps
 
 
 def _domain_id() -> str:
@@ -160,6 +162,9 @@ def _read_mcap(bag: Path) -> list[Msg]:
 
 
 def _stamp(msg: Any) -> int:
+    """The header stamp; of a MarkerArray, its first marker's."""
+    if hasattr(msg, 'markers'):
+        msg = msg.markers[0]
     return int(msg.header.stamp.sec) * 10**9 + int(msg.header.stamp.nanosec)
 
 
@@ -374,6 +379,17 @@ def test_bag_content_follows_the_contract(run: Run, number: int) -> None:
     log_times = [m.log_time_ns for m in msgs]
     assert abs(min(log_times) - entry['start_ns']) <= slack, (min(log_times), entry)
     assert abs(max(log_times) - entry['end_ns']) <= slack, (max(log_times), entry)
+
+    # /arm/markers: the simulator's every 5th state from the start and the last one (a lockstep
+    # re-publication aside: same stamp, same bytes), logged at their stamps, in frame world.
+    markers = _distinct(by_topic[MARKERS])
+    assert [_stamp(m.value.markers[0]) for m in markers] == [
+        t for k, t in enumerate(expected) if k % MARKERS_EVERY == 0 or k == steps]
+    for m in by_topic[MARKERS]:
+        assert [(x.ns, x.id) for x in m.value.markers] == [
+            ('arm', 0), ('arm', 1), ('plate', 0), ('ball', 0)]
+        assert {_stamp(x) for x in m.value.markers} == {m.log_time_ns}
+        assert {x.header.frame_id for x in m.value.markers} == {'world'}
 
     # /clock (best effort): sim time of this episode's states, never backwards.
     clocks = [_clock(m.value) for m in by_topic[CLOCK]]

@@ -16,6 +16,7 @@ table below says so.
 | ``/episode/events`` | std_msgs/String | events | - | JSON ``{"event": "start"/"end", "episode": k, "stamp_ns": t, "steps": n, "return": R, "reason": "running"/"fell"/"time_limit"/"reset"}`` |
 | ``/acceleration_controller/commands`` | std_msgs/Float64MultiArray | command | - | 4 joint accelerations, rad/s^2, for joints 2-5 (joint_2_l .. joint_5_b); exactly one entry +-0.5 (the sim's accel_rad_s2; within 1e-9), the others 0 (the 8 actions); anything else, the all-zero command included (no neutral action), is dropped |
 | ``/clock`` | rosgraph_msgs/Clock | clock | - | sim time |
+| ``/arm/markers`` | visualization_msgs/MarkerArray | state | ``world`` (= ``base_link``) | the arm's links and joints, the plate and the ball for RViz / Foxglove (:mod:`arm_sim.markers`), m; every marker's header.stamp = the step's sim time; every ``markers_every_n_steps``-th state of an episode, its start and its last; parameter ``publish_markers`` |
 | ``/arm_sim/reset`` (service) | std_srvs/Trigger | - | - | end the current episode (reason "reset") and start a new one |
 
 QoS names (:data:`STATE_QOS` ...): *state* and *command* are reliable, volatile, KEEP_ALL (no
@@ -24,6 +25,11 @@ subscriber, such as the recorder under load, slows the publisher down instead of
 messages); *events* are reliable, transient local, KEEP_LAST 100 (late joiners get the recent
 events; the simulator keeps its unacknowledged events below that depth, see
 :mod:`arm_sim.node`); *clock* is best effort, KEEP_LAST 1 (as rclcpp's ClockQoS: it may drop).
+
+``/arm/markers`` is for viewing only: nothing on the graph consumes it, the recorder records
+it (a bag opened in Foxglove shows the arm moving) and logs it at its markers' stamp, but an
+episode's bag does not wait for it; there is no /tf (tf2_msgs is not in the PyPI wheels), so
+its frame is a fixed frame of its own.
 
 The four state topics of one step carry the same stamp (``header.stamp``; ``clock`` on
 ``/clock``): the learner assembles a step only from messages with equal stamps. Sim time starts
@@ -44,11 +50,15 @@ REWARD = '/reward'
 EPISODE_EVENTS = '/episode/events'
 COMMANDS = '/acceleration_controller/commands'
 CLOCK = '/clock'
+MARKERS = '/arm/markers'
 RESET_SERVICE = '/arm_sim/reset'
 
 BASE_FRAME = 'base_link'
 PLATE_FRAME = 'plate'
 BALL_FRAME = 'ball'
+# The markers' fixed frame (node parameter markers_frame_id): physics.link_points' world, which
+# coincides with base_link (no /tf says so: tf2_msgs is not in the wheels).
+WORLD_FRAME = 'world'
 
 # vector.y of /reward
 STATUS_RUNNING = 0
@@ -98,6 +108,9 @@ TOPICS: tuple[TopicSpec, ...] = (
     TopicSpec(EPISODE_EVENTS, 'std_msgs/msg/String', EVENTS_QOS),
     TopicSpec(COMMANDS, 'std_msgs/msg/Float64MultiArray', COMMAND_QOS),
     TopicSpec(CLOCK, 'rosgraph_msgs/msg/Clock', CLOCK_QOS),
+    # Reliable KEEP_ALL like the states, so that the recorder never loses one (a reliable
+    # viewer that falls behind slows the simulator down like a slow recorder would).
+    TopicSpec(MARKERS, 'visualization_msgs/msg/MarkerArray', STATE_QOS),
 )
 TOPICS_BY_NAME = {t.name: t for t in TOPICS}
 

@@ -16,6 +16,15 @@ Publishes, for every state (all with the same ``header.stamp`` = sim time):
   that led to the state (0 at an episode start), ``vector.y`` status (``STATUS_*``),
   ``vector.z`` episode number (from 1).
 * ``/clock`` (rosgraph_msgs/Clock) with the same time, unless ``publish_clock`` is false.
+* ``/arm/markers`` (visualization_msgs/MarkerArray, frame ``markers_frame_id``, default
+  ``world``), unless ``publish_markers`` is false: the arm's links and joints, the plate and
+  the ball (:mod:`arm_sim.markers`), for RViz and Foxglove, every marker stamped like the
+  state. Only for every ``markers_every_n_steps``-th state of an episode (default 5: 20 per s of
+  sim time), its start state included, and for its last state whatever its step (sent before
+  the end event, also after a reset), so that every bag shows how its episode ended and a
+  recorder's end-of-episode wait (which waits for each stamped topic to reach the end stamp)
+  never waits for a state that gets no markers. A lockstep re-publication repeats them when
+  the state had them.
 
 and ``/episode/events`` (std_msgs/String, JSON, transient local) when an episode starts or
 ends. Sim time starts at 0 and advances by 0.01 s per step and per episode change, so stamps
@@ -27,11 +36,14 @@ idles, or with ``shutdown_when_done`` shuts down its context (the process exits 
 The first episode starts when the node is up, or, with ``start_subscribers`` N > 0, once at
 least N subscriptions are matched on each of /joint_states, /ball/odom, /reward and
 /episode/events (:data:`START_TOPICS`; the node logs that it waits, and warns every
-``START_WAIT_LOG_S``). The state topics are volatile: a subscriber matched after the first
-publication misses the start state and gets it only from a lockstep re-publication (or never,
-in realtime), while the transient-local start event reaches it at once: a recorder then waits
-for a start state that comes seconds later, if at all, and once its wait runs out opens a
-spurious partial episode for the event.
+``START_WAIT_LOG_S``), and then, while markers are published, at most ``MARKERS_START_WAIT_S``
+(2 s) more until as many are matched on /arm/markers (a recorder's subscription there matches
+within milliseconds of its others; one that does not record the markers does not hold the start
+for longer). The state topics are volatile: a subscriber matched after the first publication
+misses the start state and gets it only from a lockstep re-publication (or never, in realtime),
+while the transient-local start event reaches it at once: a recorder then waits for a start
+state that comes seconds later, if at all, and once its wait runs out opens a spurious partial
+episode for the event.
 idrrl-bringup starts the recorder first and sets ``start_subscribers`` 1, so that the recorder
 gets the first episode's start event and start state as they are published.
 
@@ -70,7 +82,17 @@ state carries a terminal status for it) and starts the next; fails (``success`` 
 ``max_episodes`` is reached, and before the first episode started.
 
 Parameters are those of :class:`arm_sim.sim_core.SimConfig` (read-only: read at start; load
-them with ``--ros-args --params-file config/arm_sim.yaml`` or ``-p name:=value``). An invalid
+them with ``--ros-args --params-file config/arm_sim.yaml`` or ``-p name:=value``). Those of the
+markers:
+
+=========================  ======  =========  ================================================
+name                       type    default    meaning
+=========================  ======  =========  ================================================
+``publish_markers``        bool    true       publish ``/arm/markers``
+``markers_every_n_steps``  int     5          every N-th state of an episode (and its last)
+``markers_frame_id``       string  ``world``  the markers' fixed frame (no /tf is published)
+=========================  ======  =========  ================================================
+ An invalid
 value stops the node at start with a message naming the parameter, exit status 2; so does a
 parameter name the node does not declare (a typo: the message says what it may have meant).
 A resumed run starts at ``first_episode`` and continues the run's sequence of start states
@@ -125,6 +147,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
+from visualization_msgs.msg import MarkerArray
 
 from arm_sim.interfaces import (
     BALL_FRAME,
@@ -135,12 +158,14 @@ from arm_sim.interfaces import (
     EPISODE_EVENTS,
     EVENTS_QOS,
     JOINT_STATES,
+    MARKERS,
     PLATE_FRAME,
     RESET_SERVICE,
     REWARD,
     TOPICS_BY_NAME,
     qos_profile,
 )
+from arm_sim.markers import MarkerEncoder, MarkerStyle, arm_scene, markers_due
 from arm_sim.physics import JOINT_NAMES
 from arm_sim.recording import default_typestore
 from arm_sim.runtime import StopSignals, publish_reliably, spin_node, wait_for_acks
@@ -184,6 +209,8 @@ BLOCKED_LOG_INTERVAL_S = 5.0
 START_TOPICS = (JOINT_STATES, BALL_ODOM, REWARD, EPISODE_EVENTS)
 START_POLL_S = 0.02
 START_WAIT_LOG_S = 5.0
+# After START_TOPICS are matched: how long the first episode waits for /arm/markers too.
+MARKERS_START_WAIT_S = 2.0
 _STRING_CHOICES = {'task': TASKS, 'mode': MODES, 'executor': EXECUTORS}
 
 
@@ -204,7 +231,8 @@ def build_parser() -> argparse.ArgumentParser:
         prog=NODE_NAME,
         description=(
             'Ball-balancing arm simulator node: publishes /joint_states, /ball/odom, /reward, '
-            '/clock and /episode/events, takes /acceleration_controller/commands, serves '
+            '/clock, /episode/events and /arm/markers (the arm for RViz and Foxglove), takes '
+            '/acceleration_controller/commands, serves '
             '/arm_sim/reset. Parameters (task, mode, ball_start, seed, max_episode_steps, '
             'max_episodes, ...) go after --ros-args, e.g. '
             '--ros-args --params-file config/arm_sim.yaml or -p mode:=realtime.'
@@ -393,6 +421,8 @@ class ArmSimNode(Node):
         self._events_pub = self.create_publisher(String, EPISODE_EVENTS, qos(EPISODE_EVENTS))
         self._clock_pub = (self.create_publisher(ClockMsg, CLOCK, qos(CLOCK))
                            if self.config.publish_clock else None)
+        self._markers_pub = (self.create_publisher(MarkerArray, MARKERS, qos(MARKERS))
+                             if self.config.publish_markers else None)
         self._command_sub = self.create_subscription(
             Float64MultiArray, COMMANDS, self._on_command, qos(COMMANDS))
         self._reset_srv = self.create_service(Trigger, RESET_SERVICE, self._on_reset)
@@ -402,6 +432,18 @@ class ArmSimNode(Node):
         self._encoder = StateEncoder()
         self.filled: Snapshot | None = None  # the state _fill encoded last
         self._state_cdr: tuple[bytes, bytes, bytes, bytes] = (b'', b'', b'', b'')
+        c = self.config
+        code = c.code_params
+        self._markers_style = MarkerStyle(
+            frame_id=c.markers_frame_id,
+            plate_size_m=((c.plate_size_x_m, c.plate_size_y_m) if code is None
+                          else (code.plate_size_m, code.plate_size_m)))
+        self._marker_encoder = (MarkerEncoder(self._markers_style)
+                                if self._markers_pub is not None else None)
+        self._markers_cdr = b''
+        self._markers_stamp: int | None = None  # stamp of the markers published last
+        self._markers_wait_since: float | None = None
+        self.markers_published = 0
 
         # Steady-clock timers: with use_sim_time a ROS-time timer would wait for the /clock
         # this node itself publishes.
@@ -420,7 +462,9 @@ class ArmSimNode(Node):
             f'task {c.task}, {c.mode}, ball_start {c.ball_start}, seed {c.seed}, '
             f'max_episode_steps {c.max_episode_steps}, max_episodes '
             f'{c.max_episodes or "unlimited"}; commands on {COMMANDS}: {len(layout.joints)} '
-            f'accelerations ({layout.describe()}), {layout.n_actions} actions')
+            f'accelerations ({layout.describe()}), {layout.n_actions} actions; '
+            + (f'markers on {MARKERS} every {c.markers_every_n_steps} step(s), frame '
+               f'{c.markers_frame_id}' if c.publish_markers else 'no markers'))
         self._start_timer: Any = None
         self._start_wait_since = time.monotonic()
         self._start_wait_logged = self._start_wait_since
@@ -469,8 +513,24 @@ class ArmSimNode(Node):
         return [t for t in START_TOPICS
                 if pubs[t].get_subscription_count() < self.config.start_subscribers]
 
+    def _markers_unmatched(self) -> bool:
+        """Markers are published and fewer than ``start_subscribers`` are matched on them."""
+        return (self._markers_pub is not None
+                and self._markers_pub.get_subscription_count() < self.config.start_subscribers)
+
     def _on_start_poll(self) -> None:
         missing = self.unmatched_start_topics()
+        if not missing and self._markers_unmatched():
+            # Give /arm/markers a moment to match too (the recorder records it), not longer:
+            # a subscriber that does not take the markers must not hold the start.
+            now = time.monotonic()
+            if self._markers_wait_since is None:
+                self._markers_wait_since = now
+            if now - self._markers_wait_since < MARKERS_START_WAIT_S:
+                return
+            self.get_logger().info(
+                f'{MARKERS}: not {self.config.start_subscribers} subscriber(s) after '
+                f'{MARKERS_START_WAIT_S:g} s; starting without waiting for them')
         if not missing:
             self._start_timer.cancel()
             waited = time.monotonic() - self._start_wait_since
@@ -493,6 +553,11 @@ class ArmSimNode(Node):
         new_state = False
         for item in outputs:
             if isinstance(item, EpisodeEvent):
+                if item.event == 'end':
+                    # The episode's last state gets markers whatever its step, before its end
+                    # event: a recorder closes the episode once each stamped topic has reached
+                    # the end stamp (and the bag then shows how the episode ended).
+                    self._publish_last_markers()
                 self._publish_event(String(data=item.to_json()))
                 if item.event == 'start':
                     # A command chosen for the previous episode says nothing about this one.
@@ -504,6 +569,9 @@ class ArmSimNode(Node):
             else:
                 self._fill(item)
                 self._publish_state()
+                if self._markers_pub is not None and markers_due(
+                        item.steps, self.config.markers_every_n_steps):
+                    self._publish_markers(item)
                 new_state = True
         if new_state and self._republish_timer is not None:
             self._republish_timer.reset()  # republish only after a quiet lockstep_republish_s
@@ -521,6 +589,27 @@ class ArmSimNode(Node):
             self._clock_pub.publish(clock)  # best effort: never blocks
         for pub, raw in ((self._joint_pub, js), (self._odom_pub, od), (self._reward_pub, rw)):
             self.publish_retries += publish_reliably(pub, raw, self.context, self._on_blocked)
+
+    def _publish_markers(self, snap: Snapshot) -> None:
+        if self._marker_encoder is None or self._markers_pub is None:
+            return
+        style = self._markers_style
+        scene = arm_scene(snap.joint_positions_rad, snap.ball_position_m,
+                          task=self.config.task, geometry=self.config.arm_params.geometry,
+                          ball_radius_m=style.ball_radius_m,
+                          plate_thickness_m=style.plate_thickness_m)
+        self._markers_cdr = self._marker_encoder.encode(scene, snap.stamp_ns)
+        self._markers_stamp = snap.stamp_ns
+        self.publish_retries += publish_reliably(self._markers_pub, self._markers_cdr,
+                                                 self.context, self._on_blocked)
+        self.markers_published += 1
+
+    def _publish_last_markers(self) -> None:
+        """The markers of the state published last, unless they went out already."""
+        snap = self.filled
+        if (self._markers_pub is not None and snap is not None
+                and self._markers_stamp != snap.stamp_ns):
+            self._publish_markers(snap)
 
     def _publish_event(self, msg: String) -> None:
         if self._events_unconfirmed >= EVENTS_ACK_WINDOW:
@@ -578,6 +667,10 @@ class ArmSimNode(Node):
             f'no command for {self.config.lockstep_republish_s:g} s: publishing the state of '
             f'stamp {self.core.latest.stamp_ns} ns again', throttle_duration_sec=10.0)
         self._publish_state()
+        if (self._markers_pub is not None and self.filled is not None
+                and self._markers_stamp == self.filled.stamp_ns):
+            self.publish_retries += publish_reliably(self._markers_pub, self._markers_cdr,
+                                                     self.context, self._on_blocked)
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response
                   ) -> Trigger.Response:
@@ -621,8 +714,10 @@ class ArmSimNode(Node):
     def wait_acknowledged(self, timeout_s: float = SHUTDOWN_ACK_TIMEOUT_S) -> bool:
         """Wait until every reliable subscriber has acknowledged all this node published (a
         recorder behind under load still gets the tail), at most ``timeout_s``."""
-        pending = wait_for_acks(
-            (self._joint_pub, self._odom_pub, self._reward_pub, self._events_pub), timeout_s)
+        pubs = [self._joint_pub, self._odom_pub, self._reward_pub, self._events_pub]
+        if self._markers_pub is not None:
+            pubs.append(self._markers_pub)
+        pending = wait_for_acks(pubs, timeout_s)
         if pending:
             self.get_logger().warning(
                 f'{", ".join(pending)}: not every subscriber acknowledged the last messages '
@@ -640,8 +735,8 @@ class ArmSimNode(Node):
         return (f'{self.core.episodes_ended} episodes ended; commands: {self.commands_accepted} '
                 f'accepted, {self._rejects.total} rejected ({self._rejects.summary()}), '
                 f'{self.commands_ignored} ignored after the end; {self.republished} '
-                f'republished states; {self.publish_retries} publishes waited for a slow '
-                'subscriber')
+                f'republished states; {self.markers_published} marker arrays; '
+                f'{self.publish_retries} publishes waited for a slow subscriber')
 
     def stop_after(self, duration_s: float) -> Future:
         """Return a future that completes after ``duration_s`` seconds of wall time.

@@ -37,7 +37,8 @@ carry, not the recorder's clock, so that it does not depend on how far the recor
 recorder that logged its clock at receipt put a whole lockstep episode on 2-3 distinct times
 under CPU load, seconds away from the stamps). What is written for each message:
 
-1. a message with a ``std_msgs/Header``: its header stamp;
+1. a message with a ``std_msgs/Header``: its header stamp; a
+   ``visualization_msgs/MarkerArray`` (the simulator's /arm/markers): its first marker's;
 2. ``rosgraph_msgs/Clock``: the time it carries;
 3. an /episode/events message written into the bag of the episode it names: its ``stamp_ns``
    (start: the start state's stamp; end: the last state's);
@@ -69,7 +70,7 @@ one-line message naming the parameter and the form expected, exit status 2):
 |---|---|---|---|
 | ``bags_root`` | string | ``bags`` | directory holding the runs |
 | ``run_id`` | string | UTC start time | run directory name, e.g. ``20250131T235959Z`` (1) |
-| ``topics`` | string[] | the contract's six topics | topics to record |
+| ``topics`` | string[] | the contract's topics | topics to record (5) |
 | ``grace_s`` | double | 0.5 | how long the splitter waits for late messages, s |
 | ``quiet_s`` | double | 5.0 | no message for this long: the splitter's waits end (3) |
 | ``flush_period_s`` | double | 0.5 | flush open bags at least this often (wall and bag time) |
@@ -89,6 +90,11 @@ clock, and after ``quiet_s`` the wall clock does (the last episode closes then, 
 (4) The recorded task, under the key ``domain`` (as the maze's bags have it): ``arm-code`` for
 the simulator's ``task:=code`` (the reel then draws that task's plate and tilt), ``arm`` or
 empty (nothing written) for the text's task. The recorder itself is the same for every task.
+(5) The contract's seven (:data:`arm_sim.interfaces.TOPICS`), /arm/markers included. An
+episode's end waits for the stamped topics of the contract that have a header (the state
+topics; rule 4 of :mod:`arm_sim.recording`) and for any other stamped topic once it has been
+seen, /arm/markers then too: the simulator sends the markers of every episode's last state, so
+that wait ends at once; without markers (``publish_markers:=false``) nothing waits for them.
 
 Shutdown (Ctrl-C, SIGTERM, ``--duration-s``): the node first takes what DDS has already
 delivered to its subscriptions (a recorder that fell behind has a backlog there, and its
@@ -481,6 +487,8 @@ class RecorderNode(Node):
         self.run = open_run(Path(bags_root), run_id)
         self.inspector = MessageInspector()
         # The stamped topics recorded: an end event waits for each of them (or the grace).
+        # Not /arm/markers (no header): it is sparse (every N-th step) and may not be published
+        # at all; the splitter waits for it only once seen, and it then has every end stamp.
         state_topics = [t for t in topics if t in interfaces.TOPICS_BY_NAME
                         and self.inspector.has_header(interfaces.TOPICS_BY_NAME[t].type_name)]
         source_topics = [t for t in topics if t == interfaces.COMMANDS]
@@ -531,7 +539,7 @@ class RecorderNode(Node):
             spec = interfaces.TOPICS_BY_NAME[name]
             if name == interfaces.EPISODE_EVENTS:
                 return 2
-            return 1 if self.inspector.has_header(spec.type_name) else 0
+            return 1 if self.inspector.is_stamped(spec.type_name) else 0
 
         contract = sorted((t for t in topics if t in interfaces.TOPICS_BY_NAME), key=take_order)
         for name in contract:

@@ -44,14 +44,15 @@ Crash-loss bound
     whose writer did not close.
 
 Episode splitting (:class:`EpisodeSplitter`) — the rule
-    Inputs are :class:`Arrival` records in arrival order. "State" messages carry a header
-    stamp (``stamp_ns`` is not None); /reward is one of them and its status ``vector.y ==
-    STATUS_START`` marks the first state of an episode. Every wait below ends at the latest
-    ``grace_ns`` after the waiting message's ``arrival_ns``, on the clock the caller passes
-    (``push(arrival, now_ns)``, :meth:`EpisodeSplitter.poll`). The recorder node uses the
+    Inputs are :class:`Arrival` records in arrival order. "State" messages carry a header stamp
+    (``stamp_ns`` is not None; a ``visualization_msgs/msg/MarkerArray``, such as the simulator's
+    /arm/markers, the stamp of its first marker); /reward is one of them and its status
+    ``vector.y == STATUS_START`` marks the first state of an episode. Every wait below ends at
+    the latest ``grace_ns`` after the waiting message's ``arrival_ns``, on the clock the caller
+    passes (``push(arrival, now_ns)``, :meth:`EpisodeSplitter.poll`). The recorder node uses the
     publishers' time up to which every dense topic has delivered, and lets a message's waits
-    start no earlier than its own publication: however far the recorder or one topic lags,
-    a wait then times out only when what it waits for was really not sent (or lost).
+    start no earlier than its own publication: however far the recorder or one topic lags, a
+    wait then times out only when what it waits for was really not sent (or lost).
 
     1. A /reward message with status START and header stamp ``t`` (later than every earlier
        START) opens a new episode at ``t``. The episode open before it is "superseded".
@@ -91,14 +92,15 @@ Episode splitting (:class:`EpisodeSplitter`) — the rule
        message without a stamp and does not close anything.
     4. An "end" event (``stamp_ns`` e) closes its episode as soon as every state topic (the
        ``state_topics`` given, default the contract's three, plus any other stamped topic seen,
-       /clock included: if its last one was lost, best effort, the grace period closes the
-       episode) has delivered a stamp ``>= e`` (per-topic delivery is in order, so all of the
-       episode's states have been seen) and, with source timestamps, every ``source_topics``
-       topic (default the commands) and every other topic placed into it by source time (rule
-       3) has delivered a message published after the next START, with none published before it
-       still waiting (a silent one, e.g. no learner, is covered by the grace period); or
-       ``grace_ns`` after the event arrived. A superseded episode without an end event closes
-       ``grace_ns`` after the next START arrived.
+       /clock and a MarkerArray topic included: if /clock's last one was lost, best effort, the
+       grace period closes the episode; a sparse topic without a message at ``e`` holds it until
+       its next message or the grace period) has delivered a stamp ``>= e`` (per-topic delivery
+       is in order, so all of the episode's states have been seen) and, with source timestamps,
+       every ``source_topics`` topic (default the commands) and every other topic placed into it
+       by source time (rule 3) has delivered a message published after the next START, with none
+       published before it still waiting (a silent one, e.g. no learner, is covered by the grace
+       period); or ``grace_ns`` after the event arrived. A superseded episode without an end
+       event closes ``grace_ns`` after the next START arrived.
     5. Messages arriving while no episode is open (before the first START, or between an end
        and the next START) wait: the next START takes them (except state messages stamped
        before it: they, and then everything else waiting, go to a *partial* episode opened for
@@ -186,6 +188,8 @@ END_REASON_RECORDING_STOPPED = 'recording_stopped'
 
 DEFAULT_GRACE_NS = 500_000_000
 CLOCK_TYPE = 'rosgraph_msgs/msg/Clock'
+# Stamped, though its first field is no Header: the stamp of its first marker.
+MARKER_ARRAY_TYPE = 'visualization_msgs/msg/MarkerArray'
 # The contract's stamped topics of one step (/clock carries the same time but no header).
 DEFAULT_STATE_TOPICS = (interfaces.JOINT_STATES, interfaces.BALL_ODOM, interfaces.REWARD)
 # The contract's topic without a stamp that an episode's end waits for (rule 4).
@@ -1343,6 +1347,31 @@ def clock_time_ns(raw: bytes) -> int:
     return sec * 10**9 + nanosec
 
 
+def marker_array_stamp_ns(raw: bytes) -> int | None:
+    """The header stamp of the first marker of CDR ``visualization_msgs/msg/MarkerArray``
+    bytes; None for an empty array.
+
+    The array is a sequence (uint32 length) of Markers, each starting with its
+    ``std_msgs/Header``: the first stamp follows the length. The simulator stamps every marker
+    of an array alike (:mod:`arm_sim.markers`).
+    """
+    body, order = _cdr_body(raw)
+    if len(body) < 4:
+        msg = f'CDR message too short for a MarkerArray: {len(raw)} bytes'
+        raise RecordingError(msg)
+    (count,) = struct.unpack_from(order + 'I', body, 0)
+    if count == 0:
+        return None
+    if len(body) < 12:
+        msg = f'CDR MarkerArray of {len(raw)} bytes is too short for its first marker'
+        raise RecordingError(msg)
+    sec, nanosec = struct.unpack_from(order + 'iI', body, 4)
+    if sec < 0 or nanosec >= 10**9:
+        msg = f'marker header stamp out of range: sec={sec}, nanosec={nanosec}'
+        raise RecordingError(msg)
+    return sec * 10**9 + nanosec
+
+
 def read_vector3_stamped(raw: bytes) -> tuple[int, float, float, float]:
     """``(stamp_ns, x, y, z)`` of a CDR ``geometry_msgs/msg/Vector3Stamped``.
 
@@ -1383,6 +1412,11 @@ class MessageInspector:
         self._has_header: dict[str, bool] = {}
         self.rejects: Counter[str] = Counter()
 
+    def is_stamped(self, type_name: str) -> bool:
+        """Whether the messages of the type carry a stamp the splitter places them by: a
+        header (:meth:`has_header`) or a MarkerArray's first marker header."""
+        return type_name == MARKER_ARRAY_TYPE or self.has_header(type_name)
+
     def has_header(self, type_name: str) -> bool:
         """Whether the type's first field is a ``std_msgs/msg/Header`` (false if unknown)."""
         known = self._has_header.get(type_name)
@@ -1411,6 +1445,11 @@ class MessageInspector:
                 from_clock = True
             except RecordingError:
                 self.rejects['bad_clock_time'] += 1
+        elif type_name == MARKER_ARRAY_TYPE:
+            try:
+                stamp = marker_array_stamp_ns(raw)  # None for an empty array: headerless
+            except RecordingError:
+                self.rejects['bad_marker_stamp'] += 1
         status = sim_episode = None
         reward = None
         event = None

@@ -79,7 +79,9 @@ from arm_sim.interfaces import (
     STATUS_START,
     STATUS_TERMINATED,
     STATUS_TRUNCATED,
+    WORLD_FRAME,
 )
+from arm_sim.markers import check_frame_id
 from arm_sim.physics import (
     BALL_POS,
     BALL_STARTS,
@@ -133,6 +135,9 @@ SEED_ENTROPY = -1
 MAX_FIRST_EPISODE = 10**8
 _SKIP_CHUNK = 65536
 _INT64_MAX = 2**63 - 1
+# /arm/markers: every 5th state, 20 per s of sim time (bag size and step rate with and without
+# markers: docs/visualization.md).
+DEFAULT_MARKERS_EVERY_N_STEPS = 5
 
 
 def _doc(help_text: str, *, low: float | None = None, high: float | None = None,
@@ -241,6 +246,21 @@ class SimConfig:
         default=1.0, low=0.0, high=3600.0,
     )
     publish_clock: bool = _doc('Publish sim time on /clock.', default=True)
+    publish_markers: bool = _doc(
+        'Publish the arm, plate and ball as a visualization_msgs/MarkerArray on /arm/markers '
+        '(RViz, Foxglove; arm_sim.markers); the recorder records it by default.',
+        default=True,
+    )
+    markers_every_n_steps: int = _doc(
+        'Publish the markers of every N-th state of an episode (its start state included) and '
+        'of its last state; 1: every state (100 per s of sim time).',
+        default=DEFAULT_MARKERS_EVERY_N_STEPS, low=1, high=_INT64_MAX,
+    )
+    markers_frame_id: str = _doc(
+        'The fixed frame of every marker (no /tf is published: set it as the fixed frame in '
+        'RViz / the display frame in Foxglove).',
+        default=WORLD_FRAME,
+    )
     start_subscribers: int = _doc(
         'Begin the first episode only once at least this many subscriptions are matched on '
         'each of /joint_states, /ball/odom, /reward and /episode/events; 0: at once. A '
@@ -270,9 +290,16 @@ class SimConfig:
                  'max_episode_steps', self.max_episode_steps, 'an integer >= 1')
         _require(_is_int(self.max_episodes) and self.max_episodes >= 0, 'max_episodes',
                  self.max_episodes, 'an integer >= 0 (0: unlimited)')
-        for name in ('shutdown_when_done', 'publish_clock', 'noop'):
+        for name in ('shutdown_when_done', 'publish_clock', 'noop', 'publish_markers'):
             value = getattr(self, name)
             _require(isinstance(value, bool), name, value, 'true or false')
+        _require(_is_int(self.markers_every_n_steps) and self.markers_every_n_steps >= 1,
+                 'markers_every_n_steps', self.markers_every_n_steps, 'an integer >= 1')
+        try:
+            check_frame_id(self.markers_frame_id)
+        except ConfigError as err:
+            msg = f'parameter markers_frame_id: {err}'
+            raise ConfigError(msg) from err
         _require(_is_int(self.start_subscribers) and self.start_subscribers >= 0,
                  'start_subscribers', self.start_subscribers, 'an integer >= 0 (0: at once)')
         _require(_is_real(self.lockstep_republish_s)

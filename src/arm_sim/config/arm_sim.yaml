@@ -40,6 +40,12 @@ arm_sim:
     # 0: never.
     lockstep_republish_s: 1.0
     publish_clock: true
+    # The arm, plate and ball as a visualization_msgs/MarkerArray on /arm/markers (RViz,
+    # Foxglove; docs/visualization.md): every markers_every_n_steps-th state of an episode and
+    # its last state, in the fixed frame markers_frame_id (no /tf is published).
+    publish_markers: true
+    markers_every_n_steps: 5
+    markers_frame_id: world
     # Begin the first episode only once this many subscriptions are matched on each of
     # /joint_states, /ball/odom, /reward and /episode/events (idrrl-bringup: 1, the recorder);
     # 0: at once.

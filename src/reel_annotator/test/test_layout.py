@@ -50,7 +50,7 @@ def test_the_timeline_gets_most_of_the_window_and_every_row(
         assert timeline.width() >= 0.95 * size[0], timeline.geometry()
         assert pane.height() >= pane_fraction * size[1], (pane, size)
         # Every topic row lies wholly inside the timeline's viewport.
-        assert len(timeline.topics) == 6
+        assert len(timeline.topics) == 7  # the contract's 7 topics, /arm/markers included
         bottom = timeline.viewport().height()
         for topic in timeline.topics:
             assert timeline.row_y(topic) + ROW_H / 2 <= bottom, (topic, bottom)
