@@ -8,13 +8,16 @@ on stderr and exits with status 2; from File > Open the same message appears in 
 the functions that need it so that ``--help`` is fast and works without Qt libraries; set
 ``QT_QPA_PLATFORM=offscreen`` to run without a display. Without a display (no ``DISPLAY`` nor
 ``WAYLAND_DISPLAY``) and without a platform that needs none, ``reel`` says so and what to do
-and exits with status 3, before Qt would abort with its xcb message.
+and exits with status 3, before Qt would abort with its xcb message; so it does, naming the
+libraries and their Debian/Ubuntu packages, when Qt would use X11 (xcb) and the system lacks a
+library that platform needs.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import subprocess
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -35,7 +38,8 @@ NO_DISPLAY_MESSAGE = (
     'open a window. Run it in a desktop session (or ssh -X), or start a virtual one '
     '(xvfb-run reel ...), or render without one: QT_QPA_PLATFORM=offscreen reel ... '
     'On Debian/Ubuntu the Qt xcb platform also needs libxcb-cursor0 (apt install '
-    'libxcb-cursor0 libxcb-icccm4 libxcb-keysyms1 libxkbcommon-x11-0).')
+    'libxcb-cursor0 libxcb-icccm4 libxcb-keysyms1 libxkbcommon-x11-0; docs/setup.md, '
+    '"The reel\'s system packages").')
 
 
 def missing_display(environ: dict[str, str] | os._Environ[str] | None = None) -> str | None:
@@ -55,6 +59,68 @@ def missing_display(environ: dict[str, str] | os._Environ[str] | None = None) ->
     shown = f' (QT_QPA_PLATFORM={env["QT_QPA_PLATFORM"]})' if env.get('QT_QPA_PLATFORM') \
         else ''
     return NO_DISPLAY_MESSAGE.format(platform=shown)
+
+
+def uses_xcb(environ: dict[str, str] | os._Environ[str] | None = None) -> bool:
+    """Whether Qt will pick its xcb (X11) platform: Linux, and QT_QPA_PLATFORM xcb or unset
+    without a Wayland session."""
+    env = os.environ if environ is None else environ
+    if not sys.platform.startswith('linux'):
+        return False
+    platform = env.get('QT_QPA_PLATFORM', '').split(':', 1)[0].strip().lower()
+    if platform:
+        return platform == 'xcb' or platform.startswith('xcb;') or ';xcb' in platform
+    return not env.get('WAYLAND_DISPLAY')
+
+
+def debian_package(soname: str) -> str:
+    """The usual Debian/Ubuntu package of a shared library: libxcb-icccm.so.4 ->
+    libxcb-icccm4, libxkbcommon-x11.so.0 -> libxkbcommon-x11-0 (a '-' before the version
+    when the name ends in a digit), libEGL.so.1 -> libegl1."""
+    name, _, version = soname.partition('.so')
+    base = name.removeprefix('lib').lower()
+    version = version.lstrip('.').split('.')[0]
+    return f'lib{base}{"-" if base[-1:].isdigit() else ""}{version}'
+
+
+def _not_found(library: Path) -> list[str]:
+    """The sonames ``ldd`` reports as not found for ``library`` ([] if ldd is missing)."""
+    try:
+        out = subprocess.run(['ldd', str(library)], capture_output=True, text=True,
+                             timeout=10, check=False).stdout
+    except (OSError, subprocess.TimeoutExpired):
+        return []
+    return [line.split('=>')[0].strip() for line in out.splitlines()
+            if '=> not found' in line]
+
+
+def missing_xcb_libraries(qt_dir: Path | None = None) -> list[str]:
+    """The shared libraries Qt's xcb platform (X11) needs that this system lacks, as sonames:
+    those its plugin links to (by ``ldd``) and libxcb-cursor, which Qt 6.5+ opens at run time.
+    ``qt_dir`` is PySide6's ``Qt`` directory (default: the installed one)."""
+    if qt_dir is None:
+        import importlib.util
+        spec = importlib.util.find_spec('PySide6')
+        if spec is None or spec.origin is None:
+            return []
+        qt_dir = Path(spec.origin).parent / 'Qt'
+    found: list[str] = []
+    for lib in (qt_dir / 'plugins' / 'platforms' / 'libqxcb.so',
+                qt_dir / 'lib' / 'libQt6XcbQpa.so.6'):
+        if lib.exists():
+            found += _not_found(lib)
+    import ctypes.util
+    if ctypes.util.find_library('xcb-cursor') is None:
+        found.append('libxcb-cursor.so.0')
+    return list(dict.fromkeys(found))
+
+
+def missing_libraries_message(sonames: Sequence[str]) -> str:
+    packages = ' '.join(dict.fromkeys(debian_package(so) for so in sonames))
+    return (f'reel: Qt\'s X11 (xcb) platform cannot load: this system lacks '
+            f'{", ".join(sonames)}. On Debian/Ubuntu: sudo apt install {packages} '
+            '(docs/setup.md, "The reel\'s system packages"). Without them the reel still runs '
+            'with QT_QPA_PLATFORM=offscreen (no window) or on Wayland (QT_QPA_PLATFORM=wayland).')
 
 
 def _non_negative_ms(text: str) -> int:
@@ -118,6 +184,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     app = QApplication.instance()
     if app is None:
         problem = missing_display()
+        if problem is None and uses_xcb():
+            missing = missing_xcb_libraries()
+            problem = missing_libraries_message(missing) if missing else None
         if problem is not None:
             print(problem, file=sys.stderr)
             return EXIT_NO_DISPLAY
