@@ -1317,34 +1317,32 @@ def _cdr_string(body: memoryview, order: str, pos: int) -> tuple[str, int]:
     return text, pos + length
 
 
+def _time_at(raw: bytes, offset: int, what: str) -> int:
+    """A ``builtin_interfaces/Time`` (int32 sec, uint32 nanosec) at ``offset`` of the CDR body
+    of ``raw``, in ns; ``what`` names it in the errors."""
+    body, order = _cdr_body(raw)
+    if len(body) < offset + 8:
+        msg = f'CDR message too short for {what}: {len(raw)} bytes'
+        raise RecordingError(msg)
+    sec, nanosec = struct.unpack_from(order + 'iI', body, offset)
+    if sec < 0 or nanosec >= 10**9:
+        msg = f'{what} out of range: sec={sec}, nanosec={nanosec}'
+        raise RecordingError(msg)
+    return sec * 10**9 + nanosec
+
+
 def header_stamp_ns(raw: bytes) -> int:
     """Header stamp of CDR bytes of a message whose first field is ``std_msgs/Header``.
 
     Reads the encapsulation (little or big endian CDR) and ``stamp.sec``/``stamp.nanosec``
     directly, without decoding the rest.
     """
-    body, order = _cdr_body(raw)
-    if len(body) < 8:
-        msg = f'CDR message too short for a header stamp: {len(raw)} bytes'
-        raise RecordingError(msg)
-    sec, nanosec = struct.unpack_from(order + 'iI', body, 0)
-    if sec < 0 or nanosec >= 10**9:
-        msg = f'header stamp out of range: sec={sec}, nanosec={nanosec}'
-        raise RecordingError(msg)
-    return sec * 10**9 + nanosec
+    return _time_at(raw, 0, 'a header stamp')
 
 
 def clock_time_ns(raw: bytes) -> int:
     """The time of CDR ``rosgraph_msgs/msg/Clock`` bytes (``clock.sec``/``clock.nanosec``)."""
-    body, order = _cdr_body(raw)
-    if len(body) < 8:
-        msg = f'CDR message too short for a Clock: {len(raw)} bytes'
-        raise RecordingError(msg)
-    sec, nanosec = struct.unpack_from(order + 'iI', body, 0)
-    if sec < 0 or nanosec >= 10**9:
-        msg = f'clock time out of range: sec={sec}, nanosec={nanosec}'
-        raise RecordingError(msg)
-    return sec * 10**9 + nanosec
+    return _time_at(raw, 0, 'a Clock time')
 
 
 def marker_array_stamp_ns(raw: bytes) -> int | None:
@@ -1362,14 +1360,7 @@ def marker_array_stamp_ns(raw: bytes) -> int | None:
     (count,) = struct.unpack_from(order + 'I', body, 0)
     if count == 0:
         return None
-    if len(body) < 12:
-        msg = f'CDR MarkerArray of {len(raw)} bytes is too short for its first marker'
-        raise RecordingError(msg)
-    sec, nanosec = struct.unpack_from(order + 'iI', body, 4)
-    if sec < 0 or nanosec >= 10**9:
-        msg = f'marker header stamp out of range: sec={sec}, nanosec={nanosec}'
-        raise RecordingError(msg)
-    return sec * 10**9 + nanosec
+    return _time_at(raw, 4, "a MarkerArray's first marker stamp")
 
 
 def read_vector3_stamped(raw: bytes) -> tuple[int, float, float, float]:
