@@ -12,10 +12,28 @@ the timeline, the reward graph's cursor, the arm view, the status bar):
    pages (rows re-decimated and re-rendered, the reward graph re-ranged) every 100 frames;
 3. **play 16x**: playback at 16x driven by an injected clock advanced by 1/60 s per frame
    (0.27 s of bag time per frame) in a 20 s view, through the real PlaybackController.tick;
-4. **worst case**: random jumps in a 20 s view, so that *every* frame pages the view.
+4. **worst case**: random jumps in a 20 s view, so that *every* frame pages the view;
+5. **click and look**: frames paced at 60 Hz (the GUI thread idles between them, as with a
+   real display), a random jump every ``JUMP_REST_S`` of wall time and the playhead still
+   in between, as when clicking around the timeline: with the plot visible every jump is
+   decoded and shown (the plot asks for a jump's window once the playhead has rested
+   80 ms; in phase 4 it never rests, so the plot decodes nothing there). Most of its
+   frames are idle: its p99 is that of the jump and page frames.
+
+Phases 1-5 run with the arm view in the State dock (the window's default tab). Then the
+**State plots** tab is shown, with the default fields (the ball's x and y, the six joint
+positions) and ``/reward`` ``vector.x`` ticked (9 curves from 3 topics), and three phases
+run again with the plot visible (``--no-plot`` skips them):
+
+6. **play 16x, plot visible**: as phase 3 (the plot pages every 15 s of bag time, ~56
+   frames; its worker decodes the next window while the playhead crosses the current one);
+7. **worst case, plot visible**: as phase 4;
+8. **click and look, plot visible**: as phase 5.
 
 Each phase reports wall time and the GUI thread's CPU time per frame (on a machine shared
-with other jobs the wall time also holds what they took).
+with other jobs the wall time also holds what they took); the plot phases also the decoding
+thread's CPU time, the messages it decoded and how many plot results were applied or
+dropped as stale. The phases without the plot, in the same run, are their baseline.
 
 Also timed: from the open request to the timeline shown, and to the reward graph filled.
 
@@ -53,6 +71,9 @@ TARGET_FRAME_MS = 16.0
 FRAME_S = 1.0 / 60.0
 ZOOM_SPAN_NS = 20 * 10**9
 LOAD_TIMEOUT_MS = 600_000
+PLOT_READY_TIMEOUT_S = 120.0
+JUMP_REST_S = 0.2
+PLOT_EXTRA_FIELDS = (('/reward', 'vector.x'),)
 
 
 def rss_mib() -> float:
@@ -79,15 +100,23 @@ class FakeClock:
         return self.now
 
 
-def timed_frames(app: Any, count: int, move: Callable[[int], None]
+def timed_frames(app: Any, count: int, move: Callable[[int], None], pace_s: float = 0.0
                  ) -> tuple[list[float], list[float]]:
     """Wall and GUI-thread CPU milliseconds of ``count`` frames (move + processEvents).
 
     The CPU time is what the frame cost this process; the wall time also holds whatever the
-    other jobs on a shared machine took from it meanwhile.
+    other jobs on a shared machine took from it meanwhile. With ``pace_s`` a frame starts
+    every ``pace_s`` at the earliest (the GUI thread idles in between, untimed, as it does
+    between the frames of a real 60 Hz display); else frames follow each other at once.
     """
     wall, cpu = [], []
+    next_frame = time.perf_counter()
     for k in range(count):
+        if pace_s > 0:
+            idle = next_frame - time.perf_counter()
+            if idle > 0:
+                time.sleep(idle)
+            next_frame = max(next_frame + pace_s, time.perf_counter())
         t0, c0 = time.perf_counter(), time.thread_time()
         move(k)
         app.processEvents()
@@ -116,7 +145,92 @@ def naive_row_paint_ms(stamps: np.ndarray, width: int, frames: int) -> float:
     return statistics.median(times)
 
 
-def run(n_messages: int, frames: int, baseline_frames: int, work: Path) -> dict[str, Any]:
+def jump_and_rest(pb: Any, targets: list[int]) -> Callable[[int], None]:
+    """A frame's move for the click-and-look phases: the next target once the playhead
+    has rested ``JUMP_REST_S`` (wall time), else nothing."""
+    state = {'last': -1.0, 'n': 0}
+
+    def move(_: int) -> None:
+        now = time.perf_counter()
+        if now - state['last'] >= JUMP_REST_S:
+            state['last'] = now
+            pb.set_position(targets[state['n'] % len(targets)])
+            state['n'] += 1
+
+    return move
+
+
+def thread_cpu_s(ident: int | None) -> float:
+    """CPU seconds used so far by the thread ``ident`` (NaN if unknown)."""
+    if ident is None:
+        return float('nan')
+    try:
+        return time.clock_gettime(time.pthread_getcpuclockid(ident))
+    except (OSError, AttributeError):
+        return float('nan')
+
+
+def wait_until(app: Any, condition: Callable[[], bool], timeout_s: float, what: str) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline:
+            msg = f'timed out after {timeout_s} s waiting for {what}'
+            raise RuntimeError(msg)
+        app.processEvents()
+        time.sleep(0.002)
+
+
+def show_state_plots(app: Any, window: Any) -> Any:
+    """Show the State plots tab, wait for its fields and first plot, tick the extra fields;
+    returns the view."""
+    from reel_annotator.state_plot import StatePlotView
+
+    view = next(v for v in window.views if isinstance(v, StatePlotView))
+    window.view_tabs.setCurrentWidget(view.widget())
+    app.processEvents()
+    wait_until(app, lambda: view.catalog is not None, PLOT_READY_TIMEOUT_S, 'the plot fields')
+    view.picker.set_checked([f for f in PLOT_EXTRA_FIELDS if view.picker.leaf(*f)])
+    wait_until(app, lambda: view.shown is not None and view.shown.generation == view.generation
+               and len(view.curves) == len(view.drawn()), PLOT_READY_TIMEOUT_S,
+               'the first plot')
+    return view
+
+
+class PlotCounters:
+    """What the plot's worker did during one phase."""
+
+    def __init__(self, view: Any) -> None:
+        self.view = view
+        worker = view.worker
+        self.ident = worker.thread_ident if worker is not None else None
+        self.cpu0 = thread_cpu_s(self.ident)
+        self.decoded0 = view._decoder.decoded_total
+        self.stale0 = view.stale_dropped
+        self.gen0 = view.generation
+        self.applied: set[int] = set()
+        self.shown_id = id(view.shown)
+
+    def frame(self) -> None:
+        shown = self.view.shown
+        if shown is not None and id(shown) != self.shown_id:
+            self.shown_id = id(shown)
+            self.applied.add(shown.generation)
+
+    def result(self, frames: int) -> dict[str, Any]:
+        view = self.view
+        cpu = thread_cpu_s(self.ident) - self.cpu0
+        return {'worker_cpu_s': round(cpu, 3),
+                'worker_cpu_ms_per_frame': round(cpu * 1e3 / max(frames, 1), 3),
+                'messages_decoded': view._decoder.decoded_total - self.decoded0,
+                'windows_requested': view.generation - self.gen0,
+                'windows_applied': len(self.applied),
+                'stale_dropped': view.stale_dropped - self.stale0,
+                'curves': len(view.curves),
+                'topics': len({t for t, _ in view.curves})}
+
+
+def run(n_messages: int, frames: int, baseline_frames: int, work: Path,
+        plot_phases: bool = True) -> dict[str, Any]:
     os.environ.setdefault('QT_QPA_PLATFORM', 'offscreen')
     from PySide6.QtCore import QEventLoop, QTimer
     from PySide6.QtWidgets import QApplication
@@ -192,6 +306,8 @@ def run(n_messages: int, frames: int, baseline_frames: int, work: Path) -> dict[
     window.timeline.set_view_range(ViewRange(lo, lo + ZOOM_SPAN_NS))
     scrub_zoomed = timed_frames(app, frames, lambda k: pb.set_position(targets[k]))
     rss['after_zoomed_scrub'] = rss_mib()
+    window.timeline.set_view_range(ViewRange(lo, lo + ZOOM_SPAN_NS))
+    click = timed_frames(app, frames, jump_and_rest(pb, targets), FRAME_S)
 
     pb.set_position(lo)
     window.timeline.set_view_range(ViewRange(lo, lo + ZOOM_SPAN_NS))
@@ -206,6 +322,59 @@ def run(n_messages: int, frames: int, baseline_frames: int, work: Path) -> dict[
     played_ns = pb.position_ns - lo
     pb.pause()
     rss['after_play'] = rss_mib()
+
+    plot: dict[str, Any] = {}
+    if plot_phases:
+        view = show_state_plots(app, window)
+        pb.set_position(lo)
+        window.timeline.set_view_range(ViewRange(lo, lo + ZOOM_SPAN_NS))
+        wait_until(app, lambda: view.shown is not None and view.shown.generation ==
+                   view.generation, PLOT_READY_TIMEOUT_S, 'the plot at the start')
+        counters = PlotCounters(view)
+
+        def play_plot_frame(_: int) -> None:
+            clock.now += round(FRAME_S * 1e9)
+            pb.tick()
+            counters.frame()
+
+        pb.play()
+        play_plot = timed_frames(app, frames, play_plot_frame)
+        pb.pause()
+        plot['play_16x_plot'] = percentiles(play_plot[0])
+        plot['play_16x_plot_cpu'] = percentiles(play_plot[1])
+        plot['play_16x_plot_worker'] = counters.result(frames)
+        # Did the plot keep up? The window on screen at the end holds the playhead.
+        wait_until(app, lambda: not view.worker.busy, PLOT_READY_TIMEOUT_S, 'the last page')
+        app.processEvents()
+        shown = view.shown
+        plot['play_16x_plot_worker']['playhead_in_last_window'] = bool(
+            shown is not None and shown.t0_ns <= pb.position_ns <= shown.t1_ns)
+
+        window.timeline.set_view_range(ViewRange(lo, lo + ZOOM_SPAN_NS))
+        counters = PlotCounters(view)
+
+        def jump_plot_frame(k: int) -> None:
+            pb.set_position(targets[k])
+            counters.frame()
+
+        jump_plot = timed_frames(app, frames, jump_plot_frame)
+        plot['jump_paging_plot'] = percentiles(jump_plot[0])
+        plot['jump_paging_plot_cpu'] = percentiles(jump_plot[1])
+        plot['jump_paging_plot_worker'] = counters.result(frames)
+
+        window.timeline.set_view_range(ViewRange(lo, lo + ZOOM_SPAN_NS))
+        counters = PlotCounters(view)
+        move = jump_and_rest(pb, targets)
+
+        def click_plot_frame(k: int) -> None:
+            move(k)
+            counters.frame()
+
+        click_plot = timed_frames(app, frames, click_plot_frame, FRAME_S)
+        plot['click_look_plot'] = percentiles(click_plot[0])
+        plot['click_look_plot_cpu'] = percentiles(click_plot[1])
+        plot['click_look_plot_worker'] = counters.result(frames)
+        rss['after_plot_phases'] = rss_mib()
 
     full_repaint: list[float] = []
     for k in range(min(frames, 60)):
@@ -228,6 +397,7 @@ def run(n_messages: int, frames: int, baseline_frames: int, work: Path) -> dict[
         'drag_zoomed': percentiles(drag[0]), 'drag_zoomed_cpu': percentiles(drag[1]),
         'jump_paging': percentiles(scrub_zoomed[0]),
         'jump_paging_cpu': percentiles(scrub_zoomed[1]),
+        'click_look': percentiles(click[0]), 'click_look_cpu': percentiles(click[1]),
         'play_16x': percentiles(play[0]), 'play_16x_cpu': percentiles(play[1]),
         'play_16x_bag_s': round(played_ns / 1e9, 2),
         'full_window_repaint': percentiles(full_repaint),
@@ -237,9 +407,14 @@ def run(n_messages: int, frames: int, baseline_frames: int, work: Path) -> dict[
         'rss_mib': {k: round(v, 1) for k, v in rss.items()},
         'decoded_messages_cached': None if cache is None else len(cache),
         'target_frame_ms': TARGET_FRAME_MS,
+        'load_average': [round(x, 2) for x in os.getloadavg()],
+        'cpus': os.cpu_count(),
     }
+    result.update(plot)
     result['meets_target'] = all(result[k]['p99_ms'] < TARGET_FRAME_MS
                                  for k in ('scrub', 'drag_zoomed', 'play_16x'))
+    if plot:
+        result['plot_meets_cpu_target'] = result['play_16x_plot_cpu']['p99_ms'] < TARGET_FRAME_MS
     window.close()
     return result
 
@@ -252,6 +427,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument('--frames', type=int, default=None, help='frames per phase')
     parser.add_argument('--baseline-frames', type=int, default=None,
                         help='repaints of the naive baseline')
+    parser.add_argument('--no-plot', action='store_true',
+                        help='skip the phases with the state plots visible')
     parser.add_argument('--dir', type=Path, default=None,
                         help='work directory (default: a temporary one, removed afterwards)')
     args = parser.parse_args(argv)
@@ -260,22 +437,36 @@ def main(argv: Sequence[str] | None = None) -> int:
     base = args.baseline_frames or (3 if args.quick else 5)
     if args.dir is not None:
         args.dir.mkdir(parents=True, exist_ok=True)
-        result = run(n, frames, base, Path(tempfile.mkdtemp(dir=args.dir)))
+        result = run(n, frames, base, Path(tempfile.mkdtemp(dir=args.dir)), not args.no_plot)
     else:
         with tempfile.TemporaryDirectory(prefix='reel_frames_') as tmp:
-            result = run(n, frames, base, Path(tmp))
+            result = run(n, frames, base, Path(tmp), not args.no_plot)
     print(f"bag: {result['messages']:,} messages, {result['bag_bytes'] / 2**20:.1f} MiB, "
           f"{result['bag_duration_s']} s of bag time")
     print(f"window shows the timeline {result['window_open_s']:.2f} s after File > Open; the "
           f"reward graph (every /reward read) {result['reward_graph_s']:.2f} s after")
     print(f"{'frame times, wall (GUI-thread CPU)':40s} {'p50 ms':>16s} {'p99 ms':>16s}")
-    for key, label in (('scrub', 'scrub: jumps, whole bag in view'),
-                       ('drag_zoomed', 'drag: 20 s view, pages every 100'),
-                       ('play_16x', 'play 16x: 20 s view'),
-                       ('jump_paging', 'worst case: every frame pages')):
+    phases = [('scrub', 'scrub: jumps, whole bag in view'),
+              ('drag_zoomed', 'drag: 20 s view, pages every 100'),
+              ('play_16x', 'play 16x: 20 s view'),
+              ('jump_paging', 'worst case: every frame pages'),
+              ('click_look', f'click and look: a jump per {JUMP_REST_S} s')]
+    if 'play_16x_plot' in result:
+        phases += [('play_16x_plot', 'play 16x, state plots visible'),
+                   ('jump_paging_plot', 'worst case, state plots visible'),
+                   ('click_look_plot', 'click and look, state plots visible')]
+    for key, label in phases:
         r, c = result[key], result[key + '_cpu']
         print(f"{label:40s} {r['p50_ms']:7.2f} ({c['p50_ms']:6.2f}) "
               f"{r['p99_ms']:7.2f} ({c['p99_ms']:6.2f})   {r['frames']} frames")
+    for key in ('play_16x_plot', 'jump_paging_plot', 'click_look_plot'):
+        w = result.get(key + '_worker')
+        if w is not None:
+            print(f"  {key}: {w['curves']} curves of {w['topics']} topics; decoding thread "
+                  f"{w['worker_cpu_ms_per_frame']:.2f} ms CPU per frame, "
+                  f"{w['messages_decoded']} messages decoded, {w['windows_requested']} "
+                  f"windows requested, {w['windows_applied']} applied, "
+                  f"{w['stale_dropped']} stale dropped")
     r = result['full_window_repaint']
     print(f"{'full window repaint (reference)':40s} {r['p50_ms']:7.2f}          "
           f"{r['p99_ms']:7.2f}")
@@ -283,6 +474,15 @@ def main(argv: Sequence[str] | None = None) -> int:
           f"undecimated: {result['baseline_naive_row_paint_ms']:.1f} ms per frame")
     verdict = 'met' if result['meets_target'] else 'NOT met'
     print(f'target: wall p99 < {TARGET_FRAME_MS} ms for scrub, drag and play -> {verdict}')
+    if 'plot_meets_cpu_target' in result:
+        verdict = 'met' if result['plot_meets_cpu_target'] else 'NOT met'
+        print(f'target: GUI-thread CPU p99 < {TARGET_FRAME_MS} ms playing 16x with the state '
+              f'plots visible -> {verdict}')
+        for key in ('play_16x', 'jump_paging', 'click_look'):
+            with_plot, without = result[key + '_plot_cpu'], result[key + '_cpu']
+            print(f"  {key}: GUI-thread CPU p99 {with_plot['p99_ms']:.2f} ms with the plot, "
+                  f"{without['p99_ms']:.2f} ms with the arm view (baseline)")
+    print(f"load average {result['load_average']} on {result['cpus']} CPUs")
     rss = result['rss_mib']
     print('RSS MiB: ' + ', '.join(f'{k} {v}' for k, v in rss.items())
           + f"; decoded messages cached: {result['decoded_messages_cached']}")

@@ -25,7 +25,7 @@ ns         id  type         what
 =========  ==  ===========  ===============================================================
 
 Geometry (:func:`arm_scene`) is the simulator's, as the reel draws it
-(``reel_annotator.views.ArmState``): the link points are :func:`arm_sim.physics.link_points`
+(``reel_annotator.arm_view.ArmState``): the link points are :func:`arm_sim.physics.link_points`
 (the MH5F's real forward kinematics, all 6 joints); the plate is centred at the last of them
 (the plate point) and tilted as the task's dynamics tilt it, not as the real wrist would:
 

@@ -45,7 +45,6 @@ from PySide6.QtWidgets import (
 )
 
 from idrrl_learner.annotations import AnnotationError, AnnotationSet
-from reel_annotator import maze_view  # noqa: F401  (registers the maze view)
 from reel_annotator.annotation_panel import (
     AnnotationTableModel,
     RewardDialog,
@@ -53,6 +52,7 @@ from reel_annotator.annotation_panel import (
     refresh_undo_actions,
 )
 from reel_annotator.banner import BagBanner, banner_lines
+from reel_annotator.gui_gc import collect_garbage_in_the_gui_thread
 from reel_annotator.icons import icon
 from reel_annotator.loader import BagLoader, LoadResult
 from reel_annotator.playback import PlaybackController
@@ -91,26 +91,6 @@ def format_bag_time(t_ns: int) -> str:
     """Bag time in seconds with all nine decimals (the status bar's tooltip: the exact
     playhead)."""
     return format_seconds(t_ns, 9)
-
-
-_GUI_GC: Any = None
-
-
-def collect_garbage_in_the_gui_thread() -> None:
-    """Run Python's cyclic garbage collection only in the GUI thread, from a 1 s timer.
-
-    Automatic collection runs in whichever thread happens to allocate, e.g. the bag loader's
-    worker: the widgets of views the window replaced (and of closed windows) are then destroyed
-    in that thread while the GUI thread paints, which hangs the process (measured: about 2 of 5
-    runs of test_bad_paths_give_an_error_dialog, both threads stuck, the worker in its YAML
-    parse). pyqtgraph's GarbageCollector disables automatic collection and collects on a
-    QTimer in the GUI thread; one per process.
-    """
-    global _GUI_GC  # noqa: PLW0603 (one collector per process)
-    if _GUI_GC is None:
-        from pyqtgraph.util.garbage_collector import GarbageCollector
-
-        _GUI_GC = GarbageCollector(interval=1.0)
 
 
 class MainWindow(QMainWindow):

@@ -27,7 +27,7 @@ from PySide6.QtCore import QPointF, QRectF, Qt
 from PySide6.QtGui import QBrush, QColor, QPainter, QPaintEvent, QPen, QPolygonF
 from PySide6.QtWidgets import QWidget
 
-from reel_annotator.views import StateView, register_view
+from reel_annotator.views import StateView
 
 POSE_TOPIC = '/maze/pose'
 POSE_TYPE = 'geometry_msgs/msg/PoseStamped'
@@ -167,7 +167,6 @@ class MazeCanvas(QWidget):
         painter.end()
 
 
-@register_view
 class MazeView(StateView):
     """Top view of the maze with the path up to the playhead."""
 

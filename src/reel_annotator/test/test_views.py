@@ -12,18 +12,13 @@ from PySide6.QtWidgets import QLabel, QWidget
 
 from arm_sim import interfaces as ifc
 from arm_sim.physics import JOINT_NAMES, plate_angles
+from idrrl_common.errors import ConfigError
 from reel_annotator import views
+from reel_annotator.arm_view import ArmState, ArmView
 from reel_annotator.bagmodel import DecodedMessage, EpisodeBag, RunSource, open_path
-from reel_annotator.views import (
-    ArmState,
-    ArmView,
-    RawView,
-    StatePlotView,
-    StateView,
-    describe_message,
-    register_view,
-    views_for,
-)
+from reel_annotator.raw_view import RawView, describe_message
+from reel_annotator.state_plot import StatePlotView
+from reel_annotator.views import StateView, register_view, views_for
 
 
 @pytest.fixture
@@ -165,34 +160,50 @@ def test_arm_state_tilts_the_plate_as_each_task_does() -> None:
     # +x tilt lowers the +x edge: corner (+x, +y) first, (-x, +y) second (plate_pose order).
     assert tilted.plate_side[0, 1] - tilted.plate_side[1, 1] < 0.0
     assert level.plate_side[0, 1] == pytest.approx(level.plate_side[1, 1])
-    with pytest.raises(views.ConfigError, match="task = 'maze' is invalid"):
+    with pytest.raises(ConfigError, match="task = 'maze' is invalid"):
         ArmState({}, None, None, task='maze')
 
 
-def test_state_plot_view_plots_numeric_fields_when_shown(qtbot: Any, bag: EpisodeBag) -> None:
+def test_state_plot_view_plots_the_ball_and_the_joints_when_shown(
+        qtbot: Any, bag: EpisodeBag, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(StatePlotView, 'remembered', {})
     view = StatePlotView(bag)
     widget = view.widget()
     qtbot.addWidget(widget)
-    view.show_at(bag.start_ns)  # hidden: no work yet
-    assert view._plotted is None
+    view.show_at(bag.start_ns)  # hidden: no work yet, not even a thread
+    assert view.worker is None and view.catalog is None
     widget.show()
     qtbot.waitExposed(widget)
-    assert view._plotted is not None and view._plotted[0] == ifc.JOINT_STATES
-    names = [item.name() for item in view.plot.getPlotItem().listDataItems()]
-    assert 'position[1]' in names and 'velocity[4]' in names
-    view.show_at(bag.start_ns + 10**9)
-    assert view.cursor.value() == pytest.approx(1.0)
+    qtbot.waitUntil(lambda: view.shown is not None, timeout=20_000)
+    try:
+        labels = [view.curves[(s.topic, s.key)].toolTip() for s in view.drawn()]
+        assert labels == [f'{ifc.JOINT_STATES} {n} position' for n in JOINT_NAMES] + [
+            f'{ifc.BALL_ODOM} pose.pose.position.x', f'{ifc.BALL_ODOM} pose.pose.position.y']
+        x, y = view.curve_data(ifc.BALL_ODOM, 'pose.pose.position.x')
+        odom = bag.tracks[ifc.BALL_ODOM]
+        assert len(x) == odom.count  # a short episode: the whole of it
+        last = bag.message(ifc.BALL_ODOM, odom.count - 1).msg.pose.pose.position.x
+        assert y[-1] == pytest.approx(last)
+        view.show_at(bag.start_ns + 10**9)
+        assert view.cursor.value() == pytest.approx(1.0)
+    finally:
+        view.close()
+    assert not view.worker.alive
 
 
-def test_raw_view_lists_fields(qtbot: Any, bag: EpisodeBag) -> None:
+def test_raw_view_shows_the_message_as_a_tree(qtbot: Any, bag: EpisodeBag) -> None:
     view = RawView(bag)
     widget = view.widget()
     qtbot.addWidget(widget)
     widget.show()
     view.combo.setCurrentIndex(list(bag.tracks).index(ifc.REWARD))
     view.show_at(bag.start_ns)
-    text = view.text.toPlainText()
-    assert text.startswith(f'{ifc.REWARD} [1/') and 'vector.y: 3.0' in text  # START status
+    assert view.header.text().startswith(f'{ifc.REWARD} [1/')
+    assert view.tree.item_at('vector', 'y').text(1) == '3'  # START status
+    view.combo.setCurrentIndex(list(bag.tracks).index(ifc.JOINT_STATES))
+    position = view.tree.item_at('position')
+    assert [position.child(i).text(0) for i in range(position.childCount())] == list(
+        JOINT_NAMES)
 
 
 def test_raw_view_of_an_unknown_type_shows_hex() -> None:
