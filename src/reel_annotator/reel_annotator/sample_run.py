@@ -2,11 +2,12 @@
 
 For tests, the README screenshot and demos: :class:`arm_sim.sim_core.SimCore` (the simulator
 node's core, bit-identical to the node's episodes) is driven by a simple noisy balancing
-controller; each step's messages are serialised to CDR exactly as the node publishes them and
-go through the recorder's own pipeline (:class:`arm_sim.recording.MessageInspector`,
-:class:`~arm_sim.recording.EpisodeSplitter`, :class:`~arm_sim.recording.EpisodeBagWriter`,
-:class:`~arm_sim.recording.RunIndex`). Bag (log) time is the sim time of each step, as a
-recorder with ``use_sim_time`` writes it, so bag time and header stamps agree.
+controller; each step's messages (the markers too, on the node's schedule) are serialised to
+CDR exactly as the node publishes them and go through the recorder's own pipeline
+(:class:`arm_sim.recording.MessageInspector`, :class:`~arm_sim.recording.EpisodeSplitter`,
+:class:`~arm_sim.recording.EpisodeBagWriter`, :class:`~arm_sim.recording.RunIndex`). Bag (log)
+time is the sim time of each step, as a recorder with ``use_sim_time`` writes it, so bag time
+and header stamps agree.
 
 ``task='code'`` records the simulator's code task (:mod:`arm_sim.task_code`) instead, with
 5-entry commands, and marks the bags' metadata with ``domain: arm-code`` as the recorder's
@@ -25,6 +26,7 @@ import numpy as np
 
 from arm_sim import interfaces as ifc
 from arm_sim import task_code
+from arm_sim.markers import MarkerEncoder, MarkerStyle, arm_scene, markers_due
 from arm_sim.physics import JOINT_NAMES, N_ACTIONS
 from arm_sim.recording import (
     CloseEpisode,
@@ -170,16 +172,37 @@ def _simulate(config: SimConfig, noise: float, gain: float,
     rng = np.random.default_rng(seed)
     core = SimCore(config)
     ser = _Messages()
+    encoder = MarkerEncoder(MarkerStyle(frame_id=config.markers_frame_id))
     outputs = core.begin()
     last_stamp = 0
+    last: Any = None  # the state sent last, and the stamp of the last markers
+    markers_stamp: int | None = None
+
+    def markers(snap: Any) -> tuple[int, str, str, bytes]:
+        scene = arm_scene(snap.joint_positions_rad, snap.ball_position_m, task=config.task,
+                          geometry=config.arm_params.geometry,
+                          ball_radius_m=encoder.style.ball_radius_m,
+                          plate_thickness_m=encoder.style.plate_thickness_m)
+        return (snap.stamp_ns, ifc.MARKERS, 'visualization_msgs/msg/MarkerArray',
+                encoder.encode(scene, snap.stamp_ns))
+
     while True:
         for item in outputs:
             if isinstance(item, EpisodeEvent):
+                # As the node: an episode's last state gets markers before its end event.
+                if (config.publish_markers and item.event == 'end' and last is not None
+                        and markers_stamp != last.stamp_ns):
+                    markers_stamp = last.stamp_ns
+                    yield markers(last)
                 yield (item.stamp_ns or last_stamp, *ser.event(item))
             else:
-                last_stamp = item.stamp_ns
+                last_stamp, last = item.stamp_ns, item
                 for topic, type_name, raw in ser.state(item):
                     yield item.stamp_ns, topic, type_name, raw
+                if config.publish_markers and markers_due(item.steps,
+                                                          config.markers_every_n_steps):
+                    markers_stamp = item.stamp_ns
+                    yield markers(item)
         if core.done:
             return
         if config.task == 'code':
