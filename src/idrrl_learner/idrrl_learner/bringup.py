@@ -900,10 +900,10 @@ def _shown(path: Path, cwd: Path) -> str:
 def _count_csv_rows(path: Path) -> int | None:
     if not path.is_file():
         return None
-    from idrrl_learner.online import read_episodes
+    from idrrl_learner.online import latest_episodes
 
     try:
-        return len(read_episodes(path))
+        return len(latest_episodes(path))
     except (OSError, ValueError):
         return None
 

@@ -203,8 +203,6 @@ def evaluations_without_progress(counts: Sequence[int]) -> int:
 def plot_run(run_dir: Path, out: Path | None = None, *, limit_s: float = DEFAULT_LIMIT_S) -> Path:
     """learning.png of a run directory: balance time per episode (episodes.csv, epsilon on)
     and the greedy evaluations (evaluations.csv), per start and their mean."""
-    import csv
-
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
@@ -213,8 +211,9 @@ def plot_run(run_dir: Path, out: Path | None = None, *, limit_s: float = DEFAULT
     if not episodes_csv.is_file():
         msg = f'{run_dir}: no episodes.csv (not a learner run directory?)'
         raise ConfigError(msg)
-    with episodes_csv.open(encoding='utf-8') as fh:
-        rows = list(csv.DictReader(fh))
+    from idrrl_learner.online import latest_episodes
+
+    rows = latest_episodes(episodes_csv)  # an episode played again after a resume: once
     steps = np.array([int(r['steps']) for r in rows], dtype=float)
     fig, ax = plt.subplots(figsize=(9, 4.5))
     if steps.size:

@@ -430,6 +430,22 @@ def read_episodes(path: str | os.PathLike[str]) -> list[dict[str, str]]:
     return rows
 
 
+def latest_episodes(path: str | os.PathLike[str]) -> list[dict[str, str]]:
+    """One row per episode of an ``episodes.csv``, in episode order: of an episode played
+    again after a resume (its orphan row first, in a lower ``segment``), the row of the
+    highest segment (the later one in the file on a tie). What a learning curve plots."""
+    latest: dict[int, tuple[int, int, dict[str, str]]] = {}
+    for position, row in enumerate(read_episodes(path)):
+        try:
+            segment = int(row.get('segment') or 0)
+        except ValueError:
+            segment = 0
+        key = int(row['episode'])
+        if key not in latest or (segment, position) >= latest[key][:2]:
+            latest[key] = (segment, position, row)
+    return [latest[k][2] for k in sorted(latest)]
+
+
 def _build_learning_agent(spec: DomainSpec, config: OnlineConfig, states: np.ndarray
                           ) -> ReuseAgent:
     if config.algo == 'q':

@@ -41,7 +41,7 @@ import yaml
 
 from idrrl_common.cli import ArgumentParser
 from idrrl_learner.errors import CheckpointError, ConfigError, IdrrlError
-from idrrl_learner.online import OnlineLearner, RunDirectory, read_episodes
+from idrrl_learner.online import OnlineLearner, RunDirectory, latest_episodes
 
 PROG = 'idrrl-graph-check'
 SIM_SECTION = 'arm_sim'
@@ -136,11 +136,7 @@ def graph_curve(run_dir: Path) -> tuple[Episode, ...]:
     if not path.is_file():
         msg = f'{path} does not exist: is {run_dir} a learner run directory?'
         raise ConfigError(msg)
-    rows: dict[int, dict[str, str]] = {}
-    for row in read_episodes(path):
-        k = int(row['episode'])
-        if k not in rows or int(row['segment']) >= int(rows[k]['segment']):
-            rows[k] = row
+    rows = {int(row['episode']): row for row in latest_episodes(path)}
     if sorted(rows) != list(range(len(rows))):
         msg = f'{path}: episodes are not numbered 0..{len(rows) - 1}: {sorted(rows)}'
         raise ConfigError(msg)
