@@ -115,13 +115,16 @@ TOPICS: tuple[TopicSpec, ...] = (
 TOPICS_BY_NAME = {t.name: t for t in TOPICS}
 
 
-def qos_profile(spec: QosSpec) -> Any:
-    """The rclpy QoSProfile for ``spec`` (imports rclpy lazily)."""
+def qos_profile(spec: Any) -> Any:
+    """The rclpy QoSProfile for ``spec``: a :class:`QosSpec`, or anything with its fields
+    (``reliable``, ``transient_local``, ``depth``, ``keep_all``), such as the playback QoS of
+    :func:`arm_sim.replay.playback_qos`. The one conversion to rclpy of the workspace (imports
+    rclpy lazily)."""
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     return QoSProfile(
         history=HistoryPolicy.KEEP_ALL if spec.keep_all else HistoryPolicy.KEEP_LAST,
-        depth=spec.depth,
+        depth=max(int(spec.depth), 1),
         reliability=ReliabilityPolicy.RELIABLE if spec.reliable else ReliabilityPolicy.BEST_EFFORT,
         durability=(DurabilityPolicy.TRANSIENT_LOCAL if spec.transient_local
                     else DurabilityPolicy.VOLATILE))

@@ -59,7 +59,7 @@ from rclpy.duration import Duration
 from rclpy.exceptions import ParameterException, ROSInterruptException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import ReliabilityPolicy
 from rclpy.utilities import remove_ros_args
 
 from arm_sim import interfaces
@@ -72,7 +72,6 @@ from arm_sim.replay import (
     ReplayError,
     ReplayOptions,
     ReplayPlan,
-    ReplayQos,
     SkippedEpisode,
     make_plan,
     open_bags,
@@ -89,17 +88,6 @@ EXIT_FAILED = 1
 EXIT_BAD_INPUT = 2
 ACK_TIMEOUT_S = 2.0
 _POLL_S = 0.02
-
-
-def qos_profile(qos: ReplayQos) -> QoSProfile:
-    """The rclpy profile of a playback QoS."""
-    return QoSProfile(
-        history=HistoryPolicy.KEEP_ALL if qos.keep_all else HistoryPolicy.KEEP_LAST,
-        depth=max(qos.depth, 1),
-        reliability=(ReliabilityPolicy.RELIABLE if qos.reliable
-                     else ReliabilityPolicy.BEST_EFFORT),
-        durability=(DurabilityPolicy.TRANSIENT_LOCAL if qos.transient_local
-                    else DurabilityPolicy.VOLATILE))
 
 
 def _message_class(type_name: str, topic: str) -> Any:
@@ -135,7 +123,7 @@ class ReplayNode(Node):
             for topic in plan.topics.values():
                 cls = _message_class(topic.type_name, topic.name)
                 self._pubs[topic.name] = self.create_publisher(cls, topic.name,
-                                                               qos_profile(topic.qos))
+                                                               interfaces.qos_profile(topic.qos))
             self._clock_pub = None
             if options.clock_hz > 0:
                 from rosgraph_msgs.msg import Clock

@@ -1,9 +1,10 @@
 """Publishing chosen topics during playback, with the recorded QoS, plus ``/clock``.
 
 :class:`PlaybackPublisher` owns an rclpy context and node of its own (no executor: it only
-publishes). Each topic is published with the QoS its publishers offered when it was recorded
-(the first profile of the track's ``offered_qos_profiles``; the contract's QoS for a contract
-topic recorded without one; else reliable/volatile depth 10), the message bytes exactly as
+publishes). Each topic is published with the QoS its publishers offered when it was recorded,
+by ``idrrl-replay``'s rule (:func:`arm_sim.replay.playback_qos`: reliable and transient local
+only if every recorded publisher was, keep all if any kept all, else the largest depth; the
+contract's QoS for a contract topic recorded without offers), the message bytes exactly as
 recorded (``publish`` of the raw CDR). ``/clock`` carries the playhead's bag time
 (rosgraph_msgs/Clock, best effort, depth 1, as ``ros2 bag play --clock`` does) unless
 ``/clock`` itself is among the chosen topics.
@@ -21,37 +22,25 @@ from __future__ import annotations
 
 import heapq
 import os
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from typing import Any
 
 import numpy as np
 
 from arm_sim import interfaces as ifc
+from arm_sim.replay import playback_qos
 
 DEFAULT_MAX_GAP_NS = 2_000_000_000
 MAX_BURST = 5000  # messages per advance at most (a 16x jump over a dense bag)
 NODE_NAME = 'reel_player'
 
 
-def qos_from_profile(profile: dict[str, Any] | None, fallback: ifc.QosSpec | None) -> Any:
-    """An rclpy QoSProfile from a rosbag2 offered-QoS dict (or the fallback spec)."""
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-
-    if profile:
-        depth = profile.get('depth')
-        depth = depth if isinstance(depth, int) and depth > 0 else 10
-        reliable = str(profile.get('reliability', 'reliable')).lower() != 'best_effort'
-        transient = str(profile.get('durability', 'volatile')).lower() == 'transient_local'
-        return QoSProfile(
-            history=HistoryPolicy.KEEP_LAST, depth=depth,
-            reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
-            durability=(DurabilityPolicy.TRANSIENT_LOCAL if transient
-                        else DurabilityPolicy.VOLATILE))
-    if fallback is not None:
-        return ifc.qos_profile(fallback)
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
-                      reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.VOLATILE)
+def playback_profile(topic: str, type_name: str, offered: Sequence[Any]) -> Any:
+    """The rclpy QoSProfile to publish ``topic`` with during playback: the rule of
+    ``idrrl-replay`` (:func:`arm_sim.replay.playback_qos`, over all of the recorded
+    publishers' offers; the contract's QoS for a contract topic recorded without any), so that
+    playing a bag from the reel and from the command line offer the same QoS."""
+    return ifc.qos_profile(playback_qos(topic, type_name, offered))
 
 
 class PlaybackPublisher:
@@ -87,12 +76,9 @@ class PlaybackPublisher:
             except (ImportError, AttributeError, ValueError) as err:
                 self.skipped[topic] = f'type {track.type_name!r} is not available: {err}'
                 continue
-            profiles = track.qos_profiles()
-            spec = ifc.TOPICS_BY_NAME.get(topic)
-            fallback = spec.qos if spec is not None and spec.type_name == track.type_name \
-                else None
             self._publishers[topic] = self.node.create_publisher(
-                msg_type, topic, qos_from_profile(profiles[0] if profiles else None, fallback))
+                msg_type, topic, playback_profile(topic, track.type_name,
+                                                  track.qos_profiles()))
             self.published[topic] = 0
         self._clock_pub = None
         if publish_clock and ifc.CLOCK not in self._publishers:

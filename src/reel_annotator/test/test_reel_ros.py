@@ -18,7 +18,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 
 from arm_sim import interfaces as ifc  # noqa: E402
 from idrrl_learner.annotations import AnnotationSet, LatestSnapshots  # noqa: E402
-from reel_annotator.ros_publish import PlaybackPublisher, qos_from_profile  # noqa: E402
+from reel_annotator.ros_publish import PlaybackPublisher, playback_profile  # noqa: E402
 from reel_annotator.sender import AnnotationSender, create_annotation_subscription  # noqa: E402
 
 MS = 1_000_000
@@ -120,11 +120,31 @@ def test_publishing_during_playback_sends_the_recorded_bytes_and_clock(
     assert window.publisher is None
 
 
-def test_qos_comes_from_the_recorded_profile() -> None:
+def test_qos_comes_from_the_recorded_profiles_by_the_replay_rule() -> None:
+    """The reel offers what idrrl-replay offers for the same recorded profiles."""
+    from arm_sim.replay import playback_qos
+
     profile = {'history': 'keep_last', 'depth': 7, 'reliability': 'best_effort',
                'durability': 'transient_local'}
-    qos = qos_from_profile(profile, None)
+    qos = playback_profile('/x', 'std_msgs/msg/String', [profile])
     assert qos.depth == 7 and qos.reliability == ReliabilityPolicy.BEST_EFFORT
     assert qos.durability.name == 'TRANSIENT_LOCAL'
-    assert qos_from_profile(None, ifc.EVENTS_QOS).durability.name == 'TRANSIENT_LOCAL'
-    assert qos_from_profile(None, None).reliability == ReliabilityPolicy.RELIABLE
+    # Two publishers: reliable only if both were, keep all if one kept all (the first
+    # profile alone, as the reel used to read it, would say reliable keep_last 7).
+    second = {'history': 'keep_all', 'depth': 0, 'reliability': 'best_effort',
+              'durability': 'volatile'}
+    reliable = dict(profile, reliability='reliable')
+    both = playback_profile('/x', 'std_msgs/msg/String', [reliable, second])
+    assert both.reliability == ReliabilityPolicy.BEST_EFFORT
+    assert both.history.name == 'KEEP_ALL' and both.durability.name == 'VOLATILE'
+    for offers in ([profile], [reliable, second], []):
+        replay = ifc.qos_profile(playback_qos(ifc.JOINT_STATES, 'sensor_msgs/msg/JointState',
+                                              offers))
+        reel = playback_profile(ifc.JOINT_STATES, 'sensor_msgs/msg/JointState', offers)
+        assert (reel.reliability, reel.durability, reel.history, reel.depth) == (
+            replay.reliability, replay.durability, replay.history, replay.depth)
+    # Recorded without offers: the contract's QoS for a contract topic, reliable otherwise.
+    assert playback_profile(ifc.EPISODE_EVENTS, 'std_msgs/msg/String', []
+                            ).durability.name == 'TRANSIENT_LOCAL'
+    assert playback_profile('/x', 'std_msgs/msg/String', []).reliability == \
+        ReliabilityPolicy.RELIABLE
