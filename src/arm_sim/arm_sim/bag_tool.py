@@ -51,6 +51,7 @@ from arm_sim.recording import (
     RECOVERED_FROM_KEY,
     RecordingError,
     SalvageReport,
+    read_bag_info,
     recover_bag,
     salvage,
 )
@@ -107,19 +108,10 @@ def build_parser() -> argparse.ArgumentParser:
 # -- inspecting ------------------------------------------------------------------------------
 
 def _metadata(bag_dir: Path) -> dict[str, Any] | None:
-    path = bag_dir / METADATA_NAME
-    if not path.is_file():
-        return None
     try:
-        doc = yaml.safe_load(path.read_text(encoding='utf-8'))
-        info = doc['rosbag2_bagfile_information']
-    except Exception as err:  # a malformed file: say so, as a bag state
-        msg = f'{path} is not a rosbag2 metadata file: {type(err).__name__}: {err}'
-        raise BagToolError(msg) from err
-    if not isinstance(info, dict):
-        msg = f'{path}: rosbag2_bagfile_information is not a mapping'
-        raise BagToolError(msg)
-    return info
+        return read_bag_info(bag_dir)
+    except RecordingError as err:  # a malformed file: say so, as a bag state
+        raise BagToolError(str(err)) from err
 
 
 def check_bag_path(path: Path) -> tuple[Path, Path | None, str]:

@@ -983,14 +983,32 @@ def bagfile_information(topics: Sequence[Mapping[str, Any]], counts: Mapping[str
     }
 
 
+def read_bag_info(bag_dir: Path) -> dict[str, Any] | None:
+    """The ``rosbag2_bagfile_information`` mapping of a bag directory's ``metadata.yaml``;
+    None without the file; :class:`RecordingError` naming the file when it is not one."""
+    path = bag_dir / METADATA_NAME
+    if not path.is_file():
+        return None
+    try:
+        doc = yaml.safe_load(path.read_text(encoding='utf-8'))
+        info = doc['rosbag2_bagfile_information']
+    except Exception as err:  # any malformed file: say so, naming it
+        msg = f'{path} is not a rosbag2 metadata file: {type(err).__name__}: {err}'
+        raise RecordingError(msg) from err
+    if not isinstance(info, dict):
+        msg = f'{path}: rosbag2_bagfile_information is not a mapping'
+        raise RecordingError(msg)
+    return info
+
+
 def _old_custom_data(bag_dir: Path | None) -> dict[str, str]:
-    if bag_dir is None or not (bag_dir / METADATA_NAME).is_file():
+    if bag_dir is None:
         return {}
     try:
-        doc = yaml.safe_load((bag_dir / METADATA_NAME).read_text(encoding='utf-8'))
-        custom = doc['rosbag2_bagfile_information'].get('custom_data') or {}
+        info = read_bag_info(bag_dir)
+        custom = (info or {}).get('custom_data') or {}
         return {str(k): str(v) for k, v in custom.items()}
-    except Exception:  # an unreadable metadata.yaml is what is being replaced
+    except (RecordingError, AttributeError):  # an unreadable metadata.yaml is being replaced
         return {}
 
 
