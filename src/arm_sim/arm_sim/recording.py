@@ -168,7 +168,7 @@ from mcap.writer import Writer as McapWriter
 
 from arm_sim import interfaces
 from arm_sim.interfaces import QosSpec, TopicSpec
-from idrrl_common.atomic import atomic_write_bytes
+from idrrl_common.atomic import atomic_write_bytes, fsync_dir
 from idrrl_common.errors import IdrrlError
 
 ROSBAG2_VERSION = 9
@@ -1106,20 +1106,11 @@ def recover_bag(path: str | os.PathLike[str], output: str | os.PathLike[str] | N
     if in_place:
         os.rename(src, kept)
         os.rename(work, src)
-        _fsync_dir(src.parent)
+        fsync_dir(src.parent)
     indexed = False
     if in_place and is_dir and update_index:
         indexed = _index_recovered(src, report, figures)
     return RecoveryReport(src, target, kept, report, indexed)
-
-
-def _fsync_dir(path: Path) -> None:
-    with contextlib.suppress(OSError):
-        fd = os.open(path, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
 
 
 def _write_recovered(mcap_path: Path, out_file: Path, bag_dir: Path | None,

@@ -29,8 +29,9 @@ os.umask(_UMASK)
 FILE_MODE = 0o666 & ~_UMASK
 
 
-def _fsync_dir(directory: Path) -> None:
-    # Directories cannot be opened for fsync on every platform (e.g. Windows): best effort there.
+def fsync_dir(directory: Path) -> None:
+    """fsync a directory, so that a rename or a new file in it survives a power loss.
+    Directories cannot be opened for fsync on every platform (e.g. Windows): best effort."""
     try:
         fd = os.open(directory, os.O_RDONLY)
     except OSError:
@@ -88,7 +89,7 @@ def atomic_open(
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
-    _fsync_dir(directory)
+    fsync_dir(directory)
 
 
 def atomic_write_bytes(path: str | os.PathLike[str], data: bytes, overwrite: bool = False) -> None:

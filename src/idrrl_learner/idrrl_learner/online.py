@@ -81,6 +81,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from idrrl_common.atomic import fsync_dir
 from idrrl_learner import speed_estimates
 from idrrl_learner.agents import DRRLAgent, IDRRLAgent, QLearningAgent, ReuseAgent
 from idrrl_learner.atomic import atomic_open
@@ -880,7 +881,7 @@ class OnlineLearner:
         digest = _sha256(rd.staged_checkpoint)
         self._write_sidecar(rd, self._sidecar(digest))  # the commit
         os.replace(rd.staged_checkpoint, rd.checkpoint)
-        _fsync_dir(rd.path)
+        fsync_dir(rd.path)
         self._unsaved = False
         # Only between episodes: a mid-episode save must not replace "before episode k".
         if not self._in_episode:
@@ -910,7 +911,7 @@ class OnlineLearner:
             if limit is not None:
                 for old in list(rd.kept_checkpoints().values())[:-limit]:
                     old.unlink()
-            _fsync_dir(rd.checkpoints_dir)
+            fsync_dir(rd.checkpoints_dir)
         except OSError as err:
             msg = (f'the run is committed, but its checkpoint before episode '
                    f'{self.episodes_done} was not kept as {target}: {err}')
@@ -1098,19 +1099,6 @@ class OnlineLearner:
             steps = {int(r['episode']): int(r['steps']) for r in rows}
             learner.total_steps = sum(n for k, n in steps.items() if k < episode)
         return learner
-
-
-def _fsync_dir(directory: Path) -> None:
-    try:
-        fd = os.open(directory, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
 
 
 def _read_sidecar(run_dir: RunDirectory) -> dict[str, Any]:
