@@ -183,7 +183,7 @@ from arm_sim.sim_core import (
     command_to_action,
     stamp_parts,
 )
-from idrrl_common.cli import ArgumentParser
+from idrrl_common.cli import ArgumentParser, positive_seconds
 from idrrl_common.dds import default_to_localhost
 from idrrl_common.errors import ConfigError
 from idrrl_common.params import check_parameter_names
@@ -214,16 +214,6 @@ MARKERS_START_WAIT_S = 2.0
 _STRING_CHOICES = {'task': TASKS, 'mode': MODES, 'executor': EXECUTORS}
 
 
-def _positive_seconds(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError as err:
-        msg = f'expected a number of seconds, got {text!r}'
-        raise argparse.ArgumentTypeError(msg) from err
-    if not math.isfinite(value) or value <= 0.0:
-        msg = f'expected a finite number of seconds > 0, got {text!r}'
-        raise argparse.ArgumentTypeError(msg)
-    return value
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -240,7 +230,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument(
         '--duration-s',
-        type=_positive_seconds,
+        type=positive_seconds,
         default=None,
         metavar='SECONDS',
         help='shut down after this many seconds of wall time (default: run until interrupted)',

@@ -167,7 +167,7 @@ from arm_sim.recording import (
     utc_run_id,
 )
 from arm_sim.runtime import StopSignals, check_executor, make_executor, spin_node
-from idrrl_common.cli import ArgumentParser
+from idrrl_common.cli import ArgumentParser, positive_seconds
 from idrrl_common.dds import default_to_localhost
 from idrrl_common.errors import IdrrlError
 from idrrl_common.params import check_parameter_names
@@ -261,16 +261,6 @@ def make_recorder_executor(kind: str, context: Context) -> Any:
     return make_executor(kind, context)
 
 
-def _positive_seconds(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError as err:
-        msg = f'expected a number of seconds, got {text!r}'
-        raise argparse.ArgumentTypeError(msg) from err
-    if not math.isfinite(value) or value <= 0.0:
-        msg = f'expected a finite number of seconds > 0, got {text!r}'
-        raise argparse.ArgumentTypeError(msg)
-    return value
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -286,7 +276,7 @@ def build_parser() -> argparse.ArgumentParser:
         ),
     )
     parser.add_argument(
-        '--duration-s', type=_positive_seconds, default=None, metavar='SECONDS',
+        '--duration-s', type=positive_seconds, default=None, metavar='SECONDS',
         help='stop recording after this many seconds of wall time (default: until Ctrl-C or '
              'SIGTERM); the open bag is closed either way')
     return parser

@@ -112,7 +112,7 @@ from typing import Any, NamedTuple, TextIO
 
 import yaml
 
-from idrrl_common.cli import ArgumentParser
+from idrrl_common.cli import ArgumentParser, positive_seconds
 from idrrl_learner.errors import ConfigError
 
 PROG = 'idrrl-bringup'
@@ -1224,14 +1224,6 @@ def _non_negative_int(text: str) -> int:
     return value
 
 
-def _positive_seconds(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError as err:
-        raise argparse.ArgumentTypeError(f'expected a number of seconds, got {text!r}') from err
-    if not math.isfinite(value) or value <= 0.0:
-        raise argparse.ArgumentTypeError(f'expected a finite number of seconds > 0, got {text!r}')
-    return value
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -1259,13 +1251,13 @@ def build_parser() -> argparse.ArgumentParser:
                         help="the arm's task for all three nodes: 'text' (the thesis's text) "
                              "or 'code' (as its author coded it; docs/domains-as-coded.md); "
                              "default: the file's arm_sim.task / learner.task, else text")
-    parser.add_argument('--ready-timeout-s', type=_positive_seconds, default=READY_TIMEOUT_S,
+    parser.add_argument('--ready-timeout-s', type=positive_seconds, default=READY_TIMEOUT_S,
                         metavar='S', help='wait at most this long for a node to start '
                         f'(default {READY_TIMEOUT_S:g})')
-    parser.add_argument('--stop-timeout-s', type=_positive_seconds, default=STOP_TIMEOUT_S,
+    parser.add_argument('--stop-timeout-s', type=positive_seconds, default=STOP_TIMEOUT_S,
                         metavar='S', help='after SIGINT, wait this long before SIGTERM '
                         f'(default {STOP_TIMEOUT_S:g})')
-    parser.add_argument('--sim-done-grace-s', type=_positive_seconds, default=SIM_DONE_GRACE_S,
+    parser.add_argument('--sim-done-grace-s', type=positive_seconds, default=SIM_DONE_GRACE_S,
                         metavar='S', help='how long the learner may take to finish after the '
                         f'simulator ended (default {SIM_DONE_GRACE_S:g})')
     parser.add_argument('--dry-run', action='store_true',

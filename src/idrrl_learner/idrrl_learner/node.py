@@ -117,7 +117,7 @@ from arm_sim.runtime import (
     wait_for_acks,
 )
 from idrrl_common.atomic import remove_stale_temps
-from idrrl_common.cli import ArgumentParser
+from idrrl_common.cli import ArgumentParser, positive_seconds
 from idrrl_common.dds import default_to_localhost
 from idrrl_common.params import check_parameter_names
 from idrrl_learner.annotations import ANNOTATION_TOPIC, annotation_qos_profile
@@ -1057,16 +1057,6 @@ class LearnerNode(Node):
 
 # --- command line ---------------------------------------------------------------------------
 
-def _positive_seconds(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError as err:
-        msg = f'expected a number of seconds, got {text!r}'
-        raise argparse.ArgumentTypeError(msg) from err
-    if not math.isfinite(value) or value <= 0.0:
-        msg = f'expected a finite number of seconds > 0, got {text!r}'
-        raise argparse.ArgumentTypeError(msg)
-    return value
 
 
 def _one_line(err: BaseException) -> str:
@@ -1093,7 +1083,7 @@ def build_parser() -> argparse.ArgumentParser:
                      'directory (episodes.csv, checkpoint.npz, learner.json). ROS arguments '
                      'go after --ros-args.'),
         epilog=_parameters_epilog())
-    parser.add_argument('--duration-s', type=_positive_seconds, default=None, metavar='SECONDS',
+    parser.add_argument('--duration-s', type=positive_seconds, default=None, metavar='SECONDS',
                         help='shut down after this many seconds of wall time (default: run '
                              'until interrupted or done)')
     return parser
