@@ -91,12 +91,15 @@ from __future__ import annotations
 import functools
 import math
 import numbers
-from dataclasses import dataclass, field, fields
-from typing import Any, NamedTuple
+from dataclasses import dataclass, fields
+from typing import NamedTuple
 
 import numpy as np
 
 from idrrl_common.errors import ConfigError
+from idrrl_common.validation import doc as _doc
+from idrrl_common.validation import is_real as _is_real
+from idrrl_common.validation import require as _require
 
 JOINT_NAMES = ('joint_1_s', 'joint_2_l', 'joint_3_u', 'joint_4_r', 'joint_5_b', 'joint_6_t')
 # Thesis joints 2..5: indices into JOINT_NAMES of the four actuated joints, in state order.
@@ -136,20 +139,6 @@ MH5F_POSITION_UPPER_RAD = (2.9671, 2.6180, 3.2218, 3.3161, 2.1817, 6.2831)
 # Same source. Lower than the datasheet speeds the same package's MH5L URDF uses (270, 280, 300,
 # 450, 450, 720 deg/s), so conservative.
 MH5F_VELOCITY_LIMIT_RAD_S = (2.96, 2.96, 2.96, 3.48, 3.48, 6.97)
-
-
-def _doc(help_text: str, **kw: Any) -> Any:
-    return field(metadata={'help': help_text}, **kw)
-
-
-def _require(ok: bool, name: str, value: object, expected: str) -> None:
-    if not ok:
-        msg = f'{name} = {value!r} is invalid: expected {expected}'
-        raise ConfigError(msg)
-
-
-def _is_real(value: object) -> bool:
-    return isinstance(value, numbers.Real) and not isinstance(value, bool)
 
 
 def _positive(value: object) -> bool:

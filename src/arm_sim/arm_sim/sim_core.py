@@ -66,10 +66,9 @@ from __future__ import annotations
 
 import json
 import math
-import numbers
 from collections.abc import Sequence
-from dataclasses import dataclass, field, fields
-from typing import Any, NamedTuple
+from dataclasses import dataclass, fields
+from typing import NamedTuple
 
 import numpy as np
 
@@ -104,6 +103,9 @@ from arm_sim.physics import (
 )
 from arm_sim.task_code import CodeArmParams
 from idrrl_common.errors import ConfigError, IdrrlError
+from idrrl_common.validation import doc as _doc
+from idrrl_common.validation import is_int as _is_int
+from idrrl_common.validation import is_real as _is_real
 
 MODES = ('lockstep', 'realtime')
 # 'text': the thesis's text (arm_sim.physics); 'code': its author's code (arm_sim.task_code).
@@ -140,24 +142,10 @@ _INT64_MAX = 2**63 - 1
 DEFAULT_MARKERS_EVERY_N_STEPS = 5
 
 
-def _doc(help_text: str, *, low: float | None = None, high: float | None = None,
-         **kw: Any) -> Any:
-    """A field with its ROS parameter description and, for numbers, the descriptor range."""
-    return field(metadata={'help': help_text, 'range': (low, high)}, **kw)
-
-
 def _require(ok: bool, name: str, value: object, expected: str) -> None:
     if not ok:
         msg = f'parameter {name} = {value!r} is invalid: expected {expected}'
         raise ConfigError(msg)
-
-
-def _is_int(value: object) -> bool:
-    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
-
-
-def _is_real(value: object) -> bool:
-    return isinstance(value, numbers.Real) and not isinstance(value, bool)
 
 
 @dataclass(frozen=True)

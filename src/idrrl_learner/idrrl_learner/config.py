@@ -10,33 +10,19 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import numbers
 import typing
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
+from idrrl_common.validation import doc as _doc
+from idrrl_common.validation import is_int as _is_int
+from idrrl_common.validation import is_real as _is_real
+from idrrl_common.validation import require as _require
 from idrrl_learner.errors import ConfigError
-
-
-def _doc(help_text: str, **kw: Any) -> Any:
-    return field(metadata={'help': help_text}, **kw)
-
-
-def _require(ok: bool, name: str, value: object, expected: str) -> None:
-    if not ok:
-        msg = f'{name} = {value!r} is invalid: expected {expected}'
-        raise ConfigError(msg)
-
 
 # Type checks come first in each condition (``and`` short-circuits), so a float where an int
 # belongs (16.0 tilings would yield float tile "indices") or a string where a number belongs is
 # refused here, naming the field, instead of failing later inside numpy.
-def _is_int(value: object) -> bool:
-    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
-
-
-def _is_real(value: object) -> bool:
-    return isinstance(value, numbers.Real) and not isinstance(value, bool)
 
 
 @dataclass(frozen=True)

@@ -95,6 +95,10 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from idrrl_common.validation import doc as _doc
+from idrrl_common.validation import is_int as _is_int
+from idrrl_common.validation import is_real as _is_real
+from idrrl_common.validation import require as _require
 from idrrl_learner.annotations import Annotation, AnnotationSet
 from idrrl_learner.config import TileCodingConfig
 from idrrl_learner.domains.base import DomainSpec
@@ -109,25 +113,6 @@ DIRECT_INTEGRATIONS = ('direct_q', 'direct_q_code')
 
 REJECT_REASONS = ('unknown_episode', 'span_outside_episode', 'no_states_in_span',
                   'non_finite_reward', 'unreadable_bag', 'malformed', 'internal_error')
-
-
-def _doc(help_text: str, **kw: Any) -> Any:
-    return field(metadata={'help': help_text}, **kw)
-
-
-def _is_int(value: object) -> bool:
-    return isinstance(value, int | np.integer) and not isinstance(value, bool | np.bool_)
-
-
-def _is_real(value: object) -> bool:
-    return isinstance(value, int | float | np.integer | np.floating) and not isinstance(
-        value, bool | np.bool_)
-
-
-def _require(ok: bool, name: str, value: object, expected: str) -> None:
-    if not ok:
-        msg = f'{name} = {value!r} is invalid: expected {expected}'
-        raise ConfigError(msg)
 
 
 @dataclass(frozen=True)

@@ -74,7 +74,7 @@ import re
 import shutil
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -82,6 +82,8 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from idrrl_common.atomic import fsync_dir
+from idrrl_common.validation import doc as _doc
+from idrrl_common.validation import is_int as _is_int
 from idrrl_learner import speed_estimates
 from idrrl_learner.agents import DRRLAgent, IDRRLAgent, QLearningAgent, ReuseAgent
 from idrrl_learner.atomic import atomic_open
@@ -130,14 +132,6 @@ REASON_ABORTED = 'aborted'
 DEMO_QUALITY = 'online-q-learning'
 
 _RUN_ID = re.compile(r'[A-Za-z0-9][A-Za-z0-9._-]*')
-
-
-def _doc(help_text: str, **kw: Any) -> Any:
-    return field(metadata={'help': help_text}, **kw)
-
-
-def _is_int(value: object) -> bool:
-    return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
 
 
 @dataclass(frozen=True)

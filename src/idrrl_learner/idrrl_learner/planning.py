@@ -36,11 +36,12 @@ from __future__ import annotations
 
 import heapq
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 import numpy as np
 
+from idrrl_common.validation import doc as _doc
 from idrrl_learner.domains.base import DomainSpec
 from idrrl_learner.errors import ConfigError, IdrrlError
 
@@ -49,10 +50,6 @@ Rect = tuple[float, float, float, float]  # x0, y0, x1, y1
 
 class PlanningError(IdrrlError):
     """No path exists, or a start / goal is not traversable."""
-
-
-def _doc(help_text: str, **kw: Any) -> Any:
-    return field(metadata={'help': help_text}, **kw)
 
 
 @dataclass(frozen=True)

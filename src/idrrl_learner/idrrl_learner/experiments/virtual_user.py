@@ -105,6 +105,7 @@ from typing import Any, NamedTuple, Protocol
 import numpy as np
 
 from arm_sim.recording import RunIndex
+from idrrl_common.validation import doc as _doc
 from idrrl_learner.annotations import (
     Annotation,
     AnnotationError,
@@ -123,10 +124,6 @@ from idrrl_learner.feedback_bags import BagEpisodeSource, MazeDecoder
 CORRECT = 1
 UNCLEAR = 0
 INCORRECT = -1
-
-
-def _doc(help_text: str, **kw: Any) -> Any:
-    return field(metadata={'help': help_text}, **kw)
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,43 @@
+"""The config dataclasses' shared pieces: documented fields and the value checks.
+
+Every config of the workspace (the learner's families, the simulator's, the feedback's, the
+virtual user's, the planner's) is a frozen dataclass whose fields carry their documentation,
+so that one object feeds the ROS parameter declarations, the CLI options and the docs.
+"""
+
+from __future__ import annotations
+
+import numbers
+from dataclasses import field
+from typing import Any
+
+from idrrl_common.errors import ConfigError
+
+
+def doc(help_text: str, *, low: float | None = None, high: float | None = None,
+        **kw: Any) -> Any:
+    """A dataclass field documented by ``help_text`` (``metadata['help']``); ``low`` /
+    ``high``, when given, are the range a ROS parameter descriptor states
+    (``metadata['range']``). Other keywords go to :func:`dataclasses.field`."""
+    metadata: dict[str, Any] = {'help': help_text}
+    if low is not None or high is not None:
+        metadata['range'] = (low, high)
+    return field(metadata=metadata, **kw)
+
+
+def is_int(value: object) -> bool:
+    """An integer, numpy's included, not a bool (16.0 tilings would give float indices)."""
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
+
+
+def is_real(value: object) -> bool:
+    """A real number, numpy's included, not a bool."""
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
+
+
+def require(ok: bool, name: str, value: object, expected: str, *, what: str = '') -> None:
+    """:class:`ConfigError` ``[what ]name = value is invalid: expected ...`` unless ``ok``."""
+    if not ok:
+        prefix = f'{what} ' if what else ''
+        msg = f'{prefix}{name} = {value!r} is invalid: expected {expected}'
+        raise ConfigError(msg)
