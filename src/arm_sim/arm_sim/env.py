@@ -95,19 +95,10 @@ from arm_sim.physics import (
 )
 from idrrl_common.domain import DomainSpec, check_actions, check_can_step, check_reset_mask
 from idrrl_common.errors import ConfigError, IdrrlError
+from idrrl_common.validation import check_int as _check_int
 
 DOMAIN_NAME = 'arm'
 DEFAULT_MAX_EPISODE_STEPS = 6000  # 60 s at 0.01 s per step
-
-
-def _check_int(name: str, value: object, low: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        msg = f'{name} must be an int, got {value!r} ({type(value).__name__})'
-        raise ConfigError(msg)
-    if value < low:
-        msg = f'{name} must be >= {low}, got {value}'
-        raise ConfigError(msg)
-    return int(value)
 
 
 def _check_ball_start(ball_start: object) -> str:

@@ -63,6 +63,7 @@ import numpy as np
 from arm_sim.physics import JOINT_NAMES
 from idrrl_common.domain import DomainSpec, check_actions, check_can_step, check_reset_mask
 from idrrl_common.errors import ConfigError, IdrrlError
+from idrrl_common.validation import check_int as _check_int
 
 DOMAIN_NAME = 'arm-code'
 DEFAULT_MAX_EPISODE_STEPS = 10_000  # 100 s at 0.01 s per step (RobotExperiments.cpp)
@@ -190,16 +191,6 @@ def code_arm_spec(max_episode_steps: int = DEFAULT_MAX_EPISODE_STEPS,
                       state_names=STATE_NAMES, n_actions=params.n_actions,
                       action_names=params.action_names, max_episode_steps=steps,
                       r_max=STEP_REWARD)
-
-
-def _check_int(name: str, value: object, low: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer):
-        msg = f'{name} must be an int, got {value!r} ({type(value).__name__})'
-        raise ConfigError(msg)
-    if value < low:
-        msg = f'{name} must be >= {low}, got {value}'
-        raise ConfigError(msg)
-    return int(value)
 
 
 def _accelerations_of(act: np.ndarray, params: CodeArmParams) -> np.ndarray:

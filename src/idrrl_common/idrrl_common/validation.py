@@ -41,3 +41,16 @@ def require(ok: bool, name: str, value: object, expected: str, *, what: str = ''
         prefix = f'{what} ' if what else ''
         msg = f'{prefix}{name} = {value!r} is invalid: expected {expected}'
         raise ConfigError(msg)
+
+
+def check_int(name: str, value: object, low: int, high: int | None = None) -> int:
+    """``value`` as an int if it is one (numpy's included, not a bool) within ``low..high``;
+    else :class:`ConfigError` naming ``name``, the value and what was expected."""
+    if not is_int(value):
+        msg = f'{name} must be an int, got {value!r} ({type(value).__name__})'
+        raise ConfigError(msg)
+    if value < low or (high is not None and value > high):  # type: ignore[operator]
+        expected = f'>= {low}' if high is None else f'in {low}..{high}'
+        msg = f'{name} must be {expected}, got {value}'
+        raise ConfigError(msg)
+    return int(value)  # type: ignore[call-overload]

@@ -87,6 +87,7 @@ from typing import Any
 
 import numpy as np
 
+from idrrl_common.validation import check_int as _check_int
 from idrrl_learner.domains.base import (
     DomainSpec,
     check_actions,
@@ -199,17 +200,6 @@ def sample_start(
         msg = f'start must be one of {START_MODES}, got {start!r}'
         raise ConfigError(msg)
     return pos, vel
-
-
-def _check_int(name: str, value: object, low: int, high: int | None = None) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        msg = f'{name} must be an int, got {value!r} ({type(value).__name__})'
-        raise ConfigError(msg)
-    if value < low or (high is not None and value > high):
-        expected = f'>= {low}' if high is None else f'in {low}..{high}'
-        msg = f'{name} must be {expected}, got {value}'
-        raise ConfigError(msg)
-    return int(value)
 
 
 def _check_start(start: object) -> str:

@@ -152,6 +152,7 @@ from typing import Any
 
 import numpy as np
 
+from idrrl_common.validation import check_int as _check_int
 from idrrl_learner.domains.base import (
     DomainSpec,
     check_actions,
@@ -179,17 +180,6 @@ CODE_ANGLE_BOUND = 3.2
 CODE_OMEGA_BOUND = 8.0
 CODE_START_ANGLE = 1.0
 CODE_MAX_EPISODE_STEPS = 1500
-
-
-def _check_int(name: str, value: object, low: int, high: int | None = None) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        msg = f'{name} must be an int, got {value!r} ({type(value).__name__})'
-        raise ConfigError(msg)
-    if value < low or (high is not None and value > high):
-        expected = f'>= {low}' if high is None else f'in {low}..{high}'
-        msg = f'{name} must be {expected}, got {value}'
-        raise ConfigError(msg)
-    return int(value)
 
 
 def _check_real(name: str, value: object, *, positive: bool = True,
