@@ -34,7 +34,7 @@ help:
 	@echo 'make experiment  setup + build, then idrrl-experiment main --quick (in-process MC3D)'
 	@echo 'make test   setup + build, then pytest over src/*/test and tests/'
 	@echo 'make bench  setup + build, then every bench/*.py'
-	@echo 'make lint   ruff check'
+	@echo 'make lint   ruff check and mypy (scripts/typecheck.sh)'
 	@echo 'make clean  remove ros2_ws/build, ros2_ws/install and ros2_ws/log'
 
 setup: $(STAMP)
@@ -54,18 +54,18 @@ build: setup
 	cd ros2_ws && COLCON_DEFAULTS_FILE="$$PWD/defaults.yaml" \
 		../$(WS_ENV) --venv-only colcon build $(COLCON_BUILD_ARGS)
 
-# The ROS graph on the embedded default parameters (src/idrrl_learner/config/bringup.yaml):
+# The ROS graph on the embedded default parameters (src/idrrl_bringup/config/bringup.yaml):
 # lockstep training, every episode recorded under bags/<run_id>/, learner output in runs/<run_id>/.
 run: build
-	$(WS_ENV) scripts/ros2-run.sh idrrl_learner idrrl-bringup --runs-root runs --bags-root bags
+	$(WS_ENV) scripts/ros2-run.sh idrrl_bringup idrrl-bringup --runs-root runs --bags-root bags
 
-# Training through the graph (src/idrrl_learner/config/train-arm.yaml): greedy evaluations every
+# Training through the graph (src/idrrl_bringup/config/train-arm.yaml): greedy evaluations every
 # 250 episodes in runs/<id>/evaluations.csv, the run ends when all 5 starts balance 60 s; then the
 # learning curve (runs/<id>/learning.png) and the final checkpoint's balance time per start.
 TRAIN_RUN_ID := train-$(shell date -u +%Y%m%dT%H%M%SZ)
 train: build
-	$(WS_ENV) scripts/ros2-run.sh idrrl_learner idrrl-train \
-		--params src/idrrl_learner/config/train-arm.yaml --runs-root runs --bags-root bags \
+	$(WS_ENV) scripts/ros2-run.sh idrrl_bringup idrrl-train \
+		--params src/idrrl_bringup/config/train-arm.yaml --runs-root runs --bags-root bags \
 		--run-id $(TRAIN_RUN_ID)
 
 RUN ?=
@@ -91,6 +91,7 @@ bench: build
 
 lint: setup
 	$(WS_ENV) --venv-only ruff check .
+	$(WS_ENV) --venv-only scripts/typecheck.sh
 
 clean:
 	rm -rf ros2_ws/build ros2_ws/install ros2_ws/log

@@ -54,12 +54,7 @@ import pytest  # noqa: E402
 def context():  # type: ignore[no-untyped-def]
     """A fresh rclpy Context, initialised for the test and shut down after it (rclpy is
     imported here, on use, so that tests without ROS do not need it)."""
-    import rclpy
-    from rclpy.context import Context
+    from idrrl_common.testing import rclpy_context
 
-    ctx = Context()
-    rclpy.init(context=ctx)
-    try:
+    with rclpy_context() as ctx:
         yield ctx
-    finally:
-        rclpy.try_shutdown(context=ctx)

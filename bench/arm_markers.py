@@ -2,7 +2,7 @@
 1, 5 and 10 steps (the simulator's ``markers_every_n_steps``; docs/visualization.md).
 
 Per config, three processes on loopback-only DDS in their own domain (``--domain-id``, default
-64): the recorder (``python -m arm_sim.recorder_node``, default parameters), the real
+64): the recorder (``python -m idrrl_bags.recorder_node``, default parameters), the real
 ``arm_sim`` node in lockstep (``start_subscribers`` 1: it begins once the recorder is matched;
 ``max_episode_steps`` 500, as bringup's demonstration) and the minimal responder of
 ``graph_lockstep.py`` (random actions: the ball falls within a few hundred steps). The
@@ -45,10 +45,10 @@ from typing import Any
 from mcap.reader import make_reader
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from graph_lockstep import Child, ros_environment  # noqa: E402 (a sibling bench script)
+from graph_lockstep import Child, ros_environment
 
-from arm_sim import interfaces  # noqa: E402
-from arm_sim.recording import read_run_index  # noqa: E402
+from idrrl_bags.run_index import read_run_index
+from idrrl_interfaces import arm as interfaces
 
 DEFAULT_DOMAIN_ID = 64
 EPISODE_STEPS = 500
@@ -115,7 +115,7 @@ def run_config(name: str, round_no: int, args: argparse.Namespace, env: dict[str
                work: Path) -> dict[str, Any]:
     run_id = f'{name}-{round_no}'
     recorder = Child(f'{run_id}-recorder', [
-        sys.executable, '-m', 'arm_sim.recorder_node', '--ros-args',
+        sys.executable, '-m', 'idrrl_bags.recorder_node', '--ros-args',
         '-p', f'bags_root:={work / "bags"}', '-p', f'run_id:={run_id}'], env, work)
     sim_cmd = [sys.executable, '-m', 'arm_sim.node', '--ros-args']
     for key, value in {'mode': 'lockstep', 'seed': round_no, 'start_subscribers': 1,

@@ -34,9 +34,9 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 
-from arm_sim import interfaces
 from arm_sim.physics import USED_JOINTS
-from idrrl_learner.annotations import (
+from idrrl_interfaces import arm as interfaces
+from idrrl_interfaces.annotations import (
     ANNOTATION_TOPIC,
     Annotation,
     AnnotationSet,
@@ -52,7 +52,7 @@ PERIOD_S = 0.01
 def record_run(out: Path) -> tuple[Path, str]:
     from ament_index_python.packages import get_package_prefix
 
-    exe = Path(get_package_prefix('idrrl_learner')) / 'lib' / 'idrrl_learner' / 'idrrl-bringup'
+    exe = Path(get_package_prefix('idrrl_bringup')) / 'lib' / 'idrrl_bringup' / 'idrrl-bringup'
     params = out / 'params.yaml'
     params.write_text(
         'arm_sim:\n  ros__parameters:\n    mode: lockstep\n    seed: 0\n'

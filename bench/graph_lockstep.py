@@ -3,7 +3,7 @@
 One step is one round trip on the graph: the simulator publishes a state, the other side
 receives it and answers with a command, the simulator receives the command and publishes the
 next state. Measured, in one run on this machine and with the contract's QoS
-(:mod:`arm_sim.interfaces`: states and commands reliable, volatile, KEEP_ALL):
+(:mod:`idrrl_interfaces.arm`: states and commands reliable, volatile, KEEP_ALL):
 
 * ``raw_pingpong`` (2 processes): bare rclpy nodes on the stock ``SingleThreadedExecutor``.
   State side: ONE UInt8MultiArray as large as a serialized JointState + Odometry +
@@ -85,10 +85,10 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, UInt8MultiArray
 
-from arm_sim import interfaces
 from arm_sim.physics import JOINT_NAMES, N_ACTIONS
-from arm_sim.runtime import make_executor, publish_reliably
 from arm_sim.sim_core import action_to_command
+from idrrl_common.runtime import make_executor, publish_reliably
+from idrrl_interfaces import arm as interfaces
 
 DEFAULT_DOMAIN_ID = 61
 DISCOVERY_ENV = 'ROS_AUTOMATIC_DISCOVERY_RANGE'
@@ -301,7 +301,7 @@ class Responder(Node):
 def spin_meter(executor: Any, meter: Meter) -> str | None:
     """Spin until the window has ended; an error text if no state came in time.
 
-    As ``arm_sim.runtime.spin_node``: spin_until_future_complete with a timeout (the only way
+    As ``idrrl_common.runtime.spin_node``: spin_until_future_complete with a timeout (the only way
     the EventsExecutor of this rclpy returns), then the window's end is checked.
     """
     t0 = time.monotonic()
@@ -384,7 +384,7 @@ def raw_state_message(state_bytes: int) -> Any:
 
 def role_raw_server(variant: str, state_bytes: int, executor_kind: str) -> int:
     """The state side of the raw loops: publish a state per command, nothing else."""
-    from arm_sim.runtime import spin_node
+    from idrrl_common.runtime import spin_node
 
     rclpy.init()
     node = Node('bench_raw_server')
@@ -504,7 +504,7 @@ def role_inproc(args: argparse.Namespace) -> int:
 
 def role_learner(args: argparse.Namespace) -> int:
     """The real ``LearnerNode`` with the shipped bringup.yaml learner section, metered."""
-    from idrrl_learner.bringup import default_params_path
+    from idrrl_bringup.params_check import default_params_path
     from idrrl_learner.node import LearnerNode
 
     meter = Meter(args.warmup_s, args.measure_s, args.peer_pid)
@@ -541,7 +541,7 @@ class Child:
     def __init__(self, name: str, cmd: list[str], env: dict[str, str], log_dir: Path) -> None:
         self.name = name
         self.log_path = log_dir / f'{name}.log'
-        self._log = open(self.log_path, 'w')  # noqa: SIM115 (closed in stop/wait)
+        self._log = open(self.log_path, 'w')
         self.proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=self._log,
                                      text=True, start_new_session=True)
 
@@ -572,7 +572,7 @@ class Child:
 
     def read_line(self, prefix: str, timeout_s: float) -> str | None:
         """Read stdout up to a line starting with ``prefix`` (None on EOF or timeout)."""
-        assert self.proc.stdout is not None  # noqa: S101
+        assert self.proc.stdout is not None
         sel = selectors.DefaultSelector()
         sel.register(self.proc.stdout, selectors.EVENT_READ)
         deadline = time.monotonic() + timeout_s

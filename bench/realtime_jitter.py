@@ -57,13 +57,13 @@ from rclpy.task import Future
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from arm_sim import interfaces
 from arm_sim.node import ArmSimNode
 from arm_sim.physics import N_ACTIONS
 from arm_sim.sim_core import action_to_command
+from idrrl_interfaces import arm as interfaces
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from graph_lockstep import Child, ros_environment  # noqa: E402 (a sibling bench script)
+from graph_lockstep import Child, ros_environment
 
 DEFAULT_DOMAIN_ID = 62
 PERIOD_NS = 10_000_000
@@ -94,12 +94,12 @@ class TimedSim(ArmSimNode):
         super()._publish_state()
         t1 = time.monotonic_ns()
         snap = self.filled  # the state just published
-        assert snap is not None  # noqa: S101
+        assert snap is not None
         self.publish_ns.append((t0, t1, snap.stamp_ns, snap.status))
 
 
 def role_sim(args: argparse.Namespace) -> int:
-    from arm_sim.runtime import spin_node
+    from idrrl_common.runtime import spin_node
 
     rclpy.init()
     node = TimedSim(parameter_overrides=[Parameter('mode', value='realtime'),
@@ -171,7 +171,7 @@ def role_bare(args: argparse.Namespace) -> int:
     stop = node.create_timer(args.run_s, lambda: done.set_result(True),
                              clock=Clock(clock_type=ClockType.STEADY_TIME))
     try:
-        from arm_sim.runtime import spin_node
+        from idrrl_common.runtime import spin_node
 
         spin_node(node, args.executor, done)  # as the sim node is spun, on the same executor
         stop.cancel()

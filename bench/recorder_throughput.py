@@ -18,7 +18,7 @@ it), every bag in a temporary directory:
   written**, per topic (target 0). /clock is best effort by contract (it may legitimately drop
   under load): it is reported but not counted against the target. Also checked: every
   episode's bag holds exactly one command per step (``command_misplaced``: the episodes where
-  it does not; the attribution rule of :mod:`arm_sim.recording`).
+  it does not; the attribution rule of :mod:`idrrl_bags`).
 * ``graph_loaded``: the same while ``--load-procs`` (default 2: one per core) busy-loop
   processes compete for the CPU at the bench's own priority: the recorder falls behind, and
   its reliable publishers must wait for it instead of losing messages (KEEP_ALL).
@@ -74,21 +74,17 @@ from rclpy.qos import HistoryPolicy
 from rclpy.serialization import serialize_message
 from std_msgs.msg import Float64MultiArray, String
 
-from arm_sim import interfaces
 from arm_sim.node import EVENTS_ACK_WINDOW, ArmSimNode
-from arm_sim.recorder_node import RecorderNode
-from arm_sim.recording import (
-    EpisodeBagWriter,
-    FlushPolicy,
-    TopicInfo,
-    header_stamp_ns,
-    read_run_index,
-)
-from arm_sim.runtime import make_executor, publish_reliably
 from arm_sim.sim_core import EpisodeEvent
+from idrrl_bags.recorder_node import RecorderNode
+from idrrl_bags.run_index import read_run_index
+from idrrl_bags.writer import EpisodeBagWriter, FlushPolicy, TopicInfo
+from idrrl_common.runtime import make_executor, publish_reliably
+from idrrl_interfaces import arm as interfaces
+from idrrl_interfaces.cdr import header_stamp_ns
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from graph_lockstep import (  # noqa: E402 (a sibling bench script)
+from graph_lockstep import (
     Child,
     Meter,
     Responder,
@@ -256,7 +252,7 @@ def role_sim(args: argparse.Namespace) -> int:
     SHUTDOWN_ACK_TIMEOUT_S) until the recorder has acknowledged everything."""
     from rclpy.signals import SignalHandlerOptions
 
-    from arm_sim.runtime import StopSignals
+    from idrrl_common.runtime import StopSignals
 
     stop = StopSignals()
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
@@ -370,8 +366,8 @@ def role_recorder(args: argparse.Namespace) -> int:
     """The recorder as its main runs it: own signal handlers, the backlog taken at the stop."""
     from rclpy.signals import SignalHandlerOptions
 
-    from arm_sim.recorder_node import record_until
-    from arm_sim.runtime import StopSignals
+    from idrrl_bags.recorder_node import record_until
+    from idrrl_common.runtime import StopSignals
 
     stop = StopSignals()
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
@@ -379,7 +375,7 @@ def role_recorder(args: argparse.Namespace) -> int:
                                              Parameter('run_id', value=args.run_id)])
     trace_path = os.environ.get('BENCH_RECORDER_TRACE')
     if trace_path:  # diagnostics: every arrival the splitter gets (JSON lines, raw left out)
-        trace = open(f'{trace_path}.{args.run_id}.{os.getpid()}', 'w')  # noqa: SIM115
+        trace = open(f'{trace_path}.{args.run_id}.{os.getpid()}', 'w')
         push = node.splitter.push
 
         def traced(arrival: Any) -> Any:

@@ -64,7 +64,7 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from reel_open import FULL_MESSAGES, QUICK_MESSAGES, generate_bag  # noqa: E402
+from reel_open import FULL_MESSAGES, QUICK_MESSAGES, generate_bag
 
 RESULT_PREFIX = 'RESULT '
 TARGET_FRAME_MS = 16.0
@@ -235,7 +235,7 @@ def run(n_messages: int, frames: int, baseline_frames: int, work: Path,
     from PySide6.QtCore import QEventLoop, QTimer
     from PySide6.QtWidgets import QApplication
 
-    from arm_sim import interfaces as ifc
+    from idrrl_interfaces import arm as ifc
     from reel_annotator.main_window import MainWindow
     from reel_annotator.playback import SPEEDS
     from reel_annotator.timemap import ViewRange

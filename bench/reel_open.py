@@ -3,7 +3,7 @@
 One run, one generated bag (in a temporary directory, removed afterwards):
 
 1. :func:`generate_bag` writes an episode bag of ``--messages`` messages (default 1,000,000;
-   ``--quick`` 100,000) with the project's writer (:class:`arm_sim.recording.EpisodeBagWriter`,
+   ``--quick`` 100,000) with the project's writer (:class:`idrrl_bags.writer.EpisodeBagWriter`,
    default chunking: a chunk per 200 messages / 256 KiB / 0.5 s of bag time, as the recorder
    writes; fsync off, it is a temp file). The stream is the graph's at 100 Hz, per step: the
    command, ``/clock``, ``/joint_states`` (6 joints), ``/ball/odom``, ``/reward``, plus
@@ -41,15 +41,10 @@ from typing import Any
 
 import numpy as np
 
-from arm_sim import interfaces as ifc
 from arm_sim.physics import JOINT_NAMES
-from arm_sim.recording import (
-    BagInfo,
-    EpisodeBagWriter,
-    FlushPolicy,
-    TopicInfo,
-    default_typestore,
-)
+from idrrl_bags.writer import BagInfo, EpisodeBagWriter, FlushPolicy, TopicInfo
+from idrrl_interfaces import arm as ifc
+from idrrl_interfaces.cdr import default_typestore
 
 RESULT_PREFIX = 'RESULT '
 FULL_MESSAGES = 1_000_000

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Personal preference on the arm, through the running graph (issue 6, section 3b).
+r"""Personal preference on the arm, through the running graph (issue 6, section 3b).
 
 A user prefers the ball kept out of one strip of the plate (ball y < REGION_Y m). Per seed:
 
@@ -59,7 +59,7 @@ ALGO_NAMES = {'idrrl': 'IDRRL', 'q': 'Q-learning'}
 def _bringup() -> Path:
     from ament_index_python.packages import get_package_prefix
 
-    return Path(get_package_prefix('idrrl_learner')) / 'lib' / 'idrrl_learner' / 'idrrl-bringup'
+    return Path(get_package_prefix('idrrl_bringup')) / 'lib' / 'idrrl_bringup' / 'idrrl-bringup'
 
 
 def _params(out: Path, name: str, seed: int, steps: int, learner: dict[str, Any]) -> Path:
@@ -108,7 +108,7 @@ def stretches(mask: np.ndarray) -> list[tuple[int, int]]:
 
 def complete_episodes(bags: Path, run: str) -> list[int]:
     """Numbers of the complete recorded episodes of a run, in order."""
-    from arm_sim.recording import RunIndex
+    from idrrl_bags.run_index import RunIndex
 
     return [r.number for r in RunIndex.load(bags / run).episodes if not r.partial]
 

@@ -92,7 +92,7 @@ class RepeatArmVectorEnv:
         return self._state.copy(), reward, fell, truncated
 
 
-def _demo_sets(exp, settings, cache):  # noqa: ANN001, ANN202
+def _demo_sets(exp, settings, cache):
     from idrrl_learner.experiments.demos import make_demonstration_sets
     from idrrl_learner.experiments.execute import demo_seeds
     seeds = demo_seeds(settings, max(1, min(settings.runs, settings.demo_sets)))
@@ -100,7 +100,7 @@ def _demo_sets(exp, settings, cache):  # noqa: ANN001, ANN202
                                           cache_dir=cache)
 
 
-def demo_box(exp, settings, cache, margin):  # noqa: ANN001, ANN202
+def demo_box(exp, settings, cache, margin):
     """Per state variable, the 1-99% range of all demonstration states +- margin * range."""
     _, sets = _demo_sets(exp, settings, cache)
     states = np.concatenate([d.states for d in sets])
@@ -109,7 +109,7 @@ def demo_box(exp, settings, cache, margin):  # noqa: ANN001, ANN202
     return lo - margin * span, hi + margin * span
 
 
-def _refit(exp, settings, cache, margin):  # noqa: ANN001, ANN202
+def _refit(exp, settings, cache, margin):
     from idrrl_learner.reducers import make_reducer
     seeds, sets = _demo_sets(exp, settings, cache)
     fitted = [make_reducer('pca', bounds_margin=margin).fit(d.states) for d in sets]
@@ -215,7 +215,7 @@ def main() -> int:
     samples: list[np.ndarray] = []
     counter = [0]
 
-    def observe(next_obs, rewards, terminated, truncated, obs):  # noqa: ANN001, ANN202
+    def observe(next_obs, rewards, terminated, truncated, obs):
         counter[0] += 1
         if counter[0] % 7 == 0:
             samples.append(obs.copy())

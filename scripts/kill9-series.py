@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""kill -9 series: what a crash of the recorder, the learner or the reel (while it autosaves)
+r"""kill -9 series: what a crash of the recorder, the learner or the reel (while it autosaves)
 leaves on disk, over many seeded trials (docs/reliability.md).
 
 Per trial, at a time drawn from the trial's seed:
@@ -60,7 +60,7 @@ def _pids(pattern: str) -> list[int]:
 
 
 def _bringup(out: Path, run_id: str, extra_params: Path | None, bags: Path) -> subprocess.Popen:
-    cmd = [_exe('idrrl_learner', 'idrrl-bringup'), '--run-id', run_id,
+    cmd = [_exe('idrrl_bringup', 'idrrl-bringup'), '--run-id', run_id,
            '--runs-root', str(out / 'runs'), '--bags-root', str(bags),
            '--episodes', str(EPISODES)]
     if extra_params is not None:
@@ -122,7 +122,7 @@ def _readable(bag: Path) -> tuple[bool, int, str]:
         files = sorted(bag.glob('*.mcap'))
         with files[0].open('rb') as fh:
             m = sum(1 for _ in make_reader(fh).iter_messages())
-    except Exception as err:  # noqa: BLE001 (any reader failure counts as unreadable)
+    except Exception as err:
         return False, 0, f'{type(err).__name__}: {err}'[:200]
     if m != n:
         return False, n, f'rosbags read {n} messages, mcap {m}'
@@ -133,7 +133,7 @@ def trial_recorder(out: Path, k: int, rng: random.Random) -> dict[str, Any]:
     run_id = f'k9rec-{k}'
     bags = out / 'bags'
     proc = _bringup(out, run_id, None, bags)
-    kill = _kill_when(f"lib/arm_sim/recorder .*run_id:='{run_id}'", rng.uniform(0.0, 4.0),
+    kill = _kill_when(f"lib/idrrl_bags/recorder .*run_id:='{run_id}'", rng.uniform(0.0, 4.0),
                       proc, bags / run_id)
     code, text = _finish(proc)
     rec: dict[str, Any] = {'trial': k, **kill, 'bringup_exit': code}
@@ -147,7 +147,7 @@ def trial_recorder(out: Path, k: int, rng: random.Random) -> dict[str, Any]:
             rec['readable'] += 1
             continue
         rec['truncated'] += 1
-        res = subprocess.run([_exe('arm_sim', 'idrrl-bag'), 'recover', str(ep), '--min-age',
+        res = subprocess.run([_exe('idrrl_bags', 'idrrl-bag'), 'recover', str(ep), '--min-age',
                               '0'], capture_output=True, text=True, check=False)
         ok, n, why = _readable(ep)
         if ok:
@@ -163,7 +163,7 @@ def _learner_resume_params(out: Path, run_id: str) -> Path:
     import yaml
     from ament_index_python.packages import get_package_share_directory
 
-    base = Path(get_package_share_directory('idrrl_learner')) / 'config' / 'bringup.yaml'
+    base = Path(get_package_share_directory('idrrl_bringup')) / 'config' / 'bringup.yaml'
 
     doc = yaml.safe_load(base.read_text())
     doc['learner']['ros__parameters']['resume'] = True
@@ -186,7 +186,7 @@ def trial_learner(out: Path, k: int, rng: random.Random) -> dict[str, Any]:
     try:
         load_agent(ckpt)
         rec['checkpoint_loads'] = True
-    except Exception as err:  # noqa: BLE001
+    except Exception as err:
         rec['checkpoint_loads'] = ckpt.exists() is False and 'no checkpoint yet'
         rec['checkpoint_error'] = f'{type(err).__name__}: {err}'[:200]
     info = json.loads((run / 'learner.json').read_text()) if (run / 'learner.json').exists() \
@@ -253,7 +253,7 @@ while True:
 def trial_reel(out: Path, k: int, rng: random.Random, template: Path) -> dict[str, Any]:
     from filelock import FileLock, Timeout
 
-    from idrrl_learner.annotations import ANNOTATIONS_FILE, load_annotations, lock_path
+    from idrrl_interfaces.annotations import ANNOTATIONS_FILE, load_annotations, lock_path
 
     run_dir = Path(shutil.copytree(template, out / f'reel-{k}'))
     env = dict(os.environ, QT_QPA_PLATFORM='offscreen')
@@ -280,7 +280,7 @@ def trial_reel(out: Path, k: int, rng: random.Random, template: Path) -> dict[st
         aset = load_annotations(path)
         rec.update(file_loads=True, on_disk_revision=aset.revision, on_disk_count=len(aset))
         rec['lost_saved'] = max(0, last[1] - len(aset))
-    except Exception as err:  # noqa: BLE001
+    except Exception as err:
         rec.update(file_loads=False, error=f'{type(err).__name__}: {err}'[:200])
     try:
         with FileLock(lock_path(path), thread_local=False).acquire(timeout=2.0):
@@ -330,7 +330,7 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=False)
     template = None
     if args.target == 'reel':
-        from reel_annotator.sample_run import record_arm_run
+        from arm_sim.sample_run import record_arm_run
         template = record_arm_run(out / 'template', 'run', episodes=2, max_episode_steps=250,
                                   seed=3)
     records = []

@@ -19,13 +19,13 @@ work="$(mktemp -d "${TMPDIR:-/tmp}/make-fixtures.XXXXXX")"
 trap 'rm -rf "$work"' EXIT
 
 cd "$repo"
-scripts/ws-env.sh scripts/ros2-run.sh idrrl_learner idrrl-bringup \
+scripts/ws-env.sh scripts/ros2-run.sh idrrl_bringup idrrl-bringup \
   --params "$fixture/bringup.yaml" --run-id "$run_id" \
   --runs-root "$work/runs" --bags-root "$work/bags" --episodes 3
 
 # The offline regression must pass on what was just recorded before it replaces the fixture.
-PYTHONPATH="$repo/src/idrrl_common:$repo/src/idrrl_learner:$repo/src/arm_sim" \
-  "$repo/.venv/bin/python" -m idrrl_learner.offline "$work/runs/$run_id" "$work/bags/$run_id"
+PYTHONPATH="$repo/src/idrrl_common:$repo/src/idrrl_interfaces:$repo/src/idrrl_bags:$repo/src/arm_sim:$repo/src/idrrl_learner:$repo/src/idrrl_bringup" \
+  "$repo/.venv/bin/python" -m idrrl_bringup.offline "$work/runs/$run_id" "$work/bags/$run_id"
 
 rm -rf "$fixture/runs" "$fixture/bags"
 mkdir -p "$fixture/runs" "$fixture/bags"

@@ -3,7 +3,7 @@
 
 Records a short run of arm episodes in-process (the simulator's core driven by a noisy
 balancing controller, written by the recorder's own pipeline: see
-``reel_annotator.sample_run``), or uses ``--run DIR`` (copied to a temporary directory first,
+``arm_sim.sample_run``), or uses ``--run DIR`` (copied to a temporary directory first,
 so its annotation file is never touched), opens it offscreen, adds a few annotations (a
 coarse -1 over the fall, a +1 over good balancing, a fine -0.1 on a 50 ms wobble), selects a
 range, puts the playhead mid-episode and saves ``window.grab()``.
@@ -45,8 +45,8 @@ def main(argv: list[str] | None = None) -> int:
     from PySide6.QtCore import QEventLoop, QTimer
     from PySide6.QtWidgets import QApplication
 
+    from arm_sim.sample_run import record_arm_run
     from reel_annotator.main_window import MainWindow
-    from reel_annotator.sample_run import record_arm_run
     from reel_annotator.timemap import ViewRange
 
     width, height = (int(v) for v in args.size.lower().split('x'))

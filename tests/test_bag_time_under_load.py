@@ -86,11 +86,11 @@ def _domain_id() -> str:
 
 def _bringup() -> Path:
     try:
-        prefix = Path(get_package_prefix('idrrl_learner'))
+        prefix = Path(get_package_prefix('idrrl_bringup'))
     except (PackageNotFoundError, ValueError, KeyError) as err:
-        pytest.fail(f'idrrl_learner is not in the ament index ({err}): make build, then run the '
+        pytest.fail(f'idrrl_bringup is not in the ament index ({err}): make build, then run the '
                     'tests inside scripts/ws-env.sh (make test does both)')
-    return prefix / 'lib' / 'idrrl_learner' / 'idrrl-bringup'
+    return prefix / 'lib' / 'idrrl_bringup' / 'idrrl-bringup'
 
 
 def _stamp(raw: bytes) -> int:
@@ -119,7 +119,7 @@ def _read(bag: Path) -> list[tuple[str, int, bytes]]:
 @pytest.fixture(scope='module')
 def loaded_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
     tmp = tmp_path_factory.mktemp('load')
-    default = Path(get_package_share_directory('idrrl_learner')) / 'config' / 'bringup.yaml'
+    default = Path(get_package_share_directory('idrrl_bringup')) / 'config' / 'bringup.yaml'
     doc = yaml.safe_load(default.read_text(encoding='utf-8'))
     doc['arm_sim']['ros__parameters']['max_episode_steps'] = MAX_EPISODE_STEPS
     params = tmp / 'params.yaml'

@@ -73,11 +73,11 @@ def test_a_mistyped_option_is_one_line_pointing_to_help(exe: str) -> None:
 
 
 def test_the_ros2_front_end_runs_and_maps_what_it_says() -> None:
-    out = _shell('command -v ros2 && ros2 pkg executables arm_sim && '
+    out = _shell('command -v ros2 && ros2 pkg executables idrrl_bags && '
                  'ros2 run idrrl_learner idrrl-experiment --list')
     assert out.returncode == 0, out.stderr[-1500:]
     assert out.stdout.startswith(str(REPO / 'scripts' / 'bin' / 'ros2'))
-    assert 'arm_sim idrrl-bag' in out.stdout and 'fig4.10' in out.stdout
+    assert 'idrrl_bags idrrl-bag' in out.stdout and 'fig4.10' in out.stdout
     bad = _shell('ros2 launch idrrl_learner x.launch.py')
     assert bad.returncode == 2 and "'ros2 launch' is not provided here" in bad.stderr
     missing = _shell('ros2 run arm_sim nope')

@@ -12,13 +12,13 @@ from typing import Any
 import pytest
 
 pytest.importorskip('rclpy')
-import rclpy  # noqa: E402
+import rclpy
 
-from idrrl_common.dds import DISCOVERY_ENV, default_to_localhost  # noqa: E402
+from idrrl_common.dds import DISCOVERY_ENV, default_to_localhost
 
 BAGS = Path(__file__).resolve().parent / 'fixtures' / 'arm_run' / 'bags' / 'fixture'
-MAINS = [('arm_sim.node', []), ('arm_sim.recorder_node', []), ('idrrl_learner.node', []),
-         ('arm_sim.replay_node', [str(BAGS), '--disable-keyboard-controls'])]
+MAINS = [('arm_sim.node', []), ('idrrl_bags.recorder_node', []), ('idrrl_learner.node', []),
+         ('idrrl_bags.replay_node', [str(BAGS), '--disable-keyboard-controls'])]
 
 
 class _AtInit(BaseException):  # not an Exception: a main's error handling must not catch it

@@ -18,11 +18,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 import rclpy
-from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 
-from idrrl_learner.annotations import (
+from idrrl_common.testing import rclpy_context
+from idrrl_interfaces.annotations import (
     ANNOTATION_TOPIC,
     Annotation,
     AnnotationSet,
@@ -56,9 +56,7 @@ def test_direct_q_lowers_the_values_of_exactly_the_annotated_states(
     annotated = episode.states[20:41]
     elsewhere = episode.states[70:75]
 
-    context = Context()
-    rclpy.init(context=context)
-    try:
+    with rclpy_context() as context:
         node = LearnerNode(context=context, parameter_overrides=[
             Parameter('algo', value='q'), Parameter('q.tiles.memory_size', value=4096),
             Parameter('q.tiles.n_tilings', value=8), Parameter('q.traces', value=traces),
@@ -85,7 +83,7 @@ def test_direct_q_lowers_the_values_of_exactly_the_annotated_states(
             executor.spin_once(timeout_sec=0.05)
             learner = node.learner
             assert learner is not None
-            node._install_feedback(learner)  # noqa: SLF001 (what the control step calls)
+            node._install_feedback(learner)
         assert node.feedback_installed is not None
         assert node.feedback_installed.samples == len(annotated)
         # Installing it was the update: compare with a learner that never got it.
@@ -102,9 +100,7 @@ def test_direct_q_lowers_the_values_of_exactly_the_annotated_states(
         until = time.monotonic() + 1.0
         while time.monotonic() < until:
             executor.spin_once(timeout_sec=0.05)
-            node._install_feedback(node.learner)  # noqa: SLF001
+            node._install_feedback(node.learner)
         np.testing.assert_array_equal(_q(node, annotated), after)
         node.destroy_node()
         sender.destroy_node()
-    finally:
-        rclpy.try_shutdown(context=context)

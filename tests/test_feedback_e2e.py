@@ -40,12 +40,12 @@ from ament_index_python.packages import PackageNotFoundError, get_package_prefix
 
 pytest.importorskip('pytestqt')
 
-from arm_sim.env import arm_spec  # noqa: E402
-from arm_sim.recording import RunIndex  # noqa: E402
-from idrrl_learner.annotations import ANNOTATIONS_FILE, load_annotations  # noqa: E402
-from idrrl_learner.feedback import FeedbackConfig, HumanFeedback  # noqa: E402
-from idrrl_learner.feedback_bags import ArmDecoder, BagEpisodeSource  # noqa: E402
-from idrrl_learner.online import read_episodes  # noqa: E402
+from arm_sim.env import arm_spec
+from idrrl_bags.run_index import RunIndex
+from idrrl_interfaces.annotations import ANNOTATIONS_FILE, load_annotations
+from idrrl_learner.feedback import FeedbackConfig, HumanFeedback
+from idrrl_learner.feedback_bags import ArmDecoder, BagEpisodeSource
+from idrrl_learner.online import read_episodes
 
 EPISODES = 3
 MAX_EPISODE_STEPS = 300
@@ -70,11 +70,11 @@ def _env() -> dict[str, str]:
 
 def _bringup() -> Path:
     try:
-        prefix = Path(get_package_prefix('idrrl_learner'))
+        prefix = Path(get_package_prefix('idrrl_bringup'))
     except (PackageNotFoundError, ValueError, KeyError) as err:
-        pytest.fail(f'idrrl_learner is not in the ament index ({err}): make build, then run the '
+        pytest.fail(f'idrrl_bringup is not in the ament index ({err}): make build, then run the '
                     'tests inside scripts/ws-env.sh')
-    return prefix / 'lib' / 'idrrl_learner' / 'idrrl-bringup'
+    return prefix / 'lib' / 'idrrl_bringup' / 'idrrl-bringup'
 
 
 def _params(tmp: Path, name: str, learner: dict[str, Any]) -> Path:

@@ -73,11 +73,11 @@ def _domain_id() -> str:
 
 def _bringup() -> Path:
     try:
-        prefix = Path(get_package_prefix('idrrl_learner'))
+        prefix = Path(get_package_prefix('idrrl_bringup'))
     except (PackageNotFoundError, ValueError, KeyError) as err:
-        pytest.fail(f'idrrl_learner is not in the ament index ({err}): make build, then run the '
+        pytest.fail(f'idrrl_bringup is not in the ament index ({err}): make build, then run the '
                     'tests inside scripts/ws-env.sh (make test does both)')
-    path = prefix / 'lib' / 'idrrl_learner' / 'idrrl-bringup'
+    path = prefix / 'lib' / 'idrrl_bringup' / 'idrrl-bringup'
     assert path.is_file(), f'{path} is missing: make build after adding the console script'
     return path
 
@@ -91,7 +91,7 @@ def _env() -> dict[str, str]:
 
 def _params(tmp: Path, **arm_sim: Any) -> Path:
     """The installed default config with ``arm_sim`` parameters changed."""
-    default = Path(get_package_share_directory('idrrl_learner')) / 'config' / 'bringup.yaml'
+    default = Path(get_package_share_directory('idrrl_bringup')) / 'config' / 'bringup.yaml'
     doc = yaml.safe_load(default.read_text(encoding='utf-8'))
     doc['arm_sim']['ros__parameters'].update(arm_sim)
     path = tmp / 'params.yaml'
@@ -232,12 +232,15 @@ def test_bringup_exits_0_and_reports_the_run(run: Run) -> None:
         or 'bags:           bags/e2e  (4 episode bag(s), 4 in index.json)' in run.out, run.out
     assert 'ros2 run reel_annotator reel bags/e2e' in run.out
     assert 'idrrl-bringup: error' not in run.err, run.describe()
+    # Every node reported its readiness on its notification pipe (idrrl_common.readiness):
+    # bringup waited for no state in vain.
+    assert 'did not report' not in run.err, run.describe()
 
 
 def test_the_graph_learns_exactly_what_the_in_process_learner_learns(run: Run) -> None:
     # Same config and seed against the in-process ArmBalanceEnv: in lockstep the transport
     # must change nothing (a lost, duplicated or reordered state would change a return).
-    from idrrl_learner.experiments.graph_check import compare
+    from idrrl_bringup.graph_check import compare
 
     assert run.code == 0, run.describe()
     result = compare(run.run_dir, run.params)

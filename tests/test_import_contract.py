@@ -23,10 +23,10 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-PACKAGES = ('arm_sim', 'idrrl_common', 'idrrl_learner', 'reel_annotator')
+PACKAGES = tuple(sorted(p.name for p in (REPO / 'src').iterdir() if (p / 'package.xml').is_file()))
 NEVER_AT_IMPORT = ('torch', 'matplotlib')
 ROS_MODULES = frozenset({
-    'arm_sim.node', 'arm_sim.recorder_node', 'arm_sim.replay_node', 'arm_sim.runtime',
+    'arm_sim.node', 'idrrl_bags.recorder_node', 'idrrl_bags.replay_node', 'idrrl_common.runtime',
     'idrrl_common.spin', 'idrrl_learner.node', 'idrrl_learner.spin',
 })
 QT = ('PySide6', 'pyqtgraph')

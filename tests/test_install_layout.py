@@ -130,7 +130,8 @@ def _describe(result: subprocess.CompletedProcess[str]) -> str:
 
 
 def test_every_package_is_found() -> None:
-    assert set(PACKAGES) == {'idrrl_common', 'idrrl_learner', 'arm_sim', 'reel_annotator'}
+    assert set(PACKAGES) == {'idrrl_common', 'idrrl_learner', 'arm_sim', 'reel_annotator',
+                             'idrrl_bringup', 'idrrl_bags', 'idrrl_interfaces'}
 
 
 @pytest.mark.parametrize('package', sorted(PACKAGES))

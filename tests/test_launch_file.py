@@ -1,9 +1,9 @@
-"""The launch file for apt installs (src/idrrl_learner/launch/bringup.launch.py).
+"""The launch file for apt installs (src/idrrl_bringup/launch/bringup.launch.py).
 
 Where ``launch`` and ``launch_ros`` are importable (an apt install) the launch description is
 built and its three nodes checked. Everywhere (the PyPI wheels have no launch), the file is
 read statically: it is installed, names executables the workspace installs, and sets only
-parameters its nodes declare (idrrl_learner.bringup.declared_parameters), so it cannot drift
+parameters its nodes declare (idrrl_bringup.params_check.declared_parameters), so it cannot drift
 from the nodes while nobody here can run it.
 """
 
@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-LAUNCH = Path(__file__).resolve().parents[1] / 'src' / 'idrrl_learner' / 'launch' / \
+LAUNCH = Path(__file__).resolve().parents[1] / 'src' / 'idrrl_bringup' / 'launch' / \
     'bringup.launch.py'
 
 
@@ -53,13 +53,13 @@ def test_it_starts_the_three_nodes_the_workspace_installs() -> None:
     assert [n[2] for n in nodes] == ['arm_sim', 'learner', 'recorder']
     for package, exe, _ in nodes:
         assert (Path(get_package_prefix(package)) / 'lib' / package / exe).is_file()
-    share = Path(get_package_share_directory('idrrl_learner'))
+    share = Path(get_package_share_directory('idrrl_bringup'))
     assert (share / 'launch' / 'bringup.launch.py').is_file()
     assert (share / 'config' / 'bringup.yaml').is_file()
 
 
 def test_it_sets_only_parameters_the_nodes_declare() -> None:
-    from idrrl_learner.bringup import declared_parameters
+    from idrrl_bringup.params_check import declared_parameters
 
     declared = declared_parameters()
     keys = _override_keys()

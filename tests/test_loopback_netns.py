@@ -71,11 +71,11 @@ def _capture(argv: list[str], discovery: str | None) -> dict:
 def _nodes() -> dict[str, list[str]]:
     return {
         'arm_sim': [str(_executable('arm_sim', 'arm_sim'))],
-        'recorder': [str(_executable('arm_sim', 'recorder')), '--ros-args', '-p',
+        'recorder': [str(_executable('idrrl_bags', 'recorder')), '--ros-args', '-p',
                      'bags_root:=/tmp/idrrl-netns-bags'],
         'learner': [str(_executable('idrrl_learner', 'learner')), '--ros-args', '-p',
                     'runs_root:=/tmp/idrrl-netns-runs'],
-        'idrrl-replay': [str(_executable('arm_sim', 'idrrl-replay')), str(FIXTURE_BAGS),
+        'idrrl-replay': [str(_executable('idrrl_bags', 'idrrl-replay')), str(FIXTURE_BAGS),
                          '--disable-keyboard-controls'],
     }
 

@@ -11,23 +11,25 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from arm_sim import interfaces as ifc
-from arm_sim.recording import EpisodeBagWriter, contract_topic_info, default_typestore, salvage
-from idrrl_learner import offline
-from idrrl_learner.checkpoint import load_agent
-from idrrl_learner.config import QLearningConfig, TileCodingConfig
-from idrrl_learner.domains import Env, make_env
-from idrrl_learner.errors import CheckpointError, ConfigError, IdrrlError, StateError
-from idrrl_learner.offline import (
+from idrrl_bags.salvage import salvage
+from idrrl_bags.writer import EpisodeBagWriter, contract_topic_info
+from idrrl_bringup import offline
+from idrrl_bringup.offline import (
     EpisodeCheck,
     Mismatch,
     OfflineError,
     check_episode,
     check_run,
-    command_action,
     read_recorded_episode,
     replay_episode,
 )
+from idrrl_common.testing import rclpy_context
+from idrrl_interfaces import arm as ifc
+from idrrl_interfaces.cdr import default_typestore
+from idrrl_learner.checkpoint import load_agent
+from idrrl_learner.config import QLearningConfig, TileCodingConfig
+from idrrl_learner.domains import Env, make_env
+from idrrl_learner.errors import CheckpointError, ConfigError, IdrrlError, StateError
 from idrrl_learner.online import OnlineConfig, OnlineLearner, RunDirectory, keep_limit
 
 FIXTURE = Path(__file__).resolve().parent / 'fixtures' / 'arm_run'
@@ -169,13 +171,18 @@ def test_cli_exit_status_and_report(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert "kept no checkpoint from before episode 1" in capsys.readouterr().err
 
 
+# A recorded command is read by the simulator's rule (one rule for every reader of a bag):
+# 0.25 on one entry is no action of a 0.5 rad/s^2 task (the offline check used to read it as
+# one; the simulator drops it), and neither are two entries, NaN or a wrong length.
 @pytest.mark.parametrize(('data', 'action'), [
     ([0.5, 0, 0, 0], 0), ([-0.5, 0, 0, 0], 1), ([0, 0.5, 0, 0], 2), ([0, 0, 0, -0.5], 7),
-    ([0, 0, 0.25, 0], 4), ([0, 0, 0, 0], None), ([0.5, 0.5, 0, 0], None),
-    ([float('nan'), 0, 0, 0], None), ([0.5, 0, 0], None),
+    ([0, 0, 0.25, 0], None), ([0, 0, 0, 0], None), ([0.5, 0.5, 0, 0], None),
+    ([float('nan'), 0, 0, 0], None), ([0.5, 0, 0], None), ([0, 0.5 + 1e-12, 0, 0], 2),
 ])
 def test_command_action(data: list[float], action: int | None) -> None:
-    assert command_action(data) == action
+    from idrrl_learner.arm_tasks import arm_task
+
+    assert arm_task('text').action_of_command(data) == action
 
 
 def test_unusable_bags_are_offline_errors(tmp_path: Path) -> None:
@@ -307,8 +314,6 @@ def test_replace_action_is_what_the_next_update_learns(env: Env) -> None:
 
 
 def test_the_learner_node_passes_keep_checkpoints_on(tmp_path: Path) -> None:
-    import rclpy
-    from rclpy.context import Context
     from rclpy.parameter import Parameter
 
     from idrrl_learner.node import LearnerNode
@@ -319,17 +324,13 @@ def test_the_learner_node_passes_keep_checkpoints_on(tmp_path: Path) -> None:
                 Parameter('q.tiles.memory_size', value=256),
                 Parameter('q.tiles.n_tilings', value=4)]
 
-    ctx = Context()
-    rclpy.init(context=ctx)
-    try:
+    with rclpy_context() as ctx:
         node = LearnerNode(context=ctx, parameter_overrides=params('kept', 'all'))
         node.destroy_node()
         # The run is checkpointed at once: the untrained start is "before episode 0".
         assert sorted(RunDirectory.of(tmp_path, 'kept').kept_checkpoints()) == [0]
         with pytest.raises(ConfigError, match="keep_checkpoints = 'often' is invalid"):
             LearnerNode(context=ctx, parameter_overrides=params('bad', 'often'))
-    finally:
-        rclpy.try_shutdown(context=ctx)
 
 
 @pytest.mark.parametrize(('data', 'action'), [
@@ -339,16 +340,16 @@ def test_the_learner_node_passes_keep_checkpoints_on(tmp_path: Path) -> None:
 def test_command_action_of_the_code_task(data: list[float], action: int | None) -> None:
     from idrrl_learner.arm_tasks import arm_task
 
-    assert command_action(data, arm_task('code')) == action
-    assert command_action([0] * 5, arm_task('code', noop=False)) is None
+    assert arm_task('code').action_of_command(data) == action
+    assert arm_task('code', noop=False).action_of_command([0] * 5) is None
 
 
 def test_a_code_task_bag_is_read_as_the_codes_state(tmp_path: Path) -> None:
     """The recorder's domain tag picks the task: 9 variables and the 11 actions' commands."""
-    reel = pytest.importorskip('reel_annotator.sample_run')
+    from arm_sim.sample_run import record_arm_run
     from arm_sim.task_code import CodeArmEnv
 
-    run = reel.record_arm_run(tmp_path, 'c', episodes=1, max_episode_steps=60, task='code')
+    run = record_arm_run(tmp_path, 'c', episodes=1, max_episode_steps=60, task='code')
     bag = sorted(p for p in run.iterdir() if p.is_dir())[0]
     assert offline.bag_task(bag).name == 'code'
     recorded = offline.read_recorded_episode(bag)
@@ -357,7 +358,7 @@ def test_a_code_task_bag_is_read_as_the_codes_state(tmp_path: Path) -> None:
     first, _ = CodeArmEnv().reset(seed=0)
     np.testing.assert_array_equal(states[0], first)
     assert all(a is not None and 0 <= a <= 10 for a in recorded.commands)
-    text_run = reel.record_arm_run(tmp_path, 't', episodes=1, max_episode_steps=30)
+    text_run = record_arm_run(tmp_path, 't', episodes=1, max_episode_steps=30)
     text_bag = sorted(p for p in text_run.iterdir() if p.is_dir())[0]
     assert offline.bag_task(text_bag).name == 'text'
     assert np.array([s.state for s in offline.read_recorded_episode(text_bag).steps]).shape[1] \

@@ -45,7 +45,8 @@ def imported_siblings(package: str) -> dict[str, str]:
 
 
 def test_the_workspace_has_the_expected_packages() -> None:
-    assert PACKAGES == ['arm_sim', 'idrrl_common', 'idrrl_learner', 'reel_annotator']
+    assert PACKAGES == ['arm_sim', 'idrrl_bags', 'idrrl_bringup', 'idrrl_common',
+                        'idrrl_interfaces', 'idrrl_learner', 'reel_annotator']
 
 
 @pytest.mark.parametrize('package', PACKAGES)
@@ -62,9 +63,44 @@ def test_sibling_dependencies_form_no_cycle() -> None:
     except CycleError as err:
         pytest.fail(f'package dependency cycle: {err.args[1]}')
     assert order.index('idrrl_common') < order.index('arm_sim') < order.index('idrrl_learner')
+    assert order.index('idrrl_learner') < order.index('idrrl_bringup')
 
 
 def test_arm_sim_does_not_depend_on_the_learner() -> None:
     # The simulator and recorder run without any learning code.
     assert 'idrrl_learner' not in declared('arm_sim')
     assert 'idrrl_learner' not in imported_siblings('arm_sim')
+
+
+@pytest.mark.parametrize('package', [p for p in PACKAGES if p != 'idrrl_bringup'])
+def test_nothing_depends_on_the_graph_level(package: str) -> None:
+    # idrrl_bringup (the launcher and the tools on whole graph runs) depends on the nodes'
+    # packages, never the other way round.
+    assert 'idrrl_bringup' not in declared(package)
+    assert 'idrrl_bringup' not in imported_siblings(package)
+
+
+# The layers under the nodes: the contract, then the bag library, each needing only what is
+# below it (the simulator and the bag tools install without the learner or Qt).
+LAYERS = {
+    'idrrl_common': set(),
+    'idrrl_interfaces': {'idrrl_common'},
+    'idrrl_bags': {'idrrl_common', 'idrrl_interfaces'},
+    'arm_sim': {'idrrl_common', 'idrrl_interfaces', 'idrrl_bags'},
+    # A generic timeline tool: it installs without the simulator and the learner (and torch).
+    'reel_annotator': {'idrrl_common', 'idrrl_interfaces', 'idrrl_bags'},
+}
+
+
+@pytest.mark.parametrize('package', sorted(LAYERS))
+def test_the_lower_layers_depend_only_on_what_is_below_them(package: str) -> None:
+    siblings = declared(package) & set(PACKAGES)
+    assert siblings <= LAYERS[package], f'{package} declares {sorted(siblings - LAYERS[package])}'
+    imported = set(imported_siblings(package))
+    assert imported <= LAYERS[package], f'{package} imports {imported_siblings(package)}'
+
+
+@pytest.mark.parametrize('package', ['arm_sim', 'idrrl_learner', 'reel_annotator'])
+def test_the_node_packages_use_the_shared_contract_and_bags(package: str) -> None:
+    # No node package reads or writes bags, or names a topic, with code of its own.
+    assert {'idrrl_interfaces', 'idrrl_bags'} <= declared(package)

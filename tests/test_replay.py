@@ -20,25 +20,22 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
 
-from arm_sim import interfaces as ifc
-from arm_sim import replay_node
-from arm_sim.recording import salvage
-from arm_sim.replay import (
-    BagSource,
+from idrrl_bags import replay_node
+from idrrl_bags.errors import ReplayError
+from idrrl_bags.reader import BagSource, expand_inputs, open_bag, open_bags
+from idrrl_bags.replay import (
     PlaybackControl,
     Played,
     Player,
-    ReplayError,
     ReplayOptions,
     ReplayPlan,
-    ReplayQos,
-    expand_inputs,
     iter_plan,
     make_plan,
-    open_bag,
-    open_bags,
-    playback_qos,
 )
+from idrrl_bags.salvage import salvage
+from idrrl_interfaces import arm as ifc
+from idrrl_interfaces.playback import playback_qos
+from idrrl_interfaces.qos import ReplayQos
 
 FIXTURE = Path(__file__).resolve().parent / 'fixtures' / 'arm_run'
 BAGS = FIXTURE / 'bags' / 'fixture'
@@ -58,6 +55,36 @@ def recorded(bag: Path) -> list[tuple[int, str, bytes]]:
 @pytest.fixture(scope='module')
 def sources() -> list[BagSource]:
     return open_bags([BAGS])
+
+
+def test_messages_reads_a_window_of_topics_the_same_by_mcap_and_by_rosbags(
+        sources: list[BagSource]) -> None:
+    """reader.messages: both ends of the window included, topics filtered, log-time order,
+    the stored bytes and types; the MCAP path (mcap reader) and the rosbags path agree."""
+    from dataclasses import replace
+
+    from idrrl_bags.reader import messages
+
+    source = sources[0]
+    everything = list(messages(source))
+    assert len(everything) == source.message_count
+    times = [m.log_time_ns for m in everything]
+    assert times == sorted(times)
+    assert sorted(everything, key=lambda m: m.log_time_ns) == everything
+    by_file = sorted(recorded(source.path), key=lambda r: r[0])
+    assert sorted((m.log_time_ns, m.topic, m.data) for m in everything) == sorted(by_file)
+    assert {m.topic: m.type_name for m in everything} == \
+        {name: t.type_name for name, t in source.topics.items()}
+    joint_times = [m.log_time_ns for m in everything if m.topic == '/joint_states']
+    lo, hi = joint_times[len(joint_times) // 4], joint_times[3 * len(joint_times) // 4]
+    window = list(messages(source, ['/joint_states', '/reward', '/not/a/topic'], lo, hi))
+    assert window and {m.topic for m in window} == {'/joint_states', '/reward'}
+    assert window == [m for m in everything if m.topic in ('/joint_states', '/reward')
+                      and lo <= m.log_time_ns <= hi]
+    assert any(m.log_time_ns == lo for m in window) and any(m.log_time_ns == hi for m in window)
+    by_rosbags = replace(source, mcap_files=())   # the SQLite path reads MCAP through rosbags
+    assert list(messages(by_rosbags, ['/joint_states', '/reward'], lo, hi)) == window
+    assert list(messages(source, ['/not/a/topic'])) == []
 
 
 # --- inputs and QoS ---------------------------------------------------------------------------

@@ -26,6 +26,8 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>idrrl_common</exec_depend>
+  <exec_depend>idrrl_bags</exec_depend>
+  <exec_depend>idrrl_interfaces</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

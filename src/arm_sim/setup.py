@@ -28,9 +28,6 @@ setup(
     entry_points={
         'console_scripts': [
             'arm_sim = arm_sim.node:main',
-            'recorder = arm_sim.recorder_node:main',
-            'idrrl-replay = arm_sim.replay_node:main',
-            'idrrl-bag = arm_sim.bag_tool:main',
         ],
     },
 )

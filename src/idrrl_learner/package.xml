@@ -12,6 +12,8 @@
   <license>Apache-2.0</license>
 
   <exec_depend>idrrl_common</exec_depend>
+  <exec_depend>idrrl_interfaces</exec_depend>
+  <exec_depend>idrrl_bags</exec_depend>
   <!-- The learner node learns on the arm: the topic contract, arm_spec and the action ->
        acceleration map come from arm_sim (which depends on idrrl_common only). -->
   <exec_depend>arm_sim</exec_depend>

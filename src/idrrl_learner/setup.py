@@ -11,9 +11,6 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
-        ('share/' + package_name + '/config', ['config/bringup.yaml', 'config/train-arm.yaml']),
-        # For apt installs (ros2 launch); the wheels have no launch: idrrl-bringup is used there.
-        ('share/' + package_name + '/launch', ['launch/bringup.launch.py']),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
@@ -29,11 +26,7 @@ setup(
     entry_points={
         'console_scripts': [
             'idrrl-experiment = idrrl_learner.experiments.cli:main',
-            'idrrl-bringup = idrrl_learner.bringup:main',
-            'idrrl-graph-check = idrrl_learner.experiments.graph_check:main',
-            'idrrl-offline = idrrl_learner.offline:main',
             'idrrl-evaluate = idrrl_learner.evaluate:main',
-            'idrrl-train = idrrl_learner.train:main',
             'learner = idrrl_learner.node:main',
         ],
     },

@@ -11,12 +11,13 @@
   <maintainer email="maintainers@users.noreply.idrrlon.example">Idrrlon maintainers</maintainer>
   <license>Apache-2.0</license>
 
-  <!-- The bag model reads the recorder's run index and bag layout (arm_sim); annotations are
-       the contract shared with the learner (idrrl_learner); the error root is shared by all
-       packages (idrrl_common). -->
+  <!-- A generic timeline of bags: the bag model reads the recorder's run index and bag layout
+       (idrrl_bags); topics, the annotation format and the arm's and mazes' descriptions are
+       the contract (idrrl_interfaces); the error root is shared by all packages
+       (idrrl_common). Neither the simulator nor the learner is needed to run it. -->
   <exec_depend>idrrl_common</exec_depend>
-  <exec_depend>arm_sim</exec_depend>
-  <exec_depend>idrrl_learner</exec_depend>
+  <exec_depend>idrrl_interfaces</exec_depend>
+  <exec_depend>idrrl_bags</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>std_msgs</exec_depend>
@@ -30,6 +31,11 @@
   <!-- PySide6, pyqtgraph, rosbags, mcap and mcap-ros2-support come from pip
        (requirements.txt at the repository root). -->
 
+  <!-- The tests record real arm and maze episodes (arm_sim.sample_run, the learner's bag
+       writers); the reel itself reads any bag and draws the arm and the mazes from
+       idrrl_interfaces. -->
+  <test_depend>arm_sim</test_depend>
+  <test_depend>idrrl_learner</test_depend>
   <test_depend>python3-pytest</test_depend>
 
   <export>

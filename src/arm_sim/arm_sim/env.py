@@ -315,6 +315,7 @@ class ArmBalanceVectorEnv:
         """Restart the copies where ``mask`` (bool, shape (num_envs,)) is True; returns all obs."""
         started = self._started and self._rng is not None
         mask = check_reset_mask('ArmBalanceVectorEnv', started, mask, self.num_envs)
+        assert self._rng is not None  # check_reset_mask raised unless started
         count = int(mask.sum())
         if count:
             self._state[mask] = sample_start(self._rng, count, self.params, self.ball_start)

@@ -1,11 +1,11 @@
 """The arm, its plate and the ball as a ``visualization_msgs/msg/MarkerArray``, for RViz and
 Foxglove; pure (no rclpy).
 
-The simulator node publishes this on ``/arm/markers`` (:data:`arm_sim.interfaces.MARKERS`) and
+The simulator node publishes this on ``/arm/markers`` (:data:`idrrl_interfaces.arm.MARKERS`) and
 the recorder keeps it, so that a bag opened in Foxglove shows the arm moving. There is no /tf
 (tf2_msgs is not among the PyPI wheels): every marker is in one fixed frame, ``world`` by
 default (the node's parameter ``markers_frame_id``), which is the frame of
-:func:`arm_sim.physics.link_points`: origin on the floor under the S axis, x forward, z up,
+:func:`arm_description.link_points`: origin on the floor under the S axis, x forward, z up,
 metres. It coincides with ``base_link`` of ``/joint_states``.
 
 Markers (:func:`marker_array`), always the same four, so that each message replaces the
@@ -17,7 +17,7 @@ stamp of the ``/joint_states`` of the same step):
 ns         id  type         what
 =========  ==  ===========  ===============================================================
 ``arm``    0   LINE_STRIP   the links: base, L, U, R, B axes, flange, plate centre
-                            (:data:`arm_sim.physics.LINK_POINT_NAMES`), width 0.03 m
+                            (:data:`arm_description.LINK_POINT_NAMES`), width 0.03 m
 ``arm``    1   SPHERE_LIST  the joints L, U, R, B and the flange, 0.05 m spheres
 ``plate``  0   CUBE         the plate: its sides (0.5 m x 0.25 m, or the code task's 0.25 m
                             square) x 0.01 m, its top face in the ball's plane
@@ -25,7 +25,7 @@ ns         id  type         what
 =========  ==  ===========  ===============================================================
 
 Geometry (:func:`arm_scene`) is the simulator's, as the reel draws it
-(``reel_annotator.arm_view.ArmState``): the link points are :func:`arm_sim.physics.link_points`
+(``reel_annotator.arm_view.ArmState``): the link points are :func:`arm_description.link_points`
 (the MH5F's real forward kinematics, all 6 joints); the plate is centred at the last of them
 (the plate point) and tilted as the task's dynamics tilt it, not as the real wrist would:
 
@@ -61,9 +61,9 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from arm_sim.interfaces import WORLD_FRAME
-from arm_sim.physics import ArmGeometry
 from idrrl_common.errors import ConfigError
+from idrrl_interfaces.arm import WORLD_FRAME
+from idrrl_interfaces.arm_description import ArmGeometry
 
 MARKER_ARRAY_TYPE = 'visualization_msgs/msg/MarkerArray'
 DEFAULT_FRAME_ID = WORLD_FRAME
@@ -85,7 +85,7 @@ LINK_COLOR = (0.55, 0.58, 0.62, 1.0)
 JOINT_COLOR = (0.95, 0.55, 0.10, 1.0)
 PLATE_COLOR = (0.20, 0.45, 0.80, 0.85)
 BALL_COLOR = (0.85, 0.15, 0.15, 1.0)
-# Indices into the link points (physics.LINK_POINT_NAMES) drawn as joint spheres.
+# Indices into the link points (arm_description.LINK_POINT_NAMES) drawn as joint spheres.
 JOINT_POINTS = slice(1, 6)
 N_LINK_POINTS = 7
 TASKS = ('text', 'code')
@@ -95,7 +95,7 @@ Mat3 = tuple[Vec3, Vec3, Vec3]  # rows
 
 
 class ArmScene(NamedTuple):
-    """What the markers draw, in the world frame (m) of :func:`arm_sim.physics.link_points`."""
+    """What the markers draw, in the world frame (m) of :func:`arm_description.link_points`."""
 
     link_points_m: tuple[Vec3, ...]
     """The 7 points of ``LINK_POINT_NAMES``: base, L, U, R, B, flange, plate centre."""
@@ -144,7 +144,7 @@ def _add(a: Vec3, b: Vec3) -> Vec3:
 
 
 def link_points(q: Sequence[float], geometry: ArmGeometry) -> tuple[Vec3, ...]:
-    """:func:`arm_sim.physics.link_points` of one arm (6 joint angles, rad), in plain floats.
+    """:func:`arm_description.link_points` of one arm (6 joint angles, rad), in plain floats.
 
     The same chain, axes and signs (S about +z, L about +y, U about -y, R about -x, B about -y,
     T about -x); the tests hold the two to 1e-12.
@@ -170,10 +170,10 @@ def plate_tilts(q: Sequence[float], task: str) -> tuple[float, float]:
     """``(x_tilt, y_tilt)`` in rad: the angles that lower the plate's +x and +y edges (and
     send the ball that way), from the 6 joint angles of ``task`` (module docstring)."""
     if task == 'text':
-        pitch, roll = q[1] + q[3], q[2] + q[4]  # physics.plate_angles, Eq. 3.4
+        pitch, roll = q[1] + q[3], q[2] + q[4]  # arm_description.plate_angles, Eq. 3.4
         return roll, pitch
     if task == 'code':
-        pitch, roll = q[2] + q[4] - q[1], q[3] + q[5]  # task_code.plate_angles
+        pitch, roll = q[2] + q[4] - q[1], q[3] + q[5]  # arm_description.code_plate_angles
         return pitch, roll
     msg = f'task = {task!r} is invalid: expected one of {TASKS}'
     raise ConfigError(msg)
@@ -236,7 +236,7 @@ def arm_scene(joint_positions_rad: Sequence[float], ball_position_m: Sequence[fl
 def _typestore() -> Any:
     # On use: sim_core imports this module for check_frame_id, and should not load the bag
     # machinery (mcap, the typestore) with it.
-    from arm_sim.recording import default_typestore
+    from idrrl_interfaces.cdr import default_typestore
 
     return default_typestore()
 
@@ -318,8 +318,8 @@ def arm_markers(joint_positions_rad: Sequence[float], ball_position_m: Sequence[
 
 def markers_due(steps: int, every_n_steps: int) -> bool:
     """Whether the state after ``steps`` steps of its episode gets markers: every
-    ``every_n_steps``-th, the start state (0) included. (The node also sends those of an
-    episode's last state, whatever its step: :mod:`arm_sim.node`.)"""
+    ``every_n_steps``-th, the start state (0) included. The node also sends those of an
+    episode's last state, whatever its step (:mod:`arm_sim.node`)."""
     return steps % every_n_steps == 0
 
 

@@ -3,7 +3,7 @@
 All decisions (episodes, stamps, command validation, event JSON) are made by the ROS-free
 :class:`arm_sim.sim_core.SimCore`; this module only turns its output into messages and
 messages into its input. Topic names, types, QoS and frames are those of
-:mod:`arm_sim.interfaces`.
+:mod:`idrrl_interfaces.arm`.
 
 Publishes, for every state (all with the same ``header.stamp`` = sim time):
 
@@ -99,17 +99,17 @@ A resumed run starts at ``first_episode`` and continues the run's sequence of st
 (:class:`arm_sim.sim_core.SimConfig`).
 
 Speed and loss (docs/performance.md). The node is spun by rclpy's EventsExecutor (parameter
-``executor``, :mod:`arm_sim.runtime`), and each state is serialized once into ready CDR bytes
+``executor``, :mod:`idrrl_common.runtime`), and each state is serialized once into ready CDR bytes
 (:class:`StateEncoder`) instead of filling four message objects that rclpy converts per
 publish. The state topics are KEEP_ALL: when a reliable subscriber (the recorder under load)
 is so far behind that a writer's history is full, the publish waits for it
-(:func:`arm_sim.runtime.publish_reliably`; counted in :attr:`ArmSimNode.publish_retries`), so
+(:func:`idrrl_common.runtime.publish_reliably`; counted in :attr:`ArmSimNode.publish_retries`), so
 the lockstep loop slows down instead of the subscriber losing messages. /episode/events is
 KEEP_LAST 100 (transient local): after every ``EVENTS_ACK_WINDOW`` (50) events the node waits
 until all of them are acknowledged, so none is ever overwritten unacknowledged.
 
 Shutdown. SIGINT and SIGTERM are handled by :func:`main` itself
-(:class:`arm_sim.runtime.StopSignals`): the node stops stepping, waits (at most
+(:class:`idrrl_common.runtime.StopSignals`): the node stops stepping, waits (at most
 ``SHUTDOWN_ACK_TIMEOUT_S``, 10 s) until every reliable subscriber has acknowledged what it
 published, then exits 0; a second signal exits at once. ``shutdown_when_done`` and
 ``--duration-s`` wait the same way.
@@ -130,7 +130,6 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-import rclpy
 from geometry_msgs.msg import Vector3Stamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
@@ -140,35 +139,15 @@ from rclpy.duration import Duration
 from rclpy.exceptions import InvalidParameterTypeException, ParameterException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
-from rclpy.utilities import remove_ros_args
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
-from arm_sim.interfaces import (
-    BALL_FRAME,
-    BALL_ODOM,
-    BASE_FRAME,
-    CLOCK,
-    COMMANDS,
-    EPISODE_EVENTS,
-    EVENTS_QOS,
-    JOINT_STATES,
-    MARKERS,
-    PLATE_FRAME,
-    RESET_SERVICE,
-    REWARD,
-    TOPICS_BY_NAME,
-    qos_profile,
-)
 from arm_sim.markers import MarkerEncoder, MarkerStyle, arm_scene, markers_due
 from arm_sim.physics import JOINT_NAMES
-from arm_sim.recording import default_typestore
-from arm_sim.runtime import StopSignals, publish_reliably, spin_node, wait_for_acks
 from arm_sim.sim_core import (
     EXECUTORS,
     MODES,
@@ -184,12 +163,29 @@ from arm_sim.sim_core import (
     stamp_parts,
 )
 from idrrl_common.cli import ArgumentParser, positive_seconds
-from idrrl_common.dds import default_to_localhost
 from idrrl_common.errors import ConfigError
 from idrrl_common.params import check_parameter_names
+from idrrl_common.readiness import PUBLISHING, STOPPING, notify
+from idrrl_common.runtime import publish_reliably, run_node, spin_node, wait_for_acks
+from idrrl_interfaces.arm import (
+    BALL_FRAME,
+    BALL_ODOM,
+    BASE_FRAME,
+    CLOCK,
+    COMMANDS,
+    EPISODE_EVENTS,
+    EVENTS_QOS,
+    JOINT_STATES,
+    MARKERS,
+    PLATE_FRAME,
+    RESET_SERVICE,
+    REWARD,
+    TOPICS_BY_NAME,
+    qos_profile,
+)
+from idrrl_interfaces.cdr import default_typestore
 
 NODE_NAME = 'arm_sim'
-EXIT_CONFIG_ERROR = 2
 REJECT_LOG_INTERVAL_S = 5.0
 # How long a node that is done waits for subscribers to acknowledge its last messages before
 # it shuts its context down (reliable QoS: otherwise the final end event could be lost, and a
@@ -455,6 +451,7 @@ class ArmSimNode(Node):
             f'accelerations ({layout.describe()}), {layout.n_actions} actions; '
             + (f'markers on {MARKERS} every {c.markers_every_n_steps} step(s), frame '
                f'{c.markers_frame_id}' if c.publish_markers else 'no markers'))
+        notify(PUBLISHING)  # to idrrl-bringup (idrrl_common.readiness): its publishers exist
         self._start_timer: Any = None
         self._start_wait_since = time.monotonic()
         self._start_wait_logged = self._start_wait_since
@@ -691,6 +688,8 @@ class ArmSimNode(Node):
         self.get_logger().info(
             f'max_episodes = {self.config.max_episodes} episodes ended'
             + ('; shutting down' if self.config.shutdown_when_done else '; idling'))
+        if self.config.shutdown_when_done:
+            notify(STOPPING)  # to idrrl-bringup: it ends by itself, do not signal it
         self.finished.set_result(True)
         if self.config.shutdown_when_done:
             # From a timer, not from inside the callback that published the last messages.
@@ -755,40 +754,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Console-script entry point; ``argv`` excludes the program name (like argparse).
 
     Returns 0 after a normal end (interrupt, ``--duration-s``, ``shutdown_when_done``) and
-    EXIT_CONFIG_ERROR (2) when the ROS arguments or a parameter are invalid.
+    2 (idrrl_common.runtime.EXIT_CONFIG_ERROR) when the ROS arguments or a parameter are
+    invalid.
     """
-    full_argv = [sys.argv[0], *(sys.argv[1:] if argv is None else argv)]
-    # argparse must not see the ROS arguments (--ros-args -r ... -p ...): rcl parses them.
-    args = build_parser().parse_args(remove_ros_args(full_argv)[1:])
-
-    # Ctrl-C / SIGTERM stop stepping, then wait for the subscribers' acknowledgements
-    # (rclpy's own handlers would invalidate the context first, and a lagging recorder would
-    # lose what the KEEP_ALL writers still hold); a second signal stops at once.
-    stop = StopSignals()
-    default_to_localhost()   # before rclpy.init: DDS stays on loopback unless asked
-    try:
-        rclpy.init(args=full_argv, signal_handler_options=SignalHandlerOptions.NO)
-    except RuntimeError as err:  # rcl's RCLError, e.g. a --params-file that is not valid YAML
-        print(f'{NODE_NAME}: error: {err}', file=sys.stderr)
-        return EXIT_CONFIG_ERROR
-    try:
-        node = ArmSimNode()
-    except ConfigError as err:
-        print(f'{NODE_NAME}: error: {err}', file=sys.stderr)
-        rclpy.try_shutdown()
-        return EXIT_CONFIG_ERROR
-    if args.duration_s is not None:
-        node.stop_after(args.duration_s).add_done_callback(lambda _: stop.request_stop())
-    try:
-        spin_node(node, node.config.executor, stop.future)
+    def run(node: ArmSimNode, stop: Future | None) -> None:
+        # Ctrl-C / SIGTERM stop stepping, then wait for the subscribers' acknowledgements
+        # (rclpy's own handlers would invalidate the context first, and a lagging recorder
+        # would lose what the KEEP_ALL writers still hold); a second signal stops at once.
+        spin_node(node, node.config.executor, stop)
         if node.context.ok():  # not after shutdown_when_done: that waited already
             node.wait_acknowledged()
-    except KeyboardInterrupt:
-        pass  # the second signal
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+
+    return run_node(NODE_NAME, argv, build_parser=build_parser, make_node=ArmSimNode, run=run,
+                    config_errors=(ConfigError,))
 
 
 if __name__ == '__main__':

@@ -73,13 +73,6 @@ from typing import NamedTuple
 import numpy as np
 
 from arm_sim import task_code
-from arm_sim.interfaces import (
-    STATUS_RUNNING,
-    STATUS_START,
-    STATUS_TERMINATED,
-    STATUS_TRUNCATED,
-    WORLD_FRAME,
-)
 from arm_sim.markers import check_frame_id
 from arm_sim.physics import (
     BALL_POS,
@@ -103,19 +96,20 @@ from arm_sim.physics import (
 )
 from arm_sim.task_code import CodeArmParams
 from idrrl_common.errors import ConfigError, IdrrlError
+from idrrl_common.params import EXECUTORS
 from idrrl_common.validation import doc as _doc
 from idrrl_common.validation import is_int as _is_int
 from idrrl_common.validation import is_real as _is_real
+from idrrl_interfaces.arm import (
+    STATUS_RUNNING,
+    STATUS_START,
+    STATUS_TERMINATED,
+    STATUS_TRUNCATED,
+    WORLD_FRAME,
+)
+from idrrl_interfaces.arm_description import TASKS
 
 MODES = ('lockstep', 'realtime')
-# 'text': the thesis's text (arm_sim.physics); 'code': its author's code (arm_sim.task_code).
-TASKS = ('text', 'code')
-
-
-def task_of_domain(tag: object) -> str:
-    """The arm task of a bag's ``domain`` tag (the recorder's ``domain`` parameter):
-    ``'code'`` for ``task_code.DOMAIN_NAME`` ('arm-code'), else ``'text'``."""
-    return 'code' if tag == task_code.DOMAIN_NAME else 'text'
 
 
 # The code task's no-op action: action_accelerations gives it zero accelerations (it selects a
@@ -124,8 +118,6 @@ CODE_NOOP_ACTION = 2 * task_code.N_JOINTS
 # The parameters that only the text's task has: with task 'code' they must keep their defaults.
 TEXT_ONLY_PARAMETERS = ('position_lower_rad', 'position_upper_rad', 'velocity_limit_rad_s',
                         'plate_size_x_m', 'plate_size_y_m')
-# Executors a node can be spun with (arm_sim.runtime): rclpy's EventsExecutor or the stock one.
-EXECUTORS = ('events', 'single')
 # A command entry counts as +-accel (or as 0) when it is within this of it: a learner that
 # computes its command as sign * accel in float64 is exact, one that went through text is not.
 COMMAND_TOLERANCE = 1e-9
@@ -337,12 +329,12 @@ class SimConfig:
     def arm_params(self) -> ArmParams:
         """The text task's physics parameters this configuration describes (validated for
         either task; the code task's are :attr:`code_params`)."""
-        return self._params  # type: ignore[attr-defined, no-any-return]
+        return self._params  # type: ignore[attr-defined]  # set by __post_init__
 
     @property
     def code_params(self) -> CodeArmParams | None:
         """The code task's physics parameters; None with task 'text'."""
-        return self._code_params  # type: ignore[attr-defined, no-any-return]
+        return self._code_params  # type: ignore[attr-defined]  # set by __post_init__
 
     @property
     def task_params(self) -> ArmParams | CodeArmParams:
@@ -557,6 +549,8 @@ class SimCore:
         self.config = config
         self.params: ArmParams | CodeArmParams = config.task_params
         self._code = config.code_params
+        # The text task's parameters: the same object as self.params while _code is None.
+        self._arm = config.arm_params
         if rng is None:
             rng = np.random.default_rng(None if config.seed == SEED_ENTROPY else config.seed)
         self._rng = rng
@@ -596,7 +590,7 @@ class SimCore:
     def _sample_starts(self, count: int) -> np.ndarray:
         if self._code is not None:
             return task_code.sample_start(self._rng, count, self._code)
-        return sample_start(self._rng, count, self.params, self.config.ball_start)
+        return sample_start(self._rng, count, self._arm, self.config.ball_start)
 
     @property
     def n_actions(self) -> int:
@@ -642,10 +636,10 @@ class SimCore:
                 # Realtime mode before the first command: hold the arm (not one of the 8
                 # actions).
                 result = step_with_accelerations(self._state, np.zeros((1, N_USED_JOINTS)),
-                                                 self.params)
+                                                 self._arm)
             else:
                 result = step_dynamics(self._state, np.array([action], dtype=np.int64),
-                                       self.params)
+                                       self._arm)
             self._state = result.state
             terminated = bool(result.terminated[0])
             reward = FALL_REWARD if terminated else STEP_REWARD

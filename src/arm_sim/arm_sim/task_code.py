@@ -60,16 +60,22 @@ from typing import Any
 
 import numpy as np
 
-from arm_sim.physics import JOINT_NAMES
 from idrrl_common.domain import DomainSpec, check_actions, check_can_step, check_reset_mask
 from idrrl_common.errors import ConfigError, IdrrlError
 from idrrl_common.validation import check_int as _check_int
+from idrrl_interfaces.arm_description import (
+    CODE_DOMAIN,
+    CODE_JOINT_INDICES,
+    CODE_PLATE_SIZE_M,
+    JOINT_NAMES,
+)
+from idrrl_interfaces.arm_description import code_plate_angles as plate_angles
 
-DOMAIN_NAME = 'arm-code'
+DOMAIN_NAME = CODE_DOMAIN
 DEFAULT_MAX_EPISODE_STEPS = 10_000  # 100 s at 0.01 s per step (RobotExperiments.cpp)
 
 # Indices into JOINT_NAMES of the five controlled joints, in state order: l, u, r, b, t.
-JOINT_INDICES = (1, 2, 3, 4, 5)
+JOINT_INDICES = CODE_JOINT_INDICES
 JOINTS = tuple(JOINT_NAMES[i] for i in JOINT_INDICES)
 N_JOINTS = len(JOINTS)
 _L, _U, _R, _B, _T = range(N_JOINTS)
@@ -103,7 +109,7 @@ class CodeArmParams:
         'help': 'Joint acceleration of one action (code: 0.5, in rad/s^2: the positions go '
                 'straight into sin()).'})
     gravity_m_s2: float = field(default=9.8, metadata={'help': 'g (code: 9.8).'})
-    plate_size_m: float = field(default=0.25, metadata={
+    plate_size_m: float = field(default=CODE_PLATE_SIZE_M, metadata={
         'help': 'Side of the square plate (code: 0.25 m, the ball is off beyond +-0.125 m).'})
     ball_start_half_width_m: float = field(default=0.05, metadata={
         'help': 'The ball starts at rest at x, y ~ U[-w, w] (code: 0.05 m).'})
@@ -215,11 +221,6 @@ def action_accelerations(actions: np.ndarray, params: CodeArmParams) -> np.ndarr
     # A row lookup: the same numbers as the formula, without its five array operations
     # per step (a third of the step's time for a batch of 10).
     return _acceleration_table(params)[act]
-
-
-def plate_angles(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(pitch, roll)`` of joint angles (..., 5): ``u + b - l`` and ``r + t``."""
-    return q[..., _U] + q[..., _B] - q[..., _L], q[..., _R] + q[..., _T]
 
 
 def step_sim(sim: np.ndarray, actions: np.ndarray,
@@ -418,6 +419,7 @@ class CodeArmVectorEnv:
     def reset_where(self, mask: np.ndarray) -> np.ndarray:
         started = self._started and self._rng is not None
         mask = check_reset_mask('CodeArmVectorEnv', started, mask, self.num_envs)
+        assert self._rng is not None  # check_reset_mask raised unless started
         count = int(mask.sum())
         if count:
             self._sim[mask] = sample_start(self._rng, count, self.params)

@@ -8,21 +8,16 @@ import math
 import numpy as np
 import pytest
 
-from arm_sim import interfaces as ifc
 from arm_sim import markers as mk
 from arm_sim import physics, task_code
-from arm_sim.recording import (
-    Arrival,
-    CloseEpisode,
-    EpisodeEvent,
-    EpisodeSplitter,
-    MessageInspector,
-    RecordingError,
-    default_typestore,
-    marker_array_stamp_ns,
-)
 from arm_sim.sim_core import SimConfig
+from idrrl_bags.errors import RecordingError
+from idrrl_bags.inspector import Arrival, EpisodeEvent, MessageInspector
+from idrrl_bags.splitter import CloseEpisode, EpisodeSplitter
 from idrrl_common.errors import ConfigError
+from idrrl_interfaces import arm as ifc
+from idrrl_interfaces import arm_description
+from idrrl_interfaces.cdr import default_typestore, marker_array_stamp_ns
 
 PARAMS = physics.ArmParams()
 GEOMETRY = PARAMS.geometry
@@ -88,7 +83,7 @@ def test_link_points_and_plate_rotation_are_those_of_physics(seed: int) -> None:
     for _ in range(40):
         q = random_joints(rng)
         assert np.abs(np.array(mk.link_points(q, GEOMETRY))
-                      - physics.link_points(q, GEOMETRY)).max() < 1e-12
+                      - arm_description.link_points(q, GEOMETRY)).max() < 1e-12
         pose = physics.plate_pose(q, PARAMS)
         scene = mk.arm_scene(q, (0.0, 0.0))
         assert math.isclose(float(np.linalg.norm(scene.plate_orientation)), 1.0, abs_tol=1e-12)
@@ -104,7 +99,8 @@ def test_the_code_task_tilts_by_its_own_plate_angles(seed: int) -> None:
         q = random_joints(rng)
         pitch, roll = task_code.plate_angles(q[list(task_code.JOINT_INDICES)])
         # The code's pitch sends the ball along x, its roll along y (task_code).
-        expected = physics._rot('y', np.float64(pitch)) @ physics._rot('x', np.float64(-roll))
+        rot = arm_description._rot
+        expected = rot('y', np.float64(pitch)) @ rot('x', np.float64(-roll))
         scene = mk.arm_scene(q, (0.0, 0.0), task='code')
         assert np.abs(quat_matrix(scene.plate_orientation) - expected).max() < 1e-12
 

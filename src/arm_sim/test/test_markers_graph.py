@@ -30,12 +30,14 @@ from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
-from arm_sim import interfaces as ifc
+import idrrl_bags as rec
 from arm_sim import markers as mk
 from arm_sim import node as arm_sim_node
-from arm_sim import physics, recorder_node
-from arm_sim import recording as rec
+from arm_sim import physics
 from arm_sim.sim_core import action_to_command
+from idrrl_bags import recorder_node
+from idrrl_interfaces import arm as ifc
+from idrrl_interfaces import arm_description, cdr
 
 DT_NS = 10_000_000
 TIMEOUT_S = 30.0
@@ -149,7 +151,7 @@ def _stamp(header: Any) -> int:
 
 
 def _read(bag: Path) -> tuple[dict[str, str], dict[str, list[tuple[int, bytes, Any]]]]:
-    ts = rec.default_typestore()
+    ts = cdr.default_typestore()
     got: dict[str, list[tuple[int, bytes, Any]]] = defaultdict(list)
     with RosbagsReader(bag) as reader:
         types = {c.topic: c.msgtype for c in reader.connections}
@@ -195,7 +197,7 @@ def test_the_bags_hold_the_markers_of_the_promised_states(
             p = msg.markers[3].pose.position
             assert np.abs(np.array([p.x, p.y, p.z]) - ball).max() < 1e-9
             links = np.array([[pt.x, pt.y, pt.z] for pt in msg.markers[0].points])
-            assert np.abs(links - physics.link_points(q, params.geometry)).max() < 1e-9
+            assert np.abs(links - arm_description.link_points(q, params.geometry)).max() < 1e-9
         assert stamps == expected
     # The recorder wrote the bytes the driver received, one for one.
     assert Counter(recorded_raw) == Counter(graph.driver.markers)

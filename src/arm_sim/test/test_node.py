@@ -29,7 +29,11 @@ from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
 
 from arm_sim import node as arm_sim_node
-from arm_sim.interfaces import (
+from arm_sim.physics import JOINT_NAMES
+from arm_sim.sim_core import SimConfig, action_to_command, command_layout
+from idrrl_common.errors import ConfigError
+from idrrl_common.runtime import EXIT_CONFIG_ERROR
+from idrrl_interfaces.arm import (
     BALL_FRAME,
     BALL_ODOM,
     BASE_FRAME,
@@ -46,9 +50,6 @@ from arm_sim.interfaces import (
     TOPICS_BY_NAME,
     qos_profile,
 )
-from arm_sim.physics import JOINT_NAMES
-from arm_sim.sim_core import SimConfig, action_to_command, command_layout
-from idrrl_common.errors import ConfigError
 
 DT_NS = 10_000_000
 TIMEOUT_S = 20.0  # per wait; generous for a loaded 2-core machine
@@ -464,7 +465,7 @@ def test_invalid_parameter_is_a_config_error(graph: Graph, name: str, value: obj
 
 def test_invalid_parameter_exits_with_a_clear_message() -> None:
     result = run_main('--ros-args', '-p', 'mode:=fast')
-    assert result.returncode == arm_sim_node.EXIT_CONFIG_ERROR
+    assert result.returncode == EXIT_CONFIG_ERROR
     assert "arm_sim: error: parameter mode = 'fast' is invalid" in result.stderr
     assert 'Traceback' not in result.stderr
 
@@ -477,8 +478,8 @@ def test_state_bytes_are_those_of_the_filled_messages_on_the_wire() -> None:
     Fast DDS sends for the same messages filled field by field, and rosbags must read them."""
     from rclpy.serialization import deserialize_message
 
-    from arm_sim.recording import default_typestore
     from arm_sim.sim_core import SimCore
+    from idrrl_interfaces.cdr import default_typestore
 
     core = SimCore(SimConfig(seed=5, ball_start='random'))
     outputs = core.begin()

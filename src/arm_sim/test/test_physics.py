@@ -19,11 +19,11 @@ from arm_sim.physics import (
     plate_angles,
     plate_pose,
     sample_start,
-    side_view_points,
     step_dynamics,
     step_with_accelerations,
 )
 from idrrl_common.errors import ConfigError, IdrrlError
+from idrrl_interfaces.arm_description import side_view_points
 
 P = ArmParams()
 DT = 0.01

@@ -11,12 +11,6 @@ import pytest
 
 from arm_sim import task_code
 from arm_sim.env import ArmBalanceEnv
-from arm_sim.interfaces import (
-    STATUS_RUNNING,
-    STATUS_START,
-    STATUS_TERMINATED,
-    STATUS_TRUNCATED,
-)
 from arm_sim.physics import FALL_REWARD, JOINT_NAMES, N_ACTIONS, ArmParams
 from arm_sim.sim_core import (
     REJECT_REASONS,
@@ -33,6 +27,7 @@ from arm_sim.sim_core import (
     stamp_parts,
 )
 from idrrl_common.errors import ConfigError, IdrrlError
+from idrrl_interfaces.arm import STATUS_RUNNING, STATUS_START, STATUS_TERMINATED, STATUS_TRUNCATED
 
 DT_NS = 10_000_000
 

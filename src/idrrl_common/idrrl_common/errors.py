@@ -1,6 +1,6 @@
 """The root of every exception the project raises, and the one error all packages share.
 
-Each package adds its own subclasses (``idrrl_learner.errors``, ``arm_sim.recording``) so
+Each package adds its own subclasses (``idrrl_learner.errors``, ``idrrl_bags``) so
 callers can catch the whole family with :class:`IdrrlError`. Messages name the offending value
 and what was expected; wrapping code builds the message first and then raises
 ``X(msg) from err``.

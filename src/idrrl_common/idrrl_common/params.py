@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import difflib
 from collections.abc import Iterable
+from typing import Any
 
 from idrrl_common.errors import ConfigError
 
@@ -47,3 +48,18 @@ def check_parameter_names(node: object) -> None:
     if unknown:
         name = node.get_name() if hasattr(node, 'get_name') else type(node).__name__
         raise ConfigError(describe_unknown(name, unknown, declared))
+
+
+# The executors a node may be spun by (ROS parameter ``executor``; :mod:`idrrl_common.runtime`).
+EXECUTORS = ('events', 'single')
+DEFAULT_EXECUTOR = 'events'
+EXECUTOR_HELP = (
+    "Executor that spins the node: 'events' (rclpy's EventsExecutor, several times cheaper "
+    "per callback) or 'single' (SingleThreadedExecutor, what rclpy.spin uses).")
+
+
+def check_executor(kind: Any) -> str:
+    if kind not in EXECUTORS:
+        msg = f'parameter executor = {kind!r} is invalid: expected one of {EXECUTORS}'
+        raise ConfigError(msg)
+    return str(kind)

@@ -25,8 +25,14 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from idrrl_common.dds import default_to_localhost
+
+if TYPE_CHECKING:
+    from types import ModuleType
+
+    from rclpy.node import Node
 
 PROG = 'ros2'
 # How long `topic list` / `topic echo` wait for discovery (there is no ros2 daemon here).
@@ -99,16 +105,17 @@ def cmd_bag(args: Sequence[str]) -> int:
         raise CliError('usage: ros2 bag info|play|reindex BAG ...')
     verb, rest = args[0], list(args[1:])
     if verb == 'info':
-        return _exec(executable('arm_sim', 'idrrl-bag'), ['info', *rest])
+        return _exec(executable('idrrl_bags', 'idrrl-bag'), ['info', *rest])
     if verb == 'reindex':
-        return _exec(executable('arm_sim', 'idrrl-bag'), ['recover', *rest])
+        return _exec(executable('idrrl_bags', 'idrrl-bag'), ['recover', *rest])
     if verb == 'play':
-        return _exec(executable('arm_sim', 'idrrl-replay'), rest)
+        return _exec(executable('idrrl_bags', 'idrrl-replay'), rest)
     msg = f"'ros2 bag {verb}' is not provided here (info, play and reindex are)"
     raise CliError(msg)
 
 
-def _node(name: str):  # noqa: ANN202 (rclpy types are imported lazily)
+def _node(name: str) -> tuple[ModuleType, Node]:
+    """The rclpy module, initialised, and a node ``name`` (rclpy is imported only here)."""
     import rclpy
     from rclpy.node import Node
 
@@ -146,7 +153,8 @@ def message_class(type_name: str) -> type:
         msg = f"'{type_name}' is not a message type name (PKG/msg/TYPE)"
         raise CliError(msg)
     try:
-        return getattr(importlib.import_module(f'{parts[0]}.msg'), parts[2])
+        cls: type = getattr(importlib.import_module(f'{parts[0]}.msg'), parts[2])
+        return cls
     except (ImportError, AttributeError) as err:
         msg = f"message type '{type_name}' is not installed here: {err}"
         raise CliError(msg) from None

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numbers
 from dataclasses import field
-from typing import Any
+from typing import Any, cast
 
 from idrrl_common.errors import ConfigError
 
@@ -49,8 +49,9 @@ def check_int(name: str, value: object, low: int, high: int | None = None) -> in
     if not is_int(value):
         msg = f'{name} must be an int, got {value!r} ({type(value).__name__})'
         raise ConfigError(msg)
-    if value < low or (high is not None and value > high):  # type: ignore[operator]
+    number = int(cast('numbers.Integral', value))  # an Integral: is_int just checked it
+    if number < low or (high is not None and number > high):
         expected = f'>= {low}' if high is None else f'in {low}..{high}'
         msg = f'{name} must be {expected}, got {value}'
         raise ConfigError(msg)
-    return int(value)  # type: ignore[call-overload]
+    return number

@@ -40,19 +40,16 @@ def test_check_parameter_names_raises_only_for_undeclared() -> None:
 
 
 def test_check_parameter_names_on_a_real_node() -> None:
-    rclpy = pytest.importorskip('rclpy')
     from rclpy.node import Node
 
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, args=['x', '--ros-args', '-p', 'algoo:=q', '-p', 'algo:=idrrl'])
-    try:
+    from idrrl_common.testing import rclpy_context
+
+    with rclpy_context(['x', '--ros-args', '-p', 'algoo:=q', '-p', 'algo:=idrrl']) as ctx:
         node = Node('learner_check', context=ctx)
         node.declare_parameter('algo', 'idrrl')
         with pytest.raises(ConfigError, match="'algoo' \\(did you mean 'algo'"):
             check_parameter_names(node)
         node.destroy_node()
-    finally:
-        rclpy.shutdown(context=ctx)
 
 
 def _interrupted_write(path: Path) -> Path:

@@ -119,7 +119,8 @@ class Level:
         fast = table_kernels.gather_q(self._flat, tiles, base[:, 0])
         if fast is not None:
             return fast
-        return self._flat[tiles + base].sum(axis=1, dtype=np.float64)
+        q: np.ndarray = self._flat[tiles + base].sum(axis=1, dtype=np.float64)
+        return q
 
     def add(self, learners: np.ndarray, tiles: np.ndarray, actions: np.ndarray,
             step: np.ndarray) -> None:
@@ -220,8 +221,10 @@ def _overlap(tiles_a: np.ndarray, tiles_b: np.ndarray, hashed: bool) -> np.ndarr
     updated action. Densely numbered tilings never share rows across tilings.
     """
     if not hashed:
-        return (tiles_a == tiles_b).sum(axis=1)
-    return (tiles_a[:, :, None] == tiles_b[:, None, :]).sum(axis=(1, 2))
+        same_tiling: np.ndarray = (tiles_a == tiles_b).sum(axis=1)
+        return same_tiling
+    any_tiling: np.ndarray = (tiles_a[:, :, None] == tiles_b[:, None, :]).sum(axis=(1, 2))
+    return any_tiling
 
 
 class ReuseAgent:
@@ -269,9 +272,10 @@ class ReuseAgent:
         self.reducers = reducers
         # Per-learner affine reducers project the whole batch in one batched product.
         maps = [r.affine() for r in reducers] if len(reducers) > 1 else []
+        affines = [m for m in maps if m is not None]
         self._batched_affine = (
-            (np.stack([m[0] for m in maps]), np.stack([m[1] for m in maps]))
-            if maps and all(m is not None for m in maps) else None)
+            (np.stack([m[0] for m in affines]), np.stack([m[1] for m in affines]))
+            if maps and len(affines) == len(maps) else None)
         # Per-learner non-linear reducers of one kind (the CAE) may offer a stacked encoder:
         # B learners then cost a few batched products per step, not B Python calls.
         self._batched_encoder = (
@@ -338,7 +342,8 @@ class ReuseAgent:
             offset, matrix = self._batched_affine
             # A stack of (1, n) @ (n, n) products: the same arithmetic as each learner's own
             # transform, bit for bit (an einsum would round differently), 20x faster.
-            return np.matmul((states - offset)[:, None, :], matrix)[:, 0, :d]
+            codes: np.ndarray = np.matmul((states - offset)[:, None, :], matrix)[:, 0, :d]
+            return codes
         if self._batched_encoder is not None:
             return self._batched_encoder(states)[:, :d]
         return np.stack([r.transform_unchecked(states[b], d)
@@ -378,19 +383,20 @@ class ReuseAgent:
         """Epsilon-greedy actions (B,), ties among greedy actions broken uniformly."""
         eps = self.q_cfg.epsilon if epsilon is None else epsilon
         ties = self.rng.random(q.shape)
+        n_rows: int = q.shape[0]
         if eps > 0.0 and table_kernels.available():
             # The same random numbers, drawn in the same order, then one compiled pass.
-            u = self.rng.random(q.shape[0])
-            random_a = self.rng.integers(0, q.shape[1], size=q.shape[0])
+            u = self.rng.random(n_rows)
+            random_a = self.rng.integers(0, q.shape[1], size=n_rows)
             fast = table_kernels.select(q, ties, u, random_a, eps)
             assert fast is not None   # available() said the kernels compiled
             return fast
         best = q == q.max(axis=1, keepdims=True)
-        greedy = np.argmax(ties * best, axis=1)
+        greedy: np.ndarray = np.argmax(ties * best, axis=1)
         if eps <= 0.0:
             return greedy
-        explore = self.rng.random(q.shape[0]) < eps
-        random_a = self.rng.integers(0, q.shape[1], size=q.shape[0])
+        explore = self.rng.random(n_rows) < eps
+        random_a = self.rng.integers(0, q.shape[1], size=n_rows)
         return np.where(explore, random_a, greedy)
 
     def act_one(self, state: np.ndarray, epsilon: float | None = None) -> int:
@@ -478,7 +484,7 @@ class ReuseAgent:
                 gap_next = np.where(no_future, 0.0, q_next.max(axis=1) - q_next[b, actions])
                 al = np.maximum(al, target - cfg.gap_kappa * gap_next)
             target = al
-        delta = target - q_s[b, actions]
+        delta: np.ndarray = target - q_s[b, actions]
         if active is not None:
             delta = np.where(active, delta, 0.0)
         return delta
@@ -684,7 +690,7 @@ class IDRRLAgent(ReuseAgent):
         self._streak[mask] = np.where(counts[mask], self._streak[mask] + 1, 0)
         forced = (cfg.max_episodes_per_dim > 0) & (k >= cfg.max_episodes_per_dim)
         can_rise = self.level_of < len(self.levels) - 1
-        rise = mask & can_rise & ((self._streak >= cfg.streak) | forced)
+        rise: np.ndarray = mask & can_rise & ((self._streak >= cfg.streak) | forced)
         for j in np.unique(self.level_of[rise]):
             self.freeze(np.flatnonzero(rise & (self.level_of == j)), int(j))
         self.level_of[rise] += 1

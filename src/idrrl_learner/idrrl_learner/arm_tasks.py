@@ -35,16 +35,31 @@ import numpy as np
 from arm_sim import task_code
 from arm_sim.env import arm_spec
 from arm_sim.physics import JOINT_NAMES, ArmParams, action_accelerations
-from arm_sim.sim_core import TASKS, CommandLayout, command_layout
+from arm_sim.sim_core import (
+    TASKS,
+    CommandLayout,
+    CommandRejected,
+    command_layout,
+    command_to_action,
+)
 from idrrl_common.domain import DomainSpec
 from idrrl_learner.errors import ConfigError
 
-__all__ = ['BALL_FIELDS', 'TASKS', 'ArmTask', 'StateLayout', 'arm_task']
+__all__ = ['BALL_FIELDS', 'TASKS', 'ArmTask', 'JointStateError', 'StateLayout', 'arm_task']
 
 # Ball fields -> index into (x, y, vx, vy) of the odometry.
 BALL_FIELDS = {'ball_x_m': 0, 'ball_y_m': 1, 'ball_vx_m_s': 2, 'ball_vy_m_s': 3}
 _POSITION_SUFFIX = '_rad'
 _VELOCITY_SUFFIX = '_vel_rad_s'
+
+
+class JointStateError(ValueError):
+    """A JointState that does not give a layout's joint fields; ``reason`` is a short tag."""
+
+    def __init__(self, reason: str, detail: str) -> None:
+        super().__init__(detail)
+        self.reason = reason
+        self.detail = detail
 
 
 class StateLayout:
@@ -107,8 +122,32 @@ class StateLayout:
     def __repr__(self) -> str:
         return f'StateLayout({list(self.fields)})'
 
-    def joint_values(self, index: Mapping[str, int], positions: Sequence[float],
-                     velocities: Sequence[float]) -> list[float]:
+    def read_joint_state(self, names: Sequence[str], positions: Sequence[float] | np.ndarray,
+                         velocities: Sequence[float] | np.ndarray) -> list[float]:
+        """The joint fields of one JointState message (its ``name``, ``position`` and
+        ``velocity``), the joints found by name: the one reading of ``/joint_states`` for the
+        learner node, the offline check and feedback from bags.
+
+        Raises:
+            JointStateError: ``'joint_lengths'`` (the three lists differ in length),
+                ``'duplicate_joint'`` (a name repeats) or ``'missing_joint'`` (a joint of
+                :attr:`joints` is not named).
+        """
+        names = list(names)
+        if len(positions) != len(names) or len(velocities) != len(names):
+            raise JointStateError('joint_lengths', f'{len(names)} names, {len(positions)} '
+                                  f'positions, {len(velocities)} velocities: expected equal '
+                                  'lengths')
+        if len(set(names)) != len(names):
+            raise JointStateError('duplicate_joint', f'joint names repeat: {names}')
+        index = {n: i for i, n in enumerate(names)}
+        missing = [j for j in self.joints if j not in index]
+        if missing:
+            raise JointStateError('missing_joint', f'joints {missing} missing from {names}')
+        return self.joint_values(index, positions, velocities)
+
+    def joint_values(self, index: Mapping[str, int], positions: Sequence[float] | np.ndarray,
+                     velocities: Sequence[float] | np.ndarray) -> list[float]:
         """The joint fields of one JointState, given ``index`` (joint name -> row).
 
         Raises:
@@ -166,17 +205,17 @@ class ArmTask:
     def action_of_command(self, values: Sequence[float]) -> int | None:
         """The action of a recorded command, or None if it is none of the task's.
 
-        As the bags' readers always did for the text's task: the entry of the largest
-        magnitude decides (``+``: action ``2k``, ``-``: ``2k + 1``); the all-zero command is
-        the no-op where the task has one. Wrong lengths and non-finite values are None.
+        The simulator's rule (:func:`arm_sim.sim_core.command_to_action`, with the task's
+        acceleration and command layout), so that every reader of a bag (the offline check,
+        feedback from bags) takes a command for the action the simulator executed: exactly one
+        entry ``+-accel`` (``+``: action ``2k``, ``-``: ``2k + 1``), the others 0; the all-zero
+        command is the no-op where the task has one. Anything else (a wrong length, NaN, two
+        entries, another magnitude), which the simulator drops, is None.
         """
-        data = np.asarray(values, dtype=np.float64)
-        if data.shape != (len(self.commands.joints),) or not np.all(np.isfinite(data)):
+        try:
+            return command_to_action(values, self.accel_rad_s2, layout=self.commands)
+        except CommandRejected:
             return None
-        k = int(np.argmax(np.abs(data)))
-        if data[k] == 0.0:
-            return self.commands.noop_action
-        return 2 * k + (0 if data[k] > 0 else 1)
 
 
 def arm_task(name: str = 'text', *, noop: bool = True, accel_rad_s2: float = 0.5,

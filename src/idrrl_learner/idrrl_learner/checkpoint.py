@@ -86,7 +86,8 @@ def save_agent(agent: ReuseAgent, path: str | Path, *, overwrite: bool = True) -
     path = Path(path)
     _verify_restorable(agent, path)
     with atomic_open(path, 'wb', overwrite=overwrite) as fh:
-        np.savez(fh, **arrays)
+        # allow_pickle spelled out (its default): no array name can then be taken for it.
+        np.savez(fh, allow_pickle=True, **arrays)
     return path
 
 
@@ -189,8 +190,8 @@ def _rebuild(meta: dict[str, Any], arrays: dict[str, np.ndarray], path: Path,
     for j, level in enumerate(agent.levels):
         w = arrays.get(f'level{j}')
         if w is None or w.shape != level.weights.shape or w.dtype != level.weights.dtype:
-            got = None if w is None else (w.shape, str(w.dtype))
-            msg = (f'checkpoint {path}: level {j} weights are {got}, expected '
+            found = None if w is None else (w.shape, str(w.dtype))
+            msg = (f'checkpoint {path}: level {j} weights are {found}, expected '
                    f'{(level.weights.shape, str(level.weights.dtype))}')
             raise CheckpointError(msg)
         level.weights[...] = w

@@ -361,7 +361,7 @@ def from_flat_dict(cls: type, values: dict[str, Any], prefix: str = '') -> Any:
     for f in dataclasses.fields(cls):
         key = prefix + f.name
         ftype = types[f.name]
-        if dataclasses.is_dataclass(ftype):
+        if isinstance(ftype, type) and dataclasses.is_dataclass(ftype):
             kwargs[f.name] = from_flat_dict(ftype, values, key + '.')
         elif key in values:
             kwargs[f.name] = values[key]
@@ -425,7 +425,7 @@ def flat_fields(cls: type, prefix: str = '') -> dict[str, tuple[Any, Any, str]]:
     for f in dataclasses.fields(cls):
         ftype = types[f.name]
         key = prefix + f.name
-        if dataclasses.is_dataclass(ftype):
+        if isinstance(ftype, type) and dataclasses.is_dataclass(ftype):
             out.update(flat_fields(ftype, key + '.'))
         else:
             out[key] = (ftype, getattr(defaults, f.name), f.metadata.get('help', ''))

@@ -64,6 +64,7 @@ def _env_and_starts(domain: str, n_actions: int, steps: int,
         from arm_sim.physics import ArmParams
         venv = make_vector_env('arm', 1, max_episode_steps=steps,
                                params=ArmParams(accel_rad_s2=accel_rad_s2))
+        assert isinstance(venv, text_env.ArmBalanceVectorEnv)  # what domain 'arm' builds
         starts = text_env.eval_starts(venv.params)
         from arm_sim.physics import BALL_POS
         return venv, starts, ['left', 'middle', 'right'], starts[:, BALL_POS]

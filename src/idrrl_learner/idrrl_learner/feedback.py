@@ -4,7 +4,7 @@ Pure: no rclpy, no Qt, no bag reading (the states of an episode come from a *sou
 :mod:`idrrl_learner.feedback_bags` for the one that reads episode bags).
 
 From annotations to samples
-    An :class:`~idrrl_learner.annotations.Annotation` names a run, an episode and a span
+    An :class:`~idrrl_interfaces.annotations.Annotation` names a run, an episode and a span
     ``[start_ns, end_ns]`` of the episode's bag time. The source returns the episode's recorded
     states as :class:`EpisodeStates` (log time of each state, the state, the action taken in it
     if recorded, and the episode's time range). The span covers the state shown at its start
@@ -67,7 +67,7 @@ Integration (``integration``)
       State feedback only.
 
 Edits, deletions, revisions (idempotent by annotation id)
-    :meth:`HumanFeedback.apply` takes a whole :class:`~idrrl_learner.annotations.AnnotationSet`
+    :meth:`HumanFeedback.apply` takes a whole :class:`~idrrl_interfaces.annotations.AnnotationSet`
     (all annotations of one run). Per learner and run only the highest revision is kept (a
     lower or equal one changes nothing); the new set *replaces* the old one, so an edited
     annotation replaces its previous version (same id) and a deleted one (absent) no longer
@@ -99,7 +99,7 @@ from idrrl_common.validation import doc as _doc
 from idrrl_common.validation import is_int as _is_int
 from idrrl_common.validation import is_real as _is_real
 from idrrl_common.validation import require as _require
-from idrrl_learner.annotations import Annotation, AnnotationSet
+from idrrl_interfaces.annotations import Annotation, AnnotationSet
 from idrrl_learner.config import TileCodingConfig
 from idrrl_learner.domains.base import DomainSpec
 from idrrl_learner.errors import ConfigError, IdrrlError
@@ -412,7 +412,7 @@ class HumanFeedback:
             except FeedbackSourceError as err:
                 rejected[key] = Rejection(ann.id, err.reason, str(err))
                 continue
-            except Exception as err:  # noqa: BLE001 -- apply() must never raise
+            except Exception as err:  # apply() must never raise
                 rejected[key] = Rejection(ann.id, 'internal_error',
                                           f'annotation {ann.id}: {type(err).__name__}: {err}')
                 continue
@@ -505,7 +505,7 @@ class HumanFeedback:
                 self._check_episode(got, run_id, episode)
             except FeedbackSourceError as err:
                 got = err
-            except Exception as err:  # noqa: BLE001 -- a source's own failure: unreadable
+            except Exception as err:  # a source's own failure: unreadable
                 got = FeedbackSourceError(
                     'unreadable_bag', f'episode {episode} of run {run_id!r} could not be read: '
                     f'{type(err).__name__}: {err}')

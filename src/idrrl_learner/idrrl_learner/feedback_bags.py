@@ -1,8 +1,8 @@
 """Episode bags for human feedback: recording maze episodes, reading any episode's states.
 
-Pure (no rclpy, no Qt): bags are written with :class:`arm_sim.recording.EpisodeBagWriter`
+Pure (no rclpy, no Qt): bags are written with :class:`idrrl_bags.writer.EpisodeBagWriter`
 (rosbag2 v9 + MCAP, one bag per episode, ``index.json`` run index) and read front to back with
-:func:`arm_sim.recording.salvage`, which also reads a bag whose writer did not close it (what
+:func:`idrrl_bags.salvage.salvage`, which also reads a bag whose writer did not close it (what
 was flushed), then decoded with the rosbags ROS2_JAZZY typestore.
 
 Maze topics (documented in :mod:`idrrl_learner.domains.maze`; QoS: the contract's ``state``)
@@ -56,31 +56,20 @@ from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 
-from arm_sim import interfaces as ifc
-from arm_sim.recording import (
-    EpisodeBagWriter,
-    EpisodeRecord,
-    FlushPolicy,
-    RecordingError,
-    RunIndex,
-    RunIndexError,
-    TopicInfo,
-    default_typestore,
-    episode_dir_name,
-    qos_profile_dict,
-    salvage,
-)
-from idrrl_learner.arm_tasks import ArmTask, arm_task
+from idrrl_bags.errors import RecordingError, RunIndexError
+from idrrl_bags.run_index import EpisodeRecord, RunIndex, episode_dir_name
+from idrrl_bags.salvage import salvage
+from idrrl_bags.writer import EpisodeBagWriter, FlushPolicy, TopicInfo
+from idrrl_interfaces import arm as ifc
+from idrrl_interfaces.cdr import default_typestore
+from idrrl_interfaces.maze import MAZE_CMD, MAZE_FRAME, MAZE_POSE, POSE_TYPE, TWIST_TYPE
+from idrrl_interfaces.qos import qos_profile_dict
+from idrrl_learner.arm_tasks import ArmTask, JointStateError, arm_task
 from idrrl_learner.domains import maze as _maze
 from idrrl_learner.domains import maze_code as _maze_code
 from idrrl_learner.domains.maze import wrap_angle
 from idrrl_learner.feedback import EpisodeStates, FeedbackSourceError
 
-MAZE_POSE = '/maze/pose'
-MAZE_CMD = '/maze/cmd_vel'
-MAZE_FRAME = 'maze'
-POSE_TYPE = 'geometry_msgs/msg/PoseStamped'
-TWIST_TYPE = 'geometry_msgs/msg/TwistStamped'
 REWARD_TYPE = 'geometry_msgs/msg/Vector3Stamped'
 STRING_TYPE = 'std_msgs/msg/String'
 
@@ -118,13 +107,6 @@ def maze_velocities(domain: str, actions: np.ndarray, speed_m_s: float | None = 
         raise RecordingError(msg)
     return velocities(acts, speed if speed_m_s is None else speed_m_s,
                       turn if turn_rate_rad_s is None else turn_rate_rad_s)
-
-
-def maze_domain_of(custom_data: dict[str, Any] | None) -> str:
-    """The maze a bag records, from its metadata's ``custom_data``: 'maze-code' or 'maze'
-    (also for a bag that names no domain, as bags written before 'maze-code' existed)."""
-    domain = custom_data.get('domain') if isinstance(custom_data, dict) else None
-    return _maze_code.DOMAIN_NAME if domain == _maze_code.DOMAIN_NAME else 'maze'
 
 
 def _state_topic(name: str, type_name: str) -> TopicInfo:
@@ -242,7 +224,7 @@ def write_maze_episode(run: RunIndex, number: int, *, stamps_ns: Sequence[int] |
     """Write one maze episode as bag ``<run>/<number:05d>`` and add it to the run index.
 
     Args:
-        run: The run (``arm_sim.recording.open_run``).
+        run: The run (``idrrl_bags.run_index.open_run``).
         number: Episode number (the bag directory's; annotations name it).
         stamps_ns: (K + 1,) sim time of states 0..K, increasing.
         states: (K + 1, 3) states ``s_0 .. s_K``.
@@ -383,7 +365,7 @@ class MazeDecoder:
                  domain: str = 'maze') -> None:
         self.pose_topic = pose_topic
         self.cmd_topic = cmd_topic
-        self.topics = (pose_topic, cmd_topic)
+        self.topics: tuple[str, ...] = (pose_topic, cmd_topic)
         self.domain = domain
         v, w = maze_velocities(domain, np.arange(_maze_entry(domain)[0]), speed_m_s,
                                turn_rate_rad_s)
@@ -395,8 +377,9 @@ class MazeDecoder:
                end_ns: int) -> EpisodeStates:
         poses = sorted(messages.get(self.pose_topic, []), key=lambda m: m.log_time_ns)
         stamps = np.array([m.log_time_ns for m in poses], dtype=np.int64)
-        states = np.array([[m.msg.pose.position.x, m.msg.pose.position.y,
-                            float(wrap_angle(_yaw(m.msg.pose.orientation)))] for m in poses],
+        yaws = wrap_angle(np.array([_yaw(m.msg.pose.orientation) for m in poses]))
+        states = np.array([[m.msg.pose.position.x, m.msg.pose.position.y, float(yaw)]
+                           for m, yaw in zip(poses, yaws, strict=True)],
                           dtype=np.float64).reshape(-1, 3)
         actions = np.full(len(poses), -1, dtype=np.int64)
         for m in messages.get(self.cmd_topic, []):
@@ -426,23 +409,20 @@ class ArmDecoder:
         self.layout = self.task.layout
         self.n_states = self.task.n_states
         self.joints = self.layout.joints
-        self.topics = (ifc.JOINT_STATES, ifc.BALL_ODOM, ifc.COMMANDS)
+        self.topics: tuple[str, ...] = (ifc.JOINT_STATES, ifc.BALL_ODOM, ifc.COMMANDS)
 
     def decode(self, messages: dict[str, list[Message]], start_ns: int,
                end_ns: int) -> EpisodeStates:
         layout = self.layout
         joints: dict[int, tuple[int, list[float]]] = {}
         for m in messages.get(ifc.JOINT_STATES, []):
-            names = list(m.msg.name)
-            index = {n: i for i, n in enumerate(names)}
-            if any(j not in index for j in self.joints):
-                continue
-            pos = np.asarray(m.msg.position, dtype=np.float64)
-            vel = np.asarray(m.msg.velocity, dtype=np.float64)
-            if len(pos) < len(names) or len(vel) < len(names):
-                continue
-            joints[_stamp_ns(m.msg.header)] = (m.log_time_ns,
-                                               layout.joint_values(index, pos, vel))
+            try:
+                values = layout.read_joint_state(
+                    m.msg.name, np.asarray(m.msg.position, dtype=np.float64),
+                    np.asarray(m.msg.velocity, dtype=np.float64))
+            except JointStateError:
+                continue  # a JointState without the task's joints: no state
+            joints[_stamp_ns(m.msg.header)] = (m.log_time_ns, values)
         rows: list[tuple[int, list[float]]] = []
         for m in messages.get(ifc.BALL_ODOM, []):
             stamp = _stamp_ns(m.msg.header)
@@ -508,7 +488,7 @@ class BagEpisodeSource:
     """The feedback source over ``<bags_root>/<run_id>/`` run directories (LRU-cached).
 
     Args:
-        bags_root: Directory holding run directories (those of ``arm_sim.recording``).
+        bags_root: Directory holding run directories (those of ``idrrl_bags``).
         decoder: How to read a state from the bags (:class:`MazeDecoder`, :class:`ArmDecoder`).
         cache_size: Episodes kept decoded.
     """

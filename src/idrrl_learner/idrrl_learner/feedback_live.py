@@ -33,7 +33,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
-from idrrl_learner.annotations import (
+from idrrl_interfaces.annotations import (
     ANNOTATIONS_FILE,
     AnnotationError,
     AnnotationSet,
@@ -170,7 +170,7 @@ class LiveFeedback:
                 if item is None:
                     return
                 self._handle(*item)
-            except Exception as err:  # noqa: BLE001 -- the worker must outlive any snapshot
+            except Exception as err:  # the worker must outlive any snapshot
                 self.drops['internal_error'] += 1
                 with contextlib.suppress(Exception):  # even a failing log callable
                     self._log('warning', f'feedback: snapshot dropped, internal_error: '

@@ -71,7 +71,7 @@ def observation_space(domain: str, spec: DomainSpec) -> spaces.Box:
 class DomainEnv(gym.Env[np.ndarray, np.int64]):
     """One environment of the named domain behind Gymnasium's API."""
 
-    metadata: dict[str, Any] = {'render_modes': []}  # noqa: RUF012 (Gymnasium's class field)
+    metadata: dict[str, Any] = {'render_modes': []}  # Gymnasium's class field
 
     def __init__(self, domain: str, render_mode: str | None = None, **kw: Any) -> None:
         if render_mode is not None:
@@ -108,7 +108,7 @@ class DomainEnv(gym.Env[np.ndarray, np.int64]):
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if not self.action_space.contains(action):
             msg = (f'{env_id(self.domain)}: action {action!r} is not in '
-                   f'0..{self.action_space.n - 1}')
+                   f'0..{self._env.spec.n_actions - 1}')
             raise ConfigError(msg)
         obs, reward, terminated, truncated, info = self._env.step(int(action))
         return (np.asarray(obs, dtype=np.float64), float(reward), bool(terminated),
@@ -118,7 +118,7 @@ class DomainEnv(gym.Env[np.ndarray, np.int64]):
 class DomainVectorEnv(VectorEnv):
     """``num_envs`` copies of the named domain, stepped by the domain's batched code."""
 
-    metadata: dict[str, Any] = {'autoreset_mode': AutoresetMode.SAME_STEP}  # noqa: RUF012
+    metadata: dict[str, Any] = {'autoreset_mode': AutoresetMode.SAME_STEP}
 
     def __init__(self, domain: str, num_envs: int = 1, **kw: Any) -> None:
         _ensure(domain)
@@ -153,7 +153,7 @@ class DomainVectorEnv(VectorEnv):
         acts = np.asarray(actions)
         if not self.action_space.contains(acts.astype(np.int64, copy=False)):
             msg = (f'{env_id(self.domain)}: actions must be {self.num_envs} ints in '
-                   f'0..{self.single_action_space.n - 1}, got {acts!r}')
+                   f'0..{self._venv.spec.n_actions - 1}, got {acts!r}')
             raise ConfigError(msg)
         obs, rewards, terminated, truncated = self._venv.step(acts.astype(np.int64))
         obs = np.asarray(obs, dtype=np.float64)
@@ -176,7 +176,7 @@ def default_episode_steps(domain: str) -> int:
     entry = _domains._entry(domain, {})
     if 'max_episode_steps' in entry.defaults:
         return int(entry.defaults['max_episode_steps'])
-    param = inspect.signature(entry.make_env).parameters.get('max_episode_steps')
+    param = inspect.signature(_domains.env_factory(domain)).parameters.get('max_episode_steps')
     if param is None or not isinstance(param.default, int):
         msg = f'domain {domain!r} has no default max_episode_steps to register'
         raise ConfigError(msg)

@@ -1,13 +1,13 @@
 """The ``learner`` ROS 2 node: the arm's topics in, IDRRL (or DRRL, Q-learning) out.
 
 A thin adapter over :class:`~idrrl_learner.online.OnlineLearner`: it turns the simulator's
-messages (contract: :mod:`arm_sim.interfaces`) into states and transitions of the task of
+messages (contract: :mod:`idrrl_interfaces.arm`) into states and transitions of the task of
 parameter ``task`` (12-dim for ``text``, 9-dim for ``code``), and the learner's actions into
 acceleration commands. Everything it learns, and the run directory it
 keeps (``episodes.csv``, ``checkpoint.npz``, ``learner.json``, ``demonstrations.npz``), is the
 online learner's.
 
-Topics (names, types and QoS from :mod:`arm_sim.interfaces`):
+Topics (names, types and QoS from :mod:`idrrl_interfaces.arm`):
 
 * in: ``/joint_states`` (sensor_msgs/JointState), ``/ball/odom`` (nav_msgs/Odometry),
   ``/reward`` (geometry_msgs/Vector3Stamped: x reward, y status, z episode), QoS 'state';
@@ -91,7 +91,6 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
-import rclpy
 from rcl_interfaces.msg import (
     FloatingPointRange,
     IntegerRange,
@@ -104,24 +103,23 @@ from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.task import Future
-from rclpy.utilities import remove_ros_args
 
-from arm_sim import interfaces, task_code
+from arm_sim import task_code
 from arm_sim.physics import FALL_REWARD, JOINT_NAMES, STEP_REWARD, ArmParams
-from arm_sim.runtime import (
+from idrrl_common.atomic import remove_stale_temps
+from idrrl_common.cli import ArgumentParser, positive_seconds
+from idrrl_common.params import (
     DEFAULT_EXECUTOR,
     EXECUTOR_HELP,
     check_executor,
-    publish_reliably,
-    spin_node,
-    wait_for_acks,
+    check_parameter_names,
 )
-from idrrl_common.atomic import remove_stale_temps
-from idrrl_common.cli import ArgumentParser, positive_seconds
-from idrrl_common.dds import default_to_localhost
-from idrrl_common.params import check_parameter_names
-from idrrl_learner.annotations import ANNOTATION_TOPIC, annotation_qos_profile
-from idrrl_learner.arm_tasks import TASKS, ArmTask, StateLayout, arm_task
+from idrrl_common.readiness import STOPPING, notify
+from idrrl_common.runtime import publish_reliably, run_node, spin_node, wait_for_acks
+from idrrl_interfaces import arm as interfaces
+from idrrl_interfaces.annotations import ANNOTATION_TOPIC, annotation_qos_profile
+from idrrl_interfaces.run_ids import new_run_id
+from idrrl_learner.arm_tasks import TASKS, ArmTask, JointStateError, StateLayout, arm_task
 from idrrl_learner.config import flat_fields, from_flat_dict
 from idrrl_learner.demonstrations import Demonstrations
 from idrrl_learner.errors import ConfigError, IdrrlError
@@ -139,7 +137,6 @@ from idrrl_learner.online import (
     RunDirectory,
     config_conflicts,
     config_from_parameters,
-    new_run_id,
 )
 from idrrl_learner.validation import first_outside
 
@@ -223,7 +220,6 @@ COMMAND_RETRY_PERIOD_S = 0.05
 # recorder that lags behind would otherwise lose the last ones).
 COMMAND_ACK_TIMEOUT_S = 10.0
 # Exit status of a start refused for its settings (as arm_sim's): a bad or unknown parameter.
-EXIT_CONFIG_ERROR = 2
 
 
 # --- parameters ------------------------------------------------------------------------------
@@ -427,18 +423,10 @@ def parse_joint_state(msg: Any, layout: StateLayout = TEXT_LAYOUT,
     """The joint fields of ``layout`` (joints found by name; default the text's: angles then
     velocities of joint_2_l .. joint_5_b, shape (8,)), each within ``ranges``
     (:func:`state_ranges`; the node passes its task's; None checks finiteness only)."""
-    names = list(msg.name)
-    pos, vel = list(msg.position), list(msg.velocity)
-    if len(pos) != len(names) or len(vel) != len(names):
-        raise Rejected('joint_lengths', f'{len(names)} names, {len(pos)} positions, '
-                       f'{len(vel)} velocities: expected equal lengths')
-    if len(set(names)) != len(names):
-        raise Rejected('duplicate_joint', f'joint names repeat: {names}')
-    index = {n: i for i, n in enumerate(names)}
-    missing = [j for j in layout.joints if j not in index]
-    if missing:
-        raise Rejected('missing_joint', f'joints {missing} missing from {names}')
-    values = layout.joint_values(index, pos, vel)
+    try:
+        values = layout.read_joint_state(msg.name, list(msg.position), list(msg.velocity))
+    except JointStateError as err:
+        raise Rejected(err.reason, err.detail) from None
     what = f'joint state of {list(layout.joints)}'
     if ranges is None:
         return _finite(values, 'non_finite', what)
@@ -767,11 +755,13 @@ class LearnerNode(Node):
             return bag_source[0](run, episode)
 
         self.feedback = LiveFeedback(spec, config, source, runs=runs, log=to_log)
-        # The callback only queues the text: parsing and bag reading are the worker's.
-        self.create_subscription(
-            interfaces.message_class('std_msgs/msg/String'), ANNOTATION_TOPIC,
-            lambda msg: self.feedback.offer(msg.data) if self.feedback else None,
-            annotation_qos_profile())
+        def on_annotations(msg: Any) -> None:
+            # Only queues the text: parsing and bag reading are the worker's.
+            if self.feedback:
+                self.feedback.offer(msg.data)
+
+        self.create_subscription(interfaces.message_class('std_msgs/msg/String'),
+                                 ANNOTATION_TOPIC, on_annotations, annotation_qos_profile())
         self.feedback.load_run_files(bags_root)
         log.info(f'human feedback on ({config.integration}, {config.target}, weight '
                  f'{config.shaping_weight:g}, width {config.width:g}): annotations of runs '
@@ -1014,6 +1004,8 @@ class LearnerNode(Node):
         what = 'shutting down' if self.shutdown_when_done else 'staying up without acting'
         why = reason or f'reached max_episodes = {self.max_episodes}'
         self.get_logger().info(f'{why} ({learner.episodes_done} episodes done): {what}')
+        if self.shutdown_when_done:
+            notify(STOPPING)  # to idrrl-bringup (idrrl_common.readiness): do not signal it
         if self.shutdown_when_done and not self.done.done():
             self.done.set_result(True)
 
@@ -1059,13 +1051,6 @@ class LearnerNode(Node):
 
 
 
-def _one_line(err: BaseException) -> str:
-    text = str(err) or type(err).__name__
-    if isinstance(err, OSError) and err.filename is not None and str(err.filename) not in text:
-        text = f'{text}: {err.filename}'
-    return ' '.join(text.split())
-
-
 def _parameters_epilog() -> str:
     lines = ['ROS parameters (set with --ros-args -p NAME:=VALUE):']
     for name, (ptype, default, help_text) in parameter_table().items():
@@ -1091,34 +1076,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Console-script entry point; ``argv`` excludes the program name (like argparse)."""
-    full_argv = [sys.argv[0], *(sys.argv[1:] if argv is None else argv)]
-    # argparse must not see the ROS arguments (--ros-args -p ...): rcl parses them.
-    args = build_parser().parse_args(remove_ros_args(full_argv)[1:])
-
-    default_to_localhost()   # before rclpy.init: DDS stays on loopback unless asked
-    try:
-        rclpy.init(args=full_argv)
-    except RuntimeError as err:  # rcl's RCLError, e.g. a --params-file that is not valid YAML
-        print(f'{NODE_NAME}: error: {_one_line(err)}', file=sys.stderr)
-        return EXIT_CONFIG_ERROR
-    try:
-        node = LearnerNode()
-    except (IdrrlError, ParameterException, OSError) as err:
-        # A bad parameter value, or a run directory that cannot be made or read (runs_root
-        # unwritable, ...): one line, no traceback.
-        print(f'{NODE_NAME}: error: {_one_line(err)}', file=sys.stderr)
-        rclpy.try_shutdown()
-        return EXIT_CONFIG_ERROR
-    try:
-        if args.duration_s is not None:
-            node.stop_after(args.duration_s)
+    def run(node: LearnerNode, _stop: Future | None) -> None:
         spin_node(node, node.executor_kind, node.done)
         if node.context.ok():  # a normal end: the recorder still gets the last commands
             wait_for_acks([node._cmd_pub], COMMAND_ACK_TIMEOUT_S)
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+
+    # rclpy's own signal handlers: an interrupted learner has nothing to drain (its last
+    # checkpoint is committed per episode). A bad parameter value, or a run directory that
+    # cannot be made or read (runs_root unwritable, ...): one line, no traceback.
+    return run_node(NODE_NAME, argv, build_parser=build_parser, make_node=LearnerNode, run=run,
+                    own_signals=False,
+                    config_errors=(IdrrlError, ParameterException, OSError))
 
 
 if __name__ == '__main__':

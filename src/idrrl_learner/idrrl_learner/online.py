@@ -40,7 +40,7 @@ Run directory ``<runs_root>/<run_id>/`` (:class:`RunDirectory`):
 * ``checkpoints/<k>.npz`` (5 digits, e.g. ``checkpoints/00003.npz``) -- with
   ``RunDirectory.keep_checkpoints`` ``'all'`` or ``'N'``: the committed checkpoint taken before
   episode k (after k episodes; ``00000`` is the untrained start), kept for offline replay
-  (:meth:`OnlineLearner.at_episode`, :mod:`idrrl_learner.offline`). ``'N'`` keeps the N newest,
+  (:meth:`OnlineLearner.at_episode`, :mod:`idrrl_bringup.offline`). ``'N'`` keeps the N newest,
   ``'last'`` (the default) none: then only ``checkpoint.npz`` exists, as before. Each is a hard
   link to (or, where links fail, a copy of) the committed ``checkpoint.npz``, made under a
   temporary name and renamed into place after the commit, so it is never partial.
@@ -70,7 +70,6 @@ import io
 import json
 import math
 import os
-import re
 import shutil
 import time
 from collections.abc import Callable
@@ -84,6 +83,7 @@ import numpy as np
 from idrrl_common.atomic import fsync_dir
 from idrrl_common.validation import doc as _doc
 from idrrl_common.validation import is_int as _is_int
+from idrrl_interfaces.run_ids import RUN_ID_RULE, is_run_id
 from idrrl_learner import speed_estimates
 from idrrl_learner.agents import DRRLAgent, IDRRLAgent, QLearningAgent, ReuseAgent
 from idrrl_learner.atomic import atomic_open
@@ -131,7 +131,6 @@ REASON_ABORTED = 'aborted'
 
 DEMO_QUALITY = 'online-q-learning'
 
-_RUN_ID = re.compile(r'[A-Za-z0-9][A-Za-z0-9._-]*')
 
 
 @dataclass(frozen=True)
@@ -261,12 +260,6 @@ class EpisodeRecord(NamedTuple):
                            else self.shaped_return)), str(self.feedback_samples)]
 
 
-def new_run_id(now: datetime | None = None) -> str:
-    """A fresh run id: UTC time plus the process id, e.g. ``20250101-120000-4242``."""
-    stamp = (now or datetime.now(UTC)).strftime('%Y%m%d-%H%M%S')
-    return f'{stamp}-{os.getpid()}'
-
-
 KEEP_LAST = 'last'
 KEEP_ALL = 'all'
 CHECKPOINT_DIGITS = 5
@@ -308,9 +301,8 @@ class RunDirectory:
     @classmethod
     def of(cls, runs_root: str | os.PathLike[str], run_id: str, *,
            keep_checkpoints: str = KEEP_LAST) -> RunDirectory:
-        if not isinstance(run_id, str) or not _RUN_ID.fullmatch(run_id):
-            msg = (f'run_id = {run_id!r} is invalid: expected letters, digits, ".", "_" or "-",'
-                   ' starting with a letter or digit')
+        if not is_run_id(run_id):
+            msg = f'run_id = {run_id!r} is invalid: expected {RUN_ID_RULE}'
             raise ConfigError(msg)
         return cls(Path(runs_root).expanduser() / run_id, keep_checkpoints)
 
@@ -483,6 +475,10 @@ class OnlineLearner:
             demonstrations of another width, an existing run directory, ...).
     """
 
+    # Declared before __init__ assigns them (set first by _init_common).
+    agent: ReuseAgent
+    _log: EpisodeLog | None
+
     def __init__(self, spec: DomainSpec, config: OnlineConfig, run_dir: RunDirectory | None = None,
                  *, demonstrations: Demonstrations | None = None,
                  clock: Callable[[], float] = time.monotonic) -> None:
@@ -530,14 +526,13 @@ class OnlineLearner:
         self.run_id = run_dir.run_id if run_dir is not None else ''
         self._clock = clock
         self.phase = PHASE_LEARN
-        self.agent: ReuseAgent
         self.episodes_done = 0
         self.total_steps = 0
         self.segment = 0
         self.created_utc = datetime.now(UTC).isoformat(timespec='seconds')
         self.last_record: EpisodeRecord | None = None
         self.orphan_rows = 0
-        self._log: EpisodeLog | None = None
+        self._log = None
         self._unsaved = False
         # Checkpoint after every this-many episodes (the node's checkpoint_every); the run's
         # end and a shutdown checkpoint whatever was not saved.
@@ -659,7 +654,7 @@ class OnlineLearner:
             msg = 'step called without a running episode; call start_episode first'
             raise IdrrlError(msg)
         try:
-            r = float(reward)  # type: ignore[arg-type]
+            r = float(reward)
         except (TypeError, ValueError) as err:
             msg = f'reward must be a number, got {reward!r}'
             raise StateError(msg) from err
@@ -716,7 +711,7 @@ class OnlineLearner:
     def replace_action(self, action: int) -> None:
         """Act with ``action`` instead of the action just returned; the next step learns it.
 
-        For replaying recorded commands (:mod:`idrrl_learner.offline`): after a mismatch the
+        For replaying recorded commands (:mod:`idrrl_bringup.offline`): after a mismatch the
         replayed learner follows the recorded trajectory. The random draws are not affected.
 
         Raises:
@@ -1028,7 +1023,7 @@ class OnlineLearner:
         the run's config (``learner.json``) and, in the demonstration phase, the demonstration
         episodes before ``episode``. The checkpoint holds the exploration generator's state, so
         given the transitions of the recorded episode it selects the very actions the run
-        selected (:mod:`idrrl_learner.offline`). It has no run directory: nothing is written.
+        selected (:mod:`idrrl_bringup.offline`). It has no run directory: nothing is written.
         ``total_steps`` is counted from ``episodes.csv`` (0 without it); ``segment`` is 0.
 
         Raises:

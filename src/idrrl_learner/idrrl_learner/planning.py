@@ -125,7 +125,7 @@ class GridMap(NamedTuple):
 
     @property
     def shape(self) -> tuple[int, int]:
-        return self.free.shape  # type: ignore[return-value]
+        return self.free.shape
 
     def centres(self) -> tuple[np.ndarray, np.ndarray]:
         """Cell-centre coordinates (x (nx,), y (ny,))."""

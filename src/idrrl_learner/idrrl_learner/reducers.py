@@ -33,6 +33,7 @@ from typing import Any, ClassVar, Self
 
 import numpy as np
 
+from idrrl_common.registry import Registry
 from idrrl_learner.errors import ConfigError, ReducerError
 from idrrl_learner.validation import MAX_ABS_STATE, as_states
 
@@ -489,7 +490,8 @@ class _LinearReducer(Reducer):
         """(d, n) matrix M with standardised reconstruction z_hat = code @ M."""
 
     def _transform_full(self, states: np.ndarray) -> np.ndarray:
-        return (states - self._mean) @ self._forward
+        codes: np.ndarray = (states - self._mean) @ self._forward
+        return codes
 
     def affine(self) -> tuple[np.ndarray, np.ndarray] | None:
         self._require_fitted()
@@ -720,8 +722,16 @@ class SparseRandomProjectionReducer(_LinearReducer):
         return obj
 
 
-REDUCERS: dict[str, type[Reducer]] = {}
-"""Registry of reducer kinds; later kinds ('cae', 'kpca') join with :func:`register_reducer`."""
+def _reducer_class(kind: str, obj: object) -> type[Reducer]:
+    if not (isinstance(obj, type) and issubclass(obj, Reducer)):
+        msg = f'reducer kind {kind!r}: its entry point names no Reducer subclass, got {obj!r}'
+        raise ReducerError(msg)
+    return obj
+
+
+REDUCERS: Registry[type[Reducer]] = Registry('reducer kind', _reducer_class, ReducerError)
+"""Registry of reducer kinds, by class or by entry point ``"module:Class"`` (imported when the
+kind is first asked for); more join with :func:`register_reducer`."""
 
 
 def register_reducer(cls: type[Reducer]) -> type[Reducer]:
@@ -729,16 +739,18 @@ def register_reducer(cls: type[Reducer]) -> type[Reducer]:
     if not cls.kind:
         msg = f'{cls.__name__} has no kind'
         raise ReducerError(msg)
-    if cls.kind in REDUCERS and REDUCERS[cls.kind] is not cls:
-        msg = f'reducer kind {cls.kind!r} is already registered to {REDUCERS[cls.kind].__name__}'
-        raise ReducerError(msg)
-    REDUCERS[cls.kind] = cls
+    REDUCERS.register(cls.kind, cls)
     return cls
 
 
 for _cls in (IdentityReducer, PCAReducer, SparseRandomProjectionReducer):
     register_reducer(_cls)
 del _cls
+# The kinds that live in their own modules, by entry point: a checkpoint naming 'cae' loads
+# without further imports, and neither module is imported before it is needed (fitting a CAE
+# imports torch, a Kernel PCA scipy; importing the modules imports neither).
+REDUCERS.register('cae', 'idrrl_learner.reducers_cae:CAEReducer')
+REDUCERS.register('kpca', 'idrrl_learner.reducers_kpca:KernelPCAReducer')
 
 
 def _known() -> str:
@@ -756,10 +768,3 @@ def make_reducer(kind: str, **kw: Any) -> Reducer:
     except TypeError as err:
         msg = f'bad arguments for reducer {kind!r}: {err}'
         raise ReducerError(msg) from err
-
-
-# Kinds that live in their own modules join the registry when this module is imported, so that
-# REDUCERS and make_reducer know them (a checkpoint naming 'cae' loads without further imports).
-# Neither imports torch or scipy at import time (fitting a CAE imports torch, a Kernel PCA scipy).
-from idrrl_learner import reducers_cae as _reducers_cae  # noqa: E402, F401
-from idrrl_learner import reducers_kpca as _reducers_kpca  # noqa: E402, F401

@@ -142,6 +142,10 @@ from idrrl_learner.validation import as_states
 if TYPE_CHECKING:
     import torch
 
+    # For annotations inside `with _torch_session(...) as torch:`, where `torch` is a local.
+    from torch import Tensor
+    from torch.optim import Optimizer
+
 TORCH_FORMAT = 'idrrl-cae'
 """Marker stored in every torch file written by :meth:`CAEReducer.save_torch`."""
 TORCH_FORMAT_VERSION = 1
@@ -371,19 +375,21 @@ def _train_cascade(z_train: np.ndarray, z_val: np.ndarray,
         rv = xv.clone()  # ... and on the validation set
         n_fit = xt.shape[0]
 
-        def unpack(theta: torch.Tensor) -> list[torch.Tensor]:
+        def unpack(theta: Tensor) -> list[Tensor]:
             return [p.view(sh) for p, sh in zip(torch.split(theta, sizes), shapes, strict=True)]
 
-        def ae_text(theta: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        def ae_text(theta: Tensor, x: Tensor) -> Tensor:
             w1, b1, w2, b2, v1, c1, v2, c2 = unpack(theta)
             code = torch.addmm(b2, torch.tanh(torch.addmm(b1, x, w1.T)), w2.T)   # (B, 1)
-            return torch.addmm(c2, torch.tanh(torch.addmm(c1, code, v1.T)), v2.T)  # (B, n)
+            out: Tensor = torch.addmm(c2, torch.tanh(torch.addmm(c1, code, v1.T)), v2.T)
+            return out  # (B, n)
 
-        def ae_code(theta: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        def ae_code(theta: Tensor, x: Tensor) -> Tensor:
             w1, b1, w2, b2, w3, b3, v, c = unpack(theta)
             hid = torch.sigmoid(torch.addmm(b2, torch.sigmoid(torch.addmm(b1, x, w1.T)), w2.T))
             code = torch.sigmoid(torch.addmm(b3, hid, w3.T))  # (B, 1), in (0, 1)
-            return torch.addmm(c, code, v.T)  # (B, n): the one linear decoder layer
+            out: Tensor = torch.addmm(c, code, v.T)  # (B, n): the one linear decoder layer
+            return out
 
         ae = ae_text if s.architecture == 'text' else ae_code
         for i in range(n):
@@ -391,7 +397,7 @@ def _train_cascade(z_train: np.ndarray, z_val: np.ndarray,
                     else torch.zeros(sh[0], dtype=torch.float64) for sh in shapes]
             theta = torch.cat([p.reshape(-1) for p in init]).requires_grad_(True)
             if s.optimizer == 'adam':
-                opt: torch.optim.Optimizer = torch.optim.Adam([theta], lr=s.learning_rate)
+                opt: Optimizer = torch.optim.Adam([theta], lr=s.learning_rate)
             else:
                 opt = torch.optim.RMSprop([theta], lr=s.learning_rate, alpha=_RMSPROP_ALPHA,
                                           eps=_RMSPROP_EPS)
@@ -714,7 +720,7 @@ class CAEReducer(Reducer):
     # -- mapping -----------------------------------------------------------------------------
 
     def _transform_full(self, states: np.ndarray) -> np.ndarray:
-        t = states @ self._fwd1
+        t: np.ndarray = states @ self._fwd1
         t += self._b1
         np.tanh(t, out=t)
         if self._fwd3 is None:
@@ -722,11 +728,11 @@ class CAEReducer(Reducer):
             return codes
         t = t @ self._fwd2
         np.tanh(t, out=t)
-        t = t @ self._fwd3
-        np.tanh(t, out=t)
-        t *= 0.5
-        t += 0.5
-        return t
+        out: np.ndarray = t @ self._fwd3
+        np.tanh(out, out=out)
+        out *= 0.5
+        out += 0.5
+        return out
 
     def _inverse_unchecked(self, codes: np.ndarray) -> np.ndarray:
         d = codes.shape[-1]

@@ -59,7 +59,7 @@ _RANK_TOL = 1e-10
 def _sq_dist(a: np.ndarray, b: np.ndarray, b_sq: np.ndarray) -> np.ndarray:
     """Squared distances (..., M) between rows of a (..., n) and rows of b (M, n)."""
     a_sq = np.einsum('...j,...j->...', a, a)[..., None]
-    d2 = a_sq + b_sq - 2.0 * (a @ b.T)
+    d2: np.ndarray = a_sq + b_sq - 2.0 * (a @ b.T)
     np.maximum(d2, 0.0, out=d2)
     return d2
 
@@ -180,7 +180,7 @@ class KernelPCAReducer(Reducer):
 
     def _leading_eigenpairs(self, kc: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
         """The n largest eigenvalues (descending) and eigenvectors (columns) of kc."""
-        n_fit = kc.shape[0]
+        n_fit: int = kc.shape[0]
         if n_fit <= _DENSE_EIGH_MAX:
             from scipy.linalg import eigh
             evals, evecs = eigh(kc, subset_by_index=[n_fit - n, n_fit - 1])

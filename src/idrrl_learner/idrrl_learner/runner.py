@@ -94,7 +94,7 @@ def _takes_five(hook: Callable[..., Any]) -> bool:
 
 
 def train(agent: ReuseAgent, env: VectorEnv, episodes: int, *, seed: int,
-          progress: Callable[[int], None] | None = None,
+          progress: Callable[[int], object] | None = None,
           observer: Observer | None = None, shaping: Shaping | None = None,
           snapshot: Snapshot | None = None, resume: TrainState | None = None) -> TrainingLog:
     """Run ``episodes`` episodes for each of the agent's learners in ``env``.

@@ -170,7 +170,7 @@ def _trace_step_loops(rows: np.ndarray, acts: np.ndarray, trace: np.ndarray,
     capacity = rows.shape[1]
     t_count = tiles.shape[1]
     for i in range(learners.shape[0]):
-        b = learners[i]
+        b: int = learners[i]
         f = 0.0 if cut[i] else decay
         n = 0
         for c in range(count[b]):

@@ -123,7 +123,8 @@ class TileCoder:
                 return out
         coords = self._coords(states)
         if not self.hashed:
-            return coords @ self._strides + self._tiling_base
+            rows: np.ndarray = coords @ self._strides + self._tiling_base
+            return rows
         return self._hashed_rows(coords, self._tiling_salt)
 
     def _coords(self, states: np.ndarray) -> np.ndarray:
@@ -133,11 +134,13 @@ class TileCoder:
             np.clip(u, 0.0, float(self.cfg.intervals), out=u)
         q = np.floor(u * self.cfg.n_tilings).astype(np.int64)  # (..., D) in 1/T tiles
         # Floor division: negative coordinates of an unbounded coder tile like positive ones.
-        return (q[..., None, :] + self._offsets) // self.cfg.n_tilings
+        coords: np.ndarray = (q[..., None, :] + self._offsets) // self.cfg.n_tilings
+        return coords
 
     def _hashed_rows(self, coords: np.ndarray, salt: np.ndarray) -> np.ndarray:
         """Row of each tile (coords (..., D), salt of its tiling broadcast to (...))."""
-        h = coords.astype(np.uint64) * self._hash_mult  # negative coords wrap mod 2^64
+        # Negative coords wrap mod 2^64.
+        h: np.ndarray = coords.astype(np.uint64) * self._hash_mult
         h = h.sum(axis=-1, dtype=np.uint64) + salt
         # splitmix64-style finaliser: spreads nearby tile coordinates over the table
         h ^= h >> np.uint64(30)
@@ -145,7 +148,8 @@ class TileCoder:
         h ^= h >> np.uint64(27)
         h *= np.uint64(0x94D049BB133111EB)
         h ^= h >> np.uint64(31)
-        return (h % np.uint64(self.n_rows)).astype(np.int64)
+        rows: np.ndarray = (h % np.uint64(self.n_rows)).astype(np.int64)
+        return rows
 
 
 def _hashed_rows_loops(states: np.ndarray, low: np.ndarray, scale: np.ndarray,

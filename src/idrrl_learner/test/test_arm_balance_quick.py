@@ -23,15 +23,15 @@ import scipy.linalg
 
 pytest.importorskip('arm_sim.env')
 
-from arm_sim.env import ArmBalanceVectorEnv  # noqa: E402
-from arm_sim.physics import ArmParams, state_bounds  # noqa: E402
-from idrrl_learner.agents import IDRRLAgent  # noqa: E402
-from idrrl_learner.config import IDRRLConfig, TileCodingConfig  # noqa: E402
-from idrrl_learner.domains import make_vector_env  # noqa: E402
-from idrrl_learner.experiments.demos import ensure_domain, make_demonstration_sets  # noqa: E402
-from idrrl_learner.experiments.registry import EXPERIMENTS  # noqa: E402
-from idrrl_learner.reducers import make_reducer  # noqa: E402
-from idrrl_learner.runner import train  # noqa: E402
+from arm_sim.env import ArmBalanceVectorEnv
+from arm_sim.physics import ArmParams, state_bounds
+from idrrl_learner.agents import IDRRLAgent
+from idrrl_learner.config import IDRRLConfig, TileCodingConfig
+from idrrl_learner.domains import make_vector_env
+from idrrl_learner.experiments.demos import ensure_domain, make_demonstration_sets
+from idrrl_learner.experiments.registry import EXPERIMENTS
+from idrrl_learner.reducers import make_reducer
+from idrrl_learner.runner import train
 
 STEPS_60_S = 6000
 STARTS = ('left', 'middle', 'right', 'random')
@@ -40,7 +40,7 @@ STARTS = ('left', 'middle', 'right', 'random')
 AXES = ((8, 10, (1, 3)), (9, 11, (0, 2)))
 
 
-def run_policy(policy, ball_start: str, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:  # noqa: ANN001
+def run_policy(policy, ball_start: str, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
     """Steps on the plate of the first episode of n copies (at most 60 s), and every state."""
     env = ArmBalanceVectorEnv(n, ball_start=ball_start, max_episode_steps=STEPS_60_S)
     s = env.reset(seed=seed)

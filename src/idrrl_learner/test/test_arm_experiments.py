@@ -17,13 +17,13 @@ import pytest
 
 pytest.importorskip('arm_sim.env')
 
-from idrrl_learner.domains import make_env, make_vector_env  # noqa: E402
-from idrrl_learner.errors import ConfigError, DemonstrationError  # noqa: E402
-from idrrl_learner.experiments import demos  # noqa: E402
-from idrrl_learner.experiments.cli import main  # noqa: E402
-from idrrl_learner.experiments.demos import ensure_domain, make_demonstration_sets  # noqa: E402
-from idrrl_learner.experiments.registry import EXPERIMENTS  # noqa: E402
-from idrrl_learner.experiments.spectrum import pca_spectrum  # noqa: E402
+from idrrl_learner.domains import make_env, make_vector_env
+from idrrl_learner.errors import ConfigError, DemonstrationError
+from idrrl_learner.experiments import demos
+from idrrl_learner.experiments.cli import main
+from idrrl_learner.experiments.demos import ensure_domain, make_demonstration_sets
+from idrrl_learner.experiments.registry import EXPERIMENTS
+from idrrl_learner.experiments.spectrum import pca_spectrum
 
 ARM_Q = EXPERIMENTS['fig4.11'].q
 

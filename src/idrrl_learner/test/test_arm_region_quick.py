@@ -17,7 +17,7 @@ import pytest
 
 pytest.importorskip('arm_sim.env')
 
-from idrrl_learner.experiments.region import reference, run_batch  # noqa: E402
+from idrrl_learner.experiments.region import reference, run_batch
 
 STEPS = 300
 

@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
+from idrrl_interfaces.annotations import Annotation, AnnotationSet
 from idrrl_learner.agents import QLearningAgent
-from idrrl_learner.annotations import Annotation, AnnotationSet
 from idrrl_learner.config import QLearningConfig, TileCodingConfig
 from idrrl_learner.domains.maze import MazeVectorEnv, maze_spec
 from idrrl_learner.errors import ConfigError

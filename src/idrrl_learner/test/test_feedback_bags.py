@@ -6,16 +6,13 @@ import numpy as np
 import pytest
 import yaml
 
-from arm_sim import interfaces as ifc
-from arm_sim.recording import (
-    EpisodeBagWriter,
-    FlushPolicy,
-    RecordingError,
-    TopicInfo,
-    default_typestore,
-    open_run,
-)
-from idrrl_learner.annotations import Annotation, AnnotationSet
+from idrrl_bags.errors import RecordingError
+from idrrl_bags.run_index import open_run
+from idrrl_bags.writer import EpisodeBagWriter, FlushPolicy, TopicInfo
+from idrrl_interfaces import arm as ifc
+from idrrl_interfaces.annotations import Annotation, AnnotationSet
+from idrrl_interfaces.cdr import default_typestore
+from idrrl_interfaces.maze import domain_of as maze_domain_of
 from idrrl_learner.domains.maze import MazeEnv, maze_spec
 from idrrl_learner.domains.maze_code import MazeCodeEnv
 from idrrl_learner.feedback import (
@@ -32,7 +29,6 @@ from idrrl_learner.feedback_bags import (
     MazeDecoder,
     Message,
     _Serializer,
-    maze_domain_of,
     read_episode_states,
     write_maze_episode,
     write_pose_episode,

@@ -7,8 +7,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from idrrl_interfaces.annotations import Annotation, AnnotationSet
 from idrrl_learner.agents import QLearningAgent
-from idrrl_learner.annotations import Annotation, AnnotationSet
 from idrrl_learner.config import QLearningConfig, TileCodingConfig
 from idrrl_learner.domains.maze import maze_spec
 from idrrl_learner.errors import ConfigError

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from idrrl_learner.annotations import Annotation, AnnotationSet, dumps, save_annotations
+from idrrl_interfaces.annotations import Annotation, AnnotationSet, dumps, save_annotations
 from idrrl_learner.config import QLearningConfig, TileCodingConfig
 from idrrl_learner.domains import make_env
 from idrrl_learner.feedback import EpisodeStates, FeedbackConfig, FeedbackSourceError

@@ -18,8 +18,8 @@ from idrrl_learner.experiments.registry import ARM_CODE_WIDTHS
 from idrrl_learner.runner import greedy_lengths, train
 
 pytest.importorskip('arm_sim')
-from arm_sim import task_code  # noqa: E402
-from arm_sim.env import eval_starts  # noqa: E402
+from arm_sim import task_code
+from arm_sim.env import eval_starts
 
 
 def _code_agent(runs: int, steps: int) -> tuple[QLearningAgent, object]:

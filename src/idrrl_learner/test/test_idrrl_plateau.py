@@ -44,7 +44,7 @@ def run_episode(agent: IDRRLAgent, returns: np.ndarray) -> np.ndarray:
     return agent.end_episodes(everyone, np.ones(LEARNERS))  # the 90% test passes
 
 
-def first_rise(agent: IDRRLAgent, returns_of_episode, n: int) -> list[int | None]:  # noqa: ANN001
+def first_rise(agent: IDRRLAgent, returns_of_episode, n: int) -> list[int | None]:
     first: list[int | None] = [None] * LEARNERS
     for e in range(n):
         rose = run_episode(agent, returns_of_episode(e))
@@ -92,7 +92,7 @@ def test_negative_returns_use_the_tolerance_of_their_magnitude() -> None:
     assert first == [4, 4]
 
 
-def test_a_resumed_checkpoint_keeps_the_plateau_bookkeeping(tmp_path) -> None:  # noqa: ANN001
+def test_a_resumed_checkpoint_keeps_the_plateau_bookkeeping(tmp_path) -> None:
     """A run stopped mid-level and resumed from its checkpoint rises when the whole run does."""
     def returns(e: int) -> np.ndarray:
         return np.array([100.0 * 1.2 ** min(e, 12), 100.0 + e % 3])
@@ -104,7 +104,7 @@ def test_a_resumed_checkpoint_keeps_the_plateau_bookkeeping(tmp_path) -> None:  
     rises = [run_episode(first, returns(e)).tolist() for e in range(6)]
     path = save_agent(first, tmp_path / 'ck.npz')
     resumed = load_agent(path)
-    assert resumed._since_best.tolist() == first._since_best.tolist()  # noqa: SLF001
+    assert resumed._since_best.tolist() == first._since_best.tolist()
     rises += [run_episode(resumed, returns(e)).tolist() for e in range(6, 30)]
     assert rises == rises_whole
     assert any(any(r) for r in rises_whole[6:])  # the test covers a rise after the resume

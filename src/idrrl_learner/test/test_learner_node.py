@@ -25,9 +25,9 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from arm_sim import interfaces
 from arm_sim.env import ArmBalanceEnv
 from arm_sim.physics import JOINT_NAMES, full_joint_positions, full_joint_velocities
+from idrrl_interfaces import arm as interfaces
 from idrrl_learner import node as learner_node
 from idrrl_learner.checkpoint import load_agent
 from idrrl_learner.demonstrations import Demonstrations
@@ -458,14 +458,16 @@ def test_help_lists_parameters_without_initialising_ros(
 
 def test_ros_arguments_pass_through_to_rcl() -> None:
     argv = ['learner', '--duration-s', '2', '--ros-args', '-p', 'algo:=q']
-    args = learner_node.build_parser().parse_args(learner_node.remove_ros_args(argv)[1:])
+    from rclpy.utilities import remove_ros_args
+
+    args = learner_node.build_parser().parse_args(remove_ros_args(argv)[1:])
     assert args.duration_s == 2.0
 
 
 def test_sigterm_exits_cleanly_with_the_completed_episodes_on_disk(context: Context,
                                                                    tmp_path: Path) -> None:
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(
-        [str(REPO / 'src' / name) for name in ('idrrl_common', 'idrrl_learner', 'arm_sim')]))
+        [str(p) for p in sorted((REPO / 'src').iterdir()) if (p / 'package.xml').is_file()]))
     cmd = [sys.executable, '-m', 'idrrl_learner.node', '--ros-args',
            '-p', f'runs_root:={tmp_path}', '-p', 'run_id:=r5', '-p', 'algo:=q', '-p', 'seed:=1']
     for key, value in SMALL_TILES.items():

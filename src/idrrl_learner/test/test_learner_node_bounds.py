@@ -139,7 +139,7 @@ def test_resume_removes_stale_temporary_files_only(context: Context, tmp_path: P
 
 def _run_main(tmp_path: Path, *ros_args: str) -> subprocess.CompletedProcess[str]:
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(
-        [str(REPO / 'src' / name) for name in ('idrrl_common', 'idrrl_learner', 'arm_sim')]
+        [str(p) for p in sorted((REPO / 'src').iterdir()) if (p / 'package.xml').is_file()]
         + [os.environ.get('PYTHONPATH', '')]))
     return subprocess.run([sys.executable, '-m', 'idrrl_learner.node', '--ros-args', *ros_args],
                           env=env, capture_output=True, text=True, timeout=120)

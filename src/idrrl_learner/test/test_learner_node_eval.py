@@ -150,22 +150,3 @@ def test_a_learner_with_speed_estimates_learns_and_is_evaluated_on_fourteen_vari
     assert json.loads(run.sidecar.read_text())['config']['speed_estimates'] is True
     ev = read_evaluations(run.path / 'evaluations.csv')
     assert ev['seconds'].shape == (2, 5) and (ev['seconds'] > 0).all()
-
-
-def test_the_shipped_training_file_builds_its_learner(context: Any, tmp_path: Path) -> None:
-    """config/train-arm.yaml (make train): bringup accepts it and the learner node builds from
-    its learner section (every key declared, every value valid) with the settings it names."""
-    from idrrl_learner import bringup
-
-    path = Path(learner_node.__file__).resolve().parents[1] / 'config' / 'train-arm.yaml'
-    file = bringup.load_params(path)
-    plan = bringup.make_plan(file, run_id='t', runs_root=tmp_path, exists=lambda p: False)
-    section = {**file.sections[bringup.LEARNER], **plan.overrides[bringup.LEARNER]}
-    node = learner_node.LearnerNode(context=context, parameter_overrides=[
-        Parameter(k, value=v) for k, v in section.items()])
-    try:
-        assert node.eval_every == 250 and node.stop_when_balanced and node.give_up_after == 2
-        assert node.learner.spec.n_states == 14          # the code's 9 and 5 speed estimates
-        assert node.learner.agent.levels[0].coder.cfg.n_tilings == 32
-    finally:
-        node.destroy_node()

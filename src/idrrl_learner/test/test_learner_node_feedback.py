@@ -8,11 +8,11 @@ import time
 from pathlib import Path
 
 import rclpy
-from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 
-from idrrl_learner.annotations import (
+from idrrl_common.testing import rclpy_context
+from idrrl_interfaces.annotations import (
     ANNOTATION_TOPIC,
     Annotation,
     AnnotationSet,
@@ -34,9 +34,7 @@ def test_feedback_parameters_come_from_the_dataclass() -> None:
 def test_snapshots_on_the_topic_are_counted_and_never_fatal(tmp_path: Path) -> None:
     from std_msgs.msg import String
 
-    context = Context()
-    rclpy.init(context=context)
-    try:
+    with rclpy_context() as context:
         node = LearnerNode(context=context, parameter_overrides=[
             Parameter('algo', value='q'), Parameter('q.tiles.memory_size', value=4096),
             Parameter('runs_root', value=str(tmp_path / 'runs')), Parameter('run_id', value='me'),
@@ -63,5 +61,3 @@ def test_snapshots_on_the_topic_are_counted_and_never_fatal(tmp_path: Path) -> N
         assert ready is not None and ready.samples == 0
         node.destroy_node()
         sender.destroy_node()
-    finally:
-        rclpy.try_shutdown(context=context)

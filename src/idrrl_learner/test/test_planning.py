@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from idrrl_learner.annotations import annotations_path, load_annotations
+from idrrl_interfaces.annotations import annotations_path, load_annotations
 from idrrl_learner.experiments.personalized import path_is_valid, run_fig55
 from idrrl_learner.planning import (
     GridMap,

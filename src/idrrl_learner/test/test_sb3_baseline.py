@@ -11,9 +11,9 @@ import pytest
 
 pytest.importorskip('stable_baselines3')
 
-from idrrl_learner.experiments.execute import RunSettings, run_experiment  # noqa: E402
-from idrrl_learner.experiments.registry import EXPERIMENTS  # noqa: E402
-from idrrl_learner.experiments.sb3_baseline import run_sb3_condition  # noqa: E402
+from idrrl_learner.experiments.execute import RunSettings, run_experiment
+from idrrl_learner.experiments.registry import EXPERIMENTS
+from idrrl_learner.experiments.sb3_baseline import run_sb3_condition
 
 
 def test_each_episode_is_logged_and_runs_are_seeded() -> None:

@@ -91,7 +91,7 @@ def test_a_resumed_condition_ends_as_the_uninterrupted_one(
     snap = snapshots.path_for(checkpoints.path_for(_settings(out), exp.conditions.index(cond),
                                                    cond))
     assert snap.is_file()
-    kept = pickle.loads(snap.read_bytes())  # noqa: S301 (written by this test)
+    kept = pickle.loads(snap.read_bytes())
     assert 0 < kept['train'].finished_episodes < 2 * 6 or kept['context'].get('blocks')
 
     monkeypatch.undo()
@@ -190,7 +190,7 @@ def test_train_resumes_eligibility_traces_and_shaping_mid_episode() -> None:
 
     with pytest.raises(KeyboardInterrupt):
         train(agent, venv, 4, seed=2, shaping=shaping, snapshot=keep)
-    agent2, venv2, state = pickle.loads(kept[0])  # noqa: S301
+    agent2, venv2, state = pickle.loads(kept[0])
     got = train(agent2, venv2, 4, seed=999, shaping=shaping, resume=state)
     for f in (*FIELDS, 'shaped_returns'):
         np.testing.assert_array_equal(getattr(got, f), getattr(want, f), err_msg=f)

@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from arm_sim.recording import open_run
-from idrrl_learner.annotations import annotations_path, load_annotations
+from idrrl_bags.run_index import open_run
+from idrrl_interfaces.annotations import annotations_path, load_annotations
 from idrrl_learner.domains.maze import DEFAULT_LAYOUT, MazeEnv, maze_spec, wrap_angle
 from idrrl_learner.domains.maze_code import CODE_LAYOUT, START, MazeCodeEnv, maze_code_spec
 from idrrl_learner.domains.maze_code import move as code_move
@@ -166,7 +166,7 @@ def test_a_session_does_not_write_while_a_reel_window_holds_the_file(tmp_path,
                                                                      monkeypatch) -> None:
     from filelock import FileLock
 
-    from idrrl_learner.annotations import AnnotationError, lock_path
+    from idrrl_interfaces.annotations import AnnotationError, lock_path
     from idrrl_learner.experiments import virtual_user as vu
 
     run_dir, _ = record(tmp_path, steer(DEFAULT_LAYOUT.goal), 8)

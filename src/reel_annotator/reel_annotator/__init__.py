@@ -4,8 +4,8 @@ Qt-free core: :mod:`~reel_annotator.bagmodel` (index-only bag model, decoding on
 :mod:`~reel_annotator.store` (the undoable annotation store and its autosave),
 :mod:`~reel_annotator.sender` (``/reward_annotations`` and the export bag),
 :mod:`~reel_annotator.timemap` (time <-> pixel mapping, ruler, zoom),
-:mod:`~reel_annotator.session` (where a run's annotations live),
-:mod:`~reel_annotator.sample_run` (records real arm episodes in-process, for tests and demos).
+:mod:`~reel_annotator.session` (where a run's annotations live). Tests and demos record real
+arm episodes in-process with :mod:`arm_sim.sample_run`.
 
 GUI (PySide6 + pyqtgraph): :mod:`~reel_annotator.timeline` and
 :mod:`~reel_annotator.timeline_items`, :mod:`~reel_annotator.playback`,

@@ -117,10 +117,10 @@ class AnnotationTableModel(QAbstractTableModel):
 
     # -- the table ---------------------------------------------------------------------------
 
-    def rowCount(self, parent: _Index = QModelIndex()) -> int:  # noqa: B008, N802 (Qt API)
+    def rowCount(self, parent: _Index = QModelIndex()) -> int:  # noqa: B008 (Qt API)
         return 0 if parent.isValid() else len(self._rows)
 
-    def columnCount(self, parent: _Index = QModelIndex()) -> int:  # noqa: B008, N802
+    def columnCount(self, parent: _Index = QModelIndex()) -> int:  # noqa: B008
         return 0 if parent.isValid() else len(COLUMNS)
 
     def annotation(self, row: int) -> Any:
@@ -173,7 +173,7 @@ class AnnotationTableModel(QAbstractTableModel):
             return time.strftime('%H:%M:%S', time.localtime(ann.edited_ns / 1e9))
         return None
 
-    def headerData(self, section: int, orientation: Qt.Orientation,  # noqa: N802
+    def headerData(self, section: int, orientation: Qt.Orientation,
                    role: int = Qt.ItemDataRole.DisplayRole) -> Any:
         if role != Qt.ItemDataRole.DisplayRole:
             return None
@@ -191,7 +191,7 @@ class AnnotationTableModel(QAbstractTableModel):
             flags |= Qt.ItemFlag.ItemIsEditable
         return flags
 
-    def setData(self, index: _Index, value: Any,  # noqa: N802
+    def setData(self, index: _Index, value: Any,
                 role: int = Qt.ItemDataRole.EditRole) -> bool:
         if role != Qt.ItemDataRole.EditRole or not index.isValid() or \
                 index.column() not in EDITABLE or not 0 <= index.row() < len(self._rows):
@@ -322,7 +322,7 @@ def make_undo_actions(store_getter: Callable[[], Any],
     run opens) or None; call :func:`refresh_undo_actions` after store events.
     """
     undo = QAction('&Undo', parent)
-    undo.setShortcuts([QKeySequence.StandardKey.Undo])
+    undo.setShortcuts([QKeySequence(QKeySequence.StandardKey.Undo)])
     redo = QAction('&Redo', parent)
     redo.setShortcuts([QKeySequence('Ctrl+Y'), QKeySequence('Ctrl+Shift+Z')])
 

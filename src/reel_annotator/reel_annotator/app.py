@@ -21,9 +21,9 @@ import subprocess
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, cast
 
-from idrrl_common.cli import ArgumentParser
+from idrrl_common.cli import ArgumentParser, bounded
 
 if TYPE_CHECKING:
     from reel_annotator.main_window import MainWindow
@@ -123,18 +123,6 @@ def missing_libraries_message(sonames: Sequence[str]) -> str:
             'with QT_QPA_PLATFORM=offscreen (no window) or on Wayland (QT_QPA_PLATFORM=wayland).')
 
 
-def _non_negative_ms(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError as err:
-        msg = f'expected an integer number of milliseconds, got {text!r}'
-        raise argparse.ArgumentTypeError(msg) from err
-    if value < 0:
-        msg = f'expected milliseconds >= 0, got {value}'
-        raise argparse.ArgumentTypeError(msg)
-    return value
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = ArgumentParser(
         prog='reel',
@@ -150,7 +138,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument(
         '--quit-after-ms',
-        type=_non_negative_ms,
+        type=bounded(int, 0, unit=' number of milliseconds'),
         default=None,
         metavar='N',
         help='close the window and exit after N milliseconds (for tests and smoke runs)',
@@ -181,7 +169,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     from reel_annotator.main_window import MainWindow
     from reel_annotator.settings import user_settings
 
-    app = QApplication.instance()
+    # instance() is typed QCoreApplication; the one a window runs in is a QApplication.
+    app = cast('QApplication | None', QApplication.instance())
     if app is None:
         problem = missing_display()
         if problem is None and uses_xcb():

@@ -3,7 +3,6 @@ the plate with the ball (see :mod:`reel_annotator.views`)."""
 
 from __future__ import annotations
 
-import functools
 import math
 from typing import Any
 
@@ -22,30 +21,38 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
-from arm_sim import interfaces as ifc
 from idrrl_common.errors import ConfigError
+from idrrl_interfaces import arm as ifc
+from idrrl_interfaces.arm_description import (
+    CODE_JOINT_INDICES,
+    CODE_PLATE_SIZE_M,
+    JOINT_NAMES,
+    TASKS,
+    TEXT_PLATE_SIZE_M,
+    USED_JOINT_INDICES,
+    ArmGeometry,
+    code_plate_angles,
+    link_points,
+    plate_angles,
+    plate_pose,
+    side_view_points,
+    task_of_domain,
+)
 from reel_annotator.views import StateView
 
-
-@functools.lru_cache(maxsize=1)
-def _arm_params() -> Any:
-    from arm_sim.physics import ArmParams
-
-    return ArmParams()
+TEXT_PLATE_HALF_SIZES_M = (0.5 * TEXT_PLATE_SIZE_M[0], 0.5 * TEXT_PLATE_SIZE_M[1])
 
 
 def arm_task_of(bag: Any) -> str:
     """``'code'`` for a bag of the simulator's code task (metadata ``custom_data``
     ``domain: arm-code``), else ``'text'``."""
-    from arm_sim.sim_core import task_of_domain
-
     custom = getattr(bag, 'custom_data', None)
     return task_of_domain(custom.get('domain') if isinstance(custom, dict) else None)
 
 
 def _tilted(x_tilt: float, y_tilt: float) -> np.ndarray:
     """Plate to world rotation (3, 3) lowering the +x edge by ``x_tilt`` and the +y edge by
-    ``y_tilt`` (the convention of :func:`arm_sim.physics.plate_pose`)."""
+    ``y_tilt`` (the convention of :func:`idrrl_interfaces.arm_description.plate_pose`)."""
     cx, sx, cy, sy = math.cos(x_tilt), math.sin(x_tilt), math.cos(y_tilt), math.sin(y_tilt)
     about_y = np.array([[cx, 0.0, sx], [0.0, 1.0, 0.0], [-sx, 0.0, cx]])
     about_x = np.array([[1.0, 0.0, 0.0], [0.0, cy, sy], [0.0, -sy, cy]])
@@ -55,41 +62,29 @@ def _tilted(x_tilt: float, y_tilt: float) -> np.ndarray:
 class ArmState:
     """What the arm view draws, computed from one /joint_states and one /ball/odom message.
 
-    ``task`` (:data:`arm_sim.sim_core.TASKS`) is the simulator's: ``'text'`` (Eq. 3.4: the
-    ball's x follows roll = u + b, y pitch = l + r; a 0.5 m x 0.25 m plate) or ``'code'`` (x
-    follows pitch = u + b - l, y roll = r + t; a 0.25 m square plate). ``x_tilt_rad`` /
-    ``y_tilt_rad`` are the angles that send the ball along x / y. Both draw the same MH5F
-    links.
+    ``task`` (:data:`idrrl_interfaces.arm_description.TASKS`) is the simulator's: ``'text'``
+    (Eq. 3.4: the ball's x follows roll = u + b, y pitch = l + r; a 0.5 m x 0.25 m plate) or
+    ``'code'`` (x follows pitch = u + b - l, y roll = r + t; a 0.25 m square plate).
+    ``x_tilt_rad`` / ``y_tilt_rad`` are the angles that send the ball along x / y. Both draw
+    the same MH5F links.
     """
 
     def __init__(self, joints: dict[str, float], ball_xy: tuple[float, float] | None,
                  ball_v: tuple[float, float] | None, task: str = 'text') -> None:
-        from arm_sim.physics import (
-            JOINT_NAMES,
-            USED_JOINT_INDICES,
-            link_points,
-            plate_angles,
-            plate_pose,
-            side_view_points,
-        )
-        from arm_sim.sim_core import TASKS
-
         if task not in TASKS:
             msg = f'task = {task!r} is invalid: expected one of {TASKS}'
             raise ConfigError(msg)
-        params = _arm_params()
+        geometry = ArmGeometry()
         self.task = task
         self.q = np.array([float(joints.get(n, 0.0)) for n in JOINT_NAMES])
-        self.side = side_view_points(self.q, params.geometry)  # (7, 2): x forward, z up
+        self.side = side_view_points(self.q, geometry)  # (7, 2): x forward, z up
         if task == 'code':
-            from arm_sim import task_code
-
-            pitch, roll = task_code.plate_angles(self.q[list(task_code.JOINT_INDICES)])
+            pitch, roll = code_plate_angles(self.q[list(CODE_JOINT_INDICES)])
             self.pitch_rad, self.roll_rad = float(pitch), float(roll)
             self.x_tilt_rad, self.y_tilt_rad = self.pitch_rad, self.roll_rad
-            half = task_code.CodeArmParams().half_size_m
+            half = 0.5 * CODE_PLATE_SIZE_M
             self.plate_half = (half, half)
-            centre = link_points(self.q, params.geometry)[-1]
+            centre = link_points(self.q, geometry)[-1]
             rotation = _tilted(self.x_tilt_rad, self.y_tilt_rad)
             local = np.array([[half, half, 0.0], [-half, half, 0.0], [-half, -half, 0.0],
                               [half, -half, 0.0]])
@@ -98,9 +93,9 @@ class ArmState:
             pitch, roll = plate_angles(self.q[list(USED_JOINT_INDICES)])
             self.pitch_rad, self.roll_rad = float(pitch), float(roll)
             self.x_tilt_rad, self.y_tilt_rad = self.roll_rad, self.pitch_rad
-            pose = plate_pose(self.q, params)
+            pose = plate_pose(self.q, geometry, TEXT_PLATE_HALF_SIZES_M)
             centre, rotation, corners = pose.centre_m, pose.rotation, pose.corners_m
-            self.plate_half = params.plate_half_sizes_m
+            self.plate_half = TEXT_PLATE_HALF_SIZES_M
         self.plate_side = corners[:, [0, 2]]
         self.ball_xy = ball_xy
         self.ball_v = ball_v
@@ -155,7 +150,7 @@ class ArmCanvas(QWidget):
         self.caption = caption
         self.update()
 
-    def paintEvent(self, event: QPaintEvent) -> None:  # noqa: N802 (Qt API)
+    def paintEvent(self, event: QPaintEvent) -> None:
         painter = QPainter(self)
         painter.setRenderHint(QPainter.RenderHint.Antialiasing, True)
         painter.fillRect(self.rect(), QColor('#ffffff'))

@@ -4,7 +4,7 @@ Qt-free and rclpy-free (the GUI talks to it from a worker thread; every public m
 thread-safe). Nothing is ever written into a bag directory: files are opened read-only.
 
 What can be opened (:func:`open_path`)
-    * a **run directory** (``index.json`` of :class:`arm_sim.recording.RunIndex`) ->
+    * a **run directory** (``index.json`` of :class:`idrrl_bags.run_index.RunIndex`) ->
       :class:`RunSource`: the indexed episodes plus the episode directories the index does not
       list (a recorder that crashed: ``complete=False``); a directory of numbered bag
       directories without ``index.json`` is a run of unindexed episodes only;
@@ -48,7 +48,7 @@ Damaged chunks
     and the decompression of a zstd/lz4 chunk, bounded in size). A damaged chunk -- one of
     our uncompressed chunks failing its CRC, a compressed one with flipped bytes -- is left
     out: the bag opens with the readable chunks, :attr:`EpisodeBag.damaged` lists each
-    damaged chunk (:class:`arm_sim.recording.DamagedChunk`: byte offset, log-time range,
+    damaged chunk (:class:`idrrl_bags.salvage.DamagedChunk`: byte offset, log-time range,
     messages lost, why) and ``warnings`` names it. Seeking into its range shows the last
     readable message before it. The linear read (salvage) skips a damaged chunk the same way
     and goes on with the next record (counting its messages from the message indexes that
@@ -108,7 +108,7 @@ import sqlite3
 import struct
 import threading
 from collections import OrderedDict
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field, fields, is_dataclass
 from pathlib import Path
 from typing import IO, Any
@@ -121,18 +121,12 @@ from mcap.reader import SeekingReader
 from mcap.records import Channel, Chunk, Footer, Header, Message, MessageIndex, Schema
 from mcap.stream_reader import StreamReader
 
-from arm_sim import interfaces
-from arm_sim.recording import (
-    INDEX_NAME,
-    METADATA_NAME,
-    DamagedChunk,
-    DamagedChunkError,
-    RecordingError,
-    RunIndex,
-    check_run_id,
-    chunk_data,
-    default_typestore,
-)
+from idrrl_bags.errors import DamagedChunkError, RecordingError
+from idrrl_bags.layout import INDEX_NAME, METADATA_NAME
+from idrrl_bags.run_index import RunIndex, check_run_id
+from idrrl_bags.salvage import DamagedChunk, chunk_data
+from idrrl_interfaces import arm as interfaces
+from idrrl_interfaces.cdr import default_typestore
 from reel_annotator.errors import BagOpenError, BagReadError, UnknownTopicError
 
 __all__ = [
@@ -388,12 +382,12 @@ def _index_from_summary(handle: IO[bytes], file_no: int, blocks: list[_Block],
             raise _NeedLinearScan(f'the message index of the chunk at {ci.chunk_start_offset} '
                                   'lies past the end of the file')
         buf = _pread(handle, ci.message_index_length, start)
-        why = _verify_chunk(handle, ci.chunk_start_offset, ci.chunk_length) if verify else None
-        if why is not None:
+        bad = _verify_chunk(handle, ci.chunk_start_offset, ci.chunk_length) if verify else None
+        if bad is not None:
             lost = _parse_message_indexes(buf, -1, {cid: _Pieces() for cid in channels})
             total += lost
             damaged.append(DamagedChunk(ci.chunk_start_offset, ci.message_start_time,
-                                        ci.message_end_time, lost, why))
+                                        ci.message_end_time, lost, bad))
             continue
         block = len(blocks)
         blocks.append(_Block(file_no, ci.chunk_start_offset, ci.chunk_length))
@@ -781,6 +775,7 @@ class EpisodeBag:
         ends: list[int] = []
         damaged: list[DamagedChunk] = []
         sqlite = bool(files) and files[0].suffix == SQLITE_SUFFIX
+        indexes: Iterable[_FileIndex]
         if sqlite:
             self.storage = 'sqlite3'
             indexes = self._index_sqlite(bag_dir, files, metadata)
@@ -1384,7 +1379,7 @@ class RunSource:
     @property
     def annotations_path(self) -> Path:
         """Where the run's annotations are saved (``<run_dir>/annotations.json``)."""
-        from idrrl_learner.annotations import ANNOTATIONS_FILE
+        from idrrl_interfaces.annotations import ANNOTATIONS_FILE
 
         return self.path / ANNOTATIONS_FILE
 

@@ -2,7 +2,7 @@
 
 Messages name the offending path or value and what was expected; wrapping code builds the
 message first and then raises ``X(msg) from err``. Annotation problems (a bad span, a
-malformed or newer annotation file) are :class:`idrrl_learner.annotations.AnnotationError`,
+malformed or newer annotation file) are :class:`idrrl_interfaces.annotations.AnnotationError`,
 shared with the learner.
 
 The bag model (:mod:`reel_annotator.bagmodel`) raises only these, whatever a file holds (the

@@ -133,11 +133,11 @@ class FieldPicker(QWidget):
         self.apply_filter(self.filter.text())
 
     def _settle(self, item: QTreeWidgetItem) -> None:
-        for i in range(item.childCount()):
-            child = item.child(i)
+        children = [c for i in range(item.childCount()) if (c := item.child(i)) is not None]
+        for child in children:
             if child.childCount():
                 self._settle(child)
-        states = {item.child(i).checkState(0) for i in range(item.childCount())}
+        states = {child.checkState(0) for child in children}
         if states == {Qt.CheckState.Checked}:
             item.setCheckState(0, Qt.CheckState.Checked)
         elif states == {Qt.CheckState.Unchecked}:
@@ -185,7 +185,7 @@ class FieldPicker(QWidget):
                     leaf.setCheckState(0, Qt.CheckState.Unchecked)
             for i in range(self.tree.topLevelItemCount()):
                 top = self.tree.topLevelItem(i)
-                if top.childCount():
+                if top is not None and top.childCount():
                     self._settle(top)
             self._expand_ticked()
         finally:

@@ -17,7 +17,7 @@ def collect_garbage_in_the_gui_thread() -> None:
     stuck, the worker in its YAML parse). pyqtgraph's GarbageCollector disables automatic
     collection and collects on a QTimer in the GUI thread; call this from the GUI thread.
     """
-    global _GUI_GC  # noqa: PLW0603 (one collector per process)
+    global _GUI_GC  # one collector per process
     if _GUI_GC is None:
         from pyqtgraph.util.garbage_collector import GarbageCollector
 

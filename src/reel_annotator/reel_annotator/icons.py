@@ -78,15 +78,27 @@ def _annotate(p: QPainter) -> None:
     p.drawLine(QPointF(4, 32), QPointF(60, 32))
 
 
+def _shapes(*shapes: Callable[[QPainter], None]) -> Callable[[QPainter], None]:
+    """One painter drawing ``shapes`` in order (an icon of several bars and triangles)."""
+    def paint(p: QPainter) -> None:
+        for shape in shapes:
+            shape(p)
+    return paint
+
+
 PAINTERS: dict[str, Callable[[QPainter], None]] = {
     'play': lambda p: _triangle(p, 22, left=False, w=26, h=36),
-    'pause': lambda p: (_bar(p, 18, 9, 36), _bar(p, 37, 9, 36)),
-    'prev': lambda p: (_bar(p, 16), _triangle(p, 46, left=True, w=24)),
-    'next': lambda p: (_triangle(p, 18, left=False, w=24), _bar(p, 42)),
-    'start': lambda p: (_bar(p, 8), _triangle(p, 34, left=True), _triangle(p, 54, left=True)),
-    'end': lambda p: (_triangle(p, 10, left=False), _triangle(p, 30, left=False), _bar(p, 50)),
-    'slower': lambda p: (_triangle(p, 32, left=True, w=20), _triangle(p, 54, left=True, w=20)),
-    'faster': lambda p: (_triangle(p, 10, left=False, w=20), _triangle(p, 32, left=False, w=20)),
+    'pause': _shapes(lambda p: _bar(p, 18, 9, 36), lambda p: _bar(p, 37, 9, 36)),
+    'prev': _shapes(lambda p: _bar(p, 16), lambda p: _triangle(p, 46, left=True, w=24)),
+    'next': _shapes(lambda p: _triangle(p, 18, left=False, w=24), lambda p: _bar(p, 42)),
+    'start': _shapes(lambda p: _bar(p, 8), lambda p: _triangle(p, 34, left=True),
+                     lambda p: _triangle(p, 54, left=True)),
+    'end': _shapes(lambda p: _triangle(p, 10, left=False),
+                   lambda p: _triangle(p, 30, left=False), lambda p: _bar(p, 50)),
+    'slower': _shapes(lambda p: _triangle(p, 32, left=True, w=20),
+                      lambda p: _triangle(p, 54, left=True, w=20)),
+    'faster': _shapes(lambda p: _triangle(p, 10, left=False, w=20),
+                      lambda p: _triangle(p, 32, left=False, w=20)),
     'reverse': lambda p: _triangle(p, 42, left=True, w=26, h=36),
     'loop': _loop,
     'zoom_in': lambda p: _magnifier(p, '+'),

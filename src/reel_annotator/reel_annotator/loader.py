@@ -26,8 +26,9 @@ from typing import Any
 import numpy as np
 from PySide6.QtCore import QObject, QThread, Signal, Slot
 
-from arm_sim import interfaces as ifc
-from arm_sim.recording import RecordingError, read_vector3_stamped
+from idrrl_bags.errors import RecordingError
+from idrrl_interfaces import arm as ifc
+from idrrl_interfaces.cdr import read_vector3_stamped
 from reel_annotator.bagmodel import EpisodeBag, RunSource, open_path
 from reel_annotator.errors import ReelError
 

@@ -44,7 +44,7 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
-from idrrl_learner.annotations import AnnotationError, AnnotationSet
+from idrrl_interfaces.annotations import AnnotationError, AnnotationSet
 from reel_annotator.annotation_panel import (
     AnnotationTableModel,
     RewardDialog,
@@ -200,7 +200,7 @@ class MainWindow(QMainWindow):
         status.addWidget(self.info_label, 1)
         status.addPermanentWidget(self.save_label)
 
-        self.actions = build_actions(self, {
+        self.action_map = build_actions(self, {
             'open': self.open_dialog, 'save': self.save_annotations,
             'export': self.export_dialog, 'send': self.send_to_learner, 'quit': self.close,
             'select_all': self.timeline.select_all,
@@ -326,7 +326,7 @@ class MainWindow(QMainWindow):
         value = self.settings.value(SETTINGS_LAST_PATH)
         return str(value) if value else None
 
-    def showEvent(self, event: QShowEvent) -> None:  # noqa: N802 (Qt API)
+    def showEvent(self, event: QShowEvent) -> None:
         super().showEvent(event)
         if not self._layout_applied:
             self.apply_default_layout()
@@ -511,13 +511,13 @@ class MainWindow(QMainWindow):
 
     def _set_enabled(self, on: bool) -> None:
         read_only = self.session is not None and self.session.read_only is not None
-        for name, action in self.actions.items():
+        for name, action in self.action_map.items():
             if name not in ('open', 'quit', 'shortcuts', 'undo', 'redo', 'reset_layout',
                             'absolute_time'):
                 writing = name in self._WRITING_ACTIONS or name.startswith('preset_')
                 action.setEnabled(on and not (read_only and writing))
         if self.store is not None:
-            refresh_undo_actions(self.store, self.actions['undo'], self.actions['redo'])
+            refresh_undo_actions(self.store, self.action_map['undo'], self.action_map['redo'])
 
     def _clear_views(self) -> None:
         for view in self.views:
@@ -596,13 +596,13 @@ class MainWindow(QMainWindow):
                 view.show_at(t)
 
     def _on_playback_state(self) -> None:
-        self.actions['reverse'].blockSignals(True)
-        self.actions['reverse'].setChecked(self.playback.reverse)
-        self.actions['reverse'].blockSignals(False)
+        self.action_map['reverse'].blockSignals(True)
+        self.action_map['reverse'].setChecked(self.playback.reverse)
+        self.action_map['reverse'].blockSignals(False)
         label = 'Pause' if self.playback.playing else 'Play'
-        self.actions['play'].setText(label)
-        self.actions['play'].setIconText(label)
-        self.actions['play'].setIcon(icon('pause' if self.playback.playing else 'play'))
+        self.action_map['play'].setText(label)
+        self.action_map['play'].setIconText(label)
+        self.action_map['play'].setIcon(icon('pause' if self.playback.playing else 'play'))
         self._update_status()
 
     # -- time convention ----------------------------------------------------------------------
@@ -621,7 +621,7 @@ class MainWindow(QMainWindow):
         """Show times as absolute bag time (True) or episode time (False, the default) in
         the ruler, the reward graph, the table, the status bar and the banner."""
         self.absolute_time = bool(on)
-        action = self.actions['absolute_time']
+        action = self.action_map['absolute_time']
         if action.isChecked() != self.absolute_time:
             action.blockSignals(True)
             action.setChecked(self.absolute_time)
@@ -647,8 +647,8 @@ class MainWindow(QMainWindow):
 
     def set_annotation_mode(self, on: bool) -> None:
         self.timeline.set_annotation_mode(on)
-        if self.actions['annotation_mode'].isChecked() != bool(on):
-            self.actions['annotation_mode'].setChecked(bool(on))
+        if self.action_map['annotation_mode'].isChecked() != bool(on):
+            self.action_map['annotation_mode'].setChecked(bool(on))
 
     def clear_selection(self) -> None:
         self.timeline.set_selection(None)
@@ -747,7 +747,7 @@ class MainWindow(QMainWindow):
 
     def _on_store_event(self, event: Any) -> None:
         self._refresh_spans()
-        refresh_undo_actions(self.store, self.actions['undo'], self.actions['redo'])
+        refresh_undo_actions(self.store, self.action_map['undo'], self.action_map['redo'])
         if event.kind in ('added', 'removed', 'reset'):
             self._refresh_episode_list()
 
@@ -892,14 +892,14 @@ class MainWindow(QMainWindow):
         return publisher
 
     def _check_publish_action(self, on: bool) -> None:
-        action = self.actions['publish']
+        action = self.action_map['publish']
         action.blockSignals(True)
         action.setChecked(on)
         action.blockSignals(False)
 
     def _stop_publishing(self) -> None:
         self.outputs.stop_publishing()
-        if hasattr(self, 'actions'):
+        if hasattr(self, 'action_map'):
             self._check_publish_action(False)
 
     def _toggle_publishing(self, on: bool) -> None:
@@ -927,7 +927,7 @@ class MainWindow(QMainWindow):
         self.shortcuts_dialog.show()
         self.shortcuts_dialog.raise_()
 
-    def closeEvent(self, event: QCloseEvent) -> None:  # noqa: N802 (Qt API)
+    def closeEvent(self, event: QCloseEvent) -> None:
         self.save_settings()
         self.playback.pause()
         self._stop_publishing()

@@ -7,11 +7,12 @@ heading at the playhead -- what a person needs to judge "this stretch heads into
 before annotating it.
 
 Two mazes, told apart by the bag's metadata (``custom_data`` ``domain``): 'maze-code' is the
-author's code's maze (:data:`idrrl_learner.domains.maze_code.CODE_LAYOUT`: 13 wall boxes, the
-goal box at x -6.5..-2.5 m, y -7..-5 m); any other bag, including those written before
-'maze-code' existed, shows the text's maze (:data:`idrrl_learner.domains.maze.DEFAULT_LAYOUT`:
-the 10 m arena, one inner wall, the goal circle). What is drawn is a Qt-free
-:class:`MazeDrawing` (:func:`maze_drawing`).
+author's code's maze (13 wall boxes, the goal box at x -6.5..-2.5 m, y -7..-5 m); any other
+bag, including those written before 'maze-code' existed, shows the text's maze (the 10 m arena,
+one inner wall, the goal circle). Both come from the mazes' description,
+:mod:`idrrl_interfaces.maze`, which the learner's maze domains are built from too; what is
+drawn is its Qt-free :class:`~idrrl_interfaces.maze.MazeDrawing`
+(:func:`~idrrl_interfaces.maze.maze_drawing`).
 
 The path is decoded once, on first show, from at most :data:`MAX_PATH_POSES` evenly spaced
 poses (a maze episode has 1,000); the playhead then only indexes into it.
@@ -20,72 +21,26 @@ poses (a maze episode has 1,000); the playhead then only indexes into it.
 from __future__ import annotations
 
 import math
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 from PySide6.QtCore import QPointF, QRectF, Qt
 from PySide6.QtGui import QBrush, QColor, QPainter, QPaintEvent, QPen, QPolygonF
 from PySide6.QtWidgets import QWidget
 
+from idrrl_interfaces.maze import MAZE_POSE, POSE_TYPE, MazeDrawing, maze_drawing
+from idrrl_interfaces.maze import domain_of as maze_domain_of
 from reel_annotator.views import StateView
 
-POSE_TOPIC = '/maze/pose'
-POSE_TYPE = 'geometry_msgs/msg/PoseStamped'
+POSE_TOPIC = MAZE_POSE
 MAX_PATH_POSES = 5000
-CODE_DOMAIN = 'maze-code'
 _MARGIN_PX = 12.0
 
-Point = tuple[float, float]
-
-
-class MazeDrawing(NamedTuple):
-    """What the canvas draws of a maze (metres, maze frame: x to the right, y up).
-
-    Attributes:
-        domain: 'maze' or 'maze-code'.
-        bounds: ``(x_min, y_min, x_max, y_max)`` shown; drawing is clipped to it.
-        border: Draw ``bounds`` as a wall (the text maze's arena boundary).
-        wall_lines: Walls as segments (the text maze's zero-thickness walls).
-        wall_polygons: Walls as filled polygons (the code maze's 0.2 m boxes).
-        goal_circle: ``(x, y, radius)`` of a round goal, or None.
-        goal_box: ``(x0, y0, x1, y1)`` of a rectangular goal, or None.
-        start: The start position.
-    """
-
-    domain: str
-    bounds: tuple[float, float, float, float]
-    border: bool
-    wall_lines: tuple[tuple[Point, Point], ...]
-    wall_polygons: tuple[tuple[Point, ...], ...]
-    goal_circle: tuple[float, float, float] | None
-    goal_box: tuple[float, float, float, float] | None
-    start: Point
-
-
-def maze_drawing(domain: str | None = None) -> MazeDrawing:
-    """The drawing of maze ``domain``: the code's for 'maze-code', else the text's."""
-    if domain == CODE_DOMAIN:
-        from idrrl_learner.domains.maze_code import CODE_LAYOUT
-
-        lay = CODE_LAYOUT
-        polys = tuple(tuple((float(x), float(y)) for x, y in poly)
-                      for poly in lay.wall_polygons())
-        (x0, y0, _), (x1, y1, _) = lay.state_low, lay.state_high
-        return MazeDrawing(CODE_DOMAIN, (x0, y0, x1, y1), False, (), polys, None,
-                           lay.goal_box, lay.start)
-    from idrrl_learner.domains.maze import DEFAULT_LAYOUT
-
-    lay = DEFAULT_LAYOUT
-    goal = (lay.goal[0], lay.goal[1], lay.goal_radius_m)
-    return MazeDrawing('maze', (0.0, 0.0, lay.width_m, lay.height_m), True, lay.walls, (),
-                       goal, None, lay.start)
 
 
 def domain_of(bag: Any) -> str:
     """'maze-code' for a bag whose metadata names that domain, else 'maze'."""
-    custom = getattr(bag, 'custom_data', None)
-    domain = custom.get('domain') if isinstance(custom, dict) else None
-    return CODE_DOMAIN if domain == CODE_DOMAIN else 'maze'
+    return maze_domain_of(getattr(bag, 'custom_data', None))
 
 
 def pose_xyt(msg: Any) -> tuple[float, float, float]:
@@ -122,7 +77,7 @@ class MazeCanvas(QWidget):
         # Maze frame: x to the right, y up.
         return QPointF(_MARGIN_PX + (x - x0) * scale, _MARGIN_PX + 16.0 + (y1 - y) * scale)
 
-    def paintEvent(self, event: QPaintEvent) -> None:  # noqa: N802 (Qt API)
+    def paintEvent(self, event: QPaintEvent) -> None:
         d = self.drawing
         x0, y0, x1, y1 = d.bounds
         painter = QPainter(self)

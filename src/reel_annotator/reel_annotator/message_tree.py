@@ -205,7 +205,7 @@ class MessageTree(QTreeWidget):
         children = [self.topLevelItem(i) for i in range(self.topLevelItemCount())]
         found: QTreeWidgetItem | None = None
         for name in names:
-            found = next((c for c in children if c.text(0) == name), None)
+            found = next((c for c in children if c is not None and c.text(0) == name), None)
             if found is None:
                 return None
             children = [found.child(i) for i in range(found.childCount())]

@@ -13,7 +13,7 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
-from arm_sim import interfaces as ifc
+from idrrl_interfaces import arm as ifc
 from reel_annotator.timemap import format_seconds
 from reel_annotator.views import LazyView, ShowAware, topic_combo
 

@@ -77,7 +77,7 @@ class SpanBands(pg.GraphicsObject):
         idx, width = idx[keep], width[keep]
         return idx[np.argsort(-width, kind='stable')]
 
-    def boundingRect(self) -> QRectF:  # noqa: N802 (Qt API)
+    def boundingRect(self) -> QRectF:  # Qt API
         vb = self.getViewBox()
         if self.x0.size == 0 or vb is None:
             return QRectF()
@@ -85,7 +85,7 @@ class SpanBands(pg.GraphicsObject):
         lo, hi = float(self.x0[0]), float(self.x1.max())
         return QRectF(lo, y0, max(hi - lo, 1e-9), y1 - y0)
 
-    def viewRangeChanged(self) -> None:  # noqa: N802 (pyqtgraph API)
+    def viewRangeChanged(self) -> None:  # pyqtgraph API
         self.prepareGeometryChange()
         super().viewRangeChanged()
 

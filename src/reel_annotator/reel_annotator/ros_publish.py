@@ -2,10 +2,10 @@
 
 :class:`PlaybackPublisher` owns an rclpy context and node of its own (no executor: it only
 publishes). Each topic is published with the QoS its publishers offered when it was recorded,
-by ``idrrl-replay``'s rule (:func:`arm_sim.replay.playback_qos`: reliable and transient local
-only if every recorded publisher was, keep all if any kept all, else the largest depth; the
-contract's QoS for a contract topic recorded without offers), the message bytes exactly as
-recorded (``publish`` of the raw CDR). ``/clock`` carries the playhead's bag time
+by ``idrrl-replay``'s rule (:func:`idrrl_interfaces.playback.playback_qos`: reliable and
+transient local only if every recorded publisher was, keep all if any kept all, else the
+largest depth; the contract's QoS for a contract topic recorded without offers), the message
+bytes exactly as recorded (``publish`` of the raw CDR). ``/clock`` carries the playhead's bag time
 (rosgraph_msgs/Clock, best effort, depth 1, as ``ros2 bag play --clock`` does) unless
 ``/clock`` itself is among the chosen topics.
 
@@ -27,8 +27,8 @@ from typing import Any
 
 import numpy as np
 
-from arm_sim import interfaces as ifc
-from arm_sim.replay import playback_qos
+from idrrl_interfaces import arm as ifc
+from idrrl_interfaces.playback import playback_qos
 
 DEFAULT_MAX_GAP_NS = 2_000_000_000
 MAX_BURST = 5000  # messages per advance at most (a 16x jump over a dense bag)
@@ -37,7 +37,7 @@ NODE_NAME = 'reel_player'
 
 def playback_profile(topic: str, type_name: str, offered: Sequence[Any]) -> Any:
     """The rclpy QoSProfile to publish ``topic`` with during playback: the rule of
-    ``idrrl-replay`` (:func:`arm_sim.replay.playback_qos`, over all of the recorded
+    ``idrrl-replay`` (:func:`idrrl_interfaces.playback.playback_qos`, over all of the recorded
     publishers' offers; the contract's QoS for a contract topic recorded without any), so that
     playing a bag from the reel and from the command line offer the same QoS."""
     return ifc.qos_profile(playback_qos(topic, type_name, offered))
@@ -62,7 +62,7 @@ class PlaybackPublisher:
         self.context = context if context is not None else Context()
         if self._own_context:
             rclpy.init(context=self.context)
-        self.node = rclpy.create_node(NODE_NAME, context=self.context)
+        self.node: Any = rclpy.create_node(NODE_NAME, context=self.context)  # None once closed
         self.skipped: dict[str, str] = {}
         self.published: dict[str, int] = {}
         self._publishers: dict[str, Any] = {}

@@ -4,11 +4,11 @@ No Qt. rclpy is imported only by :class:`AnnotationSender` and
 :func:`create_annotation_subscription`, so :func:`export_annotation_bag` works without ROS.
 
 Topic
-    :data:`~idrrl_learner.annotations.ANNOTATION_TOPIC` (``/reward_annotations``),
+    :data:`~idrrl_interfaces.annotations.ANNOTATION_TOPIC` (``/reward_annotations``),
     ``std_msgs/msg/String`` whose ``data`` is one JSON snapshot
-    (:func:`idrrl_learner.annotations.dumps`: every annotation of one run at one revision).
+    (:func:`idrrl_interfaces.annotations.dumps`: every annotation of one run at one revision).
     QoS: reliable, transient local, KEEP_LAST depth 100
-    (:func:`~idrrl_learner.annotations.annotation_qos_profile`), so a learner that starts
+    (:func:`~idrrl_interfaces.annotations.annotation_qos_profile`), so a learner that starts
     later still receives the newest 100 snapshots the sender published (while the sender
     lives). Receivers keep the highest revision per run; re-sending is idempotent and
     deletions are absences.
@@ -22,7 +22,7 @@ default: nothing leaves the machine unless the user asks for ``SUBNET``).
 
 Export bag
     :func:`export_annotation_bag` writes a NEW rosbag2 bag (v9, MCAP, the project's
-    :class:`arm_sim.recording.EpisodeBagWriter`) with the one topic ``/reward_annotations``
+    :class:`idrrl_bags.writer.EpisodeBagWriter`) with the one topic ``/reward_annotations``
     (offered QoS recorded: reliable, transient local, depth 100) holding **one message: the
     final snapshot** given, logged at ``stamp_ns`` (default: now, wall clock). Replaying the
     bag publishes that snapshot like the reel's "Send to learner" would. An existing path is
@@ -47,17 +47,9 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from arm_sim.interfaces import QosSpec
-from arm_sim.recording import (
-    BagExistsError,
-    BagInfo,
-    EpisodeBagWriter,
-    RecordingError,
-    TopicInfo,
-    default_typestore,
-    qos_profile_dict,
-)
-from idrrl_learner.annotations import (
+from idrrl_bags.errors import BagExistsError, RecordingError
+from idrrl_bags.writer import BagInfo, EpisodeBagWriter, TopicInfo
+from idrrl_interfaces.annotations import (
     ANNOTATION_QOS_DEPTH,
     ANNOTATION_TOPIC,
     ANNOTATION_TYPE,
@@ -68,6 +60,9 @@ from idrrl_learner.annotations import (
     dumps,
     loads,
 )
+from idrrl_interfaces.arm import QosSpec
+from idrrl_interfaces.cdr import default_typestore
+from idrrl_interfaces.qos import qos_profile_dict
 from reel_annotator.errors import SenderError
 
 if TYPE_CHECKING:
@@ -190,7 +185,7 @@ def create_annotation_subscription(
     """Subscribe ``node`` to annotation snapshots with the topic's QoS.
 
     ``callback`` gets each valid :class:`AnnotationSet` (every one, in arrival order: keep
-    the newest per run with :class:`idrrl_learner.annotations.LatestSnapshots`). A message
+    the newest per run with :class:`idrrl_interfaces.annotations.LatestSnapshots`). A message
     that is not a valid document is dropped and ``on_reject(reason)`` called (default: a
     warning in the node's log, throttled to one per 5 s). ``loads`` raises nothing but
     :class:`AnnotationError` (also for a message over ``MAX_DOCUMENT_BYTES``, an integer of

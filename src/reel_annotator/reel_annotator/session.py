@@ -44,12 +44,12 @@ from typing import Any
 from filelock import FileLock, Timeout
 
 from idrrl_common.atomic import remove_stale_temps
-from idrrl_learner.annotations import (
+from idrrl_interfaces.annotations import (
     ANNOTATIONS_FILE,
     AnnotationError,
     AnnotationSet,
 )
-from idrrl_learner.annotations import lock_path as _lock_path
+from idrrl_interfaces.annotations import lock_path as _lock_path
 from reel_annotator.store import AnnotationStore, AutoSaver, StoreEvent
 
 INDEX_FILE = 'index.json'

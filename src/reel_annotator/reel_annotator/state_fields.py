@@ -46,7 +46,7 @@ from typing import Any
 
 import numpy as np
 
-from arm_sim import interfaces as ifc
+from idrrl_interfaces import arm as ifc
 from reel_annotator import cdr_layout
 from reel_annotator.errors import ReelError
 
@@ -437,7 +437,7 @@ class WindowDecoder:
 
     def _store(self) -> Any:
         if self._typestore is None:
-            from arm_sim.recording import default_typestore
+            from idrrl_interfaces.cdr import default_typestore
 
             self._typestore = default_typestore()
         return self._typestore

@@ -2,7 +2,7 @@
 
 :class:`AnnotationStore` holds the annotations of one run, validates every change, keeps an
 undo/redo history and notifies subscribers; :meth:`AnnotationStore.snapshot` gives the
-:class:`~idrrl_learner.annotations.AnnotationSet` to save or send. :class:`AutoSaver` saves
+:class:`~idrrl_interfaces.annotations.AnnotationSet` to save or send. :class:`AutoSaver` saves
 it atomically after changes (debounced, on a timer thread). All methods are thread-safe (one
 re-entrant lock); callbacks run on the thread that made the change, after the lock is
 released, so a callback may read the store.
@@ -18,7 +18,7 @@ for the episode (``episode_bounds`` or :meth:`set_episode_bounds`, the bag's fir
 log time) - a span that does not lie within them.
 
 Bounds
-    A run holds at most :data:`~idrrl_learner.annotations.MAX_ANNOTATIONS` annotations (an
+    A run holds at most :data:`~idrrl_interfaces.annotations.MAX_ANNOTATIONS` annotations (an
     add beyond it is refused), rewards lie within ``MAX_ABS_REWARD`` and every integer in
     ``[0, 2**63)`` (the document's bounds, ``docs/annotations.md``).
 
@@ -68,7 +68,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-from idrrl_learner.annotations import (
+from idrrl_interfaces.annotations import (
     MAX_ANNOTATIONS,
     Annotation,
     AnnotationError,
@@ -468,7 +468,7 @@ class AutoSaver:
     """Save a store atomically to ``path`` after each change, at most once per ``debounce_s``.
 
     A change starts (or leaves running) a timer of ``debounce_s``; when it fires, the
-    current snapshot is saved (:func:`~idrrl_learner.annotations.save_annotations`: the
+    current snapshot is saved (:func:`~idrrl_interfaces.annotations.save_annotations`: the
     file on disk is always a complete old or new version). ``debounce_s=0`` saves
     synchronously inside the change. :meth:`flush` saves now if anything is unsaved;
     :meth:`close` flushes and stops listening (call it when the window closes). A failed save

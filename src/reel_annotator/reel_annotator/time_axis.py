@@ -48,7 +48,7 @@ class TimeAxis(pg.AxisItem):
         self.picture = None
         self.update()
 
-    def tickStrings(self, values: list[float], scale: float,  # noqa: N802 (pyqtgraph API)
+    def tickStrings(self, values: list[float], scale: float,  # pyqtgraph API
                     spacing: float) -> list[str]:
         decimals = _decimals_for(spacing * scale)
         shift = self.origin_ns if self.absolute else 0

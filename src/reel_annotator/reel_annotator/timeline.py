@@ -416,7 +416,7 @@ class TimelineView(QGraphicsView):
         """Pixels needed to show every row (a layout hint for the window)."""
         return int(RULER_H + self.lane_height() + self._rows_height() + 8)
 
-    def resizeEvent(self, event: QResizeEvent) -> None:  # noqa: N802 (Qt API)
+    def resizeEvent(self, event: QResizeEvent) -> None:  # Qt API
         super().resizeEvent(event)
         self._relayout()
         self.viewChanged.emit(self._view)
@@ -429,7 +429,7 @@ class TimelineView(QGraphicsView):
                 return item
         return None
 
-    def mousePressEvent(self, event: QMouseEvent) -> None:  # noqa: N802
+    def mousePressEvent(self, event: QMouseEvent) -> None:
         pos = self.mapToScene(event.position().toPoint())
         x, y = pos.x(), pos.y()
         button = event.button()
@@ -472,7 +472,7 @@ class TimelineView(QGraphicsView):
             return 'body'
         return 'new'
 
-    def mouseMoveEvent(self, event: QMouseEvent) -> None:  # noqa: N802
+    def mouseMoveEvent(self, event: QMouseEvent) -> None:
         drag = self._drag
         if drag is None:
             super().mouseMoveEvent(event)
@@ -500,7 +500,7 @@ class TimelineView(QGraphicsView):
             start, end = self.constrain_span(mode, lo, hi, dt)
             self.set_selection((start, end))
 
-    def mouseReleaseEvent(self, event: QMouseEvent) -> None:  # noqa: N802
+    def mouseReleaseEvent(self, event: QMouseEvent) -> None:
         drag, self._drag = self._drag, None
         if drag is None:
             super().mouseReleaseEvent(event)
@@ -517,7 +517,7 @@ class TimelineView(QGraphicsView):
         if drag['mode'] in ('new', 'body'):
             self._user_playhead(drag['t'])
 
-    def mouseDoubleClickEvent(self, event: QMouseEvent) -> None:  # noqa: N802
+    def mouseDoubleClickEvent(self, event: QMouseEvent) -> None:
         pos = self.mapToScene(event.position().toPoint())
         if self._span_at(pos) is not None:
             super().mouseDoubleClickEvent(event)
@@ -526,7 +526,7 @@ class TimelineView(QGraphicsView):
         if self._selection is not None and self._selection[0] <= t <= self._selection[1]:
             self.selectionActivated.emit()
 
-    def wheelEvent(self, event: QWheelEvent) -> None:  # noqa: N802
+    def wheelEvent(self, event: QWheelEvent) -> None:
         notches = event.angleDelta().y() / 120.0 or event.angleDelta().x() / 120.0
         if notches == 0:
             return
@@ -542,7 +542,7 @@ class TimelineView(QGraphicsView):
             self.pan_fraction(-notches * WHEEL_PAN_PER_NOTCH)
         event.accept()
 
-    def keyPressEvent(self, event: QKeyEvent) -> None:  # noqa: N802
+    def keyPressEvent(self, event: QKeyEvent) -> None:
         if event.key() in (Qt.Key.Key_Return, Qt.Key.Key_Enter):
             self.enterPressed.emit()
         elif event.key() == Qt.Key.Key_Escape:

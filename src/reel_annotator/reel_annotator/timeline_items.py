@@ -150,7 +150,7 @@ class TopicRowItem(QGraphicsItem):
     def runs(self) -> tuple[np.ndarray, np.ndarray]:
         return self._runs
 
-    def boundingRect(self) -> QRectF:  # noqa: N802 (Qt API)
+    def boundingRect(self) -> QRectF:  # Qt API
         return self._rect
 
     def paint(self, painter: QPainter, option: QStyleOptionGraphicsItem,
@@ -197,7 +197,7 @@ class LabelsItem(QGraphicsItem):
         self._lane_h = lane_h
         self.update()
 
-    def boundingRect(self) -> QRectF:  # noqa: N802
+    def boundingRect(self) -> QRectF:
         return self._rect
 
     def paint(self, painter: QPainter, option: QStyleOptionGraphicsItem,
@@ -251,7 +251,7 @@ class RulerItem(QGraphicsItem):
         self._rect = QRectF(tmap.x0_px, 0, tmap.width_px, RULER_H + lane_h)
         self.update()
 
-    def boundingRect(self) -> QRectF:  # noqa: N802
+    def boundingRect(self) -> QRectF:
         return self._rect
 
     def ticks(self, text_width: Callable[[str], float] | None = None) -> list[Tick]:
@@ -332,7 +332,7 @@ class SelectionItem(QGraphicsItem):
         self.setVisible(True)
         self.update()
 
-    def boundingRect(self) -> QRectF:  # noqa: N802
+    def boundingRect(self) -> QRectF:
         return self._rect.adjusted(-1, 0, 1, 0)
 
     def paint(self, painter: QPainter, option: QStyleOptionGraphicsItem,
@@ -360,7 +360,7 @@ class PlayheadItem(QGraphicsItem):
             self._height = height
         self.setPos(x, 0.0)
 
-    def boundingRect(self) -> QRectF:  # noqa: N802
+    def boundingRect(self) -> QRectF:
         return QRectF(-6, 0, 12, self._height)
 
     def paint(self, painter: QPainter, option: QStyleOptionGraphicsItem,
@@ -410,7 +410,7 @@ class SpanItem(QGraphicsItem):
         self._rect = QRectF(x0, RULER_H + lane_top(self.lane), x1 - x0, SUBLANE_H - 2)
         self.update()
 
-    def boundingRect(self) -> QRectF:  # noqa: N802
+    def boundingRect(self) -> QRectF:
         return self._rect.adjusted(-1, -1, 1, 1)
 
     def paint(self, painter: QPainter, option: QStyleOptionGraphicsItem,
@@ -441,13 +441,13 @@ class SpanItem(QGraphicsItem):
             return 'left'
         return 'body'
 
-    def hoverMoveEvent(self, event: QGraphicsSceneHoverEvent) -> None:  # noqa: N802
+    def hoverMoveEvent(self, event: QGraphicsSceneHoverEvent) -> None:
         mode = self.grab_mode(event.scenePos().x())
         self.setCursor(Qt.CursorShape.SizeHorCursor if mode != 'body'
                        else Qt.CursorShape.OpenHandCursor)
         super().hoverMoveEvent(event)
 
-    def mousePressEvent(self, event: QGraphicsSceneMouseEvent) -> None:  # noqa: N802
+    def mousePressEvent(self, event: QGraphicsSceneMouseEvent) -> None:
         if event.button() != Qt.MouseButton.LeftButton:
             event.ignore()
             return
@@ -457,7 +457,7 @@ class SpanItem(QGraphicsItem):
         self._moved = False
         event.accept()
 
-    def mouseMoveEvent(self, event: QGraphicsSceneMouseEvent) -> None:  # noqa: N802
+    def mouseMoveEvent(self, event: QGraphicsSceneMouseEvent) -> None:
         if self._drag is None:
             return
         mode, x_press, start0, end0 = self._drag
@@ -468,13 +468,13 @@ class SpanItem(QGraphicsItem):
             self.start_ns, self.end_ns = start, end
             self.relayout(self.timeline.time_map())
 
-    def mouseReleaseEvent(self, event: QGraphicsSceneMouseEvent) -> None:  # noqa: N802
+    def mouseReleaseEvent(self, event: QGraphicsSceneMouseEvent) -> None:
         drag, self._drag = self._drag, None
         super().mouseReleaseEvent(event)
         if drag is not None and self._moved:
             self.timeline.span_edited(self.ann_id, self.start_ns, self.end_ns)
 
-    def mouseDoubleClickEvent(self, event: QGraphicsSceneMouseEvent) -> None:  # noqa: N802
+    def mouseDoubleClickEvent(self, event: QGraphicsSceneMouseEvent) -> None:
         self.timeline.spanEditRequested.emit(self.ann_id)
         event.accept()
 

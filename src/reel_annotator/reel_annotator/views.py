@@ -41,7 +41,6 @@ shown.
 
 from __future__ import annotations
 
-import importlib
 from abc import ABC, abstractmethod
 from typing import Any, ClassVar
 
@@ -49,6 +48,8 @@ from PySide6.QtWidgets import (
     QComboBox,
     QWidget,
 )
+
+from idrrl_common.registry import load_entry_point as load
 
 
 class StateView(ABC):
@@ -90,8 +91,7 @@ _REGISTRY: list[type[StateView]] = []
 
 def load_entry_point(entry: str) -> type[StateView]:
     """The view class named by ``"module:Class"``."""
-    module_name, _, name = entry.partition(':')
-    cls = getattr(importlib.import_module(module_name), name, None)
+    cls = load(entry)
     if not (isinstance(cls, type) and issubclass(cls, StateView)):
         msg = f'view entry point {entry!r} names no StateView subclass'
         raise TypeError(msg)
@@ -151,6 +151,6 @@ class ShowAware(QWidget):
         super().__init__()
         self._on_show = on_show
 
-    def showEvent(self, event: Any) -> None:  # noqa: N802 (Qt API)
+    def showEvent(self, event: Any) -> None:  # Qt API
         super().showEvent(event)
         self._on_show()

@@ -119,7 +119,7 @@ SHORTCUTS: tuple[tuple[str, str], ...] = tuple(
 )
 
 
-def build_actions(window: MainWindow, handlers: dict[str, Callable[..., None]]
+def build_actions(window: MainWindow, handlers: dict[str, Callable[..., object]]
                   ) -> dict[str, QAction]:
     """Create the actions, menus and toolbar of ``window``; returns actions by name."""
     actions: dict[str, QAction] = {}

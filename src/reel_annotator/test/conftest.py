@@ -1,5 +1,5 @@
 """Fixtures of the reel GUI tests: real recorded arm runs (made once per session by the
-project's recorder pipeline, see :mod:`reel_annotator.sample_run`) copied per test, and a
+project's recorder pipeline, see :mod:`arm_sim.sample_run`) copied per test, and a
 window that has finished opening one of them."""
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ from typing import Any
 
 import pytest
 
-from reel_annotator.sample_run import record_arm_run
+from arm_sim.sample_run import record_arm_run
 
 LOAD_TIMEOUT_MS = 20_000
 

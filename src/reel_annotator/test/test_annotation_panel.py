@@ -7,7 +7,7 @@ from typing import Any
 import pytest
 from PySide6.QtCore import QModelIndex, QObject, Qt
 
-from idrrl_learner.annotations import Annotation, AnnotationSet
+from idrrl_interfaces.annotations import Annotation, AnnotationSet
 from reel_annotator.annotation_panel import (
     COL_END,
     COL_EPISODE,

@@ -12,7 +12,7 @@ from typing import Any
 
 import pytest
 
-from idrrl_learner.annotations import (
+from idrrl_interfaces.annotations import (
     ANNOTATIONS_FILE,
     MAX_ANNOTATIONS,
     Annotation,
@@ -145,7 +145,7 @@ def test_every_span_is_shaded_and_the_widest_visible_ones_labelled(
                              -1.0)
     wide = window.store.add(0, bag.start_ns + 1500 * step, bag.start_ns + 2200 * step, 0.5)
     assert window.reward_plot.band_count() == 501
-    window.actions['zoom_fit'].trigger()
+    window.action_map['zoom_fit'].trigger()
     plot = window.reward_plot
     # The whole episode in view: the narrow spans are sub-pixel, so only the wide one has a
     # label; every span is in view (and drawn).

@@ -18,7 +18,7 @@ from typing import Any
 
 import pytest
 
-from idrrl_learner.annotations import (
+from idrrl_interfaces.annotations import (
     ANNOTATIONS_FILE,
     AnnotationSet,
     LatestSnapshots,
@@ -54,7 +54,7 @@ _CHILD = r"""
 import os, sys
 from pathlib import Path
 from PySide6.QtWidgets import QApplication
-from idrrl_learner.annotations import dumps
+from idrrl_interfaces.annotations import dumps
 from reel_annotator.main_window import MainWindow
 
 run_dir, wire = Path(sys.argv[1]), Path(sys.argv[2])

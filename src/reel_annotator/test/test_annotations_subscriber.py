@@ -11,12 +11,12 @@ import pytest
 
 pytest.importorskip('rclpy')
 
-import rclpy  # noqa: E402
-from rclpy.context import Context  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
-from std_msgs.msg import String  # noqa: E402
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from std_msgs.msg import String
 
-from idrrl_learner.annotations import (  # noqa: E402
+from idrrl_interfaces.annotations import (
     ANNOTATION_TOPIC,
     MAX_DOCUMENT_BYTES,
     Annotation,
@@ -25,7 +25,7 @@ from idrrl_learner.annotations import (  # noqa: E402
     annotation_qos_profile,
     dumps,
 )
-from reel_annotator.sender import create_annotation_subscription  # noqa: E402
+from reel_annotator.sender import create_annotation_subscription
 
 WAIT_S = 30.0
 

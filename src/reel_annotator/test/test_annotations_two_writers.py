@@ -15,7 +15,7 @@ from typing import Any
 
 import pytest
 
-from idrrl_learner.annotations import ANNOTATIONS_FILE, AnnotationError, load_annotations
+from idrrl_interfaces.annotations import ANNOTATIONS_FILE, AnnotationError, load_annotations
 from reel_annotator.session import AnnotationSession, AnnotationTarget, lock_path
 
 MS = 1_000_000
@@ -103,8 +103,8 @@ def test_two_windows_on_one_run_the_second_is_read_only_and_says_so(
     assert 'another reel window' in second.last_error
     assert second.error_dialog is not None and second.error_dialog.isVisible()
     for name in ('send', 'save', 'delete', 'preset_1', 'preset_4'):
-        assert not second.actions[name].isEnabled(), name
-    assert first.actions['send'].isEnabled()
+        assert not second.action_map[name].isEnabled(), name
+    assert first.action_map['send'].isEnabled()
     # Edits through the window's own paths are refused and reported, nothing is written.
     second.timeline.set_selection((bag.start_ns + 30 * MS, bag.start_ns + 40 * MS))
     second.apply_reward(1.0)

@@ -7,7 +7,7 @@ headers, compressed data and the framing all get hit) and then opens the result 
 and, when the footer is gone, the linear read), with and without the chunk check at open,
 reads every message of it, and runs the recorder's salvage over it. The only exceptions
 allowed are the documented ones (``reel_annotator.errors.BAG_MODEL_ERRORS``,
-``arm_sim.recording.RecordingError`` for salvage); anything else (``ZstdError``, lz4's
+``idrrl_bags.errors.RecordingError`` for salvage); anything else (``ZstdError``, lz4's
 ``RuntimeError``, ``MemoryError``, ``OverflowError``, ``ValueError``, ...) fails the test,
 and pytest-timeout fails a hang. Derandomized: the same cases on every run.
 """
@@ -23,15 +23,11 @@ from hypothesis import strategies as st
 from mcap.writer import CompressionType
 from mcap.writer import Writer as McapWriter
 
-from arm_sim import interfaces as ifc
-from arm_sim.recording import (
-    EpisodeBagWriter,
-    FlushPolicy,
-    RecordingError,
-    TopicInfo,
-    default_typestore,
-    salvage,
-)
+from idrrl_bags.errors import RecordingError
+from idrrl_bags.salvage import salvage
+from idrrl_bags.writer import EpisodeBagWriter, FlushPolicy, TopicInfo
+from idrrl_interfaces import arm as ifc
+from idrrl_interfaces.cdr import default_typestore
 from reel_annotator.bagmodel import EpisodeBag
 from reel_annotator.errors import BAG_MODEL_ERRORS, BagReadError
 

@@ -16,8 +16,9 @@ from mcap.writer import CompressionType
 from mcap.writer import Writer as McapWriter
 from rosbags.rosbag2 import StoragePlugin, Writer
 
-from arm_sim import interfaces as ifc
-from arm_sim.recording import EpisodeBagWriter, FlushPolicy, default_typestore
+from idrrl_bags.writer import EpisodeBagWriter, FlushPolicy
+from idrrl_interfaces import arm as ifc
+from idrrl_interfaces.cdr import default_typestore
 from reel_annotator.bagmodel import EpisodeBag, open_path
 from reel_annotator.errors import BagOpenError
 from reel_annotator.loader import load, reward_series

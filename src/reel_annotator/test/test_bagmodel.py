@@ -2,7 +2,7 @@
 
 Fixture runs are recorded in ``tmp_path`` from in-process episodes of the arm simulator core
 (:class:`arm_sim.sim_core.SimCore`, seeded random actions), serialized with the rosbags
-typestore and written by the project's writer (:class:`arm_sim.recording.EpisodeBagWriter`)
+typestore and written by the project's writer (:class:`idrrl_bags.writer.EpisodeBagWriter`)
 with log time = sim time, one bag per episode plus the run index, as the recorder lays a run
 out.
 """
@@ -23,19 +23,13 @@ from mcap.writer import Writer as McapWriter
 from rosbags.rosbag2 import Reader as RosbagsReader
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-from arm_sim import interfaces as ifc
 from arm_sim.physics import JOINT_NAMES
-from arm_sim.recording import (
-    EpisodeBagWriter,
-    EpisodeRecord,
-    EpisodeSummary,
-    FlushPolicy,
-    RunIndex,
-    TopicInfo,
-    default_typestore,
-    episode_dir_name,
-)
 from arm_sim.sim_core import EpisodeEvent, SimConfig, SimCore, Snapshot, action_to_command
+from idrrl_bags.run_index import EpisodeRecord, RunIndex, episode_dir_name
+from idrrl_bags.splitter import EpisodeSummary
+from idrrl_bags.writer import EpisodeBagWriter, FlushPolicy, TopicInfo
+from idrrl_interfaces import arm as ifc
+from idrrl_interfaces.cdr import default_typestore
 from reel_annotator import bagmodel
 from reel_annotator.bagmodel import (
     BagOpenError,

@@ -7,7 +7,7 @@ from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
 
-from arm_sim.recording import DamagedChunk
+from idrrl_bags.salvage import DamagedChunk
 from reel_annotator.banner import MAX_BANNER_LINES, BagBanner, banner_lines
 
 

@@ -10,7 +10,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from arm_sim.recording import EpisodeBagWriter, FlushPolicy, TopicInfo, default_typestore
+from idrrl_bags.writer import EpisodeBagWriter, FlushPolicy, TopicInfo
+from idrrl_interfaces.cdr import default_typestore
 from reel_annotator.bagmodel import EpisodeBag
 from reel_annotator.cdr_layout import (
     Unsupported,

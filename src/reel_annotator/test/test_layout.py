@@ -80,7 +80,7 @@ def test_reset_layout_brings_back_the_default(qtbot: Any, run_dir: Path) -> None
         window.annotation_dock.setFloating(True)
         qtbot.wait(20)
         assert window.timeline.width() < 0.9 * window.width()
-        window.actions['reset_layout'].trigger()
+        window.action_map['reset_layout'].trigger()
         qtbot.wait(50)
         for dock in (window.episode_dock, window.state_dock, window.annotation_dock):
             assert window.dockWidgetArea(dock) == Qt.DockWidgetArea.BottomDockWidgetArea

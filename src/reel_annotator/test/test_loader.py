@@ -8,8 +8,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from arm_sim import interfaces as ifc
-from arm_sim.recording import EpisodeBagWriter, TopicInfo
+from idrrl_bags.writer import EpisodeBagWriter, TopicInfo
+from idrrl_interfaces import arm as ifc
 from reel_annotator.bagmodel import EpisodeBag
 from reel_annotator.errors import ReelError
 from reel_annotator.loader import BagLoader, LoadResult, load, reward_series

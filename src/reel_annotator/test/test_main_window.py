@@ -11,8 +11,8 @@ from typing import Any
 import pytest
 from PySide6.QtCore import QPoint, Qt
 
-from arm_sim import interfaces as ifc
-from idrrl_learner.annotations import ANNOTATIONS_FILE, load_annotations
+from idrrl_interfaces import arm as ifc
+from idrrl_interfaces.annotations import ANNOTATIONS_FILE, load_annotations
 from reel_annotator.bagmodel import EpisodeBag, open_path
 from reel_annotator.timemap import ViewRange
 
@@ -90,7 +90,7 @@ def test_a_50_ms_span_by_mouse_in_annotation_mode(qtbot: Any, open_window: OpenW
     t0 = window.bag.start_ns + 500 * MS
     tl.set_view_range(ViewRange(t0, t0 + 300 * MS))
     key(qtbot, window, KEY.Key_A)  # annotation mode
-    assert tl.annotation_mode and window.actions['annotation_mode'].isChecked()
+    assert tl.annotation_mode and window.action_map['annotation_mode'].isChecked()
     y = round(tl.row_y(ifc.BALL_ODOM))
     x0, x1 = round(tl.x_for(t0 + 100 * MS)), round(tl.x_for(t0 + 150 * MS))
     drag(qtbot, tl.viewport(), QPoint(x0, y), QPoint(x1, y))
@@ -118,7 +118,7 @@ def test_dragging_a_span_is_one_undo_step(qtbot: Any, open_window: OpenWindow,
     assert moved.duration_ns == ann.duration_ns
     assert abs(moved.start_ns - ann.start_ns - shift) <= 2 * tl.time_map().ns_per_px
     assert tl.span_item(ann.id).start_ns == moved.start_ns
-    window.actions['undo'].trigger()
+    window.action_map['undo'].trigger()
     assert window.store.get(ann.id).start_ns == ann.start_ns
     assert tl.span_item(ann.id).start_ns == ann.start_ns
 
@@ -150,7 +150,7 @@ def test_presets_change_the_selected_span(qtbot: Any, open_window: OpenWindow,
     window.timeline.select_spans([a.id, b.id])
     key(qtbot, window, KEY.Key_2)
     assert {window.store.get(i).reward for i in (a.id, b.id)} == {-0.1}
-    window.actions['undo'].trigger()  # both in one step
+    window.action_map['undo'].trigger()  # both in one step
     assert {window.store.get(i).reward for i in (a.id, b.id)} == {1.0}
     window.clear_selection()
     key(qtbot, window, KEY.Key_4)  # nothing selected: nothing happens, the status says why
@@ -208,7 +208,7 @@ def test_playback_follows_and_loops_inside_the_selection(qtbot: Any, open_window
     lo, hi = bag.start_ns + 1000 * MS, bag.start_ns + 1200 * MS
     tl.set_selection((lo, hi))
     tl.set_view_range(ViewRange(bag.start_ns, bag.start_ns + 300 * MS))
-    window.actions['loop'].setChecked(True)
+    window.action_map['loop'].setChecked(True)
     pb.play()
     clock.now += 50 * MS
     pb.tick()

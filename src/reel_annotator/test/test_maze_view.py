@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from arm_sim.recording import open_run
+from idrrl_bags.run_index import open_run
 from idrrl_learner.domains.maze import DEFAULT_LAYOUT, MazeEnv
 from idrrl_learner.domains.maze_code import CODE_LAYOUT, MazeCodeEnv
 from idrrl_learner.feedback_bags import write_maze_episode, write_pose_episode
@@ -77,7 +77,7 @@ def test_heading_comes_from_the_quaternion() -> None:
         x, y, z = 1.5, 2.5, 0.0
 
     class Msg:
-        class pose:  # noqa: N801 (message field)
+        class pose:
             position, orientation = P, Q
 
     x, y, th = pose_xyt(Msg)

@@ -11,15 +11,15 @@ import pytest
 
 pytest.importorskip('rclpy')
 
-import rclpy  # noqa: E402
-from rclpy.context import Context  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
-from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-from arm_sim import interfaces as ifc  # noqa: E402
-from idrrl_learner.annotations import AnnotationSet, LatestSnapshots  # noqa: E402
-from reel_annotator.ros_publish import PlaybackPublisher, playback_profile  # noqa: E402
-from reel_annotator.sender import AnnotationSender, create_annotation_subscription  # noqa: E402
+from idrrl_interfaces import arm as ifc
+from idrrl_interfaces.annotations import AnnotationSet, LatestSnapshots
+from reel_annotator.ros_publish import PlaybackPublisher, playback_profile
+from reel_annotator.sender import AnnotationSender, create_annotation_subscription
 
 MS = 1_000_000
 SPIN_TIMEOUT_S = 10.0
@@ -98,7 +98,7 @@ def test_publishing_during_playback_sends_the_recorded_bytes_and_clock(
         Clock, ifc.CLOCK, lambda m: clocks.append(m.clock.sec * 10**9 + m.clock.nanosec),
         QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
     publisher = window.start_publishing([ifc.JOINT_STATES])
-    assert publisher is not None and window.actions['publish'].isChecked()
+    assert publisher is not None and window.action_map['publish'].isChecked()
     js_pub = publisher._publishers[ifc.JOINT_STATES]
     assert spin_until(lambda: js_pub.get_subscription_count() >= 1
                       and publisher._clock_pub.get_subscription_count() >= 1)
@@ -116,13 +116,13 @@ def test_publishing_during_playback_sends_the_recorded_bytes_and_clock(
     # max_gap_ns only the one at the end); the jump back one, each step one.
     passed = stamps.shape[0] - 1 if stamps[-1] - stamps[0] <= publisher.max_gap_ns else 1
     assert publisher.published[ifc.JOINT_STATES] == 1 + passed + 1 + 5
-    window.actions['publish'].setChecked(False)
+    window.action_map['publish'].setChecked(False)
     assert window.publisher is None
 
 
 def test_qos_comes_from_the_recorded_profiles_by_the_replay_rule() -> None:
     """The reel offers what idrrl-replay offers for the same recorded profiles."""
-    from arm_sim.replay import playback_qos
+    from idrrl_interfaces.playback import playback_qos
 
     profile = {'history': 'keep_last', 'depth': 7, 'reliability': 'best_effort',
                'durability': 'transient_local'}

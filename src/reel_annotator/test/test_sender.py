@@ -20,8 +20,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rosbags.rosbag2 import Reader as RosbagsReader
 from std_msgs.msg import String
 
-from arm_sim.recording import default_typestore
-from idrrl_learner.annotations import (
+from idrrl_interfaces.annotations import (
     ANNOTATION_TOPIC,
     Annotation,
     AnnotationSet,
@@ -29,6 +28,7 @@ from idrrl_learner.annotations import (
     annotation_qos_profile,
     loads,
 )
+from idrrl_interfaces.cdr import default_typestore
 from reel_annotator.bagmodel import EpisodeBag
 from reel_annotator.errors import SenderError
 from reel_annotator.sender import (

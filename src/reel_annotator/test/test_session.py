@@ -8,7 +8,7 @@ from types import SimpleNamespace
 
 import pytest
 
-from idrrl_learner.annotations import ANNOTATIONS_FILE, load_annotations
+from idrrl_interfaces.annotations import ANNOTATIONS_FILE, load_annotations
 from reel_annotator.bagmodel import open_path
 from reel_annotator.session import AnnotationSession, AnnotationTarget, annotation_target
 

@@ -37,7 +37,7 @@ def test_docks_geometry_time_and_last_path_survive_a_restart(qtbot: Any, run_dir
     with qtbot.waitSignal(first.loadFinished, timeout=LOAD_TIMEOUT_MS):
         first.open_path(run_dir)
     first.addDockWidget(Qt.DockWidgetArea.RightDockWidgetArea, first.state_dock)
-    first.actions['absolute_time'].setChecked(True)
+    first.action_map['absolute_time'].setChecked(True)
     first.resize(1050, 700)
     qtbot.wait(20)
     first.close()
@@ -50,11 +50,11 @@ def test_docks_geometry_time_and_last_path_survive_a_restart(qtbot: Any, run_dir
         # screen, 800 px wide on the offscreen platform).
         screen_w = second.screen().availableGeometry().width()
         assert second.size().toTuple() == (min(1050, screen_w), 700)
-        assert second.absolute_time and second.actions['absolute_time'].isChecked()
+        assert second.absolute_time and second.action_map['absolute_time'].isChecked()
         assert second.timeline.absolute_time
         assert second.last_opened_path == str(run_dir)
         # Reset layout: the default now, and no saved layout for the next start.
-        second.actions['reset_layout'].trigger()
+        second.action_map['reset_layout'].trigger()
         assert second.dockWidgetArea(second.state_dock) == \
             Qt.DockWidgetArea.BottomDockWidgetArea
         assert settings_at(ini).value(SETTINGS_STATE) is None

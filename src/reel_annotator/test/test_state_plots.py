@@ -19,7 +19,8 @@ import numpy as np
 import pytest
 from PySide6.QtCore import Qt
 
-from arm_sim.recording import EpisodeBagWriter, FlushPolicy, TopicInfo, default_typestore
+from idrrl_bags.writer import EpisodeBagWriter, FlushPolicy, TopicInfo
+from idrrl_interfaces.cdr import default_typestore
 from reel_annotator import state_fields, state_plot
 from reel_annotator.bagmodel import EpisodeBag
 from reel_annotator.decode_worker import CoalescingWorker

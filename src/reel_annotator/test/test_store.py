@@ -11,7 +11,7 @@ from typing import Any
 
 import pytest
 
-from idrrl_learner.annotations import (
+from idrrl_interfaces.annotations import (
     AnnotationError,
     AnnotationSet,
     load_annotations,

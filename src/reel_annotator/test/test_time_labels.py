@@ -56,7 +56,7 @@ def test_every_time_label_follows_the_convention(qtbot: Any, open_window: Any,
     start_cell = window.table_model.index(0, COL_START)
     assert window.table_model.data(start_cell) == '0.250'
 
-    window.actions['absolute_time'].trigger()
+    window.action_map['absolute_time'].trigger()
     assert window.absolute_time
     absolute = shown()
     origin_s = bag.start_ns / 1e9
@@ -67,5 +67,5 @@ def test_every_time_label_follows_the_convention(qtbot: Any, open_window: Any,
     assert window.time_label.text() == f'bag time {format_seconds(bag.start_ns)}'
     assert window.table_model.data(start_cell) == f'{(bag.start_ns + 250 * MS) / 1e9:.3f}'
 
-    window.actions['absolute_time'].trigger()
+    window.action_map['absolute_time'].trigger()
     assert shown() == episode

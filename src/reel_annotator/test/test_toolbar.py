@@ -51,25 +51,25 @@ def test_the_toolbar_shows_icons_and_play_turns_into_pause(
         button = toolbar.widgetForAction(action)
         assert isinstance(button, QToolButton) and button.isVisible(), action.text()
         assert action.toolTip(), action.text()  # the name and keys, since the bar shows icons
-    assert '(Space)' in window.actions['play'].toolTip()
-    annotate = toolbar.widgetForAction(window.actions['annotation_mode'])
+    assert '(Space)' in window.action_map['play'].toolTip()
+    annotate = toolbar.widgetForAction(window.action_map['annotation_mode'])
     assert annotate.text() == 'Annotate'
     playing = _image(icon('pause'))
-    paused = _image(window.actions['play'].icon())
+    paused = _image(window.action_map['play'].icon())
     assert paused != playing
-    window.actions['play'].trigger()
+    window.action_map['play'].trigger()
     qtbot.waitUntil(lambda: window.playback.playing, timeout=2000)
-    assert _image(window.actions['play'].icon()) == playing
-    assert window.actions['play'].text() == 'Pause'
-    window.actions['play'].trigger()
+    assert _image(window.action_map['play'].icon()) == playing
+    assert window.action_map['play'].text() == 'Pause'
+    window.action_map['play'].trigger()
     qtbot.waitUntil(lambda: not window.playback.playing, timeout=2000)
-    assert _image(window.actions['play'].icon()) == paused
+    assert _image(window.action_map['play'].icon()) == paused
 
 
 def test_the_shortcuts_table_lists_every_shortcut_in_two_columns(
         open_window: Any, qtbot: Any) -> None:
     window = open_window(None)
-    window.actions['shortcuts'].trigger()
+    window.action_map['shortcuts'].trigger()
     dialog = window.shortcuts_dialog
     qtbot.waitUntil(dialog.isVisible, timeout=2000)
     assert not dialog.isModal()  # it can stay open beside the reel
@@ -79,7 +79,7 @@ def test_the_shortcuts_table_lists_every_shortcut_in_two_columns(
     assert rows == list(SHORTCUTS)
     assert ('Space', 'Play/Pause') in rows and ('1', 'preset reward -1') in rows
     # Opening it again shows the same window, not a second one.
-    window.actions['shortcuts'].trigger()
+    window.action_map['shortcuts'].trigger()
     assert window.shortcuts_dialog is dialog
 
 

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 from PySide6.QtWidgets import QLabel, QWidget
 
-from arm_sim import interfaces as ifc
 from arm_sim.physics import JOINT_NAMES, plate_angles
 from idrrl_common.errors import ConfigError
+from idrrl_interfaces import arm as ifc
 from reel_annotator import views
 from reel_annotator.arm_view import ArmState, ArmView
 from reel_annotator.bagmodel import DecodedMessage, EpisodeBag, RunSource, open_path
@@ -113,7 +113,7 @@ def test_arm_view_draws_the_code_tasks_square_plate(qtbot: Any, tmp_path: Path,
     """A bag of the code task (recorded with domain 'arm-code') is drawn with the code's
     0.25 m square plate and tilt; a bag without a domain stays the text's."""
     from arm_sim import task_code
-    from reel_annotator.sample_run import record_arm_run
+    from arm_sim.sample_run import record_arm_run
 
     text_view = ArmView(bag)
     assert bag.custom_data['run_id'] == 'run' and 'domain' not in bag.custom_data

@@ -1,9 +1,10 @@
 """Benchmark domains behind one Gymnasium-style protocol, built by name.
 
 ``make_env('mc3d')`` and ``make_vector_env('mc3d', 16)`` look the name up in one registry;
-later domains (swimmer, arm, maze) join it with :func:`register_domain`. A name with
-``-code`` ('mc3d-code', 'swimmer3-code', 'swimmer3-code-full', 'maze-code', ...) is the
-domain as the author's code has it rather than as the thesis's text reads
+later domains (swimmer, arm, maze) join it with :func:`register_domain`, by their classes or by
+entry points ``"module:Class"`` imported when the domain is first built (the mazes here). A
+name with ``-code`` ('mc3d-code', 'swimmer3-code', 'swimmer3-code-full', 'maze-code', ...) is
+the domain as the author's code has it rather than as the thesis's text reads
 (docs/domains-as-coded.md).
 """
 
@@ -12,11 +13,10 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
+from idrrl_common.registry import load_entry_point
 from idrrl_learner.domains import mountain_car as _mountain_car
 from idrrl_learner.domains import swimmer as _swimmer
 from idrrl_learner.domains.base import DomainSpec, Env, VectorEnv
-from idrrl_learner.domains.maze import MazeEnv, MazeVectorEnv
-from idrrl_learner.domains.maze_code import MazeCodeEnv, MazeCodeVectorEnv
 from idrrl_learner.domains.mountain_car import MountainCarEnv, MountainCarVectorEnv
 from idrrl_learner.domains.swimmer import MAX_LINKS as _SWIMMER_MAX_LINKS
 from idrrl_learner.domains.swimmer import SwimmerEnv, SwimmerVectorEnv, swimmer_domain_name
@@ -27,6 +27,7 @@ __all__ = [
     'DomainSpec',
     'Env',
     'VectorEnv',
+    'env_factory',
     'known_domains',
     'make_env',
     'make_vector_env',
@@ -38,16 +39,17 @@ class DomainEntry(NamedTuple):
     """How to build one named domain.
 
     Attributes:
-        make_env: ``make_env(**kw) -> Env``.
-        make_vector_env: ``make_vector_env(num_envs, **kw) -> VectorEnv``.
+        make_env: ``make_env(**kw) -> Env``, or its entry point ``"module:attr"`` (imported
+            when the domain is first built, as Gymnasium's ``entry_point``).
+        make_vector_env: ``make_vector_env(num_envs, **kw) -> VectorEnv``, or its entry point.
         fixed: Keyword arguments the name fixes (e.g. ``n_axes=2`` for 'mc3d'); a caller may
             not pass them with another value.
         defaults: Keyword arguments the name only defaults (e.g. ``max_episode_steps=2000``
             for 'mc3d-code'); a caller may pass them with another value.
     """
 
-    make_env: Callable[..., Env]
-    make_vector_env: Callable[..., VectorEnv]
+    make_env: Callable[..., Env] | str
+    make_vector_env: Callable[..., VectorEnv] | str
     fixed: dict[str, Any]
     defaults: dict[str, Any] = {}  # shared but never mutated: register_domain passes a copy
 
@@ -57,8 +59,8 @@ _REGISTRY: dict[str, DomainEntry] = {}
 
 def register_domain(
     name: str,
-    make_env: Callable[..., Env],
-    make_vector_env: Callable[..., VectorEnv],
+    make_env: Callable[..., Env] | str,
+    make_vector_env: Callable[..., VectorEnv] | str,
     fixed: dict[str, Any] | None = None,
     defaults: dict[str, Any] | None = None,
 ) -> None:
@@ -99,16 +101,36 @@ def _entry(name: str, kw: dict[str, Any]) -> DomainEntry:
     return entry
 
 
+def _callable(name: str, maker: Callable[..., Any] | str) -> Callable[..., Any]:
+    if not isinstance(maker, str):
+        return maker
+    obj = load_entry_point(maker)
+    if not callable(obj):
+        msg = f'domain {name!r}: entry point {maker!r} names no callable, got {obj!r}'
+        raise ConfigError(msg)
+    return obj
+
+
+def env_factory(name: str) -> Callable[..., Env]:
+    """What builds one environment of domain ``name`` (its entry point imported), without
+    building one: e.g. to read its constructor's defaults."""
+    factory: Callable[..., Env] = _callable(name, _entry(name, {}).make_env)
+    return factory
+
+
 def make_env(name: str, **kw: Any) -> Env:
     """Build one environment of domain ``name`` (e.g. 'mc3d'); ``kw`` go to its constructor."""
     entry = _entry(name, kw)
-    return entry.make_env(**{**entry.defaults, **kw, **entry.fixed})
+    env: Env = _callable(name, entry.make_env)(**{**entry.defaults, **kw, **entry.fixed})
+    return env
 
 
 def make_vector_env(name: str, num_envs: int, **kw: Any) -> VectorEnv:
     """Build ``num_envs`` copies of domain ``name`` stepped together."""
     entry = _entry(name, kw)
-    return entry.make_vector_env(num_envs, **{**entry.defaults, **kw, **entry.fixed})
+    envs: VectorEnv = _callable(name, entry.make_vector_env)(
+        num_envs, **{**entry.defaults, **kw, **entry.fixed})
+    return envs
 
 
 for _n_axes in (1, 2, 3):
@@ -189,7 +211,9 @@ for _n_links in range(2, _SWIMMER_MAX_LINKS + 1):
 del _n_links, _center_velocity, _actions, _fixed
 
 # The deceptive maze of Sec 5.3.1 (Fig 5.3).
-register_domain('maze', MazeEnv, MazeVectorEnv)
+register_domain('maze', 'idrrl_learner.domains.maze:MazeEnv',
+                'idrrl_learner.domains.maze:MazeVectorEnv')
 # The maze as the author's code poses it (Domains/TurtleMaze; docs/domains-as-coded.md): its
 # own layout, 3 actions, the laser rule. Its classes' defaults are the code's (1,000 steps).
-register_domain('maze-code', MazeCodeEnv, MazeCodeVectorEnv)
+register_domain('maze-code', 'idrrl_learner.domains.maze_code:MazeCodeEnv',
+                'idrrl_learner.domains.maze_code:MazeCodeVectorEnv')

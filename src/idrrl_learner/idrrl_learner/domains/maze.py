@@ -90,6 +90,13 @@ from typing import Any
 
 import numpy as np
 
+from idrrl_interfaces.maze import (
+    TEXT_ARENA_M,
+    TEXT_GOAL,
+    TEXT_GOAL_RADIUS_M,
+    TEXT_START,
+    TEXT_WALLS,
+)
 from idrrl_learner.domains.base import (
     DomainSpec,
     check_actions,
@@ -111,8 +118,10 @@ Point = tuple[float, float]
 Segment = tuple[Point, Point]
 
 
-def _cross(ax: np.ndarray, ay: np.ndarray, bx: np.ndarray, by: np.ndarray) -> np.ndarray:
-    return ax * by - ay * bx
+def _cross(ax: np.ndarray | np.float64, ay: np.ndarray | np.float64, bx: np.ndarray,
+           by: np.ndarray) -> np.ndarray:
+    cross: np.ndarray = ax * by - ay * bx
+    return cross
 
 
 def segments_touch(p: np.ndarray, q: np.ndarray, a: Point, b: Point) -> np.ndarray:
@@ -128,7 +137,7 @@ def segments_touch(p: np.ndarray, q: np.ndarray, a: Point, b: Point) -> np.ndarr
     d2 = _cross(np.float64(bx - ax), np.float64(by - ay), qx - ax, qy - ay)
     d3 = _cross(qx - px, qy - py, ax - px, ay - py)
     d4 = _cross(qx - px, qy - py, bx - px, by - py)
-    hit = (d1 * d2 <= 0.0) & (d3 * d4 <= 0.0)
+    hit: np.ndarray = (d1 * d2 <= 0.0) & (d3 * d4 <= 0.0)
     collinear = (d1 == 0.0) & (d2 == 0.0)
     if collinear.any():
         # On one line: the sign tests pass trivially, so compare the extents along the line.
@@ -161,7 +170,8 @@ def _touch_any(p: np.ndarray, q: np.ndarray, walls: np.ndarray) -> np.ndarray:
         length2 = (u * u).sum(axis=-1)
         overlap = (np.maximum(t_p, t_q) >= 0.0) & (np.minimum(t_p, t_q) <= length2)
         hit = np.where(collinear, overlap, hit)
-    return hit.any(axis=1)
+    touched: np.ndarray = hit.any(axis=1)
+    return touched
 
 
 @dataclass(frozen=True)
@@ -177,12 +187,12 @@ class MazeLayout:
         goal_radius_m: The goal is reached within this distance of ``G``.
     """
 
-    width_m: float = 10.0
-    height_m: float = 10.0
-    walls: tuple[Segment, ...] = (((5.0, 0.0), (5.0, 8.0)),)
-    start: Point = (2.5, 2.0)
-    goal: Point = (7.5, 2.0)
-    goal_radius_m: float = 0.5
+    width_m: float = TEXT_ARENA_M[0]
+    height_m: float = TEXT_ARENA_M[1]
+    walls: tuple[Segment, ...] = TEXT_WALLS
+    start: Point = TEXT_START
+    goal: Point = TEXT_GOAL
+    goal_radius_m: float = TEXT_GOAL_RADIUS_M
 
     def __post_init__(self) -> None:
         for name in ('width_m', 'height_m', 'goal_radius_m'):
@@ -226,7 +236,8 @@ class MazeLayout:
     def distance_to_goal(self, p: np.ndarray) -> np.ndarray:
         """Straight-line distance (m) of positions ``p`` (..., 2) to the goal: the lure."""
         p = np.asarray(p, dtype=np.float64)
-        return np.hypot(p[..., 0] - self.goal[0], p[..., 1] - self.goal[1])
+        distance: np.ndarray = np.hypot(p[..., 0] - self.goal[0], p[..., 1] - self.goal[1])
+        return distance
 
     def sees_goal(self, p: np.ndarray) -> np.ndarray:
         """Whether the straight line from each position (N, 2) to the goal is free of walls."""
@@ -323,7 +334,8 @@ class MazeLayout:
         ab = b - a
         t = ((pts[:, None] - a) * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-300)
         proj = a + np.clip(t, 0.0, 1.0)[..., None] * ab
-        return np.hypot(*(pts[:, None] - proj).transpose(2, 0, 1)).min(axis=1)
+        distance: np.ndarray = np.hypot(*(pts[:, None] - proj).transpose(2, 0, 1)).min(axis=1)
+        return distance
 
     def _corner_distances(self, corners: tuple[Point, ...]) -> list[float]:
         """Dijkstra from the goal over the visibility graph of the corners."""
@@ -397,7 +409,8 @@ def action_velocities(actions: np.ndarray | int, speed_m_s: float = 1.0,
 
 def wrap_angle(theta: np.ndarray) -> np.ndarray:
     """Angles wrapped into ``[-pi, pi)``."""
-    return (np.asarray(theta) + math.pi) % (2.0 * math.pi) - math.pi
+    wrapped: np.ndarray = (np.asarray(theta) + math.pi) % (2.0 * math.pi) - math.pi
+    return wrapped
 
 
 class MazeVectorEnv:
@@ -446,7 +459,7 @@ class MazeVectorEnv:
         return self._done.copy()
 
     def _starts(self, count: int) -> np.ndarray:
-        assert self._rng is not None  # noqa: S101 (set by reset before any call)
+        assert self._rng is not None  # set by reset before any call
         theta = -math.pi + 2.0 * math.pi * self._rng.random(count)
         out = np.empty((count, 3))
         out[:, 0], out[:, 1] = self.layout.start

@@ -164,10 +164,24 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 
+from idrrl_interfaces.maze import (
+    CODE_DOMAIN,
+    CODE_START,
+    CODE_STATE_HIGH,
+    CODE_STATE_LOW,
+    CODE_TARGET,
+    CODE_TRAP_BOX,
+    CODE_TRUE_PATH,
+    CODE_WALLS,
+    CODE_WAYPOINTS,
+    Box,
+    Point,
+    WallBox,
+)
 from idrrl_learner.domains.base import (
     DomainSpec,
     check_actions,
@@ -178,7 +192,7 @@ from idrrl_learner.domains.maze import _check_int, _check_positive
 from idrrl_learner.domains.maze import wrap_angle as wrap_angle  # part of this module's API
 from idrrl_learner.errors import ConfigError, IdrrlError
 
-DOMAIN_NAME = 'maze-code'
+DOMAIN_NAME = CODE_DOMAIN
 GOAL_REWARD = 1000.0
 WALL_PENALTY = 10.0
 DISTANCE_GAIN = 10.0
@@ -192,62 +206,15 @@ LASER_RANGE_M = 0.5
 LASER_OFFSET_M = 0.15
 MAX_EPISODE_STEPS = 1000
 
-Point = tuple[float, float]
-Box = tuple[float, float, float, float]  # x0, y0, x1, y1 (closed)
-
-
-class WallBox(NamedTuple):
-    """One Gazebo wall: a box ``length_m`` x ``thickness_m`` centred at (x, y), turned by yaw."""
-
-    name: str
-    x_m: float
-    y_m: float
-    yaw_rad: float
-    length_m: float = 7.5
-    thickness_m: float = 0.2
-
-    def corners(self) -> np.ndarray:
-        """The rectangle's 4 corners (4, 2), counter-clockwise."""
-        c, s = math.cos(self.yaw_rad), math.sin(self.yaw_rad)
-        a, b = self.length_m / 2.0, self.thickness_m / 2.0
-        local = np.array([[-a, -b], [a, -b], [a, b], [-a, b]])
-        rot = np.array([[c, -s], [s, c]])
-        return local @ rot.T + np.array([self.x_m, self.y_m])
-
-
-# maze.world, <state world_name='default'>: the walls' saved poses (x, y, yaw); all 7.5 x 0.2 m.
-WALLS: tuple[WallBox, ...] = (
-    WallBox('grey_wall', -6.77591, -4.10103, 1.56676),      # outer left, lower half
-    WallBox('grey_wall_0', -6.75902, 3.34127, 1.5729),      # outer left, upper half
-    WallBox('grey_wall_1', -3.0, 7.0, 0.0),                 # outer top, left half
-    WallBox('grey_wall_3', 4.4339, 7.01989, 0.0),           # outer top, right half
-    WallBox('grey_wall_9', 8.16528, 3.30305, -1.56524),     # outer right, upper half
-    WallBox('grey_wall_10', 8.22829, -4.13628, -1.56083),   # outer right, lower half
-    WallBox('grey_wall_2', -6.28602, -7.88523, 0.0),        # outer bottom, left
-    WallBox('grey_wall_8', 1.11554, -7.89445, 0.0),         # outer bottom, middle
-    WallBox('grey_wall_11', 4.56844, -7.88641, 0.0),        # outer bottom, right
-    WallBox('grey_wall_4', -2.647, -4.23549, 1.56895),      # inner left, lower half
-    WallBox('grey_wall_5', -2.63654, 0.269292, -1.57988),   # inner left, upper half
-    WallBox('grey_wall_6', 1.0, 4.0, 0.0),                  # inner top
-    WallBox('grey_wall_7', 4.6699, 0.269386, -1.57294),     # inner right
-)
-
-# make_waypoints: (x0, y0, x1, y1); the last is the goal box.
-WAYPOINTS: tuple[Box, ...] = (
-    (4.7, -3.4, 8.2, -1.0),
-    (4.7, 4.0, 8.2, 7.0),
-    (-6.5, 4.0, -2.5, 7.0),
-    (-6.5, -7.0, -2.5, -5.0),
-)
-TARGET: Point = (-4.0, -6.5)
-START: Point = (0.0, 0.0)
-# The inside of the inner U (see the module docstring), rounded to 1 cm.
-TRAP_BOX: Box = (-2.55, -7.79, 4.57, 3.90)
-TRUE_PATH: tuple[Point, ...] = (
-    (0.0, 0.0), (4.0, -4.5), (5.8, -4.5), (5.8, 5.1), (-3.75, 5.1), TARGET,
-)
-STATE_LOW: tuple[float, float, float] = (-7.0, -8.0, -math.pi)
-STATE_HIGH: tuple[float, float, float] = (8.2, 7.0, math.pi)
+# The world is the maze's description (idrrl_interfaces.maze), under this module's names.
+WALLS = CODE_WALLS
+WAYPOINTS = CODE_WAYPOINTS
+TARGET = CODE_TARGET
+START = CODE_START
+TRAP_BOX = CODE_TRAP_BOX
+TRUE_PATH = CODE_TRUE_PATH
+STATE_LOW = CODE_STATE_LOW
+STATE_HIGH = CODE_STATE_HIGH
 
 
 def _clip_to_rectangle(lo: np.ndarray, hi: np.ndarray,
@@ -353,16 +320,20 @@ class CodeMazeLayout:
         half = self._frames[3]
         du = np.maximum(np.abs(u) - half[:, 0], 0.0)
         dv = np.maximum(np.abs(v) - half[:, 1], 0.0)
-        return np.hypot(du, dv).min(axis=1)
+        distance: np.ndarray = np.hypot(du, dv).min(axis=1)
+        return distance
 
     def inside_walls(self, p: np.ndarray) -> np.ndarray:
         """Whether positions (N, 2) lie in (or on) a wall rectangle."""
-        return self.distance_to_walls(p) <= 0.0
+        inside: np.ndarray = self.distance_to_walls(p) <= 0.0
+        return inside
 
     def laser_point(self, states: np.ndarray, offset_m: float = LASER_OFFSET_M) -> np.ndarray:
         """The laser's position (N, 2) for poses (N, 3): ``offset_m`` ahead of the base."""
         s = np.atleast_2d(np.asarray(states, dtype=np.float64))
-        return s[:, :2] + offset_m * np.stack([np.cos(s[:, 2]), np.sin(s[:, 2])], axis=1)
+        laser: np.ndarray = s[:, :2] + offset_m * np.stack([np.cos(s[:, 2]), np.sin(s[:, 2])],
+                                                           axis=1)
+        return laser
 
     def laser_range(self, states: np.ndarray,
                     offset_m: float = LASER_OFFSET_M) -> np.ndarray:
@@ -390,7 +361,8 @@ class CodeMazeLayout:
         on_edge = np.where(lo > hi, np.inf,
                            np.where((lo <= 0.0) & (hi >= 0.0), 0.0,
                                     np.minimum(np.abs(lo), np.abs(hi))))
-        return np.where(ahead, near, on_edge).min(axis=1)
+        distance: np.ndarray = np.where(ahead, near, on_edge).min(axis=1)
+        return distance
 
     def unsafe(self, states: np.ndarray, range_m: float = LASER_RANGE_M,
                offset_m: float = LASER_OFFSET_M) -> np.ndarray:
@@ -406,7 +378,8 @@ class CodeMazeLayout:
         du, dv = self._rotate(q[:, 0:1] - p[:, 0:1], q[:, 1:2] - p[:, 1:2])
         lo, hi = _clip_to_rectangle(np.zeros(pu.shape), np.ones(pu.shape),
                                     ((pu, du, half[:, 0]), (pv, dv, half[:, 1])), 1e-15)
-        return ~(lo <= hi).any(axis=1)
+        clear: np.ndarray = ~np.any(lo <= hi, axis=1)
+        return clear
 
     # --- goal, waypoints, trap ----------------------------------------------------------------
 
@@ -435,7 +408,8 @@ class CodeMazeLayout:
     def distance_to_target(self, p: np.ndarray) -> np.ndarray:
         """Straight-line distance (m) of positions (..., 2) to the target: the lure."""
         p = np.asarray(p, dtype=np.float64)
-        return np.hypot(p[..., 0] - self.target[0], p[..., 1] - self.target[1])
+        distance: np.ndarray = np.hypot(p[..., 0] - self.target[0], p[..., 1] - self.target[1])
+        return distance
 
     # --- the true path ------------------------------------------------------------------------
 
@@ -456,7 +430,8 @@ class CodeMazeLayout:
         s = np.clip(np.atleast_1d(np.asarray(along_m, dtype=np.float64)), 0.0, cum[-1])
         k = np.clip(np.searchsorted(cum, s, side='right') - 1, 0, len(seg) - 1)
         t = (s - cum[k]) / np.maximum(seg[k], 1e-300)
-        return poly[k] + t[:, None] * (poly[k + 1] - poly[k])
+        points: np.ndarray = poly[k] + t[:, None] * (poly[k + 1] - poly[k])
+        return points
 
     def path_position(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Where positions (N, 2) are along the true path: ``(along_m, off_m)``.
@@ -596,7 +571,7 @@ class MazeCodeVectorEnv:
         return self.layout.laser_range(states, self.laser_offset_m) < self.laser_range_m
 
     def _starts(self, count: int) -> np.ndarray:
-        assert self._rng is not None  # noqa: S101 (set by reset before any call)
+        assert self._rng is not None  # set by reset before any call
         theta = -math.pi + 2.0 * math.pi * self._rng.random(count)
         out = np.empty((count, 3))
         out[:, 0], out[:, 1] = self.layout.start

@@ -466,6 +466,7 @@ class MountainCarVectorEnv:
         """Restart the copies where ``mask`` (bool, shape (num_envs,)) is True; returns all obs."""
         started = self._started and self._rng is not None
         mask = check_reset_mask('MountainCarVectorEnv', started, mask, self.num_envs)
+        assert self._rng is not None  # check_reset_mask raised unless started
         count = int(mask.sum())
         if count:
             pos, vel = sample_start(self._rng, count, self.n_axes, self.start)

@@ -201,7 +201,9 @@ def _per_link(name: str, value: float | Sequence[float], n: int) -> np.ndarray:
         out = np.full(n, _check_real(name, value))
     else:
         try:
-            out = np.array([_check_real(f'{name}[{i}]', v) for i, v in enumerate(value)])
+            # A bool lands here too, on purpose: enumerate's TypeError becomes the ConfigError.
+            out = np.array([_check_real(f'{name}[{i}]', v)
+                            for i, v in enumerate(value)])  # type: ignore[arg-type]
         except TypeError as err:
             msg = f'{name} must be a positive number or one per link, got {value!r}'
             raise ConfigError(msg) from err
@@ -251,7 +253,7 @@ class SwimmerParams:
 
     @property
     def n_actions(self) -> int:
-        return 3 ** self.n_joints
+        return int(3 ** self.n_joints)
 
     @property
     def total_mass(self) -> float:
@@ -294,7 +296,8 @@ class _Consts:
         copy 0 of a batch is bit-identical to a batch of one.
         """
         lx = self.lengths * x
-        return np.cumsum(lx, axis=1) - 0.5 * lx
+        centres: np.ndarray = np.cumsum(lx, axis=1) - 0.5 * lx
+        return centres
 
 
 def action_torques(n_links: int, torque: float = DEFAULT_TORQUE) -> np.ndarray:
@@ -307,7 +310,8 @@ def action_torques(n_links: int, torque: float = DEFAULT_TORQUE) -> np.ndarray:
     j = n - 1
     a = np.arange(3**j)
     digits = (a[:, None] // (3 ** np.arange(j))[None, :]) % 3
-    return np.array([0.0, -1.0, 1.0])[digits] * float(torque)
+    table: np.ndarray = np.array([0.0, -1.0, 1.0])[digits] * float(torque)
+    return table
 
 
 def small_action_torques(n_links: int, torque: float = DEFAULT_TORQUE) -> np.ndarray:
@@ -361,7 +365,8 @@ def accelerations_numpy(consts: _Consts, theta: np.ndarray, omega: np.ndarray,
 
     Args:
         consts: Precomputed matrices of the swimmer.
-        theta, omega: Link angles and angular velocities, shape (B, n).
+        theta: Link angles, shape (B, n).
+        omega: Link angular velocities, shape (B, n).
         v0: Velocity of the end point A_0, shape (B, 2).
         torques: Joint torques u_1..u_{n-1}, shape (B, n - 1).
 
@@ -607,7 +612,8 @@ def accelerations(consts: _Consts, theta: np.ndarray, omega: np.ndarray, v0: np.
 
     Args:
         consts: Precomputed matrices of the swimmer.
-        theta, omega: Link angles and angular velocities, shape (B, n).
+        theta: Link angles, shape (B, n).
+        omega: Link angular velocities, shape (B, n).
         v0: Velocity of the end point A_0, shape (B, 2).
         torques: Joint torques u_1..u_{n-1}, shape (B, n - 1).
         physics: ``'numba'``, ``'numpy'`` or None for :func:`default_physics`, as in
@@ -648,7 +654,8 @@ def center_velocity(consts: _Consts, v0: np.ndarray, theta: np.ndarray,
 
 def wrap_angle(theta: np.ndarray) -> np.ndarray:
     """Angles wrapped to [-pi, pi)."""
-    return (theta + math.pi) % (2.0 * math.pi) - math.pi
+    wrapped: np.ndarray = (theta + math.pi) % (2.0 * math.pi) - math.pi
+    return wrapped
 
 
 def swimmer_domain_name(n_links: int, center_velocity: bool = True, *, layout: str = 'text',
@@ -825,7 +832,8 @@ class _Batch:
         control_step(self._consts, self.params, self.pos0, self.v0, self.theta, self.omega,
                      self._table[actions], physics=self.physics)
         self.steps += 1
-        return self.com()[:, 0] - x_before
+        dx: np.ndarray = self.com()[:, 0] - x_before
+        return dx
 
 
 _DEFAULTS: dict[str, Any] = {
@@ -871,7 +879,8 @@ class SwimmerEnv:
     @property
     def center_of_mass(self) -> np.ndarray:
         """Position (x, y) of the centre of mass, m (a copy)."""
-        return self._b.com()[0]
+        com: np.ndarray = self._b.com()[0]
+        return com
 
     def reset(self, *, seed: int | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         """Start an episode; returns ``(obs, info)``. ``seed`` reseeds the generator."""

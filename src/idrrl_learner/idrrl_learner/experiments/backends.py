@@ -15,6 +15,7 @@ not: Ray replaces a loopback address by the machine's routable one).
 
 from __future__ import annotations
 
+import math
 import os
 import re
 import socket
@@ -58,7 +59,9 @@ class QueueProgress:
     def __init__(self, queue: Any, index: int, interval_s: float = 0.5) -> None:
         self.queue, self.index, self.interval_s = queue, index, interval_s
         self._pending = 0
-        self._last = 0.0
+        # The first call sends at once: time.monotonic() counts from the boot on Linux, so a
+        # 0.0 start held the first report back on a machine up for less than interval_s.
+        self._last = -math.inf
 
     def __call__(self, n: int) -> None:
         self._pending += int(n)
@@ -153,9 +156,9 @@ def run_in_processes(pool: Executor, tasks: Sequence[Task],
             for done, fut in enumerate(as_completed(futures), start=1):
                 i = futures[fut]
                 log, seconds, wall = fut.result()
-                results[i] = (log, seconds)
+                result = results[i] = (log, seconds)
                 if on_result is not None:
-                    on_result(i, results[i])
+                    on_result(i, result)
                 _report(tasks[i][0], tasks[i][1], wall, done, len(tasks), 'local process')
         except BaseException:
             for fut in futures:
@@ -303,9 +306,9 @@ def run_on_ray(tasks: Sequence[Task], settings: RunSettings,
                 ready, pending = ray.wait(pending, num_returns=1)
                 i = refs[ready[0]]
                 log, seconds, wall = _get(ray, ready[0], where)
-                results[i] = (log, seconds)
+                result = results[i] = (log, seconds)
                 if on_result is not None:
-                    on_result(i, results[i])
+                    on_result(i, result)
                 _report(tasks[i][0], tasks[i][1], wall, len(tasks) - len(pending),
                         len(tasks), where)
         except BaseException:

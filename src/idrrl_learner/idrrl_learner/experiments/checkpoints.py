@@ -112,7 +112,8 @@ def save(path: Path, log: TrainingLog, seconds: float, fp: dict[str, str]) -> No
     arrays['meta'] = np.array(json.dumps(meta, default=_json_default))
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_open(path, 'wb', overwrite=True) as fh:
-        np.savez_compressed(fh, **arrays)
+        # allow_pickle spelled out (its default): no array name can then be taken for it.
+        np.savez_compressed(fh, allow_pickle=True, **arrays)
 
 
 def _json_default(o: Any) -> Any:

@@ -272,8 +272,8 @@ def eval_env_and_starts(exp: Experiment, runs: int, control_period: int = 1,
                         speed_estimates: bool = False) -> tuple[Any, np.ndarray]:
     """A vector env of ``runs`` copies of an arm experiment and its fixed start set."""
     ensure_domain(exp.domain)
-    env = make_vector_env(exp.domain, runs, max_episode_steps=exp.max_episode_steps,
-                          **domain_kwargs(exp.domain, exp.env_kwargs))
+    env = base = make_vector_env(exp.domain, runs, max_episode_steps=exp.max_episode_steps,
+                                 **domain_kwargs(exp.domain, exp.env_kwargs))
     if control_period != 1:
         from idrrl_learner.control_period import ControlPeriodVectorEnv
         env = ControlPeriodVectorEnv(env, control_period)
@@ -282,8 +282,10 @@ def eval_env_and_starts(exp: Experiment, runs: int, control_period: int = 1,
     if exp.domain == 'arm-code':
         from arm_sim.task_code import eval_starts as code_starts
         return env, code_starts()
-    from arm_sim.env import eval_starts
-    return env, eval_starts(env.params)
+    from arm_sim.env import ArmBalanceVectorEnv, eval_starts
+    # The wrappers above forward .params to the env they wrap: the base env's.
+    assert isinstance(base, ArmBalanceVectorEnv)  # what domain 'arm' builds
+    return env, eval_starts(base.params)
 
 
 def _train_with_evaluations(exp: Experiment, cond: Condition, settings: RunSettings,
@@ -324,8 +326,13 @@ def _train_with_evaluations(exp: Experiment, cond: Condition, settings: RunSetti
         done += n
         greedy.append(greedy_lengths(agent, eval_env, starts, seed=settings.seed + done))
         after.append(done)
-    log = TrainingLog(*(np.concatenate([getattr(b, f) for b in blocks], axis=1)
-                        for f in _LOG_FIELDS))
+    def joined(field: str) -> np.ndarray:
+        """One of the blocks' _LOG_FIELDS, the blocks side by side (episodes in order)."""
+        return np.concatenate([getattr(b, field) for b in blocks], axis=1)
+
+    log = TrainingLog(returns=joined('returns'), lengths=joined('lengths'),
+                      reached=joined('reached'), dims=joined('dims'),
+                      unchanged=joined('unchanged'))
     log.greedy = np.stack(greedy, axis=1)
     log.greedy_after = np.asarray(after)
     return log
@@ -532,7 +539,7 @@ def _greedy_metrics(log: TrainingLog) -> dict[str, Any]:
     dt = _arm_dt()
     secs = log.greedy * dt                       # (B, K, S)
     target = int(round(BALANCE_TARGET_S / dt))
-    all_starts = (log.greedy >= target).all(axis=2)  # (B, K)
+    all_starts = np.all(log.greedy >= target, axis=2)  # (B, K)
     first = [int(log.greedy_after[np.flatnonzero(row)[0]]) if row.any() else None
              for row in all_starts]
     return {
@@ -641,7 +648,8 @@ def save_logs(path: Path, logs: dict[str, TrainingLog]) -> None:
             if getattr(log, f) is not None:
                 arrays[f'{i}.{f}'] = getattr(log, f)
     with atomic_open(path, 'wb', overwrite=True) as fh:
-        np.savez_compressed(fh, **arrays)
+        # allow_pickle spelled out (its default): no array name can then be taken for it.
+        np.savez_compressed(fh, allow_pickle=True, **arrays)
 
 
 def load_logs(path: Path) -> dict[str, TrainingLog]:

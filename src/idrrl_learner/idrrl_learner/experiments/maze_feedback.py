@@ -62,15 +62,15 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from arm_sim.recording import open_run
-from idrrl_learner.agents import QLearningAgent
-from idrrl_learner.annotations import (
+from idrrl_bags.run_index import RunIndex, open_run
+from idrrl_interfaces.annotations import (
     Annotation,
     AnnotationSet,
     annotations_path,
     load_annotations,
     save_annotations,
 )
+from idrrl_learner.agents import QLearningAgent
 from idrrl_learner.atomic import atomic_open
 from idrrl_learner.config import (
     READINGS,
@@ -251,8 +251,9 @@ class Fig54Settings:
 
 # Quick mode (tests, a first look): 4 runs x 40 episodes of at most 400 steps (the trap forms
 # within the first ~20 steps of an episode), sessions after episodes 5, 15 and 25.
-QUICK = {'runs': 4, 'episodes': 40, 'max_episode_steps': 400,
-         'user': VirtualUserConfig(sessions=(5, 15, 25))}
+# Fig54Settings keyword arguments (as code_settings takes them).
+QUICK: dict[str, Any] = {'runs': 4, 'episodes': 40, 'max_episode_steps': 400,
+                         'user': VirtualUserConfig(sessions=(5, 15, 25))}
 
 
 def code_settings(**changes: Any) -> Fig54Settings:
@@ -360,6 +361,12 @@ class ConditionResult:
     progress: np.ndarray | None = None  # (runs, episodes) best progress along the true path, m
 
 
+def _trap(result: ConditionResult) -> np.ndarray:
+    """``result.trap``, which :func:`run_condition` always fills."""
+    assert result.trap is not None
+    return result.trap
+
+
 TRAP_M = 1.5
 
 
@@ -405,10 +412,10 @@ def _integration_of(label: str) -> str | None:
 
 def make_env(settings: Fig54Settings) -> MazeVectorEnv | MazeCodeVectorEnv:
     """The vector env of ``settings.runs`` copies of the reading's maze."""
-    if settings.reading == 'code':
-        return MazeCodeVectorEnv(settings.runs, settings.max_episode_steps,
-                                 layout=settings.layout)
-    return MazeVectorEnv(settings.runs, settings.layout, settings.max_episode_steps)
+    layout = settings.layout  # a CodeMazeLayout exactly for the code reading (__post_init__)
+    if isinstance(layout, CodeMazeLayout):
+        return MazeCodeVectorEnv(settings.runs, settings.max_episode_steps, layout=layout)
+    return MazeVectorEnv(settings.runs, layout, settings.max_episode_steps)
 
 
 def run_condition(label: str, settings: Fig54Settings, out: Path,
@@ -442,28 +449,28 @@ def run_condition(label: str, settings: Fig54Settings, out: Path,
     source = BagEpisodeSource(bags_root, decoder)
     feedback = HumanFeedback(spec, fcfg, source, num_learners=b_runs)
     result = ConditionResult(label, None, 0.0)  # type: ignore[arg-type]
-    result.trap = np.zeros((b_runs, settings.episodes))
-    result.progress = np.zeros((b_runs, settings.episodes))
-    layout = settings.layout
-    if code:
+    trap = result.trap = np.zeros((b_runs, settings.episodes))
+    progress = result.progress = np.zeros((b_runs, settings.episodes))
+    layout = settings.layout  # a CodeMazeLayout exactly when code (__post_init__)
+    if isinstance(layout, CodeMazeLayout):
         judge: Any = CodeMazeJudgeLayout(layout)
         g_start = 0.0
     else:
         judge = layout
         g_start = float(layout.geodesic_distance(np.array([layout.start]))[0])
     record = recorded_episodes(settings.user)
-    runs = {}
+    runs: dict[int, RunIndex] = {}
     last = settings.episodes - 1
     show = set(range(min(b_runs, 4)))
 
     def on_episode(tr: Trajectory) -> None:
         if tr.number <= last:
-            result.trap[tr.copy, tr.number] = trap_fraction(tr.states, layout)
-            if code:
-                result.progress[tr.copy, tr.number] = path_progress(tr.states, layout)
+            trap[tr.copy, tr.number] = trap_fraction(tr.states, layout)
+            if isinstance(layout, CodeMazeLayout):
+                progress[tr.copy, tr.number] = path_progress(tr.states, layout)
             else:
                 g = layout.geodesic_distance(tr.states[:, :2])
-                result.progress[tr.copy, tr.number] = g_start - float(g.min())
+                progress[tr.copy, tr.number] = g_start - float(g.min())
         if tr.number == last and tr.copy in show:
             result.last_paths[tr.copy] = tr.states[:, :2].copy()
         if not with_feedback or tr.number > last:
@@ -605,8 +612,8 @@ def _claims(results: dict[str, ConditionResult]) -> list[dict[str, Any]]:
                 'measured': m_shaped['final_return_mean'] - m_none['final_return_mean'],
                 'p': p, 'holds': bool(m_shaped['final_return_mean'] > m_none['final_return_mean']
                                       and p < 0.05)})
-    trap_none = results[NO_FEEDBACK].trap[:, -k:].mean(axis=1)
-    trap_shaped = results[fed].trap[:, -k:].mean(axis=1)
+    trap_none = _trap(results[NO_FEEDBACK])[:, -k:].mean(axis=1)
+    trap_shaped = _trap(results[fed])[:, -k:].mean(axis=1)
     t, p = stats.welch_t(trap_shaped, trap_none)
     out.append({'text': '(ours) feedback takes the agent out of the trap: less time on the '
                         'wrong side near the wall, last 10% of episodes (Welch p < 0.05)',
@@ -650,13 +657,13 @@ def _comparisons(results: dict[str, ConditionResult]) -> dict[str, dict[str, Any
     none = results[NO_FEEDBACK]
     k = _metrics(none.log)['final_episodes']
     r0 = none.log.returns[:, -k:].mean(axis=1)
-    t0 = none.trap[:, -k:].mean(axis=1)
+    t0 = _trap(none)[:, -k:].mean(axis=1)
     out = {}
     for lab, res in results.items():
         if lab == NO_FEEDBACK:
             continue
         r1 = res.log.returns[:, -k:].mean(axis=1)
-        t1 = res.trap[:, -k:].mean(axis=1)
+        t1 = _trap(res)[:, -k:].mean(axis=1)
         tr, pr = stats.welch_t(r1, r0)
         tt, pt = stats.welch_t(t1, t0)
         out[lab] = {'final_return_diff': float(r1.mean() - r0.mean()), 'final_return_t': tr,
@@ -716,12 +723,13 @@ def run_fig54(settings: Fig54Settings, out: Path, *, show_progress: bool = True
     for cond in settings.conditions():
         aset, tag = None, None
         if cond.oracle:
+            assert cond.integration is not None  # an oracle condition names its integration
             tag = f'oracle_{_KEYS[cond.integration]}'
             shutil.rmtree(out / 'bags' / tag, ignore_errors=True)
-            aset = (record_code_oracle(out / 'bags' / tag, settings.layout,
-                                       n=settings.oracle_episodes) if code
-                    else record_oracle(out / 'bags' / tag, settings.layout,
-                                       n=settings.oracle_episodes))
+            layout = settings.layout  # a CodeMazeLayout exactly when code (__post_init__)
+            aset = (record_code_oracle(out / 'bags' / tag, layout, n=settings.oracle_episodes)
+                    if isinstance(layout, CodeMazeLayout)
+                    else record_oracle(out / 'bags' / tag, layout, n=settings.oracle_episodes))
             oracles[cond.label] = {'integration': cond.integration,
                                    'annotations': len(aset.annotations),
                                    'positive': sum(a.reward > 0 for a in aset.annotations),
@@ -847,7 +855,8 @@ def _save_runs(path: Path, results: dict[str, ConditionResult]) -> None:
         if res.log.shaped_returns is not None:
             arrays[f'{i}.shaped_returns'] = res.log.shaped_returns
     with atomic_open(path, 'wb', overwrite=True) as fh:
-        np.savez_compressed(fh, **arrays)
+        # allow_pickle spelled out (its default): no array name can then be taken for it.
+        np.savez_compressed(fh, allow_pickle=True, **arrays)
 
 
 def _code_markdown(summary: dict[str, Any]) -> str:
@@ -1235,7 +1244,8 @@ def record_code_oracle(bags_root: Path, layout: CodeMazeLayout = CODE_LAYOUT, n:
     return aset
 
 
-VARIANTS = (
+# (name, condition label, FeedbackConfig changes, oracle?)
+VARIANTS: tuple[tuple[str, str, dict[str, Any], bool], ...] = (
     ('virtual user, state feedback (default)', SHAPING, {}, False),
     ('virtual user, state-action feedback', SHAPING, {'target': 'state_action'}, False),
     ('virtual user, direct Q updates', DIRECT, {}, False),
@@ -1257,6 +1267,7 @@ def run_variants(out: Path, *, runs: int = 8, episodes: int = 200, seed: int = 0
         aset = None
         if oracle:
             shutil.rmtree(out / 'bags' / tag, ignore_errors=True)
+            assert isinstance(settings.layout, MazeLayout)  # base is the text reading's
             aset = record_oracle(out / 'bags' / tag, settings.layout)
         res = run_condition(label, settings, out, show_progress, oracle=aset, tag=tag)
         m = _metrics(res.log, res.trap, res.progress)

@@ -32,8 +32,8 @@ from typing import Any
 
 import numpy as np
 
-from arm_sim.recording import open_run
-from idrrl_learner.annotations import (
+from idrrl_bags.run_index import open_run
+from idrrl_interfaces.annotations import (
     Annotation,
     AnnotationSet,
     annotations_path,

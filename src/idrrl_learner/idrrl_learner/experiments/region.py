@@ -1,4 +1,4 @@
-"""Does negative feedback on a strip of the plate keep the ball out of it? In-process study.
+r"""Does negative feedback on a strip of the plate keep the ball out of it? In-process study.
 
 The in-process half of the arm's personal-preference result (issue 6, section 3b;
 docs/reproduction.md, "Personal preference on the arm"; the graph half is
@@ -18,7 +18,7 @@ strip can fall at all without balancing the ball.
 
 Usage (a few minutes per algorithm on this machine)::
 
-    scripts/ws-env.sh python -m idrrl_learner.experiments.region --algos q idrrl \\
+    scripts/ws-env.sh python -m idrrl_learner.experiments.region --algos q idrrl \
         --seeds 0 1 2 3 4 --reference
 """
 

@@ -54,7 +54,7 @@ def run_sb3_condition(domain: str, runs: int, episodes: int, max_episode_steps: 
 
     log = empty_log(runs, episodes)
 
-    class Episodes(BaseCallback):  # type: ignore[misc]
+    class Episodes(BaseCallback):
         """Logs each finished episode; stops learning after ``episodes``."""
 
         def __init__(self, run: int) -> None:

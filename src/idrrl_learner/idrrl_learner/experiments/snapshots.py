@@ -94,7 +94,7 @@ def load(path: Path, fingerprint: dict[str, str]) -> dict[str, Any]:
     the settings ``fingerprint``."""
     try:
         with path.open('rb') as fh:
-            payload = pickle.load(fh)  # noqa: S301 (our own scratch file: module docstring)
+            payload = pickle.load(fh)  # our own scratch file: module docstring
     except (OSError, EOFError, pickle.UnpicklingError, AttributeError, ImportError,
             TypeError, ValueError) as err:
         msg = (f'{path}: not a readable snapshot ({type(err).__name__}: {err}); delete it to '

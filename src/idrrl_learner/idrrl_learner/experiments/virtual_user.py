@@ -2,7 +2,7 @@
 
 It works only through what a person at the reel annotator has: it reads the recorded episode
 bags of a run (``<run_dir>/index.json`` and the episode bags) and writes the run's
-``annotations.json`` through the annotation contract (:mod:`idrrl_learner.annotations`),
+``annotations.json`` through the annotation contract (:mod:`idrrl_interfaces.annotations`),
 adding to what is there with a higher revision. The learner then picks the file up like any
 other annotation file.
 
@@ -104,9 +104,9 @@ from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 
-from arm_sim.recording import RunIndex
+from idrrl_bags.run_index import RunIndex
 from idrrl_common.validation import doc as _doc
-from idrrl_learner.annotations import (
+from idrrl_interfaces.annotations import (
     Annotation,
     AnnotationError,
     AnnotationSet,
@@ -453,7 +453,7 @@ def review_session(run_dir: str | Path, after_episode: int, cfg: VirtualUserConf
             break
         try:
             ep = source(run_id, number)
-        except Exception as err:  # noqa: BLE001 -- a person skips an episode that won't open
+        except Exception as err:  # a person skips an episode that won't open
             report.unreadable.append(f'episode {number}: {err}')
             continue
         watch = (ep.end_ns - ep.start_ns) * 1e-9 / cfg.playback_speed

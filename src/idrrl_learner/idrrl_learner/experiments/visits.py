@@ -188,7 +188,8 @@ def save_visits(path: Path, logs: dict[str, TrainingLog]) -> None:
             arrays[f'{i}.visits_full'] = log.visits_full
             arrays[f'{i}.visits_own'] = log.visits_own
     with atomic_open(path, 'wb', overwrite=True) as fh:
-        np.savez_compressed(fh, **arrays)
+        # allow_pickle spelled out (its default): no array name can then be taken for it.
+        np.savez_compressed(fh, allow_pickle=True, **arrays)
 
 
 def plot_visits(title: str, logs: dict[str, TrainingLog], path: Path, *,

@@ -1,0 +1,118 @@
+"""CDR: the few fields the tools need, read straight from the bytes (header stamps, /clock,
+a MarkerArray's first stamp, Vector3Stamped, String; malformed bytes raise
+:class:`~idrrl_interfaces.errors.RecordingError`), and the rosbags typestore of ROS 2 Jazzy for
+full (de)serialisation (:func:`default_typestore`).
+"""
+
+from __future__ import annotations
+
+import struct
+from functools import lru_cache
+from typing import Any
+
+from idrrl_interfaces.errors import RecordingError
+
+
+def _cdr_body(raw: bytes) -> tuple[memoryview, str]:
+    """The CDR body after the 4-byte encapsulation, and the struct byte-order prefix."""
+    if len(raw) < 4 or raw[0] != 0 or raw[1] not in (0, 1):
+        msg = f'unsupported CDR encapsulation {bytes(raw[:2]).hex()} (expected 0000 or 0001)'
+        raise RecordingError(msg)
+    return memoryview(raw)[4:], '<' if raw[1] == 1 else '>'
+
+
+def _cdr_string(body: memoryview, order: str, pos: int) -> tuple[str, int]:
+    pos = (pos + 3) & ~3
+    try:
+        (length,) = struct.unpack_from(order + 'I', body, pos)
+    except struct.error as err:
+        msg = f'CDR string length at offset {pos} is past the end ({len(body)} bytes)'
+        raise RecordingError(msg) from err
+    pos += 4
+    if length < 1 or pos + length > len(body):
+        msg = f'CDR string of length {length} at offset {pos} does not fit {len(body)} bytes'
+        raise RecordingError(msg)
+    try:
+        text = bytes(body[pos:pos + length - 1]).decode('utf-8')  # the length counts the NUL
+    except UnicodeDecodeError as err:
+        msg = f'CDR string at offset {pos} is not UTF-8'
+        raise RecordingError(msg) from err
+    return text, pos + length
+
+
+def _time_at(raw: bytes, offset: int, what: str) -> int:
+    """A ``builtin_interfaces/Time`` (int32 sec, uint32 nanosec) at ``offset`` of the CDR body
+    of ``raw``, in ns; ``what`` names it in the errors."""
+    body, order = _cdr_body(raw)
+    if len(body) < offset + 8:
+        msg = f'CDR message too short for {what}: {len(raw)} bytes'
+        raise RecordingError(msg)
+    sec, nanosec = struct.unpack_from(order + 'iI', body, offset)
+    if sec < 0 or nanosec >= 10**9:
+        msg = f'{what} out of range: sec={sec}, nanosec={nanosec}'
+        raise RecordingError(msg)
+    return sec * 10**9 + nanosec
+
+
+def header_stamp_ns(raw: bytes) -> int:
+    """Header stamp of CDR bytes of a message whose first field is ``std_msgs/Header``.
+
+    Reads the encapsulation (little or big endian CDR) and ``stamp.sec``/``stamp.nanosec``
+    directly, without decoding the rest.
+    """
+    return _time_at(raw, 0, 'a header stamp')
+
+
+def clock_time_ns(raw: bytes) -> int:
+    """The time of CDR ``rosgraph_msgs/msg/Clock`` bytes (``clock.sec``/``clock.nanosec``)."""
+    return _time_at(raw, 0, 'a Clock time')
+
+
+def marker_array_stamp_ns(raw: bytes) -> int | None:
+    """The header stamp of the first marker of CDR ``visualization_msgs/msg/MarkerArray``
+    bytes; None for an empty array.
+
+    The array is a sequence (uint32 length) of Markers, each starting with its
+    ``std_msgs/Header``: the first stamp follows the length. The simulator stamps every marker
+    of an array alike (:mod:`arm_sim.markers`).
+    """
+    body, order = _cdr_body(raw)
+    if len(body) < 4:
+        msg = f'CDR message too short for a MarkerArray: {len(raw)} bytes'
+        raise RecordingError(msg)
+    (count,) = struct.unpack_from(order + 'I', body, 0)
+    if count == 0:
+        return None
+    return _time_at(raw, 4, "a MarkerArray's first marker stamp")
+
+
+def read_vector3_stamped(raw: bytes) -> tuple[int, float, float, float]:
+    """``(stamp_ns, x, y, z)`` of a CDR ``geometry_msgs/msg/Vector3Stamped``.
+
+    A direct read (trailing bytes after the last field are tolerated, as DDS may pad).
+    """
+    stamp = header_stamp_ns(raw)
+    body, order = _cdr_body(raw)
+    _, pos = _cdr_string(body, order, 8)  # header.frame_id
+    pos = (pos + 7) & ~7
+    try:
+        x, y, z = struct.unpack_from(order + 'ddd', body, pos)
+    except struct.error as err:
+        msg = f'Vector3Stamped CDR of {len(raw)} bytes is too short for its vector'
+        raise RecordingError(msg) from err
+    return stamp, x, y, z
+
+
+def read_string(raw: bytes) -> str:
+    """``data`` of a CDR ``std_msgs/msg/String``."""
+    body, order = _cdr_body(raw)
+    text, _ = _cdr_string(body, order, 0)
+    return text
+
+
+@lru_cache(maxsize=1)
+def default_typestore() -> Any:
+    """The rosbags typestore of ROS 2 Jazzy (message definitions and CDR of standard types)."""
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.ROS2_JAZZY)
