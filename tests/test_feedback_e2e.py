@@ -19,7 +19,7 @@ feedback is held have ``feedback_samples`` equal to the samples of the annotated
 ``shaped_return`` below ``return`` where the ball went into the strip (all feedback is
 negative) and equal to it in the rows before; and H, rebuilt from the same snapshot and
 bags, is negative in the strip and zero away from it. Whether the region time drops is a
-matter of more episodes: ``scripts/arm-region-feedback.py`` (docs/reproduction.md).
+matter of more episodes: ``scripts/studies/arm-region-feedback.py`` (docs/reproduction.md).
 
 Runs inside scripts/ws-env.sh after ``make build``, with its own ROS domain
 (``IDRRL_FEEDBACK_E2E_DOMAIN_ID``, else the session's ROS_DOMAIN_ID).
@@ -43,9 +43,9 @@ pytest.importorskip('pytestqt')
 from arm_sim.env import arm_spec
 from idrrl_bags.run_index import RunIndex
 from idrrl_interfaces.annotations import ANNOTATIONS_FILE, load_annotations
+from idrrl_learner.episode_log import read_episodes
 from idrrl_learner.feedback import FeedbackConfig, HumanFeedback
 from idrrl_learner.feedback_bags import ArmDecoder, BagEpisodeSource
-from idrrl_learner.online import read_episodes
 
 EPISODES = 3
 MAX_EPISODE_STEPS = 300

@@ -30,7 +30,8 @@ from idrrl_learner.checkpoint import load_agent
 from idrrl_learner.config import QLearningConfig, TileCodingConfig
 from idrrl_learner.domains import Env, make_env
 from idrrl_learner.errors import CheckpointError, ConfigError, IdrrlError, StateError
-from idrrl_learner.online import OnlineConfig, OnlineLearner, RunDirectory, keep_limit
+from idrrl_learner.online import OnlineConfig, OnlineLearner
+from idrrl_learner.run_directory import RunDirectory, keep_limit
 
 FIXTURE = Path(__file__).resolve().parent / 'fixtures' / 'arm_run'
 RUN = FIXTURE / 'runs' / 'fixture'

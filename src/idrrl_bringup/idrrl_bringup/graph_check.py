@@ -41,8 +41,10 @@ import numpy as np
 import yaml
 
 from idrrl_common.cli import ArgumentParser
+from idrrl_learner.episode_log import latest_episodes
 from idrrl_learner.errors import CheckpointError, ConfigError, IdrrlError
-from idrrl_learner.online import OnlineLearner, RunDirectory, latest_episodes
+from idrrl_learner.online import OnlineLearner
+from idrrl_learner.run_directory import RunDirectory
 
 PROG = 'idrrl-graph-check'
 SIM_SECTION = 'arm_sim'

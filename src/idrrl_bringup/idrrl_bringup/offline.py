@@ -73,8 +73,10 @@ from idrrl_interfaces.cdr import default_typestore
 from idrrl_learner.agents import ReuseAgent
 from idrrl_learner.arm_tasks import ArmTask, JointStateError, arm_task
 from idrrl_learner.checkpoint import load_agent
+from idrrl_learner.episode_log import read_episodes
 from idrrl_learner.errors import IdrrlError
-from idrrl_learner.online import OnlineLearner, RunDirectory, read_episodes
+from idrrl_learner.online import OnlineLearner
+from idrrl_learner.run_directory import RunDirectory
 
 PROG = 'idrrl-offline'
 EXIT_OK = 0

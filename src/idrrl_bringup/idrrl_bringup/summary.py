@@ -21,7 +21,7 @@ def _shown(path: Path, cwd: Path) -> str:
 def _count_csv_rows(path: Path) -> int | None:
     if not path.is_file():
         return None
-    from idrrl_learner.online import latest_episodes
+    from idrrl_learner.episode_log import latest_episodes
 
     try:
         return len(latest_episodes(path))

@@ -168,8 +168,8 @@ def test_ros_param_value_refuses_what_rcl_cannot_take(value: Any) -> None:
 
 
 def test_node_command_puts_overrides_after_the_file() -> None:
-    argv = node_command('/i/lib/arm_sim/recorder', '/p.yaml', {'run_id': 'r1', 'fsync': False})
-    assert argv == ['/i/lib/arm_sim/recorder', '--ros-args', '--params-file', '/p.yaml',
+    argv = node_command('/i/lib/idrrl_bags/recorder', '/p.yaml', {'run_id': 'r1', 'fsync': False})
+    assert argv == ['/i/lib/idrrl_bags/recorder', '--ros-args', '--params-file', '/p.yaml',
                     '-p', "run_id:='r1'", '-p', 'fsync:=false']
     assert node_command('x', 'p') == ['x', '--ros-args', '--params-file', 'p']
 

@@ -15,7 +15,8 @@ import yaml
 from idrrl_bringup import graph_check
 from idrrl_learner.config import IDRRLConfig, QLearningConfig, TileCodingConfig
 from idrrl_learner.errors import ConfigError
-from idrrl_learner.online import OnlineConfig, OnlineLearner, RunDirectory
+from idrrl_learner.online import OnlineConfig, OnlineLearner
+from idrrl_learner.run_directory import RunDirectory
 
 arm_env = pytest.importorskip('arm_sim.env')
 

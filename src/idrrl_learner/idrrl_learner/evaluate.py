@@ -212,7 +212,7 @@ def plot_run(run_dir: Path, out: Path | None = None, *, limit_s: float = DEFAULT
     if not episodes_csv.is_file():
         msg = f'{run_dir}: no episodes.csv (not a learner run directory?)'
         raise ConfigError(msg)
-    from idrrl_learner.online import latest_episodes
+    from idrrl_learner.episode_log import latest_episodes
 
     rows = latest_episodes(episodes_csv)  # an episode played again after a resume: once
     steps = np.array([int(r['steps']) for r in rows], dtype=float)

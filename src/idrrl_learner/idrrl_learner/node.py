@@ -134,10 +134,10 @@ from idrrl_learner.online import (
     PHASE_LEARN,
     OnlineConfig,
     OnlineLearner,
-    RunDirectory,
     config_conflicts,
     config_from_parameters,
 )
+from idrrl_learner.run_directory import RunDirectory
 from idrrl_learner.validation import first_outside
 
 NODE_NAME = 'learner'

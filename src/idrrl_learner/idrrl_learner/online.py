@@ -30,11 +30,11 @@ policy drops the ball within a second or two and its states cover little of what
 policy visits; the demonstration episodes are real learning episodes and are logged like the
 others (``phase`` column).
 
-Run directory ``<runs_root>/<run_id>/`` (:class:`RunDirectory`):
+Run directory ``<runs_root>/<run_id>/`` (:mod:`idrrl_learner.run_directory`):
 
-* ``episodes.csv`` -- one row per episode (:data:`CSV_COLUMNS`), appended line by line with
-  flush + fsync (an append cannot be atomic; a crash can leave a partial last line, which a
-  resumed run terminates with a newline and readers skip). Never truncated.
+* ``episodes.csv`` -- one row per episode (:mod:`idrrl_learner.episode_log`), appended line by
+  line with flush + fsync (an append cannot be atomic; a crash can leave a partial last line,
+  which a resumed run terminates with a newline and readers skip). Never truncated.
 * ``checkpoint.npz`` -- the agent (:func:`~idrrl_learner.checkpoint.save_agent`), written after
   every episode.
 * ``checkpoints/<k>.npz`` (5 digits, e.g. ``checkpoints/00003.npz``) -- with
@@ -66,7 +66,6 @@ import contextlib
 import csv
 import hashlib
 import inspect
-import io
 import json
 import math
 import os
@@ -76,14 +75,13 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 
 from idrrl_common.atomic import fsync_dir
 from idrrl_common.validation import doc as _doc
 from idrrl_common.validation import is_int as _is_int
-from idrrl_interfaces.run_ids import RUN_ID_RULE, is_run_id
 from idrrl_learner import speed_estimates
 from idrrl_learner.agents import DRRLAgent, IDRRLAgent, QLearningAgent, ReuseAgent
 from idrrl_learner.atomic import atomic_open
@@ -98,6 +96,14 @@ from idrrl_learner.config import (
 )
 from idrrl_learner.demonstrations import Demonstrations
 from idrrl_learner.domains.base import DomainSpec
+from idrrl_learner.episode_log import (
+    REASON_ABORTED,
+    REASON_TERMINATED,
+    REASON_TRUNCATED,
+    EpisodeLog,
+    EpisodeRecord,
+    read_episodes,
+)
 from idrrl_learner.errors import (
     CheckpointError,
     ConfigError,
@@ -107,6 +113,7 @@ from idrrl_learner.errors import (
     StateError,
 )
 from idrrl_learner.reducers import Reducer, make_reducer
+from idrrl_learner.run_directory import RunDirectory, keep_limit
 from idrrl_learner.validation import MAX_ABS_STATE, as_states
 
 ALGOS = ('idrrl', 'drrl', 'q')
@@ -115,19 +122,6 @@ PHASE_LEARN = 'learn'
 
 SIDECAR_FORMAT = 'idrrl-online-run'
 SIDECAR_VERSION = 1
-
-# 'return' is the domain (unshaped) return; 'shaped_return' the return learned from (r plus
-# the human feedback, equal to 'return' without feedback) and 'feedback_samples' the feedback
-# samples held at the episode's end. Both were appended later: a run whose CSV has the older
-# header (LEGACY_CSV_COLUMNS) keeps it, and its rows, when resumed.
-LEGACY_CSV_COLUMNS = ('episode', 'segment', 'phase', 'algo', 'source_episode', 'return',
-                      'steps', 'dim', 'unchanged_fraction', 'reason', 'wall_s', 'sim_s',
-                      'total_steps')
-CSV_COLUMNS = LEGACY_CSV_COLUMNS + ('shaped_return', 'feedback_samples')
-
-REASON_TERMINATED = 'terminated'
-REASON_TRUNCATED = 'truncated'
-REASON_ABORTED = 'aborted'
 
 DEMO_QUALITY = 'online-q-learning'
 
@@ -230,207 +224,12 @@ def config_conflicts(saved: OnlineConfig, requested: dict[str, Any],
             if key in saved_flat and value != defaults.get(key) and value != saved_flat[key]]
 
 
-class EpisodeRecord(NamedTuple):
-    """One finished episode, as written to ``episodes.csv``."""
-
-    episode: int                 # 0-based, continues across resumes
-    segment: int                 # 0 for the first process of a run, +1 per resume
-    phase: str                   # 'demo' or 'learn'
-    algo: str                    # agent that acted: 'q', 'drrl' or 'idrrl'
-    source_episode: int | None   # the environment's own episode number, if given
-    episode_return: float
-    steps: int
-    dim: int                     # dimension learned in during the episode
-    unchanged_fraction: float    # steps whose greedy action the update left alone
-    reason: str                  # 'terminated', 'truncated' or 'aborted'
-    wall_s: float
-    sim_s: float | None          # from the stamps given, if any
-    total_steps: int             # steps of the whole run so far
-    shaped_return: float | None = None  # return learned from (None: not recorded)
-    feedback_samples: int = 0    # human-feedback samples held at the episode's end
-
-    def csv_row(self) -> list[str]:
-        def opt(v: object) -> str:
-            return '' if v is None else repr(v) if isinstance(v, float) else str(v)
-        return [str(self.episode), str(self.segment), self.phase, self.algo,
-                opt(self.source_episode), repr(float(self.episode_return)), str(self.steps),
-                str(self.dim), repr(float(self.unchanged_fraction)), self.reason,
-                repr(float(self.wall_s)), opt(self.sim_s), str(self.total_steps),
-                repr(float(self.episode_return if self.shaped_return is None
-                           else self.shaped_return)), str(self.feedback_samples)]
-
-
-KEEP_LAST = 'last'
-KEEP_ALL = 'all'
-CHECKPOINT_DIGITS = 5
-
-
-def keep_limit(keep_checkpoints: str) -> int | None:
-    """How many per-episode checkpoints a ``keep_checkpoints`` value keeps: None = all.
-
-    ``'last'`` -> 0 (only ``checkpoint.npz``), ``'all'`` -> None, ``'N'`` (N >= 1) -> N.
-    """
-    if keep_checkpoints == KEEP_LAST:
-        return 0
-    if keep_checkpoints == KEEP_ALL:
-        return None
-    text = keep_checkpoints if isinstance(keep_checkpoints, str) else ''
-    if text.isascii() and text.isdigit() and int(text) >= 1:
-        return int(text)
-    msg = (f'keep_checkpoints = {keep_checkpoints!r} is invalid: expected {KEEP_LAST!r}, '
-           f'{KEEP_ALL!r} or a number N >= 1 (as a string) of newest checkpoints to keep')
-    raise ConfigError(msg)
-
-
-@dataclass(frozen=True)
-class RunDirectory:
-    """The files of one run: ``<runs_root>/<run_id>/``.
-
-    ``keep_checkpoints`` says which per-episode checkpoints ``checkpoints/<k>.npz`` the run
-    keeps besides ``checkpoint.npz`` (see the module docstring): ``'last'`` (none), ``'all'``
-    or ``'N'``. It is a storage choice, not part of what is learned: it is not saved with the
-    run, and a resumed run may change it.
-    """
-
-    path: Path
-    keep_checkpoints: str = KEEP_LAST
-
-    def __post_init__(self) -> None:
-        keep_limit(self.keep_checkpoints)
-
-    @classmethod
-    def of(cls, runs_root: str | os.PathLike[str], run_id: str, *,
-           keep_checkpoints: str = KEEP_LAST) -> RunDirectory:
-        if not is_run_id(run_id):
-            msg = f'run_id = {run_id!r} is invalid: expected {RUN_ID_RULE}'
-            raise ConfigError(msg)
-        return cls(Path(runs_root).expanduser() / run_id, keep_checkpoints)
-
-    @property
-    def run_id(self) -> str:
-        return self.path.name
-
-    @property
-    def checkpoint(self) -> Path:
-        return self.path / 'checkpoint.npz'
-
-    @property
-    def staged_checkpoint(self) -> Path:
-        return self.path / '.checkpoint.staged.npz'
-
-    @property
-    def sidecar(self) -> Path:
-        return self.path / 'learner.json'
-
-    @property
-    def episodes_csv(self) -> Path:
-        return self.path / 'episodes.csv'
-
-    @property
-    def demonstrations(self) -> Path:
-        return self.path / 'demonstrations.npz'
-
-    @property
-    def checkpoints_dir(self) -> Path:
-        return self.path / 'checkpoints'
-
-    def episode_checkpoint(self, episode: int) -> Path:
-        """``checkpoints/<episode>.npz``: the checkpoint taken before ``episode`` (0-based)."""
-        return self.checkpoints_dir / f'{episode:0{CHECKPOINT_DIGITS}d}.npz'
-
-    def kept_checkpoints(self) -> dict[int, Path]:
-        """The per-episode checkpoints on disk: episode -> path, in episode order."""
-        if not self.checkpoints_dir.is_dir():
-            return {}
-        found = {int(p.stem): p for p in self.checkpoints_dir.glob('*.npz')
-                 if p.stem.isascii() and p.stem.isdigit()}
-        return dict(sorted(found.items()))
-
-
 def _sha256(path: Path) -> str:
     digest = hashlib.sha256()
     with path.open('rb') as fh:
         for block in iter(lambda: fh.read(1 << 20), b''):
             digest.update(block)
     return digest.hexdigest()
-
-
-class EpisodeLog:
-    """``episodes.csv``: header once, then one fsynced line per episode; never truncated."""
-
-    def __init__(self, path: Path) -> None:
-        self.path = path
-        header = ','.join(CSV_COLUMNS)
-        legacy = ','.join(LEGACY_CSV_COLUMNS)
-        self._width = len(CSV_COLUMNS)
-        first, last = b'', b''
-        if path.exists():
-            with path.open('rb') as fh:
-                first = fh.readline()
-                if first:
-                    fh.seek(-1, os.SEEK_END)
-                    last = fh.read(1)
-        self._fh = path.open('a', encoding='utf-8', newline='')
-        try:
-            if not first:
-                self._write(header + '\n')
-                return
-            got = first.decode('utf-8', 'replace').rstrip('\r\n')
-            if got == legacy:
-                self._width = len(LEGACY_CSV_COLUMNS)  # a run from before the new columns
-            elif got != header:
-                msg = f'{path} has header {got!r}, expected {header!r}'
-                raise CheckpointError(msg)
-            if last != b'\n':
-                # A crash cut the last line short: end it so the next row starts on its own line.
-                self._write('\n')
-        except BaseException:
-            self._fh.close()
-            raise
-
-    def _write(self, text: str) -> None:
-        self._fh.write(text)
-        self._fh.flush()
-        os.fsync(self._fh.fileno())
-
-    def append(self, record: EpisodeRecord) -> None:
-        buf = io.StringIO()
-        csv.writer(buf, lineterminator='\n').writerow(record.csv_row()[:self._width])
-        self._write(buf.getvalue())
-
-    def close(self) -> None:
-        self._fh.close()
-
-
-def read_episodes(path: str | os.PathLike[str]) -> list[dict[str, str]]:
-    """The complete rows of an ``episodes.csv`` (a partial or malformed line is skipped)."""
-    rows = []
-    with Path(path).open(encoding='utf-8', newline='') as fh:
-        for row in csv.DictReader(fh):
-            if None in row or any(v is None for v in row.values()):
-                continue
-            try:
-                int(row['episode'])
-            except (TypeError, ValueError):
-                continue
-            rows.append(row)
-    return rows
-
-
-def latest_episodes(path: str | os.PathLike[str]) -> list[dict[str, str]]:
-    """One row per episode of an ``episodes.csv``, in episode order: of an episode played
-    again after a resume (its orphan row first, in a lower ``segment``), the row of the
-    highest segment (the later one in the file on a tie). What a learning curve plots."""
-    latest: dict[int, tuple[int, int, dict[str, str]]] = {}
-    for position, row in enumerate(read_episodes(path)):
-        try:
-            segment = int(row.get('segment') or 0)
-        except ValueError:
-            segment = 0
-        key = int(row['episode'])
-        if key not in latest or (segment, position) >= latest[key][:2]:
-            latest[key] = (segment, position, row)
-    return [latest[k][2] for k in sorted(latest)]
 
 
 def _build_learning_agent(spec: DomainSpec, config: OnlineConfig, states: np.ndarray

@@ -12,15 +12,11 @@ import pytest
 from idrrl_interfaces.annotations import Annotation, AnnotationSet, dumps, save_annotations
 from idrrl_learner.config import QLearningConfig, TileCodingConfig
 from idrrl_learner.domains import make_env
+from idrrl_learner.episode_log import LEGACY_CSV_COLUMNS, read_episodes
 from idrrl_learner.feedback import EpisodeStates, FeedbackConfig, FeedbackSourceError
 from idrrl_learner.feedback_live import LiveFeedback
-from idrrl_learner.online import (
-    LEGACY_CSV_COLUMNS,
-    OnlineConfig,
-    OnlineLearner,
-    RunDirectory,
-    read_episodes,
-)
+from idrrl_learner.online import OnlineConfig, OnlineLearner
+from idrrl_learner.run_directory import RunDirectory
 
 RUN = 'r1'
 N_STATES = make_env('mc3d').spec.n_states

@@ -5,7 +5,7 @@ from __future__ import annotations
 import csv
 from pathlib import Path
 
-from idrrl_learner.online import latest_episodes, read_episodes
+from idrrl_learner.episode_log import latest_episodes, read_episodes
 
 
 def _write(path: Path, rows: list[tuple[int, int, float]], partial: str = '') -> None:

@@ -31,7 +31,9 @@ from idrrl_interfaces import arm as interfaces
 from idrrl_learner import node as learner_node
 from idrrl_learner.checkpoint import load_agent
 from idrrl_learner.demonstrations import Demonstrations
-from idrrl_learner.online import OnlineLearner, RunDirectory, read_episodes
+from idrrl_learner.episode_log import read_episodes
+from idrrl_learner.online import OnlineLearner
+from idrrl_learner.run_directory import RunDirectory
 
 REPO = Path(__file__).resolve().parents[3]
 STEP_NS = 10_000_000

@@ -19,7 +19,9 @@ from rclpy.context import Context
 from idrrl_learner import node as learner_node
 from idrrl_learner.checkpoint import load_agent
 from idrrl_learner.demonstrations import Demonstrations
-from idrrl_learner.online import OnlineLearner, RunDirectory, read_episodes
+from idrrl_learner.episode_log import read_episodes
+from idrrl_learner.online import OnlineLearner
+from idrrl_learner.run_directory import RunDirectory
 
 _HERE = Path(__file__).resolve().parent
 _spec = importlib.util.spec_from_file_location('_learner_node_tests',

@@ -14,8 +14,10 @@ from rclpy.parameter import Parameter
 
 from idrrl_learner import node as learner_node
 from idrrl_learner.checkpoint import load_agent
+from idrrl_learner.episode_log import read_episodes
 from idrrl_learner.evaluate import read_evaluations
-from idrrl_learner.online import OnlineLearner, RunDirectory, read_episodes
+from idrrl_learner.online import OnlineLearner
+from idrrl_learner.run_directory import RunDirectory
 
 
 def learner_parameters(runs_root: Path, run_id: str, **extra: Any) -> list[Parameter]:

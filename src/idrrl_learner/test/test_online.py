@@ -22,17 +22,11 @@ from idrrl_learner.config import (
 )
 from idrrl_learner.demonstrations import Demonstrations, collect, random_policy
 from idrrl_learner.domains import Env, make_env, make_vector_env
+from idrrl_learner.episode_log import CSV_COLUMNS, EpisodeRecord, read_episodes
 from idrrl_learner.errors import CheckpointError, ConfigError, IdrrlError, StateError
-from idrrl_learner.online import (
-    CSV_COLUMNS,
-    EpisodeRecord,
-    OnlineConfig,
-    OnlineLearner,
-    RunDirectory,
-    config_conflicts,
-    read_episodes,
-)
+from idrrl_learner.online import OnlineConfig, OnlineLearner, config_conflicts
 from idrrl_learner.reducers import make_reducer
+from idrrl_learner.run_directory import RunDirectory
 from idrrl_learner.runner import train
 
 Q = QLearningConfig(tiles=TileCodingConfig(n_tilings=8, intervals=6))

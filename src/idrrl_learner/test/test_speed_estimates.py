@@ -13,7 +13,8 @@ from idrrl_learner.config import QLearningConfig, TileCodingConfig, for_reading
 from idrrl_learner.domains import make_vector_env
 from idrrl_learner.errors import ConfigError
 from idrrl_learner.experiments.demos import ensure_domain
-from idrrl_learner.online import OnlineConfig, OnlineLearner, RunDirectory
+from idrrl_learner.online import OnlineConfig, OnlineLearner
+from idrrl_learner.run_directory import RunDirectory
 
 WIDTHS = ','.join(['0.025'] * 5 + ['0.03125'] * 4 + ['0.0125'] * 5)
 

@@ -19,8 +19,9 @@ from idrrl_learner.config import IDRRLConfig, QLearningConfig, TileCodingConfig
 from idrrl_learner.demonstrations import Demonstrations
 from idrrl_learner.domains import make_env
 from idrrl_learner.errors import CheckpointError, DemonstrationError, ReducerError, StateError
-from idrrl_learner.online import OnlineConfig, OnlineLearner, RunDirectory
+from idrrl_learner.online import OnlineConfig, OnlineLearner
 from idrrl_learner.reducers import PCAReducer, make_reducer
+from idrrl_learner.run_directory import RunDirectory
 from idrrl_learner.validation import MAX_ABS_STATE
 
 KINDS = ('identity', 'pca', 'random')

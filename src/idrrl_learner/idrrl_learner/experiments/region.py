@@ -2,7 +2,7 @@ r"""Does negative feedback on a strip of the plate keep the ball out of it? In-p
 
 The in-process half of the arm's personal-preference result (issue 6, section 3b;
 docs/reproduction.md, "Personal preference on the arm"; the graph half is
-scripts/arm-region-feedback.py). It trains batches of learners on the in-process arm
+scripts/studies/arm-region-feedback.py). It trains batches of learners on the in-process arm
 (:class:`arm_sim.env.ArmBalanceVectorEnv`, random ball starts, at most ``--steps`` steps)
 with the reward a user's annotations would give,
 without the graph, the reel or the annotation files: r + w H(s') with the *ideal* H of the
@@ -42,7 +42,7 @@ from idrrl_learner.runner import train
 BALL_Y = 9
 REGION_Y = -0.05
 STEP_S = 0.01
-# The learner node's settings in scripts/arm-region-feedback.py: 64 tilings x 8 intervals,
+# The learner node's settings in scripts/studies/arm-region-feedback.py: 64 tilings x 8 intervals,
 # hashed into 16,384 rows; IDRRL with >= 50 episodes per dimension and no R_max.
 TILES = TileCodingConfig(n_tilings=64, intervals=8, memory_size=16384)
 MIN_EPISODES_PER_DIM = 50

@@ -21,7 +21,7 @@ learner (IDRRL, the node's default, or Q-learning; :data:`LEARNERS`).
 Run inside the workspace environment, e.g.::
 
     QT_QPA_PLATFORM=offscreen ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=75 \\
-        scripts/ws-env.sh python scripts/arm-region-feedback.py --out /tmp/region \\
+        scripts/ws-env.sh python scripts/studies/arm-region-feedback.py --out /tmp/region \\
         --seeds 0 1 2 --episodes 300 --annotate 20
 """
 

@@ -1,6 +1,6 @@
 """Redraw balance.png and greedy.png of finished arm experiments from their runs.npz.
 
-Usage: scripts/ws-env.sh python scripts/replot-arm.py NAME [NAME ...]   (results/NAME-code/)
+Usage: scripts/ws-env.sh python scripts/studies/replot-arm.py NAME [NAME ...]  (results/NAME-code/)
 """
 
 from __future__ import annotations

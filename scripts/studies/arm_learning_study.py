@@ -15,7 +15,7 @@ fraction of visits clipped to the box edge.
 Usage (small runs; nice'd, one at a time on this machine)::
 
     PYTHONPATH=src/idrrl_common:src/idrrl_learner:src/arm_sim nice -n 10 .venv/bin/python \
-        scripts/arm_learning_study.py --algo idrrl --runs 3 --episodes 300 --r-max 0
+        scripts/studies/arm_learning_study.py --algo idrrl --runs 3 --episodes 300 --r-max 0
 """
 
 from __future__ import annotations

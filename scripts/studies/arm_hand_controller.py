@@ -17,7 +17,7 @@ fixed policies in :class:`arm_sim.env.ArmBalanceVectorEnv` and prints, per start
 Usage::
 
     PYTHONPATH=src/idrrl_common:src/idrrl_learner:src/arm_sim .venv/bin/python \
-        scripts/arm_hand_controller.py
+        scripts/studies/arm_hand_controller.py
 """
 
 from __future__ import annotations

@@ -4,7 +4,7 @@ Investigation script, not part of the packages. Draws, per log, the mean over ru
 balance time per episode (running mean of 25 episodes) and a dashed line for the random-action
 reference. docs/figures/fig4.11-deg-study.png::
 
-    .venv/bin/python scripts/arm_study_plot.py docs/figures/fig4.11-deg-study.png \
+    .venv/bin/python scripts/studies/arm_study_plot.py docs/figures/fig4.11-deg-study.png \
         /tmp/e2/q_deg.json=Q-learning "/tmp/e2/id_deg_bm05.json=IDRRL, >= 100 episodes per d"
 """
 

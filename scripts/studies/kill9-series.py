@@ -24,7 +24,7 @@ Per trial, at a time drawn from the trial's seed:
 Run inside the workspace environment (it starts the installed executables):
 
     QT_QPA_PLATFORM=offscreen ROS_DOMAIN_ID=70 scripts/ws-env.sh \\
-        python scripts/kill9-series.py recorder --trials 20 --out /tmp/k9 --json rec.json
+        python scripts/studies/kill9-series.py recorder --trials 20 --out /tmp/k9 --json rec.json
 
 Prints one line per trial and a summary; --json keeps the per-trial records.
 """
