@@ -161,7 +161,7 @@ from idrrl_common.readiness import RECEIVING, SUBSCRIBED, notify
 from idrrl_common.runtime import make_executor, run_node, spin_node
 from idrrl_interfaces import arm as interfaces
 from idrrl_interfaces.cdr import default_typestore
-from idrrl_interfaces.qos import duration_dict, qos_profile_dict
+from idrrl_interfaces.qos import QosSpec, qos_profile, qos_profile_dict, qos_to_dict
 from idrrl_interfaces.run_ids import new_run_id
 
 NODE_NAME = 'recorder'
@@ -272,21 +272,6 @@ def build_parser() -> argparse.ArgumentParser:
         help='stop recording after this many seconds of wall time (default: until Ctrl-C or '
              'SIGTERM); the open bag is closed either way')
     return parser
-
-
-def qos_to_dict(profile: QoSProfile) -> dict[str, Any]:
-    """An rclpy QoS profile as the rosbag2 (metadata v9) dict."""
-    return {
-        'history': profile.history.name.lower(),
-        'depth': int(profile.depth),
-        'reliability': profile.reliability.name.lower(),
-        'durability': profile.durability.name.lower(),
-        'deadline': duration_dict(profile.deadline.nanoseconds),
-        'lifespan': duration_dict(profile.lifespan.nanoseconds),
-        'liveliness': profile.liveliness.name.lower(),
-        'liveliness_lease_duration': duration_dict(profile.liveliness_lease_duration.nanoseconds),
-        'avoid_ros_namespace_conventions': bool(profile.avoid_ros_namespace_conventions),
-    }
 
 
 def _with_contract_history(profile: dict[str, Any],
@@ -615,11 +600,8 @@ class RecorderNode(Node):
             i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos)
         latched = bool(infos) and all(
             i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos)
-        return QoSProfile(
-            history=HistoryPolicy.KEEP_ALL, depth=ADAPTED_DEPTH,
-            reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
-            durability=(DurabilityPolicy.TRANSIENT_LOCAL if latched
-                        else DurabilityPolicy.VOLATILE))
+        return qos_profile(QosSpec('adapted', reliable=reliable, transient_local=latched,
+                                   depth=ADAPTED_DEPTH, keep_all=True))
 
     def _topic_info(self, name: str) -> TopicInfo:
         """The topic with its publishers' offered QoS (as rosbag2 records them).

@@ -102,3 +102,19 @@ def _offer_fields(offer: Any) -> tuple[str, int, str, str]:
     except (TypeError, ValueError):
         depth = 0
     return names[0], depth, names[1], names[2]
+
+
+def qos_to_dict(profile: Any) -> dict[str, Any]:
+    """An rclpy QoS profile (e.g. a discovered publisher's) as the rosbag2 (metadata v9) dict;
+    read by attribute, so this module needs no rclpy."""
+    return {
+        'history': profile.history.name.lower(),
+        'depth': int(profile.depth),
+        'reliability': profile.reliability.name.lower(),
+        'durability': profile.durability.name.lower(),
+        'deadline': duration_dict(profile.deadline.nanoseconds),
+        'lifespan': duration_dict(profile.lifespan.nanoseconds),
+        'liveliness': profile.liveliness.name.lower(),
+        'liveliness_lease_duration': duration_dict(profile.liveliness_lease_duration.nanoseconds),
+        'avoid_ros_namespace_conventions': bool(profile.avoid_ros_namespace_conventions),
+    }
