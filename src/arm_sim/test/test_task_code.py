@@ -151,9 +151,7 @@ def test_bad_input_is_named() -> None:
 
 def test_registered_by_name_for_experiments() -> None:
     from idrrl_learner.domains import make_vector_env
-    from idrrl_learner.experiments.demos import ensure_domain
 
-    ensure_domain('arm-code')
     env = make_vector_env('arm-code', 2, params={'noop': False}, max_episode_steps=5)
     assert env.spec.n_actions == 10 and env.spec.max_episode_steps == 5
 

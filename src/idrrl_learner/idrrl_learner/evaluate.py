@@ -56,9 +56,7 @@ def _env_and_starts(domain: str, n_actions: int, steps: int,
                     accel_rad_s2: float) -> tuple[Any, np.ndarray, list[str], np.ndarray]:
     """The task's vector env of one copy, its starts, their names and ball positions."""
     from idrrl_learner.domains import make_vector_env
-    from idrrl_learner.experiments.demos import ensure_domain
 
-    ensure_domain(domain)
     if domain == 'arm':
         from arm_sim import env as text_env
         from arm_sim.physics import ArmParams

@@ -46,19 +46,12 @@ NAMESPACE = 'idrrl'
 VERSION = 0
 # Domains whose observations never leave the state box (checked in test_gymnasium_envs.py).
 _BOUNDED_PREFIXES = ('mc', 'maze')
-_EXTERNAL = ('arm', 'arm-code')   # registered by arm_sim on first use
 # The domain's own truncation, lifted: Gymnasium's TimeLimit truncates instead.
 _NO_LIMIT = 2**62
 
 
 def env_id(domain: str) -> str:
     return f'{NAMESPACE}/{domain}-v{VERSION}'
-
-
-def _ensure(domain: str) -> None:
-    if domain in _EXTERNAL:
-        from idrrl_learner.experiments.demos import ensure_domain
-        ensure_domain(domain)
 
 
 def observation_space(domain: str, spec: DomainSpec) -> spaces.Box:
@@ -77,7 +70,6 @@ class DomainEnv(gym.Env[np.ndarray, np.int64]):
         if render_mode is not None:
             msg = f'{env_id(domain)} has no render modes (got render_mode={render_mode!r})'
             raise ConfigError(msg)
-        _ensure(domain)
         if 'max_episode_steps' in kw:
             msg = (f'{env_id(domain)}: give the episode length as gym.make(id, '
                    'max_episode_steps=N) (Gymnasium\'s TimeLimit), not as an env keyword')
@@ -121,7 +113,6 @@ class DomainVectorEnv(VectorEnv):
     metadata: dict[str, Any] = {'autoreset_mode': AutoresetMode.SAME_STEP}
 
     def __init__(self, domain: str, num_envs: int = 1, **kw: Any) -> None:
-        _ensure(domain)
         self.domain = domain
         self._venv = make_vector_env(domain, num_envs, **kw)
         spec = self._venv.spec
@@ -172,7 +163,6 @@ class DomainVectorEnv(VectorEnv):
 def default_episode_steps(domain: str) -> int:
     """The domain's default ``max_episode_steps``, read from its registry entry and
     constructor (no environment is built)."""
-    _ensure(domain)
     entry = _domains._entry(domain, {})
     if 'max_episode_steps' in entry.defaults:
         return int(entry.defaults['max_episode_steps'])
@@ -185,8 +175,6 @@ def default_episode_steps(domain: str) -> int:
 
 def register_all() -> list[str]:
     """Register ``idrrl/<domain>-v0`` for every domain (idempotent); returns the ids."""
-    for domain in _EXTERNAL:
-        _ensure(domain)
     ids = []
     for domain in known_domains():
         eid = env_id(domain)

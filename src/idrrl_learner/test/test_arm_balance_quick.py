@@ -28,7 +28,7 @@ from arm_sim.physics import ArmParams, state_bounds
 from idrrl_learner.agents import IDRRLAgent
 from idrrl_learner.config import IDRRLConfig, TileCodingConfig
 from idrrl_learner.domains import make_vector_env
-from idrrl_learner.experiments.demos import ensure_domain, make_demonstration_sets
+from idrrl_learner.experiments.demos import make_demonstration_sets
 from idrrl_learner.experiments.registry import EXPERIMENTS
 from idrrl_learner.reducers import make_reducer
 from idrrl_learner.runner import train
@@ -125,7 +125,6 @@ def test_balancing_states_fit_in_a_sliver_of_one_q_learning_tile() -> None:
 
 
 def _idrrl_on_the_arm(tmp_path: Path, cfg: IDRRLConfig, episodes: int) -> tuple:
-    ensure_domain('arm')
     # fig4.11's settings with a small hash table (the switching does not depend on its size).
     q = dataclasses.replace(EXPERIMENTS['fig4.11'].q, tiles=TileCodingConfig(
         n_tilings=64, intervals=8, memory_size=2**12, weight_dtype='float32'))

@@ -21,7 +21,7 @@ from idrrl_learner.domains import make_env, make_vector_env
 from idrrl_learner.errors import ConfigError, DemonstrationError
 from idrrl_learner.experiments import demos
 from idrrl_learner.experiments.cli import main
-from idrrl_learner.experiments.demos import ensure_domain, make_demonstration_sets
+from idrrl_learner.experiments.demos import make_demonstration_sets
 from idrrl_learner.experiments.registry import EXPERIMENTS
 from idrrl_learner.experiments.spectrum import pca_spectrum
 
@@ -37,8 +37,6 @@ def test_idrrl_learner_does_not_import_arm_sim_at_import_time() -> None:
 
 
 def test_arm_builds_through_make_vector_env_after_registration() -> None:
-    ensure_domain('arm')
-    ensure_domain('arm')  # idempotent
     venv = make_vector_env('arm', 3, max_episode_steps=50)
     assert venv.spec.name == 'arm' and venv.spec.n_states == 12 and venv.spec.n_actions == 8
     obs = venv.reset(seed=0)
@@ -52,10 +50,11 @@ def test_arm_builds_through_make_vector_env_after_registration() -> None:
 
 
 def test_a_missing_arm_sim_is_a_clear_config_error(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(demos, 'known_domains', lambda: ())
+    # The arm is registered by entry point: building it imports arm_sim, and a missing
+    # package is a ConfigError that names it.
     monkeypatch.setitem(sys.modules, 'arm_sim.env', None)  # import now raises ImportError
-    with pytest.raises(ConfigError, match='arm_sim'):
-        ensure_domain('arm')
+    with pytest.raises(ConfigError, match="domain 'arm' needs the arm_sim package"):
+        make_env('arm', max_episode_steps=5)
 
 
 def test_unknown_quality_names_learned() -> None:

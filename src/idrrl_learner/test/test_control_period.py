@@ -10,14 +10,12 @@ from idrrl_learner.config import QLearningConfig, TileCodingConfig, for_reading
 from idrrl_learner.control_period import ControlPeriodVectorEnv
 from idrrl_learner.domains import make_vector_env
 from idrrl_learner.errors import ConfigError
-from idrrl_learner.experiments.demos import ensure_domain
 from idrrl_learner.runner import greedy_lengths, train
 
 NOOP = 10
 
 
 def _env(n: int = 3, steps: int = 95) -> ControlPeriodVectorEnv:
-    ensure_domain('arm-code')
     return make_vector_env('arm-code', n, max_episode_steps=steps)
 
 

@@ -13,7 +13,6 @@ from idrrl_learner.config import QLearningConfig, TileCodingConfig, for_reading
 from idrrl_learner.domains import make_vector_env
 from idrrl_learner.errors import ConfigError
 from idrrl_learner.experiments.cli import main
-from idrrl_learner.experiments.demos import ensure_domain
 from idrrl_learner.experiments.registry import ARM_CODE_WIDTHS
 from idrrl_learner.runner import greedy_lengths, train
 
@@ -23,7 +22,6 @@ from arm_sim.env import eval_starts
 
 
 def _code_agent(runs: int, steps: int) -> tuple[QLearningAgent, object]:
-    ensure_domain('arm-code')
     q = for_reading(QLearningConfig, 'code', alpha=0.1, gamma=0.99, epsilon=0.1,
                     tiles=TileCodingConfig(n_tilings=4, widths=ARM_CODE_WIDTHS,
                                            memory_size=2**14, weight_dtype='float32'))
@@ -71,7 +69,6 @@ def test_text_arm_eval_starts_are_the_theses_three() -> None:
     starts = eval_starts()
     np.testing.assert_array_equal(starts[:, 8], [-0.125, 0.0, 0.125])
     np.testing.assert_array_equal(np.delete(starts, 8, axis=1), 0.0)
-    ensure_domain('arm')
     env = make_vector_env('arm', 2)
     obs = env.reset_to(np.repeat(starts[:1], 2, axis=0))
     np.testing.assert_array_equal(obs, np.repeat(starts[:1], 2, axis=0))

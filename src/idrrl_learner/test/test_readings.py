@@ -329,11 +329,9 @@ def test_node_defaults_outside_the_bundle_are_kept() -> None:
 # --- the experiments in the code reading ----------------------------------------------------
 
 def test_every_chapter4_figure_has_a_code_reading() -> None:
-    from idrrl_learner.experiments.demos import ensure_domain
     from idrrl_learner.experiments.registry import EXPERIMENTS
     from idrrl_learner.experiments.registry import for_reading as exp_reading
 
-    ensure_domain('arm-code')
     for name in ('fig4.4', 'fig4.5', 'fig4.6', 'fig4.7', 'fig4.8', 'fig4.9', 'fig4.10',
                  'fig4.11', 'fig4.16', 'fig4.18', 'ablation-switch'):
         exp = exp_reading(EXPERIMENTS[name], 'code')

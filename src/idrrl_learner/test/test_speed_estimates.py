@@ -12,7 +12,6 @@ from idrrl_learner.arm_tasks import arm_task
 from idrrl_learner.config import QLearningConfig, TileCodingConfig, for_reading
 from idrrl_learner.domains import make_vector_env
 from idrrl_learner.errors import ConfigError
-from idrrl_learner.experiments.demos import ensure_domain
 from idrrl_learner.online import OnlineConfig, OnlineLearner
 from idrrl_learner.run_directory import RunDirectory
 
@@ -26,7 +25,6 @@ def _config() -> OnlineConfig:
 
 
 def test_the_online_estimator_gives_the_vector_wrappers_numbers() -> None:
-    ensure_domain('arm-code')
     venv = make_vector_env('arm-code', 1, max_episode_steps=400)
     wrapped = se.SpeedEstimateVectorEnv(venv, se.angle_indices(venv.spec), se.ARM_DT_S)
     est = se.SpeedEstimator(se.learner_spec(venv.spec))
@@ -48,7 +46,6 @@ def test_an_online_learner_takes_the_tasks_states_and_learns_on_fourteen(
     learner = OnlineLearner(spec, _config(), run)
     assert learner.spec.n_states == 14 and learner.n_input == 9
     assert learner.agent.spec.state_names[-1] == 'joint_6_t_rad_speed_estimate'
-    ensure_domain('arm-code')
     env = make_vector_env('arm-code', 1, max_episode_steps=50)
     for _ in range(2):
         obs = env.reset(seed=0)
@@ -65,7 +62,6 @@ def test_an_online_learner_takes_the_tasks_states_and_learns_on_fourteen(
 
 
 def test_a_state_without_joint_angles_is_refused() -> None:
-    ensure_domain('mc3d')
     from idrrl_learner.domains import make_env
     with pytest.raises(ConfigError, match="no joint angles"):
         se.learner_spec(make_env('mc3d').spec)
@@ -76,7 +72,6 @@ def test_demonstrations_get_the_estimates_the_wrapper_computes_while_they_run() 
     the wrapper shows a learner at the same steps (0 at each episode's start)."""
     from idrrl_learner.demonstrations import Demonstrations
 
-    ensure_domain('arm-code')
     venv = make_vector_env('arm-code', 1, max_episode_steps=120)
     wrapped = se.SpeedEstimateVectorEnv(venv, se.angle_indices(venv.spec), se.ARM_DT_S)
     rng = np.random.default_rng(4)

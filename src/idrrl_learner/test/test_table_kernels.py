@@ -9,7 +9,6 @@ from idrrl_learner import table_kernels
 from idrrl_learner.agents import IDRRLAgent, QLearningAgent
 from idrrl_learner.config import IDRRLConfig, QLearningConfig, TileCodingConfig, for_reading
 from idrrl_learner.domains import make_vector_env
-from idrrl_learner.experiments.demos import ensure_domain
 from idrrl_learner.reducers import make_reducer
 from idrrl_learner.runner import train
 
@@ -22,7 +21,6 @@ def _numpy_only(monkeypatch: pytest.MonkeyPatch) -> None:
 
 
 def _q_run(domain: str, q: QLearningConfig, episodes: int, steps: int) -> tuple:
-    ensure_domain(domain)
     env = make_vector_env(domain, 3, max_episode_steps=steps)
     agent = QLearningAgent(env.spec, q, num_learners=3, seed=1)
     log = train(agent, env, episodes, seed=2)
@@ -68,7 +66,6 @@ def test_q_learning_is_bit_identical_with_and_without_the_kernels(
 
 
 def _idrrl_run() -> tuple:
-    ensure_domain('mc3d-code')
     env = make_vector_env('mc3d-code', 3, max_episode_steps=200)
     rng = np.random.default_rng(0)
     states = rng.uniform(env.spec.state_low, env.spec.state_high, size=(500, env.spec.n_states))

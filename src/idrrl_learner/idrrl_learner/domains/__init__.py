@@ -104,7 +104,13 @@ def _entry(name: str, kw: dict[str, Any]) -> DomainEntry:
 def _callable(name: str, maker: Callable[..., Any] | str) -> Callable[..., Any]:
     if not isinstance(maker, str):
         return maker
-    obj = load_entry_point(maker)
+    try:
+        obj = load_entry_point(maker)
+    except ImportError as err:
+        package = maker.partition(':')[0].split('.')[0]
+        msg = (f'domain {name!r} needs the {package} package, which cannot be imported: {err}; '
+               f'put src/{package} on PYTHONPATH or install it')
+        raise ConfigError(msg) from err
     if not callable(obj):
         msg = f'domain {name!r}: entry point {maker!r} names no callable, got {obj!r}'
         raise ConfigError(msg)
@@ -217,3 +223,8 @@ register_domain('maze', 'idrrl_learner.domains.maze:MazeEnv',
 # own layout, 3 actions, the laser rule. Its classes' defaults are the code's (1,000 steps).
 register_domain('maze-code', 'idrrl_learner.domains.maze_code:MazeCodeEnv',
                 'idrrl_learner.domains.maze_code:MazeCodeVectorEnv')
+# The ball-balancing arm (Sec 3.4) and the task as its author coded it, from arm_sim (a declared
+# dependency of this package): imported when first built, so that the learning core does not
+# pay for the arm's modules.
+register_domain('arm', 'arm_sim.env:ArmBalanceEnv', 'arm_sim.env:ArmBalanceVectorEnv')
+register_domain('arm-code', 'arm_sim.task_code:CodeArmEnv', 'arm_sim.task_code:CodeArmVectorEnv')

@@ -16,8 +16,9 @@
   (``quick=True``) the pool is only :data:`QUICK_BEST_DEMO_EPISODES` episodes and a set holds
   what they hold if that is fewer than asked; such sets are cached apart ('best-quick').
 
-Domains that live in another package ('arm', from ``arm_sim``, a declared dependency) are
-registered on first use by :func:`ensure_domain`, so importing the core never imports them.
+Domains that live in another package ('arm' and 'arm-code', from ``arm_sim``, a declared
+dependency) are registered by entry point (:mod:`idrrl_learner.domains`), so importing the core
+never imports them.
 
 Every set has its own seed, so that experiments can fit one reducer per group of runs and the
 spread over runs includes the spread over demonstrations. Sets are cached as ``.npz`` files
@@ -43,10 +44,8 @@ from idrrl_learner.demonstrations import (
     random_policy,
 )
 from idrrl_learner.domains import (
-    known_domains,
     make_env,
     make_vector_env,
-    register_domain,
 )
 from idrrl_learner.errors import ConfigError, DemonstrationError
 from idrrl_learner.runner import train
@@ -72,42 +71,16 @@ _RULES: dict[str, AcceptRule] = {'good': GOOD, 'bad': BAD, 'learned': LEARNED,
                                  'bad-arm-code': BAD_ARM_CODE}
 
 
-def ensure_domain(domain: str) -> None:
-    """Register ``domain`` if it comes from another package ('arm' from ``arm_sim``).
-
-    Called before building an environment by name; a no-op for the built-in domains and for a
-    domain that is already registered. ``arm_sim`` is a declared dependency of this package
-    (package.xml); it is imported here, on first use, so that importing the learning core does
-    not pay for the arm's modules.
-    """
-    if domain not in ('arm', 'arm-code') or domain in known_domains():
-        return
-    try:
-        from arm_sim import task_code
-        from arm_sim.env import DOMAIN_NAME, ArmBalanceEnv, ArmBalanceVectorEnv
-    except ImportError as err:
-        msg = (f'domain {domain!r} needs the arm_sim package (src/arm_sim), which cannot be '
-               f'imported: {err}; put src/arm_sim on PYTHONPATH or install it')
-        raise ConfigError(msg) from err
-    if DOMAIN_NAME not in known_domains():
-        register_domain(DOMAIN_NAME, ArmBalanceEnv, ArmBalanceVectorEnv)
-    if task_code.DOMAIN_NAME not in known_domains():
-        # The task as the thesis author's code poses it (arm_sim.task_code).
-        register_domain(task_code.DOMAIN_NAME, task_code.CodeArmEnv,
-                        task_code.CodeArmVectorEnv)
-
-
 def domain_kwargs(domain: str, pairs: tuple[tuple[str, Any], ...]) -> dict[str, Any]:
     """Environment keyword arguments from an experiment's ``env_kwargs`` pairs.
 
     For 'arm', a 'params' entry given as ``((field, value), ...)`` becomes an
-    ``arm_sim.physics.ArmParams`` (imported here, on use, like :func:`ensure_domain`).
+    ``arm_sim.physics.ArmParams`` (imported here, on use, like the arm's domains).
     """
     kw = dict(pairs)
     if domain == 'arm-code' and isinstance(kw.get('params'), tuple):
         kw['params'] = dict(kw['params'])  # CodeArmEnv builds (and checks) its CodeArmParams
     if domain == 'arm' and isinstance(kw.get('params'), tuple):
-        ensure_domain(domain)
         from arm_sim.physics import ArmParams
         try:
             kw['params'] = ArmParams(**dict(kw['params']))
@@ -155,7 +128,6 @@ def make_demonstration_sets(domain: str, quality: str, n_states: int, seeds: lis
         msg = (f'unknown demonstration quality {quality!r}: expected one of '
                f'{", ".join([*_RULES, "best", "random"])}')
         raise DemonstrationError(msg)
-    ensure_domain(domain)
     label = 'best-quick' if quality == 'best' and quick else quality   # cache file name only
     label += _env_tag(env_kw) + _q_tag(quality, q_cfg)
     found: dict[int, Demonstrations] = {}
@@ -235,7 +207,6 @@ def _from_learning(domain: str, rule: AcceptRule, n_states: int, seeds: list[int
     them), or, with ``max_episodes``, from each run's first ``max_episodes`` episodes only
     (however many states they hold).
     """
-    ensure_domain(domain)
     b = len(seeds)
     env = make_vector_env(domain, b, **(env_kw or {}))
     agent = QLearningAgent(env.spec, q_cfg, num_learners=b, seed=seeds[0])

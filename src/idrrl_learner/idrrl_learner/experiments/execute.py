@@ -25,7 +25,6 @@ from idrrl_learner.errors import ConfigError
 from idrrl_learner.experiments import stats
 from idrrl_learner.experiments.demos import (
     domain_kwargs,
-    ensure_domain,
     make_demonstration_sets,
 )
 from idrrl_learner.experiments.registry import Claim, Condition, Experiment
@@ -99,7 +98,6 @@ def reducer_kwargs(kind: str, seed: int, spec: DomainSpec, quick: bool, *,
 
 def build_agent(exp: Experiment, cond: Condition, settings: RunSettings,
                 cache_dir: Path) -> tuple[ReuseAgent, Any]:
-    ensure_domain(exp.domain)
     env_kw = domain_kwargs(exp.domain, exp.env_kwargs)
     venv = make_vector_env(exp.domain, settings.runs, max_episode_steps=exp.max_episode_steps,
                            **env_kw)
@@ -271,7 +269,6 @@ def _with_speed_estimates(env: Any) -> Any:
 def eval_env_and_starts(exp: Experiment, runs: int, control_period: int = 1,
                         speed_estimates: bool = False) -> tuple[Any, np.ndarray]:
     """A vector env of ``runs`` copies of an arm experiment and its fixed start set."""
-    ensure_domain(exp.domain)
     env = base = make_vector_env(exp.domain, runs, max_episode_steps=exp.max_episode_steps,
                                  **domain_kwargs(exp.domain, exp.env_kwargs))
     if control_period != 1:
