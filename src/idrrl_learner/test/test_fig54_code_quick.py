@@ -22,7 +22,7 @@ import pytest
 
 from idrrl_learner.errors import ConfigError
 from idrrl_learner.experiments import cli
-from idrrl_learner.experiments.maze_feedback import (
+from idrrl_learner.experiments.maze_conditions import (
     CODE_Q,
     DIRECT_CODE,
     NEAR_STATE,
@@ -32,8 +32,8 @@ from idrrl_learner.experiments.maze_feedback import (
     Fig54Settings,
     code_settings,
     oracle_label,
-    run_fig54,
 )
+from idrrl_learner.experiments.maze_feedback import run_fig54
 from idrrl_learner.experiments.virtual_user import CODE_USER
 
 SESSIONS = (3, 8, 15)

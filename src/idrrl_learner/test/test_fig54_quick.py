@@ -14,13 +14,8 @@ import json
 import numpy as np
 import pytest
 
-from idrrl_learner.experiments.maze_feedback import (
-    NO_FEEDBACK,
-    QUICK,
-    SHAPING,
-    Fig54Settings,
-    run_fig54,
-)
+from idrrl_learner.experiments.maze_conditions import NO_FEEDBACK, QUICK, SHAPING, Fig54Settings
+from idrrl_learner.experiments.maze_feedback import run_fig54
 
 
 @pytest.fixture(scope='module')

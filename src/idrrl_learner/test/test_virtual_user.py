@@ -14,7 +14,7 @@ from idrrl_learner.domains.maze import DEFAULT_LAYOUT, MazeEnv, maze_spec, wrap_
 from idrrl_learner.domains.maze_code import CODE_LAYOUT, START, MazeCodeEnv, maze_code_spec
 from idrrl_learner.domains.maze_code import move as code_move
 from idrrl_learner.errors import ConfigError
-from idrrl_learner.experiments.maze_feedback import pursue_true_path, rollout
+from idrrl_learner.experiments.maze_oracles import pursue_true_path, rollout
 from idrrl_learner.experiments.virtual_user import (
     CODE_JUDGE,
     CODE_USER,
