@@ -46,7 +46,7 @@ from typing import Any
 import yaml
 
 from idrrl_bags.errors import RecordingError
-from idrrl_bags.layout import METADATA_NAME
+from idrrl_bags.layout import MCAP_MAGIC, METADATA_NAME
 from idrrl_bags.salvage import RECOVERED_FROM_KEY, SalvageReport, recover_bag, salvage
 from idrrl_bags.writer import read_bag_info
 from idrrl_common.cli import ArgumentParser, bounded
@@ -56,7 +56,6 @@ EXIT_OK = 0
 EXIT_FAILED = 1
 EXIT_BAD_INPUT = 2
 DEFAULT_MIN_AGE_S = 10.0
-_MCAP_MAGIC = b'\x89MCAP0\r\n'
 
 
 class BagToolError(RecordingError):
@@ -128,10 +127,10 @@ def check_bag_path(path: Path) -> tuple[Path, Path | None, str]:
         raise BagToolError(f'{path} is not a bag: expected a bag directory or a .mcap file')
     try:
         with file.open('rb') as handle:
-            head = handle.read(len(_MCAP_MAGIC))
+            head = handle.read(len(MCAP_MAGIC))
     except OSError as err:
         raise BagToolError(f'{file} cannot be read: {err}') from err
-    if head != _MCAP_MAGIC:
+    if head != MCAP_MAGIC:
         what = 'is empty (0 bytes)' if not head else f'starts with {head!r}, not the MCAP magic'
         raise BagToolError(f'{file} is not an MCAP file: it {what}')
     return file, bag_dir, 'mcap'

@@ -5,7 +5,7 @@ from __future__ import annotations
 from idrrl_interfaces.errors import RecordingError
 
 __all__ = ['RecordingError', 'BagExistsError', 'RunIndexError', 'DamagedChunkError',
-           'ReplayError']
+           'ReplayError', 'ChunkReadError']
 
 
 class BagExistsError(RecordingError, FileExistsError):
@@ -23,3 +23,7 @@ class DamagedChunkError(RecordingError):
 
 class ReplayError(RecordingError):
     """A bag cannot be played: missing, unreadable or corrupt, an unknown topic, a bad option."""
+
+
+class ChunkReadError(RecordingError):
+    """A chunk of an opened bag cannot be read (it turned out corrupt, or the file changed)."""

@@ -36,7 +36,7 @@ DEFAULT_STATE_TOPICS = (interfaces.JOINT_STATES, interfaces.BALL_ODOM, interface
 # The contract's topic without a stamp that an episode's end waits for (rule 4).
 DEFAULT_SOURCE_TOPICS = (interfaces.COMMANDS,)
 
-_MCAP_MAGIC = b'\x89MCAP0\r\n'
+MCAP_MAGIC = b'\x89MCAP0\r\n'
 # rmw's "infinite" duration, as rosbag2 writes it into offered_qos_profiles.
 _MAX_STAMP_NS = 2**64 - 1
 _INF = 2**127  # larger than any stamp, source timestamp or arrival time

@@ -22,9 +22,9 @@ from mcap.writer import Writer as McapWriter
 
 from idrrl_bags.errors import DamagedChunkError
 from idrrl_bags.layout import (
-    _MCAP_MAGIC,
     INDEX_NAME,
     LIBRARY,
+    MCAP_MAGIC,
     MCAP_PROFILE,
     METADATA_NAME,
 )
@@ -168,10 +168,10 @@ def _ends_with_magic(path: Path) -> bool:
     with path.open('rb') as handle:
         handle.seek(0, os.SEEK_END)
         size = handle.tell()
-        if size < 2 * len(_MCAP_MAGIC):
+        if size < 2 * len(MCAP_MAGIC):
             return False
-        handle.seek(-len(_MCAP_MAGIC), os.SEEK_END)
-        return handle.read() == _MCAP_MAGIC
+        handle.seek(-len(MCAP_MAGIC), os.SEEK_END)
+        return handle.read() == MCAP_MAGIC
 
 
 class _Scan:
@@ -418,7 +418,7 @@ def recover_bag(path: str | os.PathLike[str], output: str | os.PathLike[str] | N
     is_dir = src.is_dir()
     mcap_path = _mcap_file(src)
     with mcap_path.open('rb') as handle:
-        if handle.read(len(_MCAP_MAGIC)) != _MCAP_MAGIC:
+        if handle.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
             msg = f'{mcap_path} is not an MCAP file (no MCAP magic): nothing to recover'
             raise RecordingError(msg)
     in_place = output is None

@@ -109,7 +109,7 @@ import struct
 import threading
 from collections import OrderedDict
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass, field, fields, is_dataclass
+from dataclasses import dataclass, fields, is_dataclass
 from pathlib import Path
 from typing import IO, Any
 
@@ -117,14 +117,26 @@ import numpy as np
 import yaml
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
-from mcap.reader import SeekingReader
-from mcap.records import Channel, Chunk, Footer, Header, Message, MessageIndex, Schema
-from mcap.stream_reader import StreamReader
+from mcap.records import Chunk
 
-from idrrl_bags.errors import DamagedChunkError, RecordingError
-from idrrl_bags.layout import INDEX_NAME, METADATA_NAME
+from idrrl_bags.errors import ChunkReadError, RecordingError
+from idrrl_bags.layout import INDEX_NAME, MCAP_MAGIC, METADATA_NAME
+from idrrl_bags.mcap_index import (
+    MESSAGE_HEADER,
+    RECORD_PREFIX,
+    Block,
+    ChannelMeta,
+    FileIndex,
+    Locations,
+    NeedLinearScan,
+    Parts,
+    chunk_records,
+    ends_with_magic,
+    index_by_scan,
+    index_from_summary,
+)
 from idrrl_bags.run_index import RunIndex, check_run_id
-from idrrl_bags.salvage import DamagedChunk, chunk_data
+from idrrl_bags.salvage import DamagedChunk
 from idrrl_interfaces import arm as interfaces
 from idrrl_interfaces.cdr import default_typestore
 from reel_annotator.errors import BagOpenError, BagReadError, UnknownTopicError
@@ -139,20 +151,16 @@ __all__ = [
     'open_path',
 ]
 
-MCAP_MAGIC = b'\x89MCAP0\r\n'
 MCAP_SUFFIX = '.mcap'
 SQLITE_SUFFIX = '.db3'
-_SQLITE_BLOCK = -2  # _Block.offset of the messages of a sqlite3 file (offsets are row ids)
+_SQLITE_BLOCK = -2  # Block.offset of the messages of a sqlite3 file (offsets are row ids)
 DEFAULT_MESSAGE_CACHE = 256
 DEFAULT_CHUNK_CACHE_BYTES = 64 * 2**20
 DEFAULT_SERIES_LIMIT = 500_000
 # Sequences of sub-messages longer than this are cut in DecodedMessage.fields (the inspector).
 MAX_FLAT_SEQUENCE = 64
 
-_MESSAGE_HEADER = struct.Struct('<BQHIQQ')  # opcode, length, channel, sequence, log, publish
-_RECORD_PREFIX = struct.Struct('<BQ')
 _CHUNK_FIXED = struct.Struct('<QQQII')  # start, end, uncompressed size, crc, compression len
-_INDEX_HEADER = struct.Struct('<HI')  # channel id, byte length of the (time, offset) pairs
 _NUMERIC_KINDS = 'biuf'
 # libyaml's safe loader when present: metadata.yaml of a bag parses 10x faster.
 _YamlLoader = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
@@ -228,356 +236,6 @@ class EpisodeEntry:
     """The simulator's episode number (``/reward`` vector.z), if known."""
     end_reason: str | None = None
     message_count: int | None = None
-
-
-# --------------------------------------------------------------------------------------------
-# Internal index structures
-# --------------------------------------------------------------------------------------------
-
-@dataclass(frozen=True)
-class _Block:
-    """Where messages live: a chunk record, or a whole file (unchunked messages)."""
-
-    file: int
-    offset: int
-    """Chunk: file offset of the chunk record (its opcode byte). File block: -1."""
-    length: int
-    """Chunk: byte length of the whole chunk record. File block: 0."""
-
-
-@dataclass
-class _ChannelMeta:
-    topic: str
-    type_name: str
-    qos_yaml: str | None
-    schema_encoding: str
-    schema_data: bytes
-
-
-@dataclass
-class _Parts:
-    """The index of one channel in one file: stamps, offsets, and runs of blocks.
-
-    Message ``i`` lives in block ``piece_blocks[k]`` where piece ``k`` covers messages
-    ``[sum(piece_counts[:k]), sum(piece_counts[:k + 1]))`` (one piece per chunk and channel,
-    so the block of every message costs no per-message memory).
-    """
-
-    stamps: np.ndarray          # int64, in file order
-    offsets: np.ndarray         # uint32 (offset in its chunk) or int64 (in the file)
-    piece_blocks: np.ndarray    # int32
-    piece_counts: np.ndarray    # int64
-
-    @classmethod
-    def empty(cls) -> _Parts:
-        return cls(np.zeros(0, np.int64), np.zeros(0, np.uint32), np.zeros(0, np.int32),
-                   np.zeros(0, np.int64))
-
-
-@dataclass
-class _FileIndex:
-    channels: dict[int, _ChannelMeta]
-    parts: dict[int, _Parts]
-    complete: bool
-    warnings: list[str]
-    stats_start_ns: int | None = None
-    stats_end_ns: int | None = None
-    damaged: list[DamagedChunk] = field(default_factory=list)
-
-
-@dataclass(frozen=True)
-class _Locations:
-    """Where each message of a track is: block and offset (per message or by pieces)."""
-
-    offsets: np.ndarray
-    blocks: np.ndarray | None        # int32 per message; None: look up the pieces
-    piece_blocks: np.ndarray         # int32
-    piece_starts: np.ndarray         # int64: index of each piece's first message
-
-    def block(self, index: int) -> int:
-        if self.blocks is not None:
-            return int(self.blocks[index])
-        piece = int(np.searchsorted(self.piece_starts, index, side='right')) - 1
-        return int(self.piece_blocks[piece])
-
-
-class _NeedLinearScan(Exception):
-    """The summary cannot index the file; read it front to back instead."""
-
-
-# --------------------------------------------------------------------------------------------
-# Indexing one MCAP file
-# --------------------------------------------------------------------------------------------
-
-def _channel_meta(channel: Channel, schemas: dict[int, Schema]) -> _ChannelMeta:
-    schema = schemas.get(channel.schema_id) if channel.schema_id else None
-    qos = channel.metadata.get('offered_qos_profiles') or None
-    return _ChannelMeta(channel.topic, schema.name if schema else '', qos,
-                        schema.encoding if schema else '', schema.data if schema else b'')
-
-
-def _ends_with_magic(handle: IO[bytes], size: int) -> bool:
-    if size < 2 * len(MCAP_MAGIC):
-        return False
-    handle.seek(size - len(MCAP_MAGIC))
-    return handle.read(len(MCAP_MAGIC)) == MCAP_MAGIC
-
-
-def _pread(handle: IO[bytes], length: int, offset: int) -> bytes:
-    if hasattr(os, 'pread'):
-        return os.pread(handle.fileno(), length, offset)
-    handle.seek(offset)
-    return handle.read(length)
-
-
-def _verify_chunk(handle: IO[bytes], offset: int, length: int) -> str | None:
-    """None if the chunk record at ``offset`` reads, decompresses and matches its CRC; else
-    why not."""
-    try:
-        record = _pread(handle, length, offset)
-        if len(record) != length or not record or record[0] != Opcode.CHUNK:
-            return 'no chunk record where the chunk index points'
-        chunk = Chunk.read(ReadDataStream(io.BytesIO(record[_RECORD_PREFIX.size:])))
-        chunk_data(chunk.compression, chunk.data, chunk.uncompressed_size,
-                   chunk.uncompressed_crc)
-    except DamagedChunkError as err:
-        return str(err)
-    except Exception as err:  # a broken chunk header raises anything from mcap's parser
-        return f'its header does not parse: {type(err).__name__}: {err}'
-    return None
-
-
-def _index_from_summary(handle: IO[bytes], file_no: int, blocks: list[_Block],
-                        size: int, verify: bool = True) -> _FileIndex:
-    """Index a complete file from its summary and message indexes (nothing decoded).
-
-    With ``verify`` every chunk is read and checked (CRC, decompression) first; the messages
-    of a damaged chunk are left out of the index and the chunk is listed in ``damaged``.
-    """
-    try:
-        handle.seek(0)  # SeekingReader checks the leading magic where the handle stands
-        summary = SeekingReader(handle).get_summary()
-    except Exception as err:  # a corrupt summary raises anything (KeyError, struct, MemoryError)
-        why = f'its summary is unreadable ({type(err).__name__}: {err})'
-        raise _NeedLinearScan(why) from err
-    if summary is None:
-        raise _NeedLinearScan('it has no summary section')
-    channels = {cid: _channel_meta(ch, summary.schemas) for cid, ch in summary.channels.items()}
-    stats = summary.statistics
-    expected = stats.message_count if stats is not None else None
-    if not summary.chunk_indexes and expected:
-        raise _NeedLinearScan('it has no chunk index')
-    pieces: dict[int, _Pieces] = {cid: _Pieces() for cid in channels}
-    total = 0
-    damaged: list[DamagedChunk] = []
-    for ci in summary.chunk_indexes:
-        if not ci.message_index_offsets:
-            if expected is None:
-                raise _NeedLinearScan('a chunk has no message index')
-            continue  # a chunk without messages (checked against the statistics below)
-        # The chunk's MessageIndex records are contiguous, message_index_length bytes from
-        # the first one.
-        start = min(ci.message_index_offsets.values())
-        if start + ci.message_index_length > size:
-            raise _NeedLinearScan(f'the message index of the chunk at {ci.chunk_start_offset} '
-                                  'lies past the end of the file')
-        buf = _pread(handle, ci.message_index_length, start)
-        bad = _verify_chunk(handle, ci.chunk_start_offset, ci.chunk_length) if verify else None
-        if bad is not None:
-            lost = _parse_message_indexes(buf, -1, {cid: _Pieces() for cid in channels})
-            total += lost
-            damaged.append(DamagedChunk(ci.chunk_start_offset, ci.message_start_time,
-                                        ci.message_end_time, lost, bad))
-            continue
-        block = len(blocks)
-        blocks.append(_Block(file_no, ci.chunk_start_offset, ci.chunk_length))
-        total += _parse_message_indexes(buf, block, pieces)
-    if expected is not None and total != expected:
-        raise _NeedLinearScan(f'its message indexes list {total} messages but its statistics '
-                              f'{expected}')
-    parts = {cid: p.finish() for cid, p in pieces.items()}
-    if damaged:  # the statistics' range includes what was lost: the tracks give the range
-        return _FileIndex(channels, parts, True, [], None, None, damaged)
-    return _FileIndex(channels, parts, True, [],
-                      stats.message_start_time if stats and expected else None,
-                      stats.message_end_time if stats and expected else None)
-
-
-class _Pieces:
-    """The raw (log_time, offset) pairs of one channel, appended to one buffer."""
-
-    def __init__(self) -> None:
-        self.pairs = bytearray()
-        self.blocks: list[int] = []
-        self.counts: list[int] = []
-
-    def finish(self) -> _Parts:
-        if not self.counts:
-            return _Parts.empty()
-        pairs = np.frombuffer(self.pairs, dtype='<u8').reshape(-1, 2)
-        stamps = pairs[:, 0].astype(np.int64)
-        offsets = pairs[:, 1]
-        # Offsets inside a chunk fit 32 bits unless a chunk is over 4 GiB.
-        offsets = offsets.astype(np.uint32 if int(offsets.max()) < 2**32 else np.int64)
-        del pairs
-        self.pairs = bytearray()
-        return _Parts(stamps, offsets, np.asarray(self.blocks, dtype=np.int32),
-                      np.asarray(self.counts, dtype=np.int64))
-
-
-def _parse_message_indexes(buf: bytes, block: int, pieces: dict[int, _Pieces]) -> int:
-    """Collect the MessageIndex records of one chunk; returns the number of messages listed."""
-    pos, n, count = 0, len(buf), 0
-    view = memoryview(buf)
-    while pos + _RECORD_PREFIX.size <= n:
-        opcode, length = _RECORD_PREFIX.unpack_from(buf, pos)
-        body = pos + _RECORD_PREFIX.size
-        if body + length > n:
-            raise _NeedLinearScan(f'a message index record overruns its block ({length} bytes)')
-        if opcode == Opcode.MESSAGE_INDEX:
-            channel_id, pairs_len = _INDEX_HEADER.unpack_from(buf, body)
-            pairs = pairs_len // 16
-            if pairs:
-                if pairs_len > length - _INDEX_HEADER.size:
-                    raise _NeedLinearScan('a message index record is longer than its record')
-                target = pieces.get(channel_id)
-                if target is None:
-                    raise _NeedLinearScan(f'a message index names unknown channel {channel_id}')
-                first = body + _INDEX_HEADER.size
-                target.pairs += view[first:first + 16 * pairs]
-                target.blocks.append(block)
-                target.counts.append(pairs)
-                count += pairs
-        pos = body + length
-    return count
-
-
-def _chunk_records(chunk: Chunk) -> bytes:
-    """The uncompressed records of a chunk, CRC-checked (BagReadError if not usable)."""
-    try:
-        return chunk_data(chunk.compression, chunk.data, chunk.uncompressed_size,
-                          chunk.uncompressed_crc)
-    except DamagedChunkError as err:
-        raise BagReadError(str(err)) from err
-
-
-def _walk_chunk(data: bytes, block: int, channels: dict[int, _ChannelMeta],
-                schemas: dict[int, Schema], found: dict[int, list[tuple[int, int]]],
-                blocks_of: dict[int, list[int]]) -> None:
-    """Collect (log_time, offset) of each message in a chunk; learn its schemas and channels."""
-    pos, n = 0, len(data)
-    while pos + _RECORD_PREFIX.size <= n:
-        opcode, length = _RECORD_PREFIX.unpack_from(data, pos)
-        body = pos + _RECORD_PREFIX.size
-        if body + length > n:
-            msg = f'a record inside a chunk overruns it ({length} bytes at {pos})'
-            raise BagReadError(msg)
-        if opcode == Opcode.MESSAGE:
-            _, _, channel_id, _, log_time, _ = _MESSAGE_HEADER.unpack_from(data, pos)
-            found.setdefault(channel_id, []).append((log_time, pos))
-            blocks_of.setdefault(channel_id, []).append(block)
-        elif opcode == Opcode.SCHEMA:
-            schema = Schema.read(ReadDataStream(io.BytesIO(data[body:body + length])))
-            schemas[schema.id] = schema
-        elif opcode == Opcode.CHANNEL:
-            channel = Channel.read(ReadDataStream(io.BytesIO(data[body:body + length])))
-            channels[channel.id] = _channel_meta(channel, schemas)
-        pos = body + length
-
-
-def _index_by_scan(handle: IO[bytes], file_no: int, blocks: list[_Block],
-                   size: int) -> _FileIndex:
-    """Index a file front to back (truncated, or without message indexes)."""
-    handle.seek(0)
-    reader = StreamReader(handle, emit_chunks=True, record_size_limit=size)
-    schemas: dict[int, Schema] = {}
-    channels: dict[int, _ChannelMeta] = {}
-    found: dict[int, list[tuple[int, int]]] = {}
-    blocks_of: dict[int, list[int]] = {}
-    file_block: int | None = None
-    complete = footer_seen = False
-    stopped: str | None = None
-    chunks = 0
-    good_end = 0
-    records = reader.records
-    position = handle.tell()
-    damaged: list[DamagedChunk] = []
-    last_damaged = False
-    while True:
-        try:
-            record = next(records)
-        except StopIteration:
-            complete = footer_seen
-            break
-        except Exception as err:  # a cut or broken record ends the read (McapError, ...)
-            stopped = f'{type(err).__name__}: {err}' if str(err) else type(err).__name__
-            break
-        start, position = position, handle.tell()
-        if isinstance(record, MessageIndex):
-            if last_damaged:  # the index of a damaged chunk: count what it held
-                old = damaged[-1]
-                damaged[-1] = DamagedChunk(old.offset, old.start_ns, old.end_ns,
-                                           (old.message_count or 0) + len(record.records),
-                                           old.reason)
-            good_end = position
-            continue
-        last_damaged = False
-        if isinstance(record, Header):
-            pass
-        elif isinstance(record, Schema):
-            schemas[record.id] = record
-        elif isinstance(record, Channel):
-            channels[record.id] = _channel_meta(record, schemas)
-        elif isinstance(record, Chunk):
-            # Messages of a chunk are kept only if the whole chunk parses; a damaged chunk
-            # is skipped (its record framing is intact: the next record is where it says).
-            chunk_found: dict[int, list[tuple[int, int]]] = {}
-            chunk_blocks: dict[int, list[int]] = {}
-            block = len(blocks)
-            blocks.append(_Block(file_no, start, position - start))
-            try:
-                data = _chunk_records(record)
-                _walk_chunk(data, block, channels, schemas, chunk_found, chunk_blocks)
-            except Exception as err:  # BagReadError, or anything from a broken inner record
-                blocks.pop()
-                why = str(err) if isinstance(err, BagReadError) else (
-                    f'its records do not parse: {type(err).__name__}: {err}')
-                damaged.append(DamagedChunk(start, record.message_start_time,
-                                            record.message_end_time, None, why))
-                last_damaged = True
-                good_end = position
-                continue
-            for cid, entries in chunk_found.items():
-                found.setdefault(cid, []).extend(entries)
-                blocks_of.setdefault(cid, []).extend(chunk_blocks[cid])
-            chunks += 1
-        elif isinstance(record, Message):
-            if file_block is None:
-                file_block = len(blocks)
-                blocks.append(_Block(file_no, -1, 0))
-            found.setdefault(record.channel_id, []).append((record.log_time, start))
-            blocks_of.setdefault(record.channel_id, []).append(file_block)
-        elif isinstance(record, Footer):
-            footer_seen = True  # complete only if the closing magic follows (StopIteration)
-        good_end = position
-    parts: dict[int, _Parts] = {cid: _Parts.empty() for cid in channels}
-    warnings: list[str] = []
-    for cid, entries in found.items():
-        if cid not in channels:
-            warnings.append(f'{len(entries)} messages of unknown channel {cid} skipped')
-            continue
-        arr = np.asarray(entries, dtype=np.int64).reshape(-1, 2)
-        blocks_arr = np.asarray(blocks_of[cid], dtype=np.int32)
-        # Runs of equal blocks become pieces.
-        starts = np.flatnonzero(np.r_[True, blocks_arr[1:] != blocks_arr[:-1]])
-        counts = np.diff(np.r_[starts, blocks_arr.shape[0]])
-        parts[cid] = _Parts(arr[:, 0].copy(), arr[:, 1].copy(), blocks_arr[starts],
-                            counts.astype(np.int64))
-    if not complete:
-        why = f' ({stopped})' if stopped else ''
-        warnings.insert(0, f'truncated: its writer did not finish it; read {chunks} complete '
-                        f'chunks, up to byte {good_end} of {size}{why}')
-    return _FileIndex(channels, parts, complete, warnings, damaged=damaged)
 
 
 # --------------------------------------------------------------------------------------------
@@ -734,8 +392,8 @@ class EpisodeBag:
         self.storage = 'mcap'
         self._handles: list[IO[bytes]] = []
         self._sqlite: dict[int, sqlite3.Connection] = {}
-        self._blocks: list[_Block] = []
-        self._locations: dict[str, _Locations] = {}
+        self._blocks: list[Block] = []
+        self._locations: dict[str, Locations] = {}
         self._message_cache: OrderedDict[tuple[str, int], DecodedMessage] = OrderedDict()
         self._message_cache_size = max(0, int(message_cache))
         self._chunk_cache: OrderedDict[int, bytes] = OrderedDict()
@@ -770,12 +428,12 @@ class EpisodeBag:
         self.run_id = run_id
         self.episode = episode
         salvaged = False
-        merged: dict[str, tuple[_ChannelMeta, list[_Parts]]] = {}
+        merged: dict[str, tuple[ChannelMeta, list[Parts]]] = {}
         starts: list[int] = []
         ends: list[int] = []
         damaged: list[DamagedChunk] = []
         sqlite = bool(files) and files[0].suffix == SQLITE_SUFFIX
-        indexes: Iterable[_FileIndex]
+        indexes: Iterable[FileIndex]
         if sqlite:
             self.storage = 'sqlite3'
             indexes = self._index_sqlite(bag_dir, files, metadata)
@@ -843,7 +501,7 @@ class EpisodeBag:
         self.warnings = tuple(warnings)
 
     def _index_sqlite(self, bag_dir: Path, files: list[Path],
-                      metadata: dict[str, Any] | None) -> list[_FileIndex]:
+                      metadata: dict[str, Any] | None) -> list[FileIndex]:
         """Index a sqlite3 bag: rosbags opens it (metadata, connections, message
         definitions); the timeline is one query per file (log time and row id of every
         message, no data), a message one query by row id."""
@@ -868,7 +526,7 @@ class EpisodeBag:
                     for c in reader.connections}
         finally:
             reader.close()
-        out: list[_FileIndex] = []
+        out: list[FileIndex] = []
         for file_no, path in enumerate(files):
             try:
                 db = sqlite3.connect(f'{path.resolve().as_uri()}?mode=ro&immutable=1',
@@ -884,23 +542,23 @@ class EpisodeBag:
                 msg = f'{path} is not a readable sqlite3 bag: {type(err).__name__}: {err}'
                 raise BagOpenError(msg) from err
             block = len(self._blocks)
-            self._blocks.append(_Block(file_no, _SQLITE_BLOCK, 0))
-            channels: dict[int, _ChannelMeta] = {}
-            parts: dict[int, _Parts] = {}
+            self._blocks.append(Block(file_no, _SQLITE_BLOCK, 0))
+            channels: dict[int, ChannelMeta] = {}
+            parts: dict[int, Parts] = {}
             for tid, name, type_name, qos_yaml in topics:
                 encoding, data = defs.get(name, ('', b''))
-                channels[tid] = _ChannelMeta(str(name), str(type_name), qos_yaml or None,
+                channels[tid] = ChannelMeta(str(name), str(type_name), qos_yaml or None,
                                              encoding, data)
                 mine = rows[rows[:, 0] == tid]
                 n = int(mine.shape[0])
-                parts[tid] = _Parts(mine[:, 1].copy(), mine[:, 2].copy(),
+                parts[tid] = Parts(mine[:, 1].copy(), mine[:, 2].copy(),
                                     np.asarray([block] if n else [], dtype=np.int32),
                                     np.asarray([n] if n else [], dtype=np.int64))
-            out.append(_FileIndex(channels, parts, True, []))
+            out.append(FileIndex(channels, parts, True, []))
         return out
 
     def _index_file(self, file_no: int, mcap_path: Path, warnings: list[str],
-                    multi: bool) -> _FileIndex:
+                    multi: bool) -> FileIndex:
         label = f'{mcap_path.name}: ' if multi else ''
         try:
             handle = mcap_path.open('rb')
@@ -918,18 +576,18 @@ class EpisodeBag:
                    f'MCAP magic): corrupt or not a bag')
             raise BagOpenError(msg)
         n_blocks = len(self._blocks)
-        if _ends_with_magic(handle, size):
+        if ends_with_magic(handle, size):
             try:
-                return _index_from_summary(handle, file_no, self._blocks, size, self._verify)
-            except _NeedLinearScan as why:
+                return index_from_summary(handle, file_no, self._blocks, size, self._verify)
+            except NeedLinearScan as why:
                 del self._blocks[n_blocks:]
-                index = _index_by_scan(handle, file_no, self._blocks, size)
+                index = index_by_scan(handle, file_no, self._blocks, size)
                 note = (f'{label}read front to back because {why}'
                         if index.complete else f'{label}{why}; salvaged')
                 warnings.append(note)
                 warnings.extend(label + w for w in index.warnings)
                 return index
-        index = _index_by_scan(handle, file_no, self._blocks, size)
+        index = index_by_scan(handle, file_no, self._blocks, size)
         warnings.extend(label + w for w in index.warnings)
         return index
 
@@ -1087,9 +745,9 @@ class EpisodeBag:
             if len(record) != block.length or record[0] != Opcode.CHUNK:
                 msg = f'{where} is not a chunk record any more: the file changed?'
                 raise BagReadError(msg)
-            chunk = Chunk.read(ReadDataStream(io.BytesIO(record[_RECORD_PREFIX.size:])))
-            data = _chunk_records(chunk)
-        except BagReadError as err:
+            chunk = Chunk.read(ReadDataStream(io.BytesIO(record[RECORD_PREFIX.size:])))
+            data = chunk_records(chunk)
+        except (BagReadError, ChunkReadError) as err:
             raise BagReadError(f'{where}: {err}') from err
         except Exception as err:  # OSError, McapError, struct.error, MemoryError, ...
             msg = f'{where} cannot be read: {type(err).__name__}: {err}'
@@ -1122,15 +780,15 @@ class EpisodeBag:
         block = self._blocks[block_no]
         if block.offset >= 0:
             data = self._chunk_data(block_no)
-            if not 0 <= offset <= len(data) - _MESSAGE_HEADER.size:
+            if not 0 <= offset <= len(data) - MESSAGE_HEADER.size:
                 msg = f'{topic}[{index}]: message offset {offset} is outside its chunk'
                 raise BagReadError(msg)
-            opcode, length, _, _, log_time, _ = _MESSAGE_HEADER.unpack_from(data, offset)
-            end = offset + _RECORD_PREFIX.size + length
+            opcode, length, _, _, log_time, _ = MESSAGE_HEADER.unpack_from(data, offset)
+            end = offset + RECORD_PREFIX.size + length
             if opcode != Opcode.MESSAGE or end > len(data):
                 msg = f'{topic}[{index}]: no message record at offset {offset} of its chunk'
                 raise BagReadError(msg)
-            return log_time, bytes(data[offset + _MESSAGE_HEADER.size:end])
+            return log_time, bytes(data[offset + MESSAGE_HEADER.size:end])
         if block.offset == _SQLITE_BLOCK:
             try:
                 row = self._sqlite[block.file].execute(
@@ -1145,11 +803,11 @@ class EpisodeBag:
         handle = self._handles[block.file]
         try:
             handle.seek(offset)
-            head = handle.read(_MESSAGE_HEADER.size)
-            opcode, length, _, _, log_time, _ = _MESSAGE_HEADER.unpack(head)
+            head = handle.read(MESSAGE_HEADER.size)
+            opcode, length, _, _, log_time, _ = MESSAGE_HEADER.unpack(head)
             if opcode != Opcode.MESSAGE:
                 raise ValueError(f'opcode {opcode:#04x} instead of a message')
-            want = length - (_MESSAGE_HEADER.size - _RECORD_PREFIX.size)
+            want = length - (MESSAGE_HEADER.size - RECORD_PREFIX.size)
             if not 0 <= want <= os.fstat(handle.fileno()).st_size:
                 raise ValueError(f'message length {length} does not fit the file')
             payload = handle.read(want)
@@ -1293,9 +951,9 @@ def _add_reward_columns(columns: dict[str, np.ndarray]) -> None:
     columns['return'] = returns
 
 
-def _merge_parts(parts_list: list[_Parts]) -> tuple[np.ndarray, _Locations]:
+def _merge_parts(parts_list: list[Parts]) -> tuple[np.ndarray, Locations]:
     """One track from its channels' parts (several files, or several channels of a topic)."""
-    parts_list = [p for p in parts_list if p.stamps.shape[0]] or [_Parts.empty()]
+    parts_list = [p for p in parts_list if p.stamps.shape[0]] or [Parts.empty()]
     if len(parts_list) == 1:
         only = parts_list[0]
         stamps, offsets = only.stamps, only.offsets
@@ -1310,10 +968,10 @@ def _merge_parts(parts_list: list[_Parts]) -> tuple[np.ndarray, _Locations]:
         # the pieces no longer describe the order, so each message gets its block.
         order = np.argsort(stamps, kind='stable')
         blocks = np.repeat(piece_blocks, piece_counts)[order]
-        return stamps[order], _Locations(offsets[order], blocks, piece_blocks,
+        return stamps[order], Locations(offsets[order], blocks, piece_blocks,
                                          np.zeros(0, np.int64))
     starts = np.concatenate([[0], np.cumsum(piece_counts)[:-1]]).astype(np.int64)
-    return stamps, _Locations(offsets, None, piece_blocks, starts)
+    return stamps, Locations(offsets, None, piece_blocks, starts)
 
 
 # --------------------------------------------------------------------------------------------

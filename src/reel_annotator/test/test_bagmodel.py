@@ -430,9 +430,9 @@ def test_linear_scan_gives_the_same_timeline_as_the_indexes(run: RecordedRun,
         decoded = [indexed.message(ODOM, i).raw for i in range(indexed.tracks[ODOM].count)]
 
     def no_summary(*args: Any) -> Any:
-        raise bagmodel._NeedLinearScan('the test removed it')
+        raise bagmodel.NeedLinearScan('the test removed it')
 
-    monkeypatch.setattr(bagmodel, '_index_from_summary', no_summary)
+    monkeypatch.setattr(bagmodel, 'index_from_summary', no_summary)
     with EpisodeBag(ep.path) as scanned:
         assert not scanned.salvaged
         assert any('read front to back because the test removed it' in w
