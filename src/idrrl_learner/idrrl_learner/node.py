@@ -88,7 +88,7 @@ import typing
 from collections import Counter
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 from rcl_interfaces.msg import (
@@ -104,8 +104,6 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.task import Future
 
-from arm_sim import task_code
-from arm_sim.physics import FALL_REWARD, JOINT_NAMES, STEP_REWARD, ArmParams
 from idrrl_common.atomic import remove_stale_temps
 from idrrl_common.cli import ArgumentParser, positive_seconds
 from idrrl_common.params import (
@@ -119,7 +117,21 @@ from idrrl_common.runtime import publish_reliably, run_node, spin_node, wait_for
 from idrrl_interfaces import arm as interfaces
 from idrrl_interfaces.annotations import ANNOTATION_TOPIC, annotation_qos_profile
 from idrrl_interfaces.run_ids import new_run_id
-from idrrl_learner.arm_tasks import TASKS, ArmTask, JointStateError, StateLayout, arm_task
+from idrrl_learner.arm_messages import (
+    CODE_JOINT_RAD,
+    EPISODE_FIELDS,
+    EPISODE_TOPIC,
+    MAX_CODE_JOINT_RAD,
+    Rejected,
+    RewardPart,
+    StepAssembler,
+    parse_ball,
+    parse_joint_state,
+    parse_reward,
+    stamp_ns,
+    state_ranges,
+)
+from idrrl_learner.arm_tasks import TASKS, ArmTask, arm_task
 from idrrl_learner.config import flat_fields, from_flat_dict
 from idrrl_learner.demonstrations import Demonstrations
 from idrrl_learner.errors import ConfigError, IdrrlError
@@ -138,7 +150,6 @@ from idrrl_learner.online import (
     config_from_parameters,
 )
 from idrrl_learner.run_directory import RunDirectory
-from idrrl_learner.validation import first_outside
 
 NODE_NAME = 'learner'
 
@@ -151,10 +162,6 @@ ARM_TILE_DEFAULTS: dict[str, Any] = {
     'tiles.memory_size': 2**18,
 }
 
-# The code task's joints have no limits: from rest at 0 with 0.5 rad/s^2 a joint gets at most
-# a T^2 / 2 = 2,500 rad away in the code's 100 s episode (see state_ranges).
-CODE_JOINT_RAD = 0.5 * 0.5 * (task_code.DEFAULT_MAX_EPISODE_STEPS * 0.01) ** 2
-MAX_CODE_JOINT_RAD = 1e6
 
 # Parameters of the node itself (not of what is learned): name -> (type, default, help).
 NODE_PARAMETERS: dict[str, tuple[type, Any, str]] = {
@@ -277,243 +284,6 @@ def _descriptor(name: str, ptype: type, help_text: str) -> ParameterDescriptor:
 
 def _ros_type_name(ptype: type) -> str:
     return {bool: 'bool', int: 'integer', float: 'double', str: 'string'}[ptype]
-
-
-# --- message parsing (pure: attribute access only) -------------------------------------------
-
-# The live learning curve (module docstring, "Live learning curve").
-EPISODE_TOPIC = '/learner/episode'
-EPISODE_FIELDS = ('episode', 'return', 'steps', 'dim', 'epsilon', 'shaped_return',
-                  'feedback_samples')
-
-
-class Rejected(Exception):
-    """A message failed validation; ``reason`` is the counter it is dropped under."""
-
-    def __init__(self, reason: str, detail: str) -> None:
-        super().__init__(f'{reason}: {detail}')
-        self.reason = reason
-        self.detail = detail
-
-
-class RewardPart(NamedTuple):
-    reward: float
-    status: int
-    episode: int
-
-
-_STATUSES = (interfaces.STATUS_RUNNING, interfaces.STATUS_TERMINATED,
-             interfaces.STATUS_TRUNCATED, interfaces.STATUS_START)
-
-
-def stamp_ns(header: Any) -> int:
-    """``header.stamp`` as int nanoseconds; a nanosec field outside [0, 1e9) is rejected."""
-    sec, nsec = int(header.stamp.sec), int(header.stamp.nanosec)
-    if not 0 <= nsec < 1_000_000_000:
-        raise Rejected('bad_stamp', f'stamp nanosec {nsec} is outside [0, 1e9)')
-    return sec * 1_000_000_000 + nsec
-
-
-def _finite(values: Sequence[float], reason: str, what: str) -> np.ndarray:
-    # A Python loop over the few values: a third of np.isfinite's cost on arrays this small.
-    if not all(map(math.isfinite, values)):
-        raise Rejected(reason, f'{what} holds a non-finite value: {list(values)}')
-    return np.array(values, dtype=np.float64)
-
-
-# --- plausible ranges of the state fields (README, "Plausible ranges") ----------------------
-# A value outside is not a state of the arm (a corrupt or hostile message): it is dropped and
-# counted as 'out_of_range', as a NaN is as 'non_finite'. The ranges come from the physics:
-# the simulator clips joints at their limits and speeds at their velocity limits (a real arm's
-# encoders may read a little beyond: JOINT_MARGIN of the range); a ball still on the plate is
-# within the plate's half-sizes and moves at most sqrt(2 g side) along each axis
-# (ArmParams.ball_speed_bound_m_s), and the last state of a fall is off the plate by one step's
-# travel (< 4 cm): BALL_POSITION_FACTOR and BALL_SPEED_FACTOR leave room for both. The code
-# task's joints have no limits: from rest at 0 with accel_rad_s2 = 0.5 a joint gets at most
-# a T^2 / 2 = 2,500 rad away in the code's 100 s episode (parameter bounds.code_joint_rad).
-JOINT_MARGIN = 0.05
-BALL_POSITION_FACTOR = 2.0
-BALL_SPEED_FACTOR = 2.0
-# Rewards: +1 per step on the plate, -1000 for the fall, 0 at a start (both tasks).
-REWARD_RANGE = (min(FALL_REWARD, 0.0), max(STEP_REWARD, 0.0))
-# Episode numbers are float64 on /reward: integers are exact up to 2^53.
-MAX_EPISODE_NUMBER = 2**53
-
-
-class StateRanges(NamedTuple):
-    """The plausible range of each state field of a layout: joint fields, then ball fields."""
-
-    joint_names: tuple[str, ...]
-    joint_low: tuple[float, ...]
-    joint_high: tuple[float, ...]
-    ball_names: tuple[str, ...]
-    ball_low: tuple[float, ...]
-    ball_high: tuple[float, ...]
-
-    @property
-    def low(self) -> np.ndarray:
-        return np.array(self.joint_low + self.ball_low)
-
-    @property
-    def high(self) -> np.ndarray:
-        return np.array(self.joint_high + self.ball_high)
-
-    @property
-    def names(self) -> tuple[str, ...]:
-        return self.joint_names + self.ball_names
-
-
-def state_ranges(task: str, layout: StateLayout, *,
-                 code_joint_rad: float = CODE_JOINT_RAD) -> StateRanges:
-    """The plausible range of each field of ``layout`` for arm task ``task`` ('text' or
-    'code'); see the comment above and the README's table."""
-    if task == 'text':
-        arm = ArmParams()
-        plate = (arm.plate_size_x_m, arm.plate_size_y_m)
-        speed = arm.ball_speed_bound_m_s
-    else:
-        code = task_code.CodeArmParams()
-        plate = (code.plate_size_m, code.plate_size_m)
-        speed = (code.ball_speed_bound_m_s, code.ball_speed_bound_m_s)
-    half = (0.5 * plate[0], 0.5 * plate[1])
-    ball = {'ball_x_m': BALL_POSITION_FACTOR * half[0], 'ball_y_m': BALL_POSITION_FACTOR * half[1],
-            'ball_vx_m_s': BALL_SPEED_FACTOR * speed[0],
-            'ball_vy_m_s': BALL_SPEED_FACTOR * speed[1]}
-    low: list[float] = []
-    high: list[float] = []
-    for name in layout.fields[:layout.n_joint_fields]:
-        velocity = name.endswith('_vel_rad_s')
-        joint = name[:-len('_vel_rad_s')] if velocity else name[:-len('_rad')]
-        if task != 'text':
-            lo, hi = -code_joint_rad, code_joint_rad
-        elif velocity:
-            v = ArmParams().velocity_limit_rad_s[JOINT_NAMES.index(joint)] * (1.0 + JOINT_MARGIN)
-            lo, hi = -v, v
-        else:
-            i = JOINT_NAMES.index(joint)
-            lo, hi = ArmParams().position_lower_rad[i], ArmParams().position_upper_rad[i]
-            pad = JOINT_MARGIN * (hi - lo)
-            lo, hi = lo - pad, hi + pad
-        low.append(lo)
-        high.append(hi)
-    ball_names = layout.fields[layout.n_joint_fields:]
-    return StateRanges(tuple(layout.fields[:layout.n_joint_fields]), tuple(low), tuple(high),
-                       tuple(ball_names), tuple(-ball[n] for n in ball_names),
-                       tuple(ball[n] for n in ball_names))
-
-
-def _in_range(values: Sequence[float], names: Sequence[str], low: Sequence[float],
-              high: Sequence[float], what: str) -> np.ndarray:
-    bad = first_outside(values, low, high)
-    if bad is not None:
-        value = values[bad]
-        if not math.isfinite(value):
-            raise Rejected('non_finite', f'{what} holds a non-finite value: {list(values)}')
-        raise Rejected('out_of_range', f'{what}: {names[bad]} = {value!r} is outside its '
-                       f'plausible range [{low[bad]:g}, {high[bad]:g}]')
-    return np.array(values, dtype=np.float64)
-
-
-TEXT_LAYOUT = arm_task('text').layout
-TEXT_RANGES = state_ranges('text', TEXT_LAYOUT)
-
-
-def parse_joint_state(msg: Any, layout: StateLayout = TEXT_LAYOUT,
-                      ranges: StateRanges | None = None) -> np.ndarray:
-    """The joint fields of ``layout`` (joints found by name; default the text's: angles then
-    velocities of joint_2_l .. joint_5_b, shape (8,)), each within ``ranges``
-    (:func:`state_ranges`; the node passes its task's; None checks finiteness only)."""
-    try:
-        values = layout.read_joint_state(msg.name, list(msg.position), list(msg.velocity))
-    except JointStateError as err:
-        raise Rejected(err.reason, err.detail) from None
-    what = f'joint state of {list(layout.joints)}'
-    if ranges is None:
-        return _finite(values, 'non_finite', what)
-    return _in_range(values, ranges.joint_names, ranges.joint_low, ranges.joint_high, what)
-
-
-def parse_ball(msg: Any, layout: StateLayout = TEXT_LAYOUT,
-               ranges: StateRanges | None = None) -> np.ndarray:
-    """The ball fields of ``layout`` (default all four: x, y in m, plate frame, and vx, vy in
-    m/s, shape (4,)), each within ``ranges`` (as for :func:`parse_joint_state`)."""
-    p, v = msg.pose.pose.position, msg.twist.twist.linear
-    values = layout.ball_values(p.x, p.y, v.x, v.y)
-    if ranges is None:
-        return _finite(values, 'non_finite', 'ball odometry')
-    return _in_range(values, ranges.ball_names, ranges.ball_low, ranges.ball_high,
-                     'ball odometry')
-
-
-def parse_reward(msg: Any) -> RewardPart:
-    """``/reward``: x reward, y status, z episode number."""
-    r, status, episode = msg.vector.x, msg.vector.y, msg.vector.z
-    if not math.isfinite(r):
-        raise Rejected('non_finite', f'reward {r}')
-    if not REWARD_RANGE[0] <= r <= REWARD_RANGE[1]:
-        raise Rejected('out_of_range', f'reward = {r!r} is outside its plausible range '
-                       f'[{REWARD_RANGE[0]:g}, {REWARD_RANGE[1]:g}]')
-    if not math.isfinite(status) or status not in _STATUSES:
-        raise Rejected('unknown_status', f'status {status}: expected one of {_STATUSES}')
-    if (not math.isfinite(episode) or episode != int(episode) or episode < 0
-            or episode > MAX_EPISODE_NUMBER):
-        raise Rejected('bad_episode', f'episode number {episode}: expected an integer in '
-                       f'[0, 2^53]')
-    return RewardPart(float(r), int(status), int(episode))
-
-
-class StepAssembler:
-    """Collects the parts of one step by stamp; see the module docstring.
-
-    Args:
-        parts: Names of the parts a step needs.
-        is_restart: ``is_restart(parts) -> bool`` for a complete set older than the last used
-            stamp: True accepts it as the start of a new timeline.
-        on_drop: ``on_drop(reason, count, detail)`` for every dropped message.
-        max_pending: Stamps kept waiting at most; the one waiting longest is dropped beyond.
-    """
-
-    def __init__(self, parts: Sequence[str], is_restart: Callable[[dict[str, Any]], bool],
-                 on_drop: Callable[[str, int, str], None], max_pending: int = 8) -> None:
-        self.parts = tuple(parts)
-        self._is_restart = is_restart
-        self._on_drop = on_drop
-        self.max_pending = max_pending
-        self.pending: dict[int, dict[str, Any]] = {}
-        self.last_used: int | None = None
-
-    def _evict(self, stamp: int) -> None:
-        entry = self.pending.pop(stamp)
-        old = self.last_used is not None and stamp < self.last_used
-        self._on_drop('stale' if old else 'incomplete', len(entry),
-                      f'stamp {stamp} ns had only {sorted(entry)}')
-
-    def add(self, part: str, stamp: int, payload: Any) -> tuple[int, dict[str, Any]] | None:
-        """Offer one part; returns ``(stamp, parts)`` when it completes a usable step."""
-        if stamp == self.last_used:
-            self._on_drop('duplicate_stamp', 1, f'{part} of the already used stamp {stamp} ns')
-            return None
-        entry = self.pending.setdefault(stamp, {})
-        if part in entry:
-            self._on_drop('duplicate_part', 1, f'a second {part} for stamp {stamp} ns')
-            return None
-        entry[part] = payload
-        if len(entry) < len(self.parts):
-            while len(self.pending) > self.max_pending:
-                # The stamp that has waited longest (insertion order): after a restart of the
-                # simulator's clock that is the old timeline's, whatever the stamp values.
-                self._evict(next(iter(self.pending)))
-            return None
-        del self.pending[stamp]
-        older = self.last_used is not None and stamp < self.last_used
-        if older and not self._is_restart(entry):
-            self._on_drop('stale', len(entry),
-                          f'stamp {stamp} ns is older than the last used {self.last_used} ns')
-            return None
-        for other in [s for s in self.pending if older or s < stamp]:
-            self._evict(other)
-        self.last_used = stamp
-        return stamp, entry
 
 
 # --- the node -------------------------------------------------------------------------------

@@ -28,6 +28,7 @@ from std_msgs.msg import Float64MultiArray
 from arm_sim.env import ArmBalanceEnv
 from arm_sim.physics import JOINT_NAMES, full_joint_positions, full_joint_velocities
 from idrrl_interfaces import arm as interfaces
+from idrrl_learner import arm_messages
 from idrrl_learner import node as learner_node
 from idrrl_learner.checkpoint import load_agent
 from idrrl_learner.demonstrations import Demonstrations
@@ -416,22 +417,22 @@ def test_parsers_follow_the_declared_state_fields() -> None:
     layout = arm_task('code').layout
     js = JointState(name=list(reversed(JOINT_NAMES)),
                     position=[6.0, 5.0, 4.0, 3.0, 2.0, 1.0], velocity=[9.0] * 6)
-    np.testing.assert_array_equal(learner_node.parse_joint_state(js, layout),
+    np.testing.assert_array_equal(arm_messages.parse_joint_state(js, layout),
                                   [2.0, 3.0, 4.0, 5.0, 6.0])  # joint_2_l .. joint_6_t by name
     od = Odometry()
     od.pose.pose.position.x, od.twist.twist.linear.y = 0.1, -0.2
-    np.testing.assert_array_equal(learner_node.parse_ball(od, layout), [0.1, 0.0, 0.0, -0.2])
-    np.testing.assert_array_equal(learner_node.parse_joint_state(js),
+    np.testing.assert_array_equal(arm_messages.parse_ball(od, layout), [0.1, 0.0, 0.0, -0.2])
+    np.testing.assert_array_equal(arm_messages.parse_joint_state(js),
                                   [2.0, 3.0, 4.0, 5.0] + [9.0] * 4)  # the text's default
     without_t = JointState(name=list(JOINT_NAMES[:5]), position=[0.0] * 5, velocity=[0.0] * 5)
-    learner_node.parse_joint_state(without_t)  # the text's task needs no joint_6_t
-    with pytest.raises(learner_node.Rejected, match=r"missing_joint: joints \['joint_6_t'\]"):
-        learner_node.parse_joint_state(without_t, layout)
+    arm_messages.parse_joint_state(without_t)  # the text's task needs no joint_6_t
+    with pytest.raises(arm_messages.Rejected, match=r"missing_joint: joints \['joint_6_t'\]"):
+        arm_messages.parse_joint_state(without_t, layout)
 
 
 def test_step_assembler_restart_and_buffer_limit() -> None:
     drops: list[tuple[str, int]] = []
-    asm = learner_node.StepAssembler(('a', 'b'), is_restart=lambda parts: parts['b'] == 'start',
+    asm = arm_messages.StepAssembler(('a', 'b'), is_restart=lambda parts: parts['b'] == 'start',
                                      on_drop=lambda r, n, d: drops.append((r, n)), max_pending=2)
     assert asm.add('a', 10, 1) is None
     assert asm.add('b', 10, 'run') == (10, {'a': 1, 'b': 'run'})
@@ -514,7 +515,7 @@ def test_each_episode_is_published_for_live_plots(context: Context, tmp_path: Pa
         labels.append(msg.layout.dim[0].label)
 
     listener = rclpy.create_node('episode_listener', context=context)
-    listener.create_subscription(Float64MultiArray, learner_node.EPISODE_TOPIC, take, 100)
+    listener.create_subscription(Float64MultiArray, arm_messages.EPISODE_TOPIC, take, 100)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(listener)
     try:
@@ -526,9 +527,9 @@ def test_each_episode_is_published_for_live_plots(context: Context, tmp_path: Pa
     rows = read_episodes(RunDirectory.of(tmp_path, 'r9').episodes_csv)
     assert len(got) == len(rows) == 3
     for data, row in zip(got, rows, strict=True):
-        fields = dict(zip(learner_node.EPISODE_FIELDS, data, strict=True))
+        fields = dict(zip(arm_messages.EPISODE_FIELDS, data, strict=True))
         assert fields['episode'] == int(row['episode'])
         assert fields['return'] == pytest.approx(float(row['return']))
         assert fields['steps'] == int(row['steps']) and fields['dim'] == int(row['dim'])
         assert 0.0 <= fields['epsilon'] <= 1.0
-    assert labels[0] == ','.join(learner_node.EPISODE_FIELDS)
+    assert labels[0] == ','.join(arm_messages.EPISODE_FIELDS)

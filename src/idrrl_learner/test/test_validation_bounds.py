@@ -12,7 +12,7 @@ import pytest
 
 from arm_sim.physics import JOINT_NAMES
 from arm_sim.sim_core import STATUS_START, SimConfig, SimCore, Snapshot
-from idrrl_learner import node as learner_node
+from idrrl_learner import arm_messages
 from idrrl_learner.arm_tasks import arm_task
 from idrrl_learner.checkpoint import load_agent, save_agent
 from idrrl_learner.config import IDRRLConfig, QLearningConfig, TileCodingConfig
@@ -25,8 +25,8 @@ from idrrl_learner.run_directory import RunDirectory
 from idrrl_learner.validation import MAX_ABS_STATE
 
 KINDS = ('identity', 'pca', 'random')
-TEXT = learner_node.TEXT_LAYOUT
-RANGES = learner_node.state_ranges('text', TEXT)
+TEXT = arm_messages.TEXT_LAYOUT
+RANGES = arm_messages.state_ranges('text', TEXT)
 
 
 def joint_msg(position: list[float], velocity: list[float] | None = None) -> Any:
@@ -44,8 +44,8 @@ def reward_msg(r: float, status: float = 0.0, episode: float = 1.0) -> Any:
     return SimpleNamespace(vector=SimpleNamespace(x=r, y=status, z=episode))
 
 
-def rejected(call: Any) -> learner_node.Rejected:
-    with pytest.raises(learner_node.Rejected) as info:
+def rejected(call: Any) -> arm_messages.Rejected:
+    with pytest.raises(arm_messages.Rejected) as info:
         call()
     return info.value
 
@@ -56,7 +56,7 @@ def rejected(call: Any) -> learner_node.Rejected:
 def test_a_joint_angle_outside_its_range_is_dropped_as_out_of_range(value: float) -> None:
     pos = [0.0] * 6
     pos[2] = value  # joint_3_u: limits -1.0122 .. 3.2218 rad (+5%: 3.4335)
-    rej = rejected(lambda: learner_node.parse_joint_state(joint_msg(pos), TEXT,
+    rej = rejected(lambda: arm_messages.parse_joint_state(joint_msg(pos), TEXT,
                                                                   RANGES))
     assert rej.reason == 'out_of_range'
     assert 'joint_3_u_rad' in rej.detail and f'{value!r}' in rej.detail
@@ -66,15 +66,15 @@ def test_a_joint_angle_outside_its_range_is_dropped_as_out_of_range(value: float
 def test_a_joint_speed_outside_its_range_is_dropped() -> None:
     vel = [0.0] * 6
     vel[4] = -4.0  # joint_5_b: 3.48 rad/s (+5%: 3.654)
-    rej = rejected(lambda: learner_node.parse_joint_state(joint_msg([0.0] * 6, vel), TEXT,
+    rej = rejected(lambda: arm_messages.parse_joint_state(joint_msg([0.0] * 6, vel), TEXT,
                                                                   RANGES))
     assert rej.reason == 'out_of_range' and 'joint_5_b_vel_rad_s' in rej.detail
 
 
 def test_nan_is_still_counted_as_non_finite() -> None:
     pos = [0.0, float('nan'), 0.0, 0.0, 0.0, 0.0]
-    joints = rejected(lambda: learner_node.parse_joint_state(joint_msg(pos), TEXT, RANGES))
-    ball = rejected(lambda: learner_node.parse_ball(ball_msg(vy=float('inf')), TEXT, RANGES))
+    joints = rejected(lambda: arm_messages.parse_joint_state(joint_msg(pos), TEXT, RANGES))
+    ball = rejected(lambda: arm_messages.parse_ball(ball_msg(vy=float('inf')), TEXT, RANGES))
     assert joints.reason == ball.reason == 'non_finite'
 
 
@@ -83,33 +83,33 @@ def test_nan_is_still_counted_as_non_finite() -> None:
                                            ('ball_vy_m_s', {'vy': -1e300})])
 def test_ball_odometry_outside_the_plate_range_is_dropped(field: str, kw: dict[str, float]
                                                           ) -> None:
-    rej = rejected(lambda: learner_node.parse_ball(ball_msg(**kw), TEXT, RANGES))
+    rej = rejected(lambda: arm_messages.parse_ball(ball_msg(**kw), TEXT, RANGES))
     assert rej.reason == 'out_of_range' and field in rej.detail
 
 
 def test_the_code_task_bounds_its_unlimited_joints_by_the_parameter() -> None:
     task = arm_task('code')
-    ranges = learner_node.state_ranges('code', task.layout, code_joint_rad=10.0)
+    ranges = arm_messages.state_ranges('code', task.layout, code_joint_rad=10.0)
     msg = joint_msg([0.0, 9.0, -9.0, 0.0, 0.0, 0.0])
-    np.testing.assert_array_equal(learner_node.parse_joint_state(msg, task.layout, ranges),
+    np.testing.assert_array_equal(arm_messages.parse_joint_state(msg, task.layout, ranges),
                                   [9.0, -9.0, 0.0, 0.0, 0.0])
     far = joint_msg([0.0, 0.0, 0.0, 0.0, 0.0, 11.0])
-    rej = rejected(lambda: learner_node.parse_joint_state(far, task.layout, ranges))
+    rej = rejected(lambda: arm_messages.parse_joint_state(far, task.layout, ranges))
     assert rej.reason == 'out_of_range' and 'joint_6_t_rad' in rej.detail
     # The default: 2,500 rad, the farthest a joint gets from rest in the code's 100 s episode.
-    default = learner_node.state_ranges('code', task.layout)
+    default = arm_messages.state_ranges('code', task.layout)
     assert default.joint_high == (2500.0,) * 5
     # The code's plate is 0.25 m square.
     assert default.ball_high[:2] == (0.25, 0.25)
 
 
 def test_rewards_and_episode_numbers_outside_their_ranges_are_dropped() -> None:
-    assert rejected(lambda: learner_node.parse_reward(reward_msg(1e308))).reason == \
+    assert rejected(lambda: arm_messages.parse_reward(reward_msg(1e308))).reason == \
         'out_of_range'
-    assert rejected(lambda: learner_node.parse_reward(reward_msg(-1001.0))).reason == \
+    assert rejected(lambda: arm_messages.parse_reward(reward_msg(-1001.0))).reason == \
         'out_of_range'
-    assert learner_node.parse_reward(reward_msg(-1000.0, 1.0)).reward == -1000.0
-    assert rejected(lambda: learner_node.parse_reward(reward_msg(1.0, 0.0, 1e300))).reason == \
+    assert arm_messages.parse_reward(reward_msg(-1000.0, 1.0)).reward == -1000.0
+    assert rejected(lambda: arm_messages.parse_reward(reward_msg(1.0, 0.0, 1e300))).reason == \
         'bad_episode'
 
 
@@ -117,7 +117,7 @@ def test_rewards_and_episode_numbers_outside_their_ranges_are_dropped() -> None:
 def test_every_state_the_simulator_publishes_is_within_the_ranges(task: str) -> None:
     """No false drops: random actions for many episodes, terminal (fallen) states included."""
     arm = arm_task(task)
-    ranges = learner_node.state_ranges(task, arm.layout)
+    ranges = arm_messages.state_ranges(task, arm.layout)
     core = SimCore(SimConfig(task=task, seed=4, max_episode_steps=3000))
     rng = np.random.default_rng(1)
     snaps: list[Snapshot] = [o for o in core.begin() if isinstance(o, Snapshot)]
@@ -130,10 +130,10 @@ def test_every_state_the_simulator_publishes_is_within_the_ranges(task: str) -> 
     terminal = 0
     for snap in snaps:
         msg = joint_msg(list(snap.joint_positions_rad), list(snap.joint_velocities_rad_s))
-        learner_node.parse_joint_state(msg, arm.layout, ranges)
-        learner_node.parse_ball(ball_msg(*snap.ball_position_m, *snap.ball_velocity_m_s),
+        arm_messages.parse_joint_state(msg, arm.layout, ranges)
+        arm_messages.parse_ball(ball_msg(*snap.ball_position_m, *snap.ball_velocity_m_s),
                                 arm.layout, ranges)
-        learner_node.parse_reward(reward_msg(snap.reward, snap.status, snap.episode))
+        arm_messages.parse_reward(reward_msg(snap.reward, snap.status, snap.episode))
         terminal += snap.status == 1
     assert terminal >= 20  # the fallen states, off the plate, were among them
     assert any(s.status == STATUS_START for s in snaps)
