@@ -20,7 +20,7 @@ STAMP := $(VENV)/.stamp-$(REQ_SHA)
 COLCON_BUILD_ARGS := --symlink-install --base-paths ../src --event-handlers console_cohesion-
 PYTEST_ARGS ?=
 
-.PHONY: help setup build run train evaluate reel experiment test bench lint clean
+.PHONY: help setup build run train evaluate reel experiment test test-fast bench lint clean
 
 help:
 	@echo 'make setup  create .venv ($(PYTHON)) and install requirements.txt (once per content)'
@@ -33,6 +33,7 @@ help:
 	@echo 'Every command by name in your shell: source scripts/activate'
 	@echo 'make experiment  setup + build, then idrrl-experiment main --quick (in-process MC3D)'
 	@echo 'make test   setup + build, then pytest over src/*/test and tests/'
+	@echo 'make test-fast  the unit lane only (LANE=ros|gui|e2e|study for another lane)'
 	@echo 'make bench  setup + build, then every bench/*.py'
 	@echo 'make lint   ruff check and mypy (scripts/typecheck.sh)'
 	@echo 'make clean  remove ros2_ws/build, ros2_ws/install and ros2_ws/log'
@@ -83,6 +84,13 @@ experiment: build
 test: export QT_QPA_PLATFORM ?= offscreen
 test: build
 	$(WS_ENV) pytest $(wildcard src/*/test) tests $(PYTEST_ARGS)
+
+# The unit lane (conftest.py, lane_of): every package's pure core, no rclpy, Qt or process
+# graph. LANE=ros|gui|e2e|study runs another lane, e.g. `make test-fast LANE=ros`.
+LANE ?= unit
+test-fast: export QT_QPA_PLATFORM ?= offscreen
+test-fast: build
+	$(WS_ENV) pytest -q -m $(LANE) $(wildcard src/*/test) tests $(PYTEST_ARGS)
 
 bench: build
 	@shopt -s nullglob; scripts=(bench/*.py); \

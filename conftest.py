@@ -58,3 +58,52 @@ def context():  # type: ignore[no-untyped-def]
 
     with rclpy_context() as ctx:
         yield ctx
+
+
+# --- test lanes -------------------------------------------------------------------------------
+# Every test gets one lane marker, from what it needs (so that a new test needs no marker to
+# land in the right lane): 'ros' (an rclpy context or a module that imports rclpy), 'gui' (Qt),
+# 'e2e' (whole graphs of processes, network namespaces, the commands as typed), 'study' (marked
+# slow: statistical runs, long simulations), else 'unit'. `make test-fast` runs the unit lane:
+# every package's pure core. `make test` runs them all.
+
+LANES = ('unit', 'ros', 'gui', 'e2e', 'study')
+_E2E_FILES = frozenset({
+    'test_graph_e2e.py', 'test_feedback_e2e.py', 'test_loopback_netns.py',
+    'test_bag_time_under_load.py', 'test_commands_as_typed.py', 'test_launch_file.py',
+    'test_install_layout.py', 'test_dds_default.py', 'test_readiness_nodes.py',
+    'test_typecheck.py', 'test_lint.py', 'test_lanes.py', 'test_import_contract.py',
+})
+_GUI_MODULES = ('PySide6', 'pyqtgraph', 'pytestqt')
+
+
+def _module_imports(module: object, names: tuple[str, ...]) -> bool:
+    source_file = getattr(module, '__file__', None)
+    if not source_file:
+        return False
+    try:
+        with open(source_file, encoding='utf-8') as fh:
+            text = fh.read()
+    except OSError:
+        return False
+    return any(re.search(rf'^\s*(from|import) {re.escape(n)}\b', text, re.M) for n in names)
+
+
+def lane_of(item: pytest.Item) -> str:
+    """The lane of one collected test (see above)."""
+    if item.get_closest_marker('slow') is not None:
+        return 'study'
+    if os.path.basename(str(item.fspath)) in _E2E_FILES:
+        return 'e2e'
+    fixtures = set(getattr(item, 'fixturenames', ()))
+    module = getattr(item, 'module', None)
+    if 'qtbot' in fixtures or _module_imports(module, _GUI_MODULES):
+        return 'gui'
+    if 'context' in fixtures or _module_imports(module, ('rclpy',)):
+        return 'ros'
+    return 'unit'
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    for item in items:
+        item.add_marker(getattr(pytest.mark, lane_of(item)))

@@ -215,7 +215,9 @@ def test_duration_must_be_finite_and_positive(text: str) -> None:
 
 def test_ros_arguments_are_not_seen_by_argparse() -> None:
     argv = ['arm_sim', '--duration-s', '2', '--ros-args', '-r', '__node:=other']
-    args = arm_sim_node.build_parser().parse_args(arm_sim_node.remove_ros_args(argv)[1:])
+    from rclpy.utilities import remove_ros_args
+
+    args = arm_sim_node.build_parser().parse_args(remove_ros_args(argv)[1:])
     assert args.duration_s == 2.0
 
 
