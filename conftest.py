@@ -64,8 +64,8 @@ def context():  # type: ignore[no-untyped-def]
 # Every test gets one lane marker, from what it needs (so that a new test needs no marker to
 # land in the right lane): 'ros' (an rclpy context or a module that imports rclpy), 'gui' (Qt),
 # 'e2e' (whole graphs of processes, network namespaces, the commands as typed), 'study' (marked
-# slow: statistical runs, long simulations), else 'unit'. `make test-fast` runs the unit lane:
-# every package's pure core. `make test` runs them all.
+# slow, or an experiment's quick run: statistical runs, long simulations), else 'unit'.
+# `make test-fast` runs the unit lane: every package's pure core. `make test` runs them all.
 
 LANES = ('unit', 'ros', 'gui', 'e2e', 'study')
 _E2E_FILES = frozenset({
@@ -73,6 +73,13 @@ _E2E_FILES = frozenset({
     'test_bag_time_under_load.py', 'test_commands_as_typed.py', 'test_launch_file.py',
     'test_install_layout.py', 'test_dds_default.py', 'test_readiness_nodes.py',
     'test_typecheck.py', 'test_lint.py', 'test_lanes.py', 'test_import_contract.py',
+})
+# Experiments in miniature (a figure's quick run, through the CLI, on Ray): they test the
+# experiment layer, not a package's core, and take most of the unit time.
+_STUDY_FILES = frozenset({
+    'test_experiments.py', 'test_arm_experiments.py', 'test_cae_experiments.py',
+    'test_swimmer_experiments.py', 'test_experiment_resume.py', 'test_ray_backend.py',
+    'test_snapshots.py', 'test_sb3_baseline.py',
 })
 _GUI_MODULES = ('PySide6', 'pyqtgraph', 'pytestqt')
 
@@ -91,7 +98,9 @@ def _module_imports(module: object, names: tuple[str, ...]) -> bool:
 
 def lane_of(item: pytest.Item) -> str:
     """The lane of one collected test (see above)."""
-    if item.get_closest_marker('slow') is not None:
+    name = os.path.basename(str(item.fspath))
+    if item.get_closest_marker('slow') is not None or name in _STUDY_FILES or \
+            name.endswith('_quick.py'):
         return 'study'
     if os.path.basename(str(item.fspath)) in _E2E_FILES:
         return 'e2e'
