@@ -88,9 +88,11 @@ test: build
 # The unit lane (conftest.py, lane_of): every package's pure core, no rclpy, Qt or process
 # graph. LANE=ros|gui|e2e|study runs another lane, e.g. `make test-fast LANE=ros`.
 LANE ?= unit
+# One pytest-xdist worker per core (the conftest gives each worker its own ROS domain).
+WORKERS ?= auto
 test-fast: export QT_QPA_PLATFORM ?= offscreen
 test-fast: build
-	$(WS_ENV) pytest -q -m $(LANE) $(wildcard src/*/test) tests $(PYTEST_ARGS)
+	$(WS_ENV) pytest -q -n $(WORKERS) -m $(LANE) $(wildcard src/*/test) tests $(PYTEST_ARGS)
 
 bench: build
 	@shopt -s nullglob; scripts=(bench/*.py); \

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from idrrl_bags.errors import (
     BagExistsError,
+    ChunkReadError,
     DamagedChunkError,
     RecordingError,
     ReplayError,
@@ -45,10 +46,12 @@ from idrrl_bags.layout import (
     STORAGE_IDENTIFIER,
 )
 from idrrl_bags.reader import (
+    BagMessage,
     BagSource,
     BagTopic,
     SkippedEpisode,
     expand_inputs,
+    messages,
     open_bag,
     open_bags,
 )
@@ -107,6 +110,9 @@ from idrrl_bags.writer import (
 )
 
 __all__ = [
+    'BagMessage',
+    'ChunkReadError',
+    'messages',
     'Action',
     'Arrival',
     'BagExistsError',
