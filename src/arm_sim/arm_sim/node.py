@@ -210,8 +210,6 @@ MARKERS_START_WAIT_S = 2.0
 _STRING_CHOICES = {'task': TASKS, 'mode': MODES, 'executor': EXECUTORS}
 
 
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = ArgumentParser(
         prog=NODE_NAME,

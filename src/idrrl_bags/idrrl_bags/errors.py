@@ -16,7 +16,6 @@ class RunIndexError(RecordingError):
     """``index.json`` is missing, malformed, of an unknown version, or inconsistent."""
 
 
-
 class DamagedChunkError(RecordingError):
     """A chunk's data does not decompress, has the wrong size or fails its CRC."""
 

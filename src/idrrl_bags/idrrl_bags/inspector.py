@@ -104,8 +104,6 @@ class Arrival(NamedTuple):
     message is placed like a state, rule 2)."""
 
 
-
-
 class MessageInspector:
     """Builds :class:`Arrival` records from raw CDR, reading only stamps, status and events.
 

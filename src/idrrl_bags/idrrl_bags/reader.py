@@ -40,7 +40,6 @@ from idrrl_interfaces.qos import ReplayQos
 _BAG_FILE_SUFFIXES = ('.mcap', '.db3')
 
 
-
 @dataclass(frozen=True)
 class BagTopic:
     """A topic of the bags: name, ROS 2 type, playback QoS, number of messages."""

@@ -253,8 +253,6 @@ def make_recorder_executor(kind: str, context: Context) -> Any:
     return make_executor(kind, context)
 
 
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = ArgumentParser(
         prog=NODE_NAME,

@@ -43,8 +43,6 @@ _LZ4_MAX_RATIO = 256   # lz4 cannot expand data more than ~255 times
 _INFLATE_PIECE = 1 << 20
 
 
-
-
 def chunk_data(compression: str, data: bytes | memoryview, uncompressed_size: int,
                uncompressed_crc: int) -> bytes:
     """The uncompressed records of an MCAP chunk, checked (:class:`DamagedChunkError`).

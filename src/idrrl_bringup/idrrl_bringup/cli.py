@@ -89,8 +89,6 @@ def _non_negative_int(text: str) -> int:
     return value
 
 
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = ArgumentParser(
         prog=PROG, formatter_class=argparse.RawDescriptionHelpFormatter,

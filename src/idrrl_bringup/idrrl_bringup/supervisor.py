@@ -155,7 +155,6 @@ class RunPolicy:
         return EXIT_NODE_FAILED if self.failures else EXIT_OK
 
 
-
 def _parent_death_signal() -> Callable[[], None] | None:
     """A preexec function asking Linux to SIGTERM the child if bringup dies (else None)."""
     if not sys.platform.startswith('linux'):

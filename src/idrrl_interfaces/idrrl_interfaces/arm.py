@@ -104,7 +104,6 @@ TOPICS: tuple[TopicSpec, ...] = (
 TOPICS_BY_NAME = {t.name: t for t in TOPICS}
 
 
-
 def message_class(type_name: str) -> Any:
     """Import the rclpy message class of ``'pkg/msg/Name'``."""
     import importlib

@@ -26,8 +26,6 @@ class QosSpec:
     keep_all: bool = False
 
 
-
-
 def qos_profile(spec: Any) -> Any:
     """The rclpy QoSProfile for ``spec``: a :class:`QosSpec`, or anything with its fields
     (``reliable``, ``transient_local``, ``depth``, ``keep_all``), such as the playback QoS of
@@ -41,7 +39,6 @@ def qos_profile(spec: Any) -> Any:
         reliability=ReliabilityPolicy.RELIABLE if spec.reliable else ReliabilityPolicy.BEST_EFFORT,
         durability=(DurabilityPolicy.TRANSIENT_LOCAL if spec.transient_local
                     else DurabilityPolicy.VOLATILE))
-
 
 
 _INFINITE_DURATION = {'sec': 9223372036, 'nsec': 854775807}
@@ -68,7 +65,6 @@ def duration_dict(nanoseconds: int) -> dict[str, int]:
     if nanoseconds >= _INFINITE_DURATION['sec'] * 10**9 + _INFINITE_DURATION['nsec']:
         return dict(_INFINITE_DURATION)
     return {'sec': nanoseconds // 10**9, 'nsec': nanoseconds % 10**9}
-
 
 
 DEFAULT_DEPTH = 10

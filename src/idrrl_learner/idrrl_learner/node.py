@@ -820,7 +820,6 @@ class LearnerNode(Node):
 # --- command line ---------------------------------------------------------------------------
 
 
-
 def _parameters_epilog() -> str:
     lines = ['ROS parameters (set with --ros-args -p NAME:=VALUE):']
     for name, (ptype, default, help_text) in parameter_table().items():

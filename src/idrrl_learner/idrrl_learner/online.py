@@ -126,7 +126,6 @@ SIDECAR_VERSION = 1
 DEMO_QUALITY = 'online-q-learning'
 
 
-
 @dataclass(frozen=True)
 class OnlineConfig:
     """Everything that decides what an online run learns; one family per algorithm.

@@ -37,7 +37,6 @@ MAX_PATH_POSES = 5000
 _MARGIN_PX = 12.0
 
 
-
 def domain_of(bag: Any) -> str:
     """'maze-code' for a bag whose metadata names that domain, else 'maze'."""
     return maze_domain_of(getattr(bag, 'custom_data', None))

@@ -190,8 +190,6 @@ def _comparisons(results: dict[str, ConditionResult]) -> dict[str, dict[str, Any
     return out
 
 
-
-
 def _layout_summary(layout: MazeLayout | CodeMazeLayout) -> dict[str, Any]:
     if isinstance(layout, CodeMazeLayout):
         return {'domain': CODE_DOMAIN, 'start': list(layout.start),
