@@ -30,7 +30,6 @@ import json
 import math
 import os
 import resource
-import struct
 import sys
 import tempfile
 import time
@@ -44,7 +43,7 @@ import numpy as np
 from arm_sim.physics import JOINT_NAMES
 from idrrl_bags.writer import BagInfo, EpisodeBagWriter, FlushPolicy, TopicInfo
 from idrrl_interfaces import arm as ifc
-from idrrl_interfaces.cdr import default_typestore
+from idrrl_interfaces.cdr import CdrTemplate, default_typestore
 
 RESULT_PREFIX = 'RESULT '
 FULL_MESSAGES = 1_000_000
@@ -53,6 +52,7 @@ STEP_NS = 10_000_000
 EPISODE_STEPS = 6000  # the arm's 60 s limit at 100 Hz
 TARGET_OPEN_S = 1.0
 TARGET_RATIO = 20.0
+_STAMP_MARK = (0x5EC5, 0x0A05)
 
 
 # --------------------------------------------------------------------------------------------
@@ -60,28 +60,19 @@ TARGET_RATIO = 20.0
 # --------------------------------------------------------------------------------------------
 
 class _Template:
-    """A serialized message with the byte offsets of its stamp and a few float64 fields."""
+    """A serialized message (:class:`~idrrl_interfaces.cdr.CdrTemplate`) with the slots of its
+    stamp and of a few float64 fields, found by their marks."""
 
-    def __init__(self, raw: bytes, stamp_at: int | None, floats: dict[str, int]) -> None:
-        self.raw = raw
-        self.stamp_at = stamp_at
-        self.floats = floats
+    def __init__(self, raw: bytes, stamped: bool, floats: dict[str, float]) -> None:
+        self.cdr = CdrTemplate(raw)
+        self.stamp = self.cdr.slot('iI', _STAMP_MARK) if stamped else None
+        self.floats = {name: self.cdr.slot('d', (mark,)) for name, mark in floats.items()}
 
     def fill(self, stamp_ns: int, **values: float) -> bytes:
-        buf = bytearray(self.raw)
-        if self.stamp_at is not None:
-            struct.pack_into('<iI', buf, self.stamp_at, stamp_ns // 10**9, stamp_ns % 10**9)
-        for name, value in values.items():
-            struct.pack_into('<d', buf, self.floats[name], value)
-        return bytes(buf)
-
-
-def _locate(raw: bytes, marker: float) -> int:
-    at = raw.find(struct.pack('<d', marker))
-    if at < 0:
-        msg = f'marker {marker} not found in a serialized template'
-        raise RuntimeError(msg)
-    return at
+        slots = [(self.floats[name], (value,)) for name, value in values.items()]
+        if self.stamp is not None:
+            slots.append((self.stamp, divmod(stamp_ns, 10**9)))
+        return self.cdr.fill(*slots)
 
 
 def _templates() -> dict[str, _Template]:
@@ -91,13 +82,10 @@ def _templates() -> dict[str, _Template]:
 
     def header(frame: str) -> Any:
         # A distinctive stamp so that its offset can be found (then overwritten per message).
-        return t['std_msgs/msg/Header'](t['builtin_interfaces/msg/Time'](0x5EC5, 0x0A05), frame)
+        return t['std_msgs/msg/Header'](t['builtin_interfaces/msg/Time'](*_STAMP_MARK), frame)
 
     def ser(msg: Any, type_name: str) -> bytes:
         return bytes(ts.serialize_cdr(msg, type_name))
-
-    def stamp_offset(raw: bytes) -> int:
-        return raw.find(struct.pack('<iI', 0x5EC5, 0x0A05))
 
     markers = [1000.0 + i for i in range(6)]
     js = t['sensor_msgs/msg/JointState'](
@@ -119,22 +107,19 @@ def _templates() -> dict[str, _Template]:
     reward = g['geometry_msgs/msg/Vector3Stamped'](
         header(ifc.PLATE_FRAME), g['geometry_msgs/msg/Vector3'](3001.0, 3002.0, 3003.0))
     reward_raw = ser(reward, 'geometry_msgs/msg/Vector3Stamped')
-    clock_raw = ser(g['rosgraph_msgs/msg/Clock'](g['builtin_interfaces/msg/Time'](0x5EC5, 0x0A05)),
+    clock_raw = ser(g['rosgraph_msgs/msg/Clock'](g['builtin_interfaces/msg/Time'](*_STAMP_MARK)),
                     'rosgraph_msgs/msg/Clock')
     command = g['std_msgs/msg/Float64MultiArray'](
         g['std_msgs/msg/MultiArrayLayout']([], 0), np.array([4001.0, 0.0, 0.0, 0.0]))
     command_raw = ser(command, 'std_msgs/msg/Float64MultiArray')
     return {
-        ifc.JOINT_STATES: _Template(js_raw, stamp_offset(js_raw),
-                                    {f'q{i}': _locate(js_raw, m) for i, m in enumerate(markers)}),
-        ifc.BALL_ODOM: _Template(odom_raw, stamp_offset(odom_raw), {
-            'x': _locate(odom_raw, 2001.0), 'y': _locate(odom_raw, 2002.0),
-            'vx': _locate(odom_raw, 2003.0), 'vy': _locate(odom_raw, 2004.0)}),
-        ifc.REWARD: _Template(reward_raw, stamp_offset(reward_raw), {
-            'reward': _locate(reward_raw, 3001.0), 'status': _locate(reward_raw, 3002.0),
-            'episode': _locate(reward_raw, 3003.0)}),
-        ifc.CLOCK: _Template(clock_raw, stamp_offset(clock_raw), {}),
-        ifc.COMMANDS: _Template(command_raw, None, {'a0': _locate(command_raw, 4001.0)}),
+        ifc.JOINT_STATES: _Template(js_raw, True, {f'q{i}': m for i, m in enumerate(markers)}),
+        ifc.BALL_ODOM: _Template(odom_raw, True, {'x': 2001.0, 'y': 2002.0, 'vx': 2003.0,
+                                                  'vy': 2004.0}),
+        ifc.REWARD: _Template(reward_raw, True, {'reward': 3001.0, 'status': 3002.0,
+                                                 'episode': 3003.0}),
+        ifc.CLOCK: _Template(clock_raw, True, {}),
+        ifc.COMMANDS: _Template(command_raw, False, {'a0': 4001.0}),
     }
 
 

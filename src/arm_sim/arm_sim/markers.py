@@ -55,7 +55,6 @@ state topics.
 from __future__ import annotations
 
 import math
-import struct
 from collections.abc import Sequence
 from typing import Any, NamedTuple
 
@@ -64,6 +63,7 @@ import numpy as np
 from idrrl_common.errors import ConfigError
 from idrrl_interfaces.arm import WORLD_FRAME
 from idrrl_interfaces.arm_description import ArmGeometry
+from idrrl_interfaces.cdr import CdrTemplate
 
 MARKER_ARRAY_TYPE = 'visualization_msgs/msg/MarkerArray'
 DEFAULT_FRAME_ID = WORLD_FRAME
@@ -340,9 +340,10 @@ class MarkerEncoder:
     """CDR bytes of :func:`marker_array` for many scenes of one :class:`MarkerStyle`.
 
     The array's layout is fixed (four markers, fixed sequence lengths and strings), so it is
-    serialized once with marker values in the stamps and in the scene's numbers; where they
-    land are the offsets :meth:`encode` packs new values into (a few microseconds instead of
-    ~0.1 ms for building and serializing the message). ``encode(scene, t)`` is byte for byte
+    serialized once with marker values in the stamps and in the scene's numbers
+    (:class:`idrrl_interfaces.cdr.CdrTemplate`); where they land are the offsets
+    :meth:`encode` packs new values into (a few microseconds instead of ~0.1 ms for building
+    and serializing the message). ``encode(scene, t)`` is byte for byte
     ``serialize_cdr(marker_array(scene, t, style))`` (tested).
     """
 
@@ -353,49 +354,26 @@ class MarkerEncoder:
         rest = marks[3 * N_LINK_POINTS:]
         scene = ArmScene(pts, tuple(rest[0:3]), tuple(rest[3:7]),  # type: ignore[arg-type]
                          tuple(rest[7:10]))  # type: ignore[arg-type]
-        ts = _typestore()
         msg = marker_array(scene, _SEC_MARK * 1_000_000_000 + _NSEC_MARK, self.style)
-        raw = bytes(ts.serialize_cdr(msg, MARKER_ARRAY_TYPE))
-        order = '<' if raw[1] == 1 else '>'
-        self._stamp = struct.Struct(order + 'iI')
-        self._stamp_at = self._find_all(raw, self._stamp.pack(_SEC_MARK, _NSEC_MARK), 4)
-        self._points = struct.Struct(f'{order}{3 * N_LINK_POINTS}d')
-        self._points_at = self._find_all(raw, self._points.pack(*marks[:3 * N_LINK_POINTS]), 1)
+        template = CdrTemplate(bytes(_typestore().serialize_cdr(msg, MARKER_ARRAY_TYPE)),
+                               'MarkerArray')
+        self._stamp = template.slot('iI', (_SEC_MARK, _NSEC_MARK), 4)  # every marker's
+        self._points = template.slot(f'{3 * N_LINK_POINTS}d', marks[:3 * N_LINK_POINTS])
         n_joint = 3 * (JOINT_POINTS.stop - JOINT_POINTS.start)
-        self._joints = struct.Struct(f'{order}{n_joint}d')
         joint_marks = marks[3 * JOINT_POINTS.start:3 * JOINT_POINTS.stop]
         # The joint points repeat a run of the link points: the second occurrence is theirs.
-        self._joints_at = self._find_all(raw, self._joints.pack(*joint_marks), 2)[1]
-        self._pose = struct.Struct(f'{order}7d')
-        self._plate_at = self._find_all(raw, self._pose.pack(*rest[0:7]), 1)
-        self._ball = struct.Struct(f'{order}3d')
-        self._ball_at = self._find_all(raw, self._ball.pack(*rest[7:10]), 1)
-        self._template = raw
-
-    @staticmethod
-    def _find_all(raw: bytes, pattern: bytes, count: int) -> list[int]:
-        found = []
-        at = raw.find(pattern)
-        while at >= 0:
-            found.append(at)
-            at = raw.find(pattern, at + 1)
-        if len(found) != count:
-            msg = (f'a marker template pattern occurs {len(found)} times in the serialized '
-                   f'MarkerArray, expected {count}')
-            raise RuntimeError(msg)
-        return found
+        joints = template.slot(f'{n_joint}d', joint_marks, 2)
+        self._joints = joints._replace(offsets=joints.offsets[1:])
+        self._plate = template.slot('7d', rest[0:7])
+        self._ball = template.slot('3d', rest[7:10])
+        self._template = template
 
     def encode(self, scene: ArmScene, stamp_ns: int) -> bytes:
         """The CDR bytes of the scene's MarkerArray stamped ``stamp_ns`` (>= 0)."""
-        sec, nanosec = divmod(stamp_ns, 1_000_000_000)
-        buf = bytearray(self._template)
-        for at in self._stamp_at:
-            self._stamp.pack_into(buf, at, sec, nanosec)
         pts = scene.link_points_m
-        self._points.pack_into(buf, self._points_at[0], *(c for p in pts for c in p))
-        self._joints.pack_into(buf, self._joints_at,
-                               *(c for p in pts[JOINT_POINTS] for c in p))
-        self._pose.pack_into(buf, self._plate_at[0], *scene.plate_position_m,
-                             *scene.plate_orientation)
-        self._ball.pack_into(buf, self._ball_at[0], *scene.ball_position_m)
-        return bytes(buf)
+        return self._template.fill(
+            (self._stamp, divmod(stamp_ns, 1_000_000_000)),
+            (self._points, [c for p in pts for c in p]),
+            (self._joints, [c for p in pts[JOINT_POINTS] for c in p]),
+            (self._plate, (*scene.plate_position_m, *scene.plate_orientation)),
+            (self._ball, scene.ball_position_m))

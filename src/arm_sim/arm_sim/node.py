@@ -123,7 +123,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
-import struct
 import sys
 import time
 from collections.abc import Sequence
@@ -132,11 +131,9 @@ from typing import Any
 import numpy as np
 from geometry_msgs.msg import Vector3Stamped
 from nav_msgs.msg import Odometry
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.context import Context
 from rclpy.duration import Duration
-from rclpy.exceptions import InvalidParameterTypeException, ParameterException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.task import Future
@@ -164,8 +161,8 @@ from arm_sim.sim_core import (
 )
 from idrrl_common.cli import ArgumentParser, positive_seconds
 from idrrl_common.errors import ConfigError
-from idrrl_common.params import check_parameter_names
 from idrrl_common.readiness import PUBLISHING, STOPPING, notify
+from idrrl_common.ros_params import ParamSpec, declare_all, specs_from_dataclass
 from idrrl_common.runtime import publish_reliably, run_node, spin_node, wait_for_acks
 from idrrl_interfaces.arm import (
     BALL_FRAME,
@@ -183,7 +180,7 @@ from idrrl_interfaces.arm import (
     TOPICS_BY_NAME,
     qos_profile,
 )
-from idrrl_interfaces.cdr import default_typestore
+from idrrl_interfaces.cdr import CdrTemplate, default_typestore
 
 NODE_NAME = 'arm_sim'
 REJECT_LOG_INTERVAL_S = 5.0
@@ -232,25 +229,12 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _ros_default(value: Any) -> Any:
-    # ROS array parameters are lists; the config keeps tuples.
-    return list(value) if isinstance(value, tuple) else value
-
-
-def parameter_descriptor(f: dataclasses.Field[Any], default: Any) -> ParameterDescriptor:
-    """The read-only descriptor of one SimConfig field: description and range."""
-    descriptor = ParameterDescriptor(description=f.metadata['help'], read_only=True)
-    low, high = f.metadata.get('range', (None, None))
-    if low is not None and high is not None and not isinstance(default, bool):
-        if isinstance(default, int):
-            descriptor.integer_range = [IntegerRange(from_value=int(low), to_value=int(high),
-                                                     step=1)]
-        elif isinstance(default, float):
-            descriptor.floating_point_range = [
-                FloatingPointRange(from_value=float(low), to_value=float(high), step=0.0)]
-    if f.name in _STRING_CHOICES:
-        descriptor.additional_constraints = 'one of ' + ', '.join(_STRING_CHOICES[f.name])
-    return descriptor
+def parameter_specs() -> tuple[ParamSpec, ...]:
+    """SimConfig's fields as read-only parameters (descriptions and ranges from the fields'
+    metadata); ``task``, ``mode`` and ``executor`` name their choices."""
+    return tuple(
+        dataclasses.replace(spec, constraints='one of ' + ', '.join(_STRING_CHOICES[spec.name]))
+        if spec.name in _STRING_CHOICES else spec for spec in specs_from_dataclass(SimConfig))
 
 
 # Marker values that the serialized template messages contain exactly once (checked).
@@ -258,8 +242,37 @@ _SEC_MARK, _NSEC_MARK = 0x5A5A5A5A, 0x2B2B2B2B
 _DOUBLE_MARKS = tuple(-1.2345678901234567e-299 * (k + 2) for k in range(24))
 
 
-class CdrTemplate:
-    """A message serialized once, and the byte offsets of the fields that change.
+class _StateTemplate:
+    """One state message serialized once with the stamp ``(_SEC_MARK, _NSEC_MARK)`` and, for
+    each run of contiguous doubles that changes, the marker values of ``runs``
+    (:class:`~idrrl_interfaces.cdr.CdrTemplate` finds where they are)."""
+
+    def __init__(self, raw: bytes, runs: Sequence[Sequence[float]]) -> None:
+        cdr = CdrTemplate(raw, 'state message')
+        self._raw = cdr.raw
+        stamp = cdr.slot('iI', (_SEC_MARK, _NSEC_MARK))
+        self._stamp = (stamp.packer.pack_into, stamp.offsets[0])
+        self._runs = [(slot.packer.pack_into, slot.offsets[0])
+                      for slot in (cdr.slot(f'{len(values)}d', values) for values in runs)]
+
+    def render(self, sec: int, nanosec: int, *runs: Sequence[float]) -> bytes:
+        """The serialized message with this stamp and these doubles (one sequence per run).
+
+        Packs directly rather than through ``CdrTemplate.fill``: on the lockstep path that
+        cost 24 us per state instead of 17 (four messages a step; measured side by side).
+        """
+        buf = bytearray(self._raw)
+        pack_stamp, stamp_at = self._stamp
+        pack_stamp(buf, stamp_at, sec, nanosec)
+        for (pack_into, at), values in zip(self._runs, runs, strict=True):
+            pack_into(buf, at, *values)
+        return bytes(buf)
+
+
+class StateEncoder:
+    """The serialized /joint_states, /ball/odom, /reward and /clock messages of a Snapshot,
+    filled as the module docstring says (frames, names, identity orientation, zero
+    covariances, empty effort).
 
     Publishing a message object converts it to C and serializes it on every call, field by
     field; publishing bytes hands them to the rmw as they are (``Publisher.publish`` takes
@@ -267,43 +280,8 @@ class CdrTemplate:
     serialized once (by the rosbags typestore: canonical CDR, padding zeroed, exact length,
     the bytes Fast DDS puts on the wire for the same message; rclpy's ``serialize_message``
     leaves the padding uninitialised and appends 4 bytes to a JointState, which rosbags then
-    refuses), with marker values in those fields: where the markers land are the offsets, and
-    :meth:`render` packs new values there into a copy.
+    refuses) with marker values in the fields that change, and filled in per state.
     """
-
-    def __init__(self, raw: bytes, runs: Sequence[Sequence[float]]) -> None:
-        """``raw``: the serialized message with the stamp ``(_SEC_MARK, _NSEC_MARK)`` and, for
-        each run of contiguous doubles that changes, the marker values of ``runs``."""
-        self._order = '<' if raw[1] == 1 else '>'
-        self._stamp = struct.Struct(self._order + 'iI')
-        self._stamp_at = self._find(raw, self._stamp.pack(_SEC_MARK, _NSEC_MARK))
-        self._runs = []
-        for values in runs:
-            packer = struct.Struct(f'{self._order}{len(values)}d')
-            self._runs.append((packer, self._find(raw, packer.pack(*values))))
-        self._template = bytes(raw)
-
-    @staticmethod
-    def _find(raw: bytes, marker: bytes) -> int:
-        at = raw.find(marker)
-        if at < 0 or raw.find(marker, at + 1) >= 0:
-            msg = f'a template marker occurs {raw.count(marker)} times in the serialized message'
-            raise RuntimeError(msg)
-        return at
-
-    def render(self, sec: int, nanosec: int, *runs: Sequence[float]) -> bytes:
-        """The serialized message with this stamp and these doubles (one sequence per run)."""
-        buf = bytearray(self._template)
-        self._stamp.pack_into(buf, self._stamp_at, sec, nanosec)
-        for (packer, at), values in zip(self._runs, runs, strict=True):
-            packer.pack_into(buf, at, *values)
-        return bytes(buf)
-
-
-class StateEncoder:
-    """The serialized /joint_states, /ball/odom, /reward and /clock messages of a Snapshot,
-    filled as the module docstring says (frames, names, identity orientation, zero
-    covariances, empty effort)."""
 
     def __init__(self) -> None:
         ts = default_typestore()
@@ -325,7 +303,7 @@ class StateEncoder:
         js = t['sensor_msgs/msg/JointState'](header(BASE_FRAME), list(JOINT_NAMES),
                                               np.array(pos), np.array(vel),
                                               np.array([], dtype=np.float64))
-        self.joint_states = CdrTemplate(cdr(js), [pos, vel])
+        self.joint_states = _StateTemplate(cdr(js), [pos, vel])
         xy, vxy = take(2), take(2)
         geo = 'geometry_msgs/msg/'
         od = t['nav_msgs/msg/Odometry'](
@@ -337,13 +315,13 @@ class StateEncoder:
             t[geo + 'TwistWithCovariance'](
                 t[geo + 'Twist'](t[geo + 'Vector3'](*vxy, 0.0), t[geo + 'Vector3'](0.0, 0.0, 0.0)),
                 np.zeros(36)))
-        self.odom = CdrTemplate(cdr(od), [xy, vxy])
+        self.odom = _StateTemplate(cdr(od), [xy, vxy])
         vec = take(3)
         rw = t[geo + 'Vector3Stamped'](header(PLATE_FRAME), t[geo + 'Vector3'](*vec))
-        self.reward = CdrTemplate(cdr(rw), [vec])
+        self.reward = _StateTemplate(cdr(rw), [vec])
         clock = t['rosgraph_msgs/msg/Clock'](
             t['builtin_interfaces/msg/Time'](_SEC_MARK, _NSEC_MARK))
-        self.clock = CdrTemplate(cdr(clock), [])
+        self.clock = _StateTemplate(cdr(clock), [])
 
     def encode(self, snap: Snapshot) -> tuple[bytes, bytes, bytes, bytes]:
         """``(joint_states, odom, reward, clock)`` CDR bytes of one state."""
@@ -466,28 +444,11 @@ class ArmSimNode(Node):
     # --- parameters ---------------------------------------------------------------------
 
     def _read_config(self) -> SimConfig:
-        defaults = SimConfig()
-        values: dict[str, Any] = {}
-        for f in dataclasses.fields(SimConfig):
-            default = getattr(defaults, f.name)
-            try:
-                param = self.declare_parameter(f.name, _ros_default(default),
-                                               parameter_descriptor(f, default))
-            except InvalidParameterTypeException as err:
-                hint = (' (write floating-point values with a decimal point, e.g. 1.0)'
-                        if isinstance(default, float | tuple) else '')
-                msg = f'invalid parameter {f.name}: {err}{hint}'
-                raise ConfigError(msg) from err
-            except ParameterException as err:
-                msg = f'invalid parameter {f.name}: {err}'
-                raise ConfigError(msg) from err
-            value = param.value
-            values[f.name] = tuple(value) if isinstance(default, tuple) else value
-        # A misspelt name (-p sede:=1, a typo in a params file) would otherwise be ignored
-        # without a word: an error (ConfigError naming it and what it may have meant). A
-        # '/**' section reaches every node, so what it holds must be known to each.
-        check_parameter_names(self)
-        return SimConfig(**values)
+        # A value rclpy refuses is a ConfigError naming the parameter. A misspelt name (-p
+        # sede:=1, a typo in a params file) would otherwise be ignored without a word: an error
+        # too (naming it and what it may have meant). A '/**' section reaches every node, so
+        # what it holds must be known to each.
+        return SimConfig(**declare_all(self, parameter_specs()))
 
     # --- the first episode ----------------------------------------------------------------
 

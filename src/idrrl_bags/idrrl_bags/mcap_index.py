@@ -263,6 +263,70 @@ def chunk_records(chunk: Chunk) -> bytes:
         raise ChunkReadError(str(err)) from err
 
 
+
+# --------------------------------------------------------------------------------------------
+# Random access: one message where the index says it is
+# --------------------------------------------------------------------------------------------
+
+def read_chunk(handle: IO[bytes], offset: int, length: int) -> bytes:
+    """The uncompressed, CRC-checked records of the chunk record of ``length`` bytes at byte
+    ``offset`` of the file (a :class:`Block`'s place).
+
+    Raises:
+        ChunkReadError: No chunk record is there any more (the file changed), or the chunk is
+            damaged; the mcap library's and OSError for what they raise.
+    """
+    handle.seek(offset)
+    record = handle.read(length)
+    if len(record) != length or not record or record[0] != Opcode.CHUNK:
+        msg = 'not a chunk record any more: the file changed?'
+        raise ChunkReadError(msg)
+    return chunk_records(Chunk.read(ReadDataStream(io.BytesIO(record[RECORD_PREFIX.size:]))))
+
+
+def message_in_chunk(data: bytes, offset: int) -> tuple[int, bytes]:
+    """``(log time, CDR bytes)`` of the message record at ``offset`` of a chunk's records
+    (:func:`read_chunk`).
+
+    Raises:
+        ChunkReadError: No message record is there (the index points elsewhere).
+    """
+    if not 0 <= offset <= len(data) - MESSAGE_HEADER.size:
+        msg = f'message offset {offset} is outside its chunk'
+        raise ChunkReadError(msg)
+    opcode, length, _, _, log_time, _ = MESSAGE_HEADER.unpack_from(data, offset)
+    end = offset + RECORD_PREFIX.size + length
+    if opcode != Opcode.MESSAGE or end > len(data):
+        msg = f'no message record at offset {offset} of its chunk'
+        raise ChunkReadError(msg)
+    return log_time, bytes(data[offset + MESSAGE_HEADER.size:end])
+
+
+def message_at(handle: IO[bytes], offset: int) -> tuple[int, bytes]:
+    """``(log time, CDR bytes)`` of the message record at byte ``offset`` of an unchunked file.
+
+    Raises:
+        ChunkReadError: No readable message record is there (its header, or a length that
+            does not fit the file).
+    """
+    try:
+        handle.seek(offset)
+        head = handle.read(MESSAGE_HEADER.size)
+        opcode, length, _, _, log_time, _ = MESSAGE_HEADER.unpack(head)
+        if opcode != Opcode.MESSAGE:
+            msg = f'opcode {opcode:#04x} instead of a message'
+            raise ValueError(msg)
+        want = length - (MESSAGE_HEADER.size - RECORD_PREFIX.size)
+        if not 0 <= want <= os.fstat(handle.fileno()).st_size:
+            msg = f'message length {length} does not fit the file'
+            raise ValueError(msg)
+        payload = handle.read(want)
+    except Exception as err:  # OSError, struct.error, ValueError, MemoryError...
+        msg = f'unreadable message at byte {offset}: {err}'
+        raise ChunkReadError(msg) from err
+    return log_time, payload
+
+
 def _walk_chunk(data: bytes, block: int, channels: dict[int, ChannelMeta],
                 schemas: dict[int, Schema], found: dict[int, list[tuple[int, int]]],
                 blocks_of: dict[int, list[int]]) -> None:

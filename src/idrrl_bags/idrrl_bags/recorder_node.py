@@ -120,16 +120,11 @@ import sys
 import time
 from collections import Counter
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from rcl_interfaces.msg import (
-    FloatingPointRange,
-    IntegerRange,
-    ParameterDescriptor,
-    ParameterType,
-)
+from rcl_interfaces.msg import ParameterType
 from rclpy.clock import Clock, ClockType
 from rclpy.context import Context
 from rclpy.exceptions import InvalidHandle, ParameterException
@@ -144,7 +139,7 @@ from rclpy.validate_full_topic_name import validate_full_topic_name
 from idrrl_bags.errors import RecordingError
 from idrrl_bags.inspector import Arrival, MessageInspector
 from idrrl_bags.layout import END_REASON_RECORDING_STOPPED
-from idrrl_bags.run_index import EpisodeRecord, check_run_id, open_run
+from idrrl_bags.run_index import EpisodeRecord, open_run
 from idrrl_bags.splitter import (
     Action,
     CloseEpisode,
@@ -158,11 +153,12 @@ from idrrl_common.cli import ArgumentParser, positive_seconds
 from idrrl_common.errors import IdrrlError
 from idrrl_common.params import check_executor, check_parameter_names
 from idrrl_common.readiness import RECEIVING, SUBSCRIBED, notify
+from idrrl_common.ros_params import ParamSpec, declare
 from idrrl_common.runtime import make_executor, run_node, spin_node
 from idrrl_interfaces import arm as interfaces
 from idrrl_interfaces.cdr import default_typestore
 from idrrl_interfaces.qos import QosSpec, qos_profile, qos_profile_dict, qos_to_dict
-from idrrl_interfaces.run_ids import new_run_id
+from idrrl_interfaces.run_ids import is_run_id, new_run_id
 
 NODE_NAME = 'recorder'
 POLL_PERIOD_S = 0.1
@@ -284,10 +280,6 @@ def _with_contract_history(profile: dict[str, Any],
     return {**profile, 'history': contract['history'], 'depth': contract['depth']}
 
 
-def _descriptor(description: str, kind: int, **ranges: Any) -> ParameterDescriptor:
-    return ParameterDescriptor(description=description, type=kind, read_only=True, **ranges)
-
-
 def _finite_in(lo: float, hi: float) -> Callable[[Any], bool]:
     return lambda v: isinstance(v, float) and math.isfinite(v) and lo <= v <= hi
 
@@ -297,13 +289,7 @@ def _int_in(lo: int, hi: int) -> Callable[[Any], bool]:
 
 
 def _is_run_id(value: Any) -> bool:
-    if value == '':
-        return True  # the default: the UTC start time
-    try:
-        check_run_id(value)
-    except RecordingError:
-        return False
-    return True
+    return value == '' or is_run_id(value)  # empty: the default, the UTC start time
 
 
 def _is_topic_list(value: Any) -> bool:
@@ -323,74 +309,78 @@ def _printable(value: Any) -> bool:
     return isinstance(value, str) and value.isprintable()
 
 
-@dataclass(frozen=True)
-class ParamSpec:
-    """One parameter of the recorder: its default, type, meaning and the form it must have."""
+@dataclass(frozen=True, kw_only=True)
+class RecorderParameter(ParamSpec):
+    """One parameter of the recorder (:class:`idrrl_common.ros_params.ParamSpec`: its name, type,
+    default, meaning and range), and the form it must have."""
 
-    name: str
-    default: Any
-    kind: int
-    description: str
     expected: str
     """The valid form, as the error message says it ("a number of seconds in [0.0, 10.0]")."""
     check: Callable[[Any], bool]
-    ranges: dict[str, Any] = field(default_factory=dict)
 
 
-_STRING, _DOUBLE = ParameterType.PARAMETER_STRING, ParameterType.PARAMETER_DOUBLE
 _SECONDS = 'a floating-point number of seconds (with a decimal point, e.g. 0.5)'
 
-PARAMETERS: tuple[ParamSpec, ...] = (
-    ParamSpec('bags_root', 'bags', _STRING, 'directory holding the runs',
-              'a non-empty directory path', lambda v: isinstance(v, str) and bool(v.strip())),
-    ParamSpec('run_id', '', _STRING, 'run directory name (default: the UTC start time)',
-              '1-128 characters of letters, digits, ".", "_" or "-", starting with a letter '
-              'or digit (or empty: the UTC start time)', _is_run_id),
-    ParamSpec('topics', [t.name for t in interfaces.TOPICS],
-              ParameterType.PARAMETER_STRING_ARRAY,
-              'topics to record (default: the contract topics)',
-              "a non-empty list of distinct absolute topic names, e.g. ['/joint_states', "
-              "'/reward']", _is_topic_list),
-    ParamSpec('grace_s', 0.5, _DOUBLE,
-              'how long the episode splitter waits for late messages, s',
-              f'{_SECONDS} in [0.0, 10.0]', _finite_in(0.0, 10.0),
-              {'floating_point_range': [FloatingPointRange(from_value=0.0, to_value=10.0)]}),
-    ParamSpec('flush_period_s', 0.5, _DOUBLE,
-              'flush open bags at least this often (wall time, and bag time), s',
-              f'{_SECONDS} in [0.01, 10.0]', _finite_in(0.01, 10.0),
-              {'floating_point_range': [FloatingPointRange(from_value=0.01, to_value=10.0)]}),
-    ParamSpec('quiet_s', QUIET_S, _DOUBLE,
-              "with source timestamps: after this long without any message, the wall clock "
-              "ends the splitter's waits (e.g. the last episode of a run), s",
-              f'{_SECONDS} in [0.05, 600.0]', _finite_in(0.05, 600.0),
-              {'floating_point_range': [FloatingPointRange(from_value=0.05, to_value=600.0)]}),
-    ParamSpec('flush_max_messages', 200, ParameterType.PARAMETER_INTEGER,
-              'flush open bags after this many unflushed messages',
-              'an integer in [1, 100000] (no decimal point)', _int_in(1, 100_000),
-              {'integer_range': [IntegerRange(from_value=1, to_value=100_000, step=1)]}),
-    ParamSpec('fsync', True, ParameterType.PARAMETER_BOOL,
-              'fsync each flush (survive a power loss too), in a background thread',
-              'true or false', lambda v: isinstance(v, bool)),
-    ParamSpec('executor', DEFAULT_EXECUTOR, _STRING,
-              "'single' (SingleThreadedExecutor: commands attributed by source timestamp) or "
-              "'events' (EventsExecutor: cheaper, commands attributed by arrival)",
-              "'single' or 'events'", lambda v: v in ('single', 'events')),
-    ParamSpec('domain', '', _STRING,
-              "the recorded task, written into each bag's custom_data as 'domain' (e.g. "
-              "'arm-code' for the simulator's task:=code); empty: not written",
-              "a string of printable characters, e.g. 'arm-code' (or empty)", _printable),
-    ParamSpec('log_time', LOG_TIME_STAMP, _STRING,
-              "bag (MCAP log) time: 'stamp' (the messages' own sim time: header stamp, /clock "
-              "time, event stamp, or the stamp of the step a command answers) or 'receipt' "
-              "(the recorder's clock when the message arrived)",
-              f"'{LOG_TIME_STAMP}' or '{LOG_TIME_RECEIPT}'",
-              lambda v: v in (LOG_TIME_STAMP, LOG_TIME_RECEIPT)),
-    ParamSpec('stamp_divergence_s', STAMP_DIVERGENCE_S, _DOUBLE,
-              "warn about and count stamped messages whose stamp is further than this from "
-              "the recorder's clock at receipt, s",
-              f'{_SECONDS} in [0.001, 86400.0]', _finite_in(0.001, 86_400.0),
-              {'floating_point_range': [FloatingPointRange(from_value=0.001,
-                                                           to_value=86_400.0)]}),
+PARAMETERS: tuple[RecorderParameter, ...] = (
+    RecorderParameter('bags_root', str, 'bags', description='directory holding the runs',
+                      expected='a non-empty directory path',
+                      check=lambda v: isinstance(v, str) and bool(v.strip())),
+    RecorderParameter('run_id', str, '',
+                      description='run directory name (default: the UTC start time)',
+                      expected='1-128 characters of letters, digits, ".", "_" or "-", starting '
+                               'with a letter or digit (or empty: the UTC start time)',
+                      check=_is_run_id),
+    RecorderParameter('topics', list[str], [t.name for t in interfaces.TOPICS],
+                      description='topics to record (default: the contract topics)',
+                      expected="a non-empty list of distinct absolute topic names, e.g. "
+                               "['/joint_states', '/reward']",
+                      check=_is_topic_list),
+    RecorderParameter('grace_s', float, 0.5,
+                      description='how long the episode splitter waits for late messages, s',
+                      expected=f'{_SECONDS} in [0.0, 10.0]', check=_finite_in(0.0, 10.0),
+                      range=(0.0, 10.0)),
+    RecorderParameter('flush_period_s', float, 0.5,
+                      description='flush open bags at least this often (wall time, and bag '
+                                  'time), s',
+                      expected=f'{_SECONDS} in [0.01, 10.0]', check=_finite_in(0.01, 10.0),
+                      range=(0.01, 10.0)),
+    RecorderParameter('quiet_s', float, QUIET_S,
+                      description="with source timestamps: after this long without any "
+                                  "message, the wall clock ends the splitter's waits (e.g. the "
+                                  "last episode of a run), s",
+                      expected=f'{_SECONDS} in [0.05, 600.0]', check=_finite_in(0.05, 600.0),
+                      range=(0.05, 600.0)),
+    RecorderParameter('flush_max_messages', int, 200,
+                      description='flush open bags after this many unflushed messages',
+                      expected='an integer in [1, 100000] (no decimal point)',
+                      check=_int_in(1, 100_000), range=(1, 100_000)),
+    RecorderParameter('fsync', bool, True,
+                      description='fsync each flush (survive a power loss too), in a '
+                                  'background thread',
+                      expected='true or false', check=lambda v: isinstance(v, bool)),
+    RecorderParameter('executor', str, DEFAULT_EXECUTOR,
+                      description="'single' (SingleThreadedExecutor: commands attributed by "
+                                  "source timestamp) or 'events' (EventsExecutor: cheaper, "
+                                  "commands attributed by arrival)",
+                      expected="'single' or 'events'", check=lambda v: v in ('single', 'events')),
+    RecorderParameter('domain', str, '',
+                      description="the recorded task, written into each bag's custom_data as "
+                                  "'domain' (e.g. 'arm-code' for the simulator's task:=code); "
+                                  "empty: not written",
+                      expected="a string of printable characters, e.g. 'arm-code' (or empty)",
+                      check=_printable),
+    RecorderParameter('log_time', str, LOG_TIME_STAMP,
+                      description="bag (MCAP log) time: 'stamp' (the messages' own sim time: "
+                                  "header stamp, /clock time, event stamp, or the stamp of the "
+                                  "step a command answers) or 'receipt' (the recorder's clock "
+                                  "when the message arrived)",
+                      expected=f"'{LOG_TIME_STAMP}' or '{LOG_TIME_RECEIPT}'",
+                      check=lambda v: v in (LOG_TIME_STAMP, LOG_TIME_RECEIPT)),
+    RecorderParameter('stamp_divergence_s', float, STAMP_DIVERGENCE_S,
+                      description="warn about and count stamped messages whose stamp is "
+                                  "further than this from the recorder's clock at receipt, s",
+                      expected=f'{_SECONDS} in [0.001, 86400.0]',
+                      check=_finite_in(0.001, 86_400.0), range=(0.001, 86_400.0)),
 )
 # Literal, for idrrl-bringup's check of a parameters file (it reads this without importing).
 PARAMETER_NAMES = ('bags_root', 'run_id', 'topics', 'grace_s', 'flush_period_s', 'quiet_s',
@@ -409,7 +399,8 @@ _TYPE_WORDS = {
 }
 
 
-def describe_bad_parameter(spec: ParamSpec, given: Parameter | None, value: Any) -> str:
+def describe_bad_parameter(spec: RecorderParameter, given: Parameter | None,
+                           value: Any) -> str:
     """``parameter NAME must be FORM, got VALUE (TYPE)``: one line."""
     if given is not None:
         kind = given.type_.value
@@ -531,16 +522,16 @@ class RecorderNode(Node):
 
     def _declare_parameters(self) -> dict[str, Any]:
         """Declare every parameter of :data:`PARAMETERS`; a bad value is a RecordingError of
-        one line naming the parameter and the form it must have (main: exit status 2)."""
+        one line naming the parameter and the form it must have (main: exit status 2). Each
+        value is checked before the next parameter is declared."""
         values: dict[str, Any] = {}
         for spec in PARAMETERS:
             given = self._parameter_overrides.get(spec.name)
             try:
-                value = self.declare_parameter(spec.name, spec.default, _descriptor(
-                    spec.description, spec.kind, **spec.ranges)).value
+                value = declare(self, spec)  # no value at all (NOT_SET) is refused too
             except (ParameterException, TypeError, ValueError) as err:
                 raise RecordingError(describe_bad_parameter(spec, given, None)) from err
-            if value is None or not spec.check(value):
+            if not spec.check(value):
                 raise RecordingError(describe_bad_parameter(spec, given, value))
             values[spec.name] = value
         return values

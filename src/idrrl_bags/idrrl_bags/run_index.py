@@ -41,16 +41,13 @@ from idrrl_bags.layout import EPISODE_DIR_DIGITS, INDEX_NAME, RUN_INDEX_FORMAT, 
 from idrrl_bags.splitter import EpisodeSummary
 from idrrl_bags.writer import BagInfo
 from idrrl_common.atomic import atomic_write_bytes
+from idrrl_interfaces import run_ids
 from idrrl_interfaces.errors import RecordingError
-from idrrl_interfaces.run_ids import RUN_ID_RULE, is_run_id
 
 
 def check_run_id(run_id: object) -> str:
-    """A run id is a plain directory name: letters, digits, ``._-``, at most 128 characters."""
-    if not isinstance(run_id, str) or not is_run_id(run_id):
-        msg = f'run_id must be {RUN_ID_RULE}, got {run_id!r}'
-        raise RecordingError(msg)
-    return run_id
+    """A run id is a plain directory name (:mod:`idrrl_interfaces.run_ids`)."""
+    return run_ids.check_run_id(run_id, RecordingError)
 
 
 def episode_dir_name(number: int) -> str:

@@ -29,7 +29,7 @@ from idrrl_bags.layout import (
     METADATA_NAME,
 )
 from idrrl_bags.run_index import EpisodeRecord, RunIndex
-from idrrl_bags.writer import FlushPolicy, _yaml_dump, bagfile_information, read_bag_info
+from idrrl_bags.writer import FlushPolicy, bagfile_information, read_bag_info, yaml_dump
 from idrrl_common.atomic import atomic_write_bytes, fsync_dir
 from idrrl_interfaces import arm as interfaces
 from idrrl_interfaces.cdr import read_vector3_stamped
@@ -435,7 +435,7 @@ def recover_bag(path: str | os.PathLike[str], output: str | os.PathLike[str] | N
         report, info, figures = _write_recovered(mcap_path, out_file,
                                                  src if is_dir else None, kept.name)
         if out_dir is not None:
-            atomic_write_bytes(out_dir / METADATA_NAME, _yaml_dump(info).encode())
+            atomic_write_bytes(out_dir / METADATA_NAME, yaml_dump(info).encode())
     except BaseException:
         with contextlib.suppress(OSError):
             out_file.unlink()
@@ -530,7 +530,7 @@ def _write_recovered(mcap_path: Path, out_file: Path, bag_dir: Path | None,
         })
         info = bagfile_information(list(topics.values()), counts, start, end, out_file.name,
                                    custom)
-        writer.add_metadata('rosbag2', {'serialized_metadata': _yaml_dump(info)})
+        writer.add_metadata('rosbag2', {'serialized_metadata': yaml_dump(info)})
         writer.finish()
         stream.flush()
         os.fsync(stream.fileno())

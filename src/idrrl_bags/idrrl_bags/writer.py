@@ -199,7 +199,9 @@ class BagInfo:
 _YAML_DUMPER: Any = getattr(yaml, 'CSafeDumper', yaml.SafeDumper)
 
 
-def _yaml_dump(doc: Any) -> str:
+def yaml_dump(doc: Any) -> str:
+    """``doc`` as the bags' YAML (block style, keys in their order; libyaml's emitter when
+    PyYAML has it): ``metadata.yaml``, the MCAP's serialized metadata, the offered QoS."""
     return yaml.dump(doc, Dumper=_YAML_DUMPER, default_flow_style=False, sort_keys=False)
 
 
@@ -208,7 +210,7 @@ def _qos_yaml(profiles_json: str) -> str:
     """The ``offered_qos_profiles`` channel metadata (a YAML list; '' for none), cached: the
     same few profiles are written into every episode's bag."""
     profiles = json.loads(profiles_json)
-    return _yaml_dump(profiles).strip() if profiles else ''
+    return yaml_dump(profiles).strip() if profiles else ''
 
 
 class _Channel(NamedTuple):
@@ -382,13 +384,13 @@ class EpisodeBagWriter:
         self.flush()
         metadata = self._metadata()
         self._mcap.add_metadata('rosbag2', {
-            'serialized_metadata': _yaml_dump(metadata['rosbag2_bagfile_information'])})
+            'serialized_metadata': yaml_dump(metadata['rosbag2_bagfile_information'])})
         self._mcap.finish()
         self._stream.flush()
         os.fsync(self._stream.fileno())
         self._stream.close()
         self._closed = True
-        text = _yaml_dump(metadata)
+        text = yaml_dump(metadata)
         atomic_write_bytes(self.path / METADATA_NAME, text.encode())
         self._info = BagInfo(self.path, dict(self._counts), self._start_ns, self._end_ns)
         return self._info

@@ -65,15 +65,13 @@ from idrrl_bringup.nodes import (
     NodeSpec,
 )
 from idrrl_bringup.params_check import ParamsFile
-from idrrl_interfaces.run_ids import RUN_ID_RULE, is_run_id, new_run_id
+from idrrl_interfaces import run_ids
+from idrrl_interfaces.run_ids import new_run_id
 
 
 def check_run_id(run_id: str) -> str:
-    if not is_run_id(run_id):
-        msg = (f'run id {run_id!r} is invalid: expected {RUN_ID_RULE} (it names runs/<id> and '
-               'bags/<id>)')
-        raise BringupError(msg)
-    return run_id
+    return run_ids.check_run_id(run_id, BringupError, 'run id',
+                                ' (it names runs/<id> and bags/<id>)')
 
 
 def ros_param_value(value: Any) -> str:

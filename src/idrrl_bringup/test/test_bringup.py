@@ -305,7 +305,7 @@ def test_plan_holds_the_first_episode_only_for_a_recorder_of_the_start_topics() 
 
 @pytest.mark.parametrize('run_id', ['', '-x', 'a/b', 'a b', '..', 'x' * 129])
 def test_plan_refuses_a_bad_run_id(run_id: str) -> None:
-    with pytest.raises(BringupError, match='run id .* is invalid'):
+    with pytest.raises(BringupError, match='run id must be'):
         plan(run_id=run_id)
 
 

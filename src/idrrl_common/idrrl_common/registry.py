@@ -69,6 +69,10 @@ class Registry(Mapping[str, T], Generic[T]):
                 raise self._error(msg)
         self._entries[name] = obj
 
+    def unregister(self, name: str) -> None:
+        """Forget ``name`` (nothing happens if it is not registered)."""
+        self._entries.pop(name, None)
+
     def __getitem__(self, name: str) -> T:
         held = self._entries[name]
         if isinstance(held, str):

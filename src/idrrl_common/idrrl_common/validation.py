@@ -55,3 +55,25 @@ def check_int(name: str, value: object, low: int, high: int | None = None) -> in
         msg = f'{name} must be {expected}, got {value}'
         raise ConfigError(msg)
     return number
+
+
+BRIEF_CHARS = 60
+"""How much of a value an error message quotes (:func:`brief`)."""
+
+
+def brief(value: object) -> str:
+    """``repr(value)`` for an error message, cut to a readable length.
+
+    Safe for any value: a huge integer (whose ``repr`` Python refuses beyond 4,300 digits) is
+    described by its size, a long string or container is cut.
+    """
+    if isinstance(value, int) and not isinstance(value, bool) and \
+            value.bit_length() > 4 * BRIEF_CHARS:
+        return f'an integer of {value.bit_length()} bits'
+    try:
+        text = repr(value)
+    except Exception as err:
+        return f'<{type(value).__name__}: unprintable, {type(err).__name__}>'
+    if len(text) > BRIEF_CHARS:
+        text = f'{text[:BRIEF_CHARS]}... ({len(text)} characters)'
+    return text

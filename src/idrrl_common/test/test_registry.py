@@ -46,6 +46,11 @@ def test_names_are_one_object_each() -> None:
         reg.register('od', dict)
     with pytest.raises(KeyError):
         reg['missing']
+    reg.unregister('od')   # forgotten: the name may then name another object
+    assert 'od' not in reg and len(reg) == 0
+    reg.register('od', dict)
+    assert reg['od'] is dict
+    reg.unregister('never registered')   # a no-op
 
 
 def test_bad_entry_points_and_wrong_kinds_are_clear_errors() -> None:

@@ -57,8 +57,9 @@ from typing import Any
 
 from idrrl_common.atomic import atomic_write_bytes
 from idrrl_common.errors import IdrrlError
+from idrrl_common.validation import BRIEF_CHARS, brief
+from idrrl_interfaces import run_ids
 from idrrl_interfaces.qos import QosSpec, qos_profile
-from idrrl_interfaces.run_ids import RUN_ID_RULE, is_run_id
 
 ANNOTATION_FORMAT = 'idrrl-annotations'
 ANNOTATION_VERSION = 1
@@ -86,7 +87,7 @@ MAX_ANNOTATIONS annotations with the longest ids and run id is about 5 MB indent
 # while parsing, before Python converts it (a 5,000-digit literal would otherwise raise
 # ValueError from int(), past Python's int_max_str_digits).
 _MAX_INT_CHARS = 20
-_BRIEF_CHARS = 60
+_BRIEF_CHARS = BRIEF_CHARS
 
 
 class AnnotationError(IdrrlError, ValueError):
@@ -96,24 +97,6 @@ class AnnotationError(IdrrlError, ValueError):
 def new_id() -> str:
     """A fresh annotation id: uuid4 as 32 lowercase hex digits."""
     return uuid.uuid4().hex
-
-
-def brief(value: Any) -> str:
-    """``repr(value)`` for an error message, cut to a readable length.
-
-    Safe for any value: a huge integer (whose ``repr`` Python refuses beyond 4,300 digits) is
-    described by its size, a long string or container is cut.
-    """
-    if isinstance(value, int) and not isinstance(value, bool) and \
-            value.bit_length() > 4 * _BRIEF_CHARS:
-        return f'an integer of {value.bit_length()} bits'
-    try:
-        text = repr(value)
-    except Exception as err:
-        return f'<{type(value).__name__}: unprintable, {type(err).__name__}>'
-    if len(text) > _BRIEF_CHARS:
-        text = f'{text[:_BRIEF_CHARS]}... ({len(text)} characters)'
-    return text
 
 
 def _require_int(name: str, value: Any, minimum: int = 0) -> int:
@@ -142,11 +125,8 @@ def _require_reward(value: Any) -> float:
 
 
 def check_run_id(run_id: Any) -> str:
-    """A run id as the recorder names run directories: ``[A-Za-z0-9][A-Za-z0-9._-]{0,127}``."""
-    if not is_run_id(run_id):
-        msg = f'run_id must be {RUN_ID_RULE}, got {brief(run_id)}'
-        raise AnnotationError(msg)
-    return run_id
+    """A run id as the recorder names run directories (:mod:`idrrl_interfaces.run_ids`)."""
+    return run_ids.check_run_id(run_id, AnnotationError)
 
 
 def check_document_size(size: int, what: str = 'annotation document') -> None:

@@ -36,6 +36,8 @@ CODE_DOMAIN = 'arm-code'
 """The ``domain`` tag of the code task's bags (the recorder's ``domain`` parameter)."""
 TEXT_PLATE_SIZE_M = (0.5, 0.25)
 """The text's plate, x by y (the ball's x along the long side)."""
+TEXT_PLATE_HALF_SIZES_M = (0.5 * TEXT_PLATE_SIZE_M[0], 0.5 * TEXT_PLATE_SIZE_M[1])
+"""Half of :data:`TEXT_PLATE_SIZE_M` (what :func:`plate_pose` takes)."""
 CODE_PLATE_SIZE_M = 0.25
 """The code's square plate."""
 

@@ -1,20 +1,28 @@
 """CDR: the few fields the tools need, read straight from the bytes (header stamps, /clock,
 a MarkerArray's first stamp, Vector3Stamped, String; malformed bytes raise
-:class:`~idrrl_interfaces.errors.RecordingError`), and the rosbags typestore of ROS 2 Jazzy for
-full (de)serialisation (:func:`default_typestore`).
+:class:`~idrrl_interfaces.errors.RecordingError`), messages of a fixed layout written by
+packing values into a serialized template (:class:`CdrTemplate`), and the rosbags typestore of
+ROS 2 Jazzy for full (de)serialisation (:func:`default_typestore`). Reading the numeric fields
+of many messages at their byte offsets is :mod:`idrrl_interfaces.cdr_layout`.
 """
 
 from __future__ import annotations
 
 import struct
+from collections.abc import Iterable, Sequence
 from functools import lru_cache
-from typing import Any
+from typing import Any, NamedTuple
 
 from idrrl_interfaces.errors import RecordingError
 
 
-def _cdr_body(raw: bytes) -> tuple[memoryview, str]:
-    """The CDR body after the 4-byte encapsulation, and the struct byte-order prefix."""
+def cdr_body(raw: bytes) -> tuple[memoryview, str]:
+    """The CDR body after the 4-byte encapsulation, and the struct byte-order prefix.
+
+    Raises:
+        RecordingError: ``raw`` does not start with a plain CDR encapsulation (``0000``, big
+            endian, or ``0001``, little endian).
+    """
     if len(raw) < 4 or raw[0] != 0 or raw[1] not in (0, 1):
         msg = f'unsupported CDR encapsulation {bytes(raw[:2]).hex()} (expected 0000 or 0001)'
         raise RecordingError(msg)
@@ -43,7 +51,7 @@ def _cdr_string(body: memoryview, order: str, pos: int) -> tuple[str, int]:
 def _time_at(raw: bytes, offset: int, what: str) -> int:
     """A ``builtin_interfaces/Time`` (int32 sec, uint32 nanosec) at ``offset`` of the CDR body
     of ``raw``, in ns; ``what`` names it in the errors."""
-    body, order = _cdr_body(raw)
+    body, order = cdr_body(raw)
     if len(body) < offset + 8:
         msg = f'CDR message too short for {what}: {len(raw)} bytes'
         raise RecordingError(msg)
@@ -76,7 +84,7 @@ def marker_array_stamp_ns(raw: bytes) -> int | None:
     ``std_msgs/Header``: the first stamp follows the length. The simulator stamps every marker
     of an array alike (:mod:`arm_sim.markers`).
     """
-    body, order = _cdr_body(raw)
+    body, order = cdr_body(raw)
     if len(body) < 4:
         msg = f'CDR message too short for a MarkerArray: {len(raw)} bytes'
         raise RecordingError(msg)
@@ -92,7 +100,7 @@ def read_vector3_stamped(raw: bytes) -> tuple[int, float, float, float]:
     A direct read (trailing bytes after the last field are tolerated, as DDS may pad).
     """
     stamp = header_stamp_ns(raw)
-    body, order = _cdr_body(raw)
+    body, order = cdr_body(raw)
     _, pos = _cdr_string(body, order, 8)  # header.frame_id
     pos = (pos + 7) & ~7
     try:
@@ -105,9 +113,71 @@ def read_vector3_stamped(raw: bytes) -> tuple[int, float, float, float]:
 
 def read_string(raw: bytes) -> str:
     """``data`` of a CDR ``std_msgs/msg/String``."""
-    body, order = _cdr_body(raw)
+    body, order = cdr_body(raw)
     text, _ = _cdr_string(body, order, 0)
     return text
+
+
+class CdrSlot(NamedTuple):
+    """Where one run of values goes in a :class:`CdrTemplate`: packed by ``packer`` (in the
+    template's byte order) at each of ``offsets``."""
+
+    packer: struct.Struct
+    offsets: tuple[int, ...]
+
+
+class CdrTemplate:
+    """A message of a fixed layout serialized once, and the offsets to pack new values at.
+
+    A message whose sequence lengths and strings do not change keeps every field at the same
+    byte offset. Serialize it once with marks (distinctive values that occur nowhere else in
+    its bytes) where the values to vary go; :meth:`slot` finds where each run of marks landed;
+    :meth:`fill` packs new values there into a copy of the bytes: a few microseconds instead
+    of building and serializing the message. ``what`` names the message in the errors.
+
+    Raises:
+        RecordingError: ``raw`` is not CDR (see :func:`cdr_body`).
+    """
+
+    def __init__(self, raw: bytes, what: str = 'message') -> None:
+        _, self.order = cdr_body(raw)
+        self.raw = bytes(raw)
+        self.what = what
+
+    def packer(self, fmt: str) -> struct.Struct:
+        """A :class:`struct.Struct` of ``fmt`` (no byte-order prefix) in the template's order."""
+        return struct.Struct(self.order + fmt)
+
+    def find_all(self, pattern: bytes, count: int) -> list[int]:
+        """Every offset of ``pattern`` in the template (overlapping occurrences included).
+
+        Raises:
+            RuntimeError: it does not occur exactly ``count`` times (the marks were not
+                distinctive, or the layout is not what the caller expects).
+        """
+        found = []
+        at = self.raw.find(pattern)
+        while at >= 0:
+            found.append(at)
+            at = self.raw.find(pattern, at + 1)
+        if len(found) != count:
+            msg = (f'a marker template pattern occurs {len(found)} times in the serialized '
+                   f'{self.what}, expected {count}')
+            raise RuntimeError(msg)
+        return found
+
+    def slot(self, fmt: str, marks: Sequence[Any], count: int = 1) -> CdrSlot:
+        """Where ``marks`` packed as ``fmt`` lie: all ``count`` occurrences (:meth:`find_all`)."""
+        packer = self.packer(fmt)
+        return CdrSlot(packer, tuple(self.find_all(packer.pack(*marks), count)))
+
+    def fill(self, *values: tuple[CdrSlot, Iterable[Any]]) -> bytes:
+        """A copy of the template with each ``(slot, values)``'s values packed at its slot."""
+        buf = bytearray(self.raw)
+        for (packer, offsets), items in values:
+            for at in offsets:
+                packer.pack_into(buf, at, *items)
+        return bytes(buf)
 
 
 @lru_cache(maxsize=1)

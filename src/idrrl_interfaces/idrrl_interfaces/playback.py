@@ -16,7 +16,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from idrrl_interfaces import arm as interfaces
-from idrrl_interfaces.qos import DEFAULT_DEPTH, ReplayQos, _offer_fields
+from idrrl_interfaces.qos import DEFAULT_DEPTH, ReplayQos, offer_fields
 
 
 def playback_qos(topic: str, type_name: str, offered: Sequence[Any]) -> ReplayQos:
@@ -28,7 +28,7 @@ def playback_qos(topic: str, type_name: str, offered: Sequence[Any]) -> ReplayQo
         if contract is not None:
             return ReplayQos(contract.reliable, contract.transient_local, contract.depth)
         return ReplayQos(True, False, DEFAULT_DEPTH)
-    fields = [_offer_fields(o) for o in offered]
+    fields = [offer_fields(o) for o in offered]
     reliable = all(f[2] == 'reliable' for f in fields)
     transient_local = all(f[3] == 'transient_local' for f in fields)
     keep_all = any(f[0] == 'keep_all' for f in fields)

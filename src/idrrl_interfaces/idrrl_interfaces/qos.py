@@ -85,7 +85,7 @@ class ReplayQos:
                 f'{"transient_local" if self.transient_local else "volatile"}, {history}')
 
 
-def _offer_fields(offer: Any) -> tuple[str, int, str, str]:
+def offer_fields(offer: Any) -> tuple[str, int, str, str]:
     """(history, depth, reliability, durability) of a rosbags ``Qos`` or a rosbag2 dict."""
     if isinstance(offer, Mapping):
         values = [offer.get('history', 'unknown'), offer.get('depth', 0),

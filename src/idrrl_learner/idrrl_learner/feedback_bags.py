@@ -38,7 +38,9 @@ Reading states (:class:`StateDecoder`)
     actions from ``/maze/cmd_vel``); :class:`ArmDecoder` joins ``/joint_states`` and
     ``/ball/odom`` by header stamp into the state of an arm task
     (:mod:`idrrl_learner.arm_tasks`: the text's 12 variables or the code's 9), + the actions
-    from the acceleration commands. :class:`BagEpisodeSource` is the feedback source over a
+    from the acceleration commands. :func:`bag_decoder` builds the decoder of a domain by name
+    (:data:`BAG_DECODERS`: 'maze', 'maze-code', 'arm', 'arm-code'; a package registers its
+    own by entry point). :class:`BagEpisodeSource` is the feedback source over a
     bags root: ``source(run_id, episode)`` finds ``<bags_root>/<run_id>/<episode:05d>``
     through the run index (or the directory of an unindexed episode) and reads it, with an
     LRU cache.
@@ -50,9 +52,9 @@ import json
 import math
 import struct
 from collections import OrderedDict
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, NamedTuple, Protocol
+from typing import Any, NamedTuple, Protocol, cast
 
 import numpy as np
 
@@ -60,7 +62,10 @@ from idrrl_bags.errors import RecordingError, RunIndexError
 from idrrl_bags.run_index import EpisodeRecord, RunIndex, episode_dir_name
 from idrrl_bags.salvage import salvage
 from idrrl_bags.writer import EpisodeBagWriter, FlushPolicy, TopicInfo
+from idrrl_common.errors import ConfigError
+from idrrl_common.registry import Registry
 from idrrl_interfaces import arm as ifc
+from idrrl_interfaces.arm_description import CODE_DOMAIN
 from idrrl_interfaces.cdr import default_typestore
 from idrrl_interfaces.maze import MAZE_CMD, MAZE_FRAME, MAZE_POSE, POSE_TYPE, TWIST_TYPE
 from idrrl_interfaces.qos import qos_profile_dict
@@ -442,6 +447,59 @@ class ArmDecoder:
             if action is not None:
                 actions[i] = action
         return EpisodeStates(stamps, states, actions, start_ns, end_ns)
+
+
+
+def _maze_decoder(**options: Any) -> MazeDecoder:
+    return MazeDecoder(domain='maze', **options)
+
+
+def _maze_code_decoder(**options: Any) -> MazeDecoder:
+    return MazeDecoder(domain=_maze_code.DOMAIN_NAME, **options)
+
+
+def _arm_decoder(**options: Any) -> ArmDecoder:
+    return ArmDecoder(arm_task('text', **options))
+
+
+def _arm_code_decoder(**options: Any) -> ArmDecoder:
+    return ArmDecoder(arm_task('code', **options))
+
+
+def _decoder_factory(name: str, obj: object) -> Callable[..., StateDecoder]:
+    if not callable(obj):
+        msg = f'bag decoder {name!r} is {obj!r}, not a callable that builds a decoder'
+        raise RecordingError(msg)
+    return cast('Callable[..., StateDecoder]', obj)
+
+
+BAG_DECODERS: Registry[Callable[..., StateDecoder]] = Registry(
+    'bag decoder', _decoder_factory, RecordingError)
+"""Domain name -> a callable that builds the :class:`StateDecoder` of its bags (keyword
+options: the decoder's, e.g. ``pose_topic`` for a maze, the task's for an arm). A package adds
+its own with ``BAG_DECODERS.register('my-domain', 'my_pkg.bags:make_decoder')``."""
+BAG_DECODERS.register('maze', _maze_decoder)
+BAG_DECODERS.register(_maze_code.DOMAIN_NAME, _maze_code_decoder)
+BAG_DECODERS.register('arm', _arm_decoder)
+BAG_DECODERS.register(CODE_DOMAIN, _arm_code_decoder)
+
+
+def bag_decoder(domain: str, /, **options: Any) -> StateDecoder:
+    """The decoder of the bags of ``domain`` (:data:`BAG_DECODERS`).
+
+    Raises:
+        RecordingError: No decoder is registered for ``domain`` (the message lists those that
+            are), or its entry point names nothing.
+    """
+    if domain not in BAG_DECODERS:
+        msg = (f'no bag decoder for domain {domain!r}: the registered ones are '
+               f'{sorted(BAG_DECODERS)}')
+        raise RecordingError(msg)
+    try:
+        factory = BAG_DECODERS[domain]
+    except ConfigError as err:
+        raise RecordingError(str(err)) from err
+    return factory(**options)
 
 
 def read_episode_states(bag: str | Path, decoder: StateDecoder) -> EpisodeStates:

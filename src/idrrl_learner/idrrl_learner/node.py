@@ -81,22 +81,17 @@ Run it with ``ros2 run idrrl_learner learner --ros-args -p algo:=idrrl -p demo_e
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import functools
 import math
 import sys
 import time
-import typing
 from collections import Counter
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from rcl_interfaces.msg import (
-    FloatingPointRange,
-    IntegerRange,
-    ParameterDescriptor,
-    ParameterType,
-)
 from rclpy.clock import Clock, ClockType
 from rclpy.context import Context
 from rclpy.exceptions import ParameterException
@@ -106,13 +101,15 @@ from rclpy.task import Future
 
 from idrrl_common.atomic import remove_stale_temps
 from idrrl_common.cli import ArgumentParser, positive_seconds
-from idrrl_common.params import (
-    DEFAULT_EXECUTOR,
-    EXECUTOR_HELP,
-    check_executor,
-    check_parameter_names,
-)
+from idrrl_common.params import DEFAULT_EXECUTOR, EXECUTOR_HELP, check_executor
 from idrrl_common.readiness import STOPPING, notify
+from idrrl_common.ros_params import (
+    ParamSpec,
+    declare_all,
+    invalid_parameter,
+    ros_type_name,
+    specs_from_dataclass,
+)
 from idrrl_common.runtime import publish_reliably, run_node, spin_node, wait_for_acks
 from idrrl_interfaces import arm as interfaces
 from idrrl_interfaces.annotations import ANNOTATION_TOPIC, annotation_qos_profile
@@ -231,59 +228,44 @@ COMMAND_ACK_TIMEOUT_S = 10.0
 
 # --- parameters ------------------------------------------------------------------------------
 
-def _base_type(ftype: Any) -> tuple[type, bool]:
-    """(type, optional) of a config field type such as ``float | None``."""
-    args = typing.get_args(ftype)
-    if args:
-        base = next(a for a in args if a is not type(None))
-        return base, type(None) in args
-    return ftype, False
+def _with_arm_tiles(spec: ParamSpec) -> ParamSpec:
+    """``spec`` with the arm's tile coding default (:data:`ARM_TILE_DEFAULTS`) if it has one."""
+    for suffix, value in ARM_TILE_DEFAULTS.items():
+        if spec.name == f'q.{suffix}' or spec.name.endswith(f'.q.{suffix}'):
+            spec = dataclasses.replace(spec, default=value)
+    return spec
+
+
+def _with_range(spec: ParamSpec) -> ParamSpec:
+    """``spec`` with the range its name's last part implies: [0, 1] for a rate (a float), >= 0
+    for a count (an int)."""
+    leaf = spec.name.rsplit('.', 1)[-1]
+    if spec.ptype is float and leaf in _UNIT_RANGE_FIELDS:
+        return dataclasses.replace(spec, range=(0.0, 1.0))
+    if spec.ptype is int and leaf in _NON_NEGATIVE_INT_FIELDS:
+        return dataclasses.replace(spec, range=(0, _INT_MAX))
+    return spec
+
+
+def parameter_specs() -> tuple[ParamSpec, ...]:
+    """Every ROS parameter, read-only: the config fields first (OnlineConfig's, with the arm's
+    tile coding defaults; FeedbackConfig's under ``feedback.``), then :data:`NODE_PARAMETERS`."""
+    return tuple(_with_range(spec) for spec in (
+        *(_with_arm_tiles(spec) for spec in specs_from_dataclass(OnlineConfig)),
+        *specs_from_dataclass(FeedbackConfig, prefix='feedback.'),
+        *(ParamSpec(name, ptype, default, description=help_text)
+          for name, (ptype, default, help_text) in NODE_PARAMETERS.items())))
 
 
 def parameter_table() -> dict[str, tuple[type, Any, str]]:
     """Every ROS parameter: dotted name -> (type, default, help); config fields first."""
-    table: dict[str, tuple[type, Any, str]] = {}
-    for key, (ftype, default, help_text) in flat_fields(OnlineConfig).items():
-        for suffix, value in ARM_TILE_DEFAULTS.items():
-            if key == f'q.{suffix}' or key.endswith(f'.q.{suffix}'):
-                default = value
-        base, optional = _base_type(ftype)
-        if optional:
-            help_text = f'{help_text} (NaN stands for None.)'
-        table[key] = (base, default, help_text)
-    for key, (ftype, default, help_text) in flat_fields(FeedbackConfig).items():
-        table[f'feedback.{key}'] = (_base_type(ftype)[0], default, help_text)
-    table.update(NODE_PARAMETERS)
-    return table
+    return {spec.name: (spec.ptype, spec.default, spec.description)
+            for spec in parameter_specs()}
 
 
-def _to_ros(value: Any) -> Any:
-    return math.nan if value is None else value
-
-
-def _from_ros(value: Any, ftype: type, optional: bool) -> Any:
-    if optional and isinstance(value, float) and math.isnan(value):
-        return None
-    return value
-
-
-_ROS_TYPES = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
-              float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING}
-
-
-def _descriptor(name: str, ptype: type, help_text: str) -> ParameterDescriptor:
-    desc = ParameterDescriptor(name=name, type=_ROS_TYPES[ptype], description=help_text,
-                               read_only=True)
-    leaf = name.rsplit('.', 1)[-1]
-    if ptype is float and leaf in _UNIT_RANGE_FIELDS:
-        desc.floating_point_range = [FloatingPointRange(from_value=0.0, to_value=1.0, step=0.0)]
-    elif ptype is int and leaf in _NON_NEGATIVE_INT_FIELDS:
-        desc.integer_range = [IntegerRange(from_value=0, to_value=_INT_MAX, step=1)]
-    return desc
-
-
-def _ros_type_name(ptype: type) -> str:
-    return {bool: 'bool', int: 'integer', float: 'double', str: 'string'}[ptype]
+# A value rclpy refuses is a ConfigError naming the parameter, with the decimal-point hint for
+# a double given another type or a value out of its range.
+_invalid_parameter = functools.partial(invalid_parameter, hint_out_of_range=True)
 
 
 # --- the node -------------------------------------------------------------------------------
@@ -322,27 +304,12 @@ class LearnerNode(Node):
     # setup
 
     def _setup(self) -> None:
-        table = parameter_table()
-        values: dict[str, Any] = {}
-        for name, (ptype, default, help_text) in table.items():
-            try:
-                self.declare_parameter(name, _to_ros(default),
-                                       _descriptor(name, ptype, help_text))
-            except ParameterException as err:
-                hint = (' (write floating-point values with a decimal point, e.g. 1.0)'
-                        if ptype is float else '')
-                msg = f'invalid parameter {name}: {err}{hint}'
-                raise ConfigError(msg) from err
-            values[name] = self.get_parameter(name).value
+        specs = {spec.name: spec for spec in parameter_specs()}
         # A misspelt name (-p algoo:=q, a typo in a params file) is an error, not ignored.
-        check_parameter_names(self)
-        fields = flat_fields(OnlineConfig)
-        requested: dict[str, Any] = {}
-        defaults: dict[str, Any] = {}
-        for key, (ftype, _, _) in fields.items():
-            base, optional = _base_type(ftype)
-            requested[key] = _from_ros(values[key], base, optional)
-            defaults[key] = _from_ros(_to_ros(table[key][1]), base, optional)
+        values = declare_all(self, specs.values(), error=_invalid_parameter)
+        # The config fields as given and their defaults (the arm's tile coding), Python form.
+        requested = {key: values[key] for key in flat_fields(OnlineConfig)}
+        defaults = {key: specs[key].default for key in requested}
         self.max_episodes = int(values['max_episodes'])
         self.shutdown_when_done = bool(values['shutdown_when_done'])
         self.command_subscribers = int(values['command_subscribers'])
@@ -822,10 +789,10 @@ class LearnerNode(Node):
 
 def _parameters_epilog() -> str:
     lines = ['ROS parameters (set with --ros-args -p NAME:=VALUE):']
-    for name, (ptype, default, help_text) in parameter_table().items():
-        shown = 'NaN' if default is None else repr(default)
-        lines.append(f'  {name} ({_ros_type_name(ptype)}, default {shown})')
-        lines.append(f'      {help_text}')
+    for spec in parameter_specs():
+        shown = 'NaN' if spec.default is None else repr(spec.default)
+        lines.append(f'  {spec.name} ({ros_type_name(spec.ptype)}, default {shown})')
+        lines.append(f'      {spec.description}')
     return '\n'.join(lines)
 
 

@@ -8,7 +8,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from idrrl_interfaces.run_ids import RUN_ID_RULE, is_run_id
+from idrrl_interfaces.run_ids import check_run_id
 from idrrl_learner.errors import ConfigError
 
 KEEP_LAST = 'last'
@@ -52,9 +52,7 @@ class RunDirectory:
     @classmethod
     def of(cls, runs_root: str | os.PathLike[str], run_id: str, *,
            keep_checkpoints: str = KEEP_LAST) -> RunDirectory:
-        if not is_run_id(run_id):
-            msg = f'run_id = {run_id!r} is invalid: expected {RUN_ID_RULE}'
-            raise ConfigError(msg)
+        check_run_id(run_id, ConfigError)
         return cls(Path(runs_root).expanduser() / run_id, keep_checkpoints)
 
     @property

@@ -22,6 +22,7 @@ from idrrl_learner.feedback import (
     HumanFeedback,
 )
 from idrrl_learner.feedback_bags import (
+    BAG_DECODERS,
     MAZE_CMD,
     MAZE_POSE,
     ArmDecoder,
@@ -29,6 +30,7 @@ from idrrl_learner.feedback_bags import (
     MazeDecoder,
     Message,
     _Serializer,
+    bag_decoder,
     read_episode_states,
     write_maze_episode,
     write_pose_episode,
@@ -130,6 +132,43 @@ def test_maze_code_bag_round_trip(tmp_path) -> None:
     # Read with the text maze's velocity table, the actions are not recognised.
     wrong = read_episode_states(path, MazeDecoder())
     assert (wrong.actions == -1).all()
+
+
+def test_bag_decoder_by_domain_name(tmp_path) -> None:
+    # Each registered domain builds the decoder of its bags; the code maze's reads the
+    # actions back that its own table wrote, the text maze's does not.
+    assert sorted(BAG_DECODERS) == ['arm', 'arm-code', 'maze', 'maze-code']
+    run, _, states, actions = record_code(tmp_path)
+    path = run.episode_path(0)
+    ep = read_episode_states(path, bag_decoder('maze-code'))
+    np.testing.assert_allclose(ep.states, states, atol=1e-12)
+    np.testing.assert_array_equal(ep.actions[:-1], actions)
+    assert (read_episode_states(path, bag_decoder('maze')).actions == -1).all()
+    assert bag_decoder('maze', pose_topic='/other/pose').topics == ('/other/pose', MAZE_CMD)
+    arm_text, arm_code = bag_decoder('arm'), bag_decoder('arm-code')
+    assert isinstance(arm_text, ArmDecoder) and (arm_text.n_states, arm_code.n_states) == (12, 9)
+    assert bag_decoder('arm-code', noop=False).task.spec.n_actions == \
+        arm_code.task.spec.n_actions - 1
+
+
+def test_bag_decoder_errors_name_what_is_wrong() -> None:
+    with pytest.raises(RecordingError, match=r"no bag decoder for domain 'mc3d'.*'arm-code'"):
+        bag_decoder('mc3d')
+    # A package's own decoder registers by entry point, imported on first use.
+    BAG_DECODERS.register('test-missing', 'idrrl_learner.feedback_bags:NoSuchDecoder')
+    BAG_DECODERS.register('test-not-callable', 'idrrl_learner.feedback_bags:MAZE_CMD')
+    BAG_DECODERS.register('test-maze', 'idrrl_learner.feedback_bags:MazeDecoder')
+    try:
+        with pytest.raises(RecordingError, match='names nothing'):
+            bag_decoder('test-missing')
+        with pytest.raises(RecordingError, match='not a callable'):
+            bag_decoder('test-not-callable')
+        assert bag_decoder('test-maze', domain='maze-code').domain == 'maze-code'
+        with pytest.raises(RecordingError, match='already registered'):
+            BAG_DECODERS.register('maze', 'idrrl_learner.feedback_bags:ArmDecoder')
+    finally:
+        for name in ('test-missing', 'test-not-callable', 'test-maze'):
+            BAG_DECODERS.unregister(name)
 
 
 def test_maze_domain_of_old_and_text_bags(tmp_path) -> None:

@@ -28,7 +28,7 @@ from idrrl_interfaces.arm_description import (
     CODE_PLATE_SIZE_M,
     JOINT_NAMES,
     TASKS,
-    TEXT_PLATE_SIZE_M,
+    TEXT_PLATE_HALF_SIZES_M,
     USED_JOINT_INDICES,
     ArmGeometry,
     code_plate_angles,
@@ -39,8 +39,6 @@ from idrrl_interfaces.arm_description import (
     task_of_domain,
 )
 from reel_annotator.views import StateView
-
-TEXT_PLATE_HALF_SIZES_M = (0.5 * TEXT_PLATE_SIZE_M[0], 0.5 * TEXT_PLATE_SIZE_M[1])
 
 
 def arm_task_of(bag: Any) -> str:

@@ -101,7 +101,6 @@ header stamp counts once), as the recorder counts an episode's return.
 from __future__ import annotations
 
 import contextlib
-import io
 import math
 import os
 import sqlite3
@@ -115,25 +114,22 @@ from typing import IO, Any
 
 import numpy as np
 import yaml
-from mcap.data_stream import ReadDataStream
-from mcap.opcode import Opcode
-from mcap.records import Chunk
 
 from idrrl_bags.errors import ChunkReadError, RecordingError
 from idrrl_bags.layout import INDEX_NAME, MCAP_MAGIC, METADATA_NAME
 from idrrl_bags.mcap_index import (
-    MESSAGE_HEADER,
-    RECORD_PREFIX,
     Block,
     ChannelMeta,
     FileIndex,
     Locations,
     NeedLinearScan,
     Parts,
-    chunk_records,
     ends_with_magic,
     index_by_scan,
     index_from_summary,
+    message_at,
+    message_in_chunk,
+    read_chunk,
 )
 from idrrl_bags.run_index import RunIndex, check_run_id
 from idrrl_bags.salvage import DamagedChunk
@@ -740,14 +736,8 @@ class EpisodeBag:
         handle = self._handles[block.file]
         where = f'{self.mcap_paths[block.file]} (chunk at byte {block.offset})'
         try:
-            handle.seek(block.offset)
-            record = handle.read(block.length)
-            if len(record) != block.length or record[0] != Opcode.CHUNK:
-                msg = f'{where} is not a chunk record any more: the file changed?'
-                raise BagReadError(msg)
-            chunk = Chunk.read(ReadDataStream(io.BytesIO(record[RECORD_PREFIX.size:])))
-            data = chunk_records(chunk)
-        except (BagReadError, ChunkReadError) as err:
+            data = read_chunk(handle, block.offset, block.length)
+        except ChunkReadError as err:
             raise BagReadError(f'{where}: {err}') from err
         except Exception as err:  # OSError, McapError, struct.error, MemoryError, ...
             msg = f'{where} cannot be read: {type(err).__name__}: {err}'
@@ -780,15 +770,10 @@ class EpisodeBag:
         block = self._blocks[block_no]
         if block.offset >= 0:
             data = self._chunk_data(block_no)
-            if not 0 <= offset <= len(data) - MESSAGE_HEADER.size:
-                msg = f'{topic}[{index}]: message offset {offset} is outside its chunk'
-                raise BagReadError(msg)
-            opcode, length, _, _, log_time, _ = MESSAGE_HEADER.unpack_from(data, offset)
-            end = offset + RECORD_PREFIX.size + length
-            if opcode != Opcode.MESSAGE or end > len(data):
-                msg = f'{topic}[{index}]: no message record at offset {offset} of its chunk'
-                raise BagReadError(msg)
-            return log_time, bytes(data[offset + MESSAGE_HEADER.size:end])
+            try:
+                return message_in_chunk(data, offset)
+            except ChunkReadError as err:
+                raise BagReadError(f'{topic}[{index}]: {err}') from err
         if block.offset == _SQLITE_BLOCK:
             try:
                 row = self._sqlite[block.file].execute(
@@ -800,21 +785,10 @@ class EpisodeBag:
                 msg = f'{topic}[{index}]: row {offset} is gone from {self.mcap_paths[block.file]}'
                 raise BagReadError(msg)
             return int(row[0]), bytes(row[1])
-        handle = self._handles[block.file]
         try:
-            handle.seek(offset)
-            head = handle.read(MESSAGE_HEADER.size)
-            opcode, length, _, _, log_time, _ = MESSAGE_HEADER.unpack(head)
-            if opcode != Opcode.MESSAGE:
-                raise ValueError(f'opcode {opcode:#04x} instead of a message')
-            want = length - (MESSAGE_HEADER.size - RECORD_PREFIX.size)
-            if not 0 <= want <= os.fstat(handle.fileno()).st_size:
-                raise ValueError(f'message length {length} does not fit the file')
-            payload = handle.read(want)
-        except Exception as err:  # OSError, struct.error, ValueError, MemoryError...
-            msg = f'{topic}[{index}]: unreadable message at byte {offset}: {err}'
-            raise BagReadError(msg) from err
-        return log_time, payload
+            return message_at(self._handles[block.file], offset)
+        except ChunkReadError as err:
+            raise BagReadError(f'{topic}[{index}]: {err}') from err
 
     def _why_undecodable(self, type_name: str) -> str | None:
         """None if ``type_name`` can be decoded (registering it from the bag's schema)."""

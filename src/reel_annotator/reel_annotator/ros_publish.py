@@ -15,18 +15,18 @@ small step publishes every message passed over (in log-time order across topics)
 topic at the new time, as scrubbing in rqt_bag does.
 
 The domain comes from ``ROS_DOMAIN_ID``; discovery is kept on loopback unless
-``ROS_AUTOMATIC_DISCOVERY_RANGE`` says otherwise.
+``ROS_AUTOMATIC_DISCOVERY_RANGE`` says otherwise (:func:`idrrl_common.dds.default_to_localhost`).
 """
 
 from __future__ import annotations
 
 import heapq
-import os
 from collections.abc import Iterable, Sequence
 from typing import Any
 
 import numpy as np
 
+from idrrl_common.dds import default_to_localhost
 from idrrl_interfaces import arm as ifc
 from idrrl_interfaces.playback import playback_qos
 
@@ -55,7 +55,7 @@ class PlaybackPublisher:
         import rclpy
         from rclpy.context import Context
 
-        os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+        default_to_localhost()  # before rclpy.init: DDS stays on loopback unless asked
         self.bag = bag
         self.max_gap_ns = int(max_gap_ns)
         self._own_context = context is None

@@ -17,8 +17,9 @@ Topic
 single-threaded executor spinning in a daemon thread; :meth:`~AnnotationSender.publish` may
 be called from any thread (the GUI's). The domain comes from the environment
 (``ROS_DOMAIN_ID``); when the sender creates its own context and
-``ROS_AUTOMATIC_DISCOVERY_RANGE`` is unset, it sets it to ``LOCALHOST`` (the project's
-default: nothing leaves the machine unless the user asks for ``SUBNET``).
+``ROS_AUTOMATIC_DISCOVERY_RANGE`` is unset or empty, it sets it to ``LOCALHOST`` (the
+project's default, :func:`idrrl_common.dds.default_to_localhost`: nothing leaves the machine
+unless the user asks for ``SUBNET``).
 
 Export bag
     :func:`export_annotation_bag` writes a NEW rosbag2 bag (v9, MCAP, the project's
@@ -49,6 +50,7 @@ from typing import TYPE_CHECKING, Any
 
 from idrrl_bags.errors import BagExistsError, RecordingError
 from idrrl_bags.writer import BagInfo, EpisodeBagWriter, TopicInfo
+from idrrl_common.dds import default_to_localhost
 from idrrl_interfaces.annotations import (
     ANNOTATION_QOS_DEPTH,
     ANNOTATION_TOPIC,
@@ -92,7 +94,7 @@ class AnnotationSender:
 
         self._owns_context = context is None
         if context is None:
-            os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+            default_to_localhost()  # before rclpy.init: DDS stays on loopback unless asked
             context = Context()
             rclpy.init(context=context)
         self.context = context

@@ -26,7 +26,7 @@ Window decoding (:meth:`WindowDecoder.decode`)
     window that moves on decodes only what is new. The messages of a block are read with
     :meth:`~reel_annotator.bagmodel.EpisodeBag.raw` (the bag's lock is held only for each
     read); the ticked fields of those that share the first one's CDR layout are read at
-    their byte offsets, all at once (:mod:`reel_annotator.cdr_layout`: ~10 us a message
+    their byte offsets, all at once (:mod:`idrrl_interfaces.cdr_layout`: ~10 us a message
     here, most of it the read, against ~30-40 us for a deserialization), the others (joints
     in another order, other string lengths) are deserialized with the ROS2_JAZZY typestore
     outside the lock; a type that store lacks goes through
@@ -47,7 +47,7 @@ from typing import Any
 import numpy as np
 
 from idrrl_interfaces import arm as ifc
-from reel_annotator import cdr_layout
+from idrrl_interfaces import cdr_layout
 from reel_annotator.errors import ReelError
 
 JOINT_STATE_TYPE = 'sensor_msgs/msg/JointState'
@@ -432,7 +432,7 @@ class WindowDecoder:
         self._typestore = typestore
         self.decoded_total = 0
         # Read fields at their byte offsets where messages share a layout (see
-        # reel_annotator.cdr_layout); off: deserialize every message (the reference).
+        # idrrl_interfaces.cdr_layout); off: deserialize every message (the reference).
         self.use_layout = True
 
     def _store(self) -> Any:
@@ -505,7 +505,7 @@ class WindowDecoder:
     def _by_layout(self, type_name: str, extractor: Extractor, raws: list[bytes | None],
                    values: np.ndarray) -> np.ndarray:
         """Fill the rows of ``values`` whose message has the layout of the first readable
-        one, reading the fields at their byte offsets (:mod:`reel_annotator.cdr_layout`);
+        one, reading the fields at their byte offsets (:mod:`idrrl_interfaces.cdr_layout`);
         returns which rows were filled (the others need a full decode)."""
         done = np.zeros(len(raws), dtype=bool)
         first = next((raw for raw in raws if raw is not None), None)

@@ -10,7 +10,8 @@ byte-for-byte those of the walked one have the same layout, so :func:`read_colum
 a field from all of them with one numpy slice: about a microsecond a message instead of the
 tens a full deserialization costs. Anything this does not handle (big-endian data, ``wstring``,
 ``float128``, a type the store lacks, bytes that do not fit) raises :class:`Unsupported` and
-the caller deserializes instead. Qt-free and rclpy-free.
+the caller deserializes instead (the reel's state plots do, :mod:`reel_annotator.state_fields`).
+Qt-free and rclpy-free; numpy only.
 """
 
 from __future__ import annotations
@@ -22,7 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from reel_annotator.errors import ReelError
+from idrrl_interfaces.cdr import cdr_body
+from idrrl_interfaces.errors import RecordingError
 
 _BASE, _NAME, _ARRAY, _SEQUENCE = 1, 2, 3, 4  # rosbags.interfaces.Nodetype
 _DTYPES = {
@@ -35,7 +37,7 @@ HEADER_BYTES = 4  # the CDR encapsulation header
 MAX_ELEMENTS_WALKED = 4096  # sequences of messages longer than this are not walked
 
 
-class Unsupported(ReelError):
+class Unsupported(RecordingError):
     """This message cannot be read by layout (the caller deserializes it instead)."""
 
 
@@ -158,8 +160,16 @@ class _Walker:
 
 
 def layout_of(store: Any, type_name: str, raw: bytes) -> Layout:
-    """The :class:`Layout` of one message (``raw``: CDR bytes with the encapsulation header)."""
-    if len(raw) < HEADER_BYTES or raw[:2] != b'\x00\x01':
+    """The :class:`Layout` of one message (``raw``: CDR bytes with the encapsulation header).
+
+    Raises:
+        Unsupported: the message cannot be read by layout (see the module docstring).
+    """
+    try:
+        little_endian = cdr_body(raw)[1] == '<'
+    except RecordingError:
+        little_endian = False
+    if not little_endian:
         raise Unsupported('not little-endian CDR')
     walker = _Walker(store, raw[HEADER_BYTES:])
     try:

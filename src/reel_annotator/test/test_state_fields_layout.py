@@ -1,5 +1,7 @@
-"""Reading fields at their CDR byte offsets: the same values as a full deserialization, and
-the messages whose layout differs left to it."""
+"""The state plots read fields at their CDR byte offsets (:mod:`idrrl_interfaces.cdr_layout`,
+tested in ``idrrl_interfaces/test/test_cdr_layout.py``): every field :func:`fields_of` offers
+is found by the layout and reads as the deserializer reads it, and a window decodes the same by
+layout and by deserializing."""
 
 from __future__ import annotations
 
@@ -12,20 +14,13 @@ import pytest
 
 from idrrl_bags.writer import EpisodeBagWriter, FlushPolicy, TopicInfo
 from idrrl_interfaces.cdr import default_typestore
+from idrrl_interfaces.cdr_layout import layout_of, read_columns, same_layout, stack
 from reel_annotator.bagmodel import EpisodeBag
-from reel_annotator.cdr_layout import (
-    Unsupported,
-    layout_of,
-    read_columns,
-    same_layout,
-    stack,
-)
 from reel_annotator.state_fields import WindowDecoder, WindowRequest, fields_of
 
 from .test_state_plots import joint_state, marker_array, odometry, reward
 
 TS = default_typestore()
-T = TS.types
 
 
 def cdr(msg: Any, type_name: str) -> bytes:
@@ -38,7 +33,8 @@ def cdr(msg: Any, type_name: str) -> bytes:
     ('geometry_msgs/msg/Vector3Stamped', reward),
     ('visualization_msgs/msg/MarkerArray', marker_array),
 ])
-def test_every_field_reads_as_the_deserializer_reads_it(type_name: str, make: Any) -> None:
+def test_every_offered_field_reads_as_the_deserializer_reads_it(type_name: str,
+                                                                   make: Any) -> None:
     raws = [cdr(make(i), type_name) for i in range(1, 40)]
     specs = [f for f in fields_of('/t', type_name, make(1)).fields if not f.joint]
     if type_name == 'sensor_msgs/msg/JointState':  # by index, as the generic paths go
@@ -56,52 +52,6 @@ def test_every_field_reads_as_the_deserializer_reads_it(type_name: str, make: An
             for step in spec.path:
                 value = value[step] if isinstance(step, int) else getattr(value, step)
             assert got[r, j] == pytest.approx(float(value)), spec.key
-
-
-def test_the_layout_knows_strings_arrays_and_their_ends() -> None:
-    raw = cdr(joint_state(3), 'sensor_msgs/msg/JointState')
-    layout = layout_of(TS, 'sensor_msgs/msg/JointState', raw)
-    assert [layout.string(raw, ('name', i)) for i in range(3)] == ['j1', 'j2', 'j3']
-    assert layout.string(raw, ('header', 'frame_id')) == 'base'
-    position = layout.leaves[('position',)]
-    assert (position.count, position.dtype, position.array) == (3, '<f8', True)
-    assert layout.find(('position', 3)) is None  # past the end: no such element
-    assert layout.find(('effort', 0)) is None  # an empty sequence
-    offset, dtype = layout.find(('position', 1))
-    assert np.frombuffer(raw, dtype, 1, offset)[0] == pytest.approx(1.03)
-    assert layout.size == len(raw)
-
-
-def test_messages_of_another_layout_are_left_to_the_deserializer() -> None:
-    make = T['sensor_msgs/msg/JointState']
-    header = T['std_msgs/msg/Header'](T['builtin_interfaces/msg/Time'](1, 2), 'b')
-
-    def js(names: list[str]) -> bytes:
-        return cdr(make(header, names, np.arange(len(names), dtype=float), np.zeros(0),
-                        np.zeros(0)), 'sensor_msgs/msg/JointState')
-
-    first, other_split, reordered = js(['ab', 'c']), js(['a', 'bc']), js(['c', 'ab'])
-    same_lengths, swapped = js(['ab', 'cd']), js(['cd', 'ab'])
-    assert len(first) == len(other_split)
-    layout = layout_of(TS, 'sensor_msgs/msg/JointState', first)
-    rows = stack([first, other_split, first], layout.size)
-    # Same size, other string lengths: the position array moved.
-    assert same_layout(rows, layout, first).tolist() == [True, False, True]
-    assert len(reordered) == len(first)
-    assert same_layout(stack([first, reordered], layout.size), layout, first).tolist() == [
-        True, False]
-    # Same lengths, other order: the same layout, but the names must match too.
-    layout = layout_of(TS, 'sensor_msgs/msg/JointState', same_lengths)
-    names = [layout.strings[('name', i)] for i in range(2)]
-    rows = stack([same_lengths, swapped], layout.size)
-    assert same_layout(rows, layout, same_lengths).tolist() == [True, True]
-    assert same_layout(rows, layout, same_lengths, names).tolist() == [True, False]
-
-
-@pytest.mark.parametrize('raw', [b'', b'\x00\x00\x00\x00' + bytes(64), b'\x00\x01\x00\x00'])
-def test_what_the_layout_cannot_read_is_unsupported(raw: bytes) -> None:
-    with pytest.raises(Unsupported):
-        layout_of(TS, 'nav_msgs/msg/Odometry', raw)  # empty, big-endian, truncated
 
 
 def test_the_decoder_gives_the_same_windows_by_layout_and_by_deserializing(
