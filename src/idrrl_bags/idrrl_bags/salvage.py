@@ -29,7 +29,13 @@ from idrrl_bags.layout import (
     METADATA_NAME,
 )
 from idrrl_bags.run_index import EpisodeRecord, RunIndex
-from idrrl_bags.writer import FlushPolicy, bagfile_information, read_bag_info, yaml_dump
+from idrrl_bags.writer import (
+    FlushPolicy,
+    bagfile_information,
+    offered_qos_list,
+    read_bag_info,
+    yaml_dump,
+)
 from idrrl_common.atomic import atomic_write_bytes, fsync_dir
 from idrrl_interfaces import arm as interfaces
 from idrrl_interfaces.cdr import read_vector3_stamped
@@ -333,16 +339,6 @@ class RecoveryReport:
     """The episode was added to its run's ``index.json``."""
 
 
-def _qos_list(text: str) -> list[Any]:
-    if not text:
-        return []
-    try:
-        doc = yaml.load(text, Loader=getattr(yaml, 'CSafeLoader', yaml.SafeLoader))
-    except yaml.YAMLError:
-        return []
-    return [q for q in doc if isinstance(q, dict)] if isinstance(doc, list) else []
-
-
 def _old_custom_data(bag_dir: Path | None) -> dict[str, str]:
     if bag_dir is None:
         return {}
@@ -491,7 +487,7 @@ def _write_recovered(mcap_path: Path, out_file: Path, bag_dir: Path | None,
                     'name': record.topic,
                     'type': schema.name if schema else '',
                     'serialization_format': record.message_encoding,
-                    'offered_qos_profiles': _qos_list(
+                    'offered_qos_profiles': offered_qos_list(
                         record.metadata.get('offered_qos_profiles', '')),
                     'type_description_hash': record.metadata.get('topic_type_hash', ''),
                 })

@@ -207,10 +207,27 @@ def yaml_dump(doc: Any) -> str:
 
 @lru_cache(maxsize=64)
 def _qos_yaml(profiles_json: str) -> str:
-    """The ``offered_qos_profiles`` channel metadata (a YAML list; '' for none), cached: the
-    same few profiles are written into every episode's bag."""
     profiles = json.loads(profiles_json)
     return yaml_dump(profiles).strip() if profiles else ''
+
+
+def offered_qos_yaml(profiles: Sequence[Mapping[str, Any]]) -> str:
+    """A channel's ``offered_qos_profiles`` metadata as rosbag2's MCAP storage writes it: the
+    profiles (rosbag2 metadata dicts) as a YAML list; '' for none. Cached: the same few
+    profiles are written into every episode's bag."""
+    return _qos_yaml(json.dumps([dict(q) for q in profiles]))
+
+
+def offered_qos_list(text: str) -> list[dict[str, Any]]:
+    """The profiles of a channel's ``offered_qos_profiles`` metadata (:func:`offered_qos_yaml`);
+    [] for none, or for text that is not a YAML list (a damaged or foreign bag's)."""
+    if not text:
+        return []
+    try:
+        doc = yaml.load(text, Loader=getattr(yaml, 'CSafeLoader', yaml.SafeLoader))
+    except yaml.YAMLError:
+        return []
+    return [q for q in doc if isinstance(q, dict)] if isinstance(doc, list) else []
 
 
 class _Channel(NamedTuple):
@@ -300,7 +317,7 @@ class EpisodeBagWriter:
             schema_id = self._mcap.register_schema(
                 name=topic.type_name, encoding=SCHEMA_ENCODING, data=msgdef.encode())
             self._schemas[topic.type_name] = schema_id
-        qos_yaml = _qos_yaml(json.dumps([dict(q) for q in topic.offered_qos_profiles]))
+        qos_yaml = offered_qos_yaml(topic.offered_qos_profiles)
         channel_id = self._mcap.register_channel(
             topic=topic.name, message_encoding=MESSAGE_ENCODING, schema_id=schema_id,
             metadata={'offered_qos_profiles': qos_yaml, 'topic_type_hash': rihs01})

@@ -26,10 +26,17 @@ from idrrl_bags.errors import BagExistsError, RecordingError, RunIndexError
 from idrrl_bags.inspector import Arrival, EpisodeEvent
 from idrrl_bags.run_index import EpisodeRecord
 from idrrl_bags.splitter import CloseEpisode, EpisodeSplitter, OpenEpisode, WriteMessage
-from idrrl_bags.writer import EpisodeBagWriter, FlushPolicy, TopicInfo
+from idrrl_bags.writer import (
+    EpisodeBagWriter,
+    FlushPolicy,
+    TopicInfo,
+    offered_qos_list,
+    offered_qos_yaml,
+)
 from idrrl_common.errors import IdrrlError
 from idrrl_interfaces import arm as ifc
 from idrrl_interfaces import cdr
+from idrrl_interfaces.qos import qos_profile_dict
 
 TS = cdr.default_typestore()
 T = TS.types
@@ -1090,3 +1097,16 @@ def test_custom_data_added_before_closing_is_in_the_metadata(tmp_path: Path) -> 
     assert custom == {'domain': 'arm', 'stamp_divergence_count': '3'}
     with pytest.raises(RecordingError, match='closed'):
         writer.update_custom_data({'x': 'y'})
+
+
+def test_offered_qos_metadata_round_trips_and_tolerates_damage() -> None:
+    # The channel metadata the writer stores, read back by salvage and the reel: the same dicts.
+    profiles = [qos_profile_dict(ifc.STATE_QOS), qos_profile_dict(ifc.EVENTS_QOS)]
+    text = offered_qos_yaml(profiles)
+    assert text.startswith('- history: keep_all\n') and 'transient_local' in text
+    assert offered_qos_list(text) == profiles
+    assert offered_qos_yaml([]) == '' and offered_qos_list('') == []
+    # A foreign or damaged bag's text: no profiles rather than an error.
+    assert offered_qos_list('- [unclosed') == []
+    assert offered_qos_list('depth: 5') == []
+    assert offered_qos_list('- 7\n- {depth: 5}') == [{'depth': 5}]

@@ -363,8 +363,8 @@ def test_protocol_misuse_and_bad_arguments() -> None:
     with pytest.raises(ConfigError, match='mask must be a bool array of shape'):
         venv.reset_where(np.array([1, 0]))
     for kw, match in [
-        ({'num_envs': 0}, 'num_envs = 0 is invalid'),
-        ({'max_episode_steps': 0}, 'max_episode_steps = 0 is invalid'),
+        ({'num_envs': 0}, 'num_envs must be >= 1, got 0'),
+        ({'max_episode_steps': 0}, 'max_episode_steps must be >= 1, got 0'),
         ({'dt_s': -0.1}, r'dt_s = -0\.1 is invalid'),
         ({'speed_m_s': math.nan}, 'speed_m_s = nan is invalid'),
         ({'laser_range_m': 0}, 'laser_range_m = 0 is invalid'),

@@ -133,6 +133,7 @@ from idrrl_bags.mcap_index import (
 )
 from idrrl_bags.run_index import RunIndex, check_run_id
 from idrrl_bags.salvage import DamagedChunk
+from idrrl_bags.writer import offered_qos_list, offered_qos_yaml
 from idrrl_interfaces import arm as interfaces
 from idrrl_interfaces.cdr import default_typestore
 from reel_annotator.errors import BagOpenError, BagReadError, UnknownTopicError
@@ -184,13 +185,7 @@ class TopicTrack:
 
     def qos_profiles(self) -> list[dict[str, Any]]:
         """The recorded QoS profiles as dicts (``[]`` if none or unparsable)."""
-        if not self.qos_yaml:
-            return []
-        try:
-            doc = yaml.load(self.qos_yaml, Loader=_YamlLoader)
-        except yaml.YAMLError:
-            return []
-        return [p for p in doc if isinstance(p, dict)] if isinstance(doc, list) else []
+        return offered_qos_list(self.qos_yaml or '')
 
 
 @dataclass(frozen=True, eq=False)
@@ -307,10 +302,12 @@ def _metadata_topics(metadata: dict[str, Any] | None) -> dict[str, tuple[str, An
 
 
 def _qos_to_yaml(value: Any) -> str | None:
+    """A topic's offered QoS in ``metadata.yaml`` (YAML text, or the list rosbag2 9 writes) as
+    the channel metadata's YAML; None for none."""
     if isinstance(value, str):
         return value or None
     if isinstance(value, list) and value:
-        return yaml.safe_dump(value, default_flow_style=False, sort_keys=False).strip()
+        return offered_qos_yaml([q for q in value if isinstance(q, dict)]) or None
     return None
 
 

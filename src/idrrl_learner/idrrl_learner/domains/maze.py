@@ -90,6 +90,7 @@ from typing import Any
 
 import numpy as np
 
+from idrrl_common.validation import check_int
 from idrrl_interfaces.maze import (
     TEXT_ARENA_M,
     TEXT_GOAL,
@@ -371,13 +372,6 @@ class MazeLayout:
 DEFAULT_LAYOUT = MazeLayout()
 
 
-def _check_int(name: str, value: object, low: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < low:
-        msg = f'{name} = {value!r} is invalid: expected an int >= {low}'
-        raise ConfigError(msg)
-    return int(value)
-
-
 def _check_positive(name: str, value: object) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float) or not (
             math.isfinite(value) and value > 0):
@@ -394,7 +388,7 @@ def maze_spec(layout: MazeLayout = DEFAULT_LAYOUT, max_episode_steps: int = 1000
     return DomainSpec(name='maze', state_low=low, state_high=high,
                       state_names=('x_m', 'y_m', 'theta_rad'), n_actions=N_ACTIONS,
                       action_names=ACTION_NAMES,
-                      max_episode_steps=_check_int('max_episode_steps', max_episode_steps, 1),
+                      max_episode_steps=check_int('max_episode_steps', max_episode_steps, 1),
                       r_max=GOAL_REWARD)
 
 
@@ -423,7 +417,7 @@ class MazeVectorEnv:
     def __init__(self, num_envs: int, layout: MazeLayout = DEFAULT_LAYOUT,
                  max_episode_steps: int = 1000, *, dt_s: float = 0.25, speed_m_s: float = 1.0,
                  turn_rate_rad_s: float = 1.0, rng: np.random.Generator | None = None) -> None:
-        self.num_envs = _check_int('num_envs', num_envs, 1)
+        self.num_envs = check_int('num_envs', num_envs, 1)
         if not isinstance(layout, MazeLayout):
             msg = f'layout must be a MazeLayout, got {type(layout).__name__}'
             raise ConfigError(msg)

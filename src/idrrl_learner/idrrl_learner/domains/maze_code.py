@@ -168,6 +168,7 @@ from typing import Any
 
 import numpy as np
 
+from idrrl_common.validation import check_int
 from idrrl_interfaces.maze import (
     CODE_DOMAIN,
     CODE_START,
@@ -188,7 +189,7 @@ from idrrl_learner.domains.base import (
     check_can_step,
     check_reset_mask,
 )
-from idrrl_learner.domains.maze import _check_int, _check_positive
+from idrrl_learner.domains.maze import _check_positive
 from idrrl_learner.domains.maze import wrap_angle as wrap_angle  # part of this module's API
 from idrrl_learner.errors import ConfigError, IdrrlError
 
@@ -474,7 +475,7 @@ def maze_code_spec(layout: CodeMazeLayout = CODE_LAYOUT,
     return DomainSpec(name=DOMAIN_NAME, state_low=low, state_high=high,
                       state_names=('x_m', 'y_m', 'theta_rad'), n_actions=N_ACTIONS,
                       action_names=ACTION_NAMES,
-                      max_episode_steps=_check_int('max_episode_steps', max_episode_steps, 1),
+                      max_episode_steps=check_int('max_episode_steps', max_episode_steps, 1),
                       r_max=GOAL_REWARD)
 
 
@@ -519,7 +520,7 @@ class MazeCodeVectorEnv:
                  speed_m_s: float = SPEED_M_S, turn_rate_rad_s: float = TURN_RATE_RAD_S,
                  laser_range_m: float = LASER_RANGE_M, laser_offset_m: float = LASER_OFFSET_M,
                  rng: np.random.Generator | None = None) -> None:
-        self.num_envs = _check_int('num_envs', num_envs, 1)
+        self.num_envs = check_int('num_envs', num_envs, 1)
         if not isinstance(layout, CodeMazeLayout):
             msg = f'layout must be a CodeMazeLayout, got {type(layout).__name__}'
             raise ConfigError(msg)
