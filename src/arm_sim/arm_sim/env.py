@@ -81,7 +81,6 @@ from arm_sim.physics import (
     ACTION_NAMES,
     BALL_STARTS,
     FALL_REWARD,
-    JOINT_NAMES,
     N_ACTIONS,
     STATE_NAMES,
     STEP_REWARD,
@@ -96,6 +95,7 @@ from arm_sim.physics import (
 from idrrl_common.domain import DomainSpec, check_actions, check_can_step, check_reset_mask
 from idrrl_common.errors import ConfigError, IdrrlError
 from idrrl_common.validation import check_int as _check_int
+from idrrl_interfaces.arm_description import JOINT_NAMES
 
 DOMAIN_NAME = 'arm'
 DEFAULT_MAX_EPISODE_STEPS = 6000  # 60 s at 0.01 s per step
@@ -174,7 +174,8 @@ class ArmBalanceEnv:
     @property
     def state(self) -> np.ndarray:
         """The current 12-dim state (a copy)."""
-        return self._state[0].copy()
+        state: np.ndarray = self._state[0].copy()
+        return state
 
     def _info(self) -> dict[str, Any]:
         info = {

@@ -144,11 +144,8 @@ from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
 from arm_sim.markers import MarkerEncoder, MarkerStyle, arm_scene, markers_due
-from arm_sim.physics import JOINT_NAMES
 from arm_sim.sim_core import (
-    EXECUTORS,
     MODES,
-    TASKS,
     CommandRejected,
     EpisodeEvent,
     Output,
@@ -161,6 +158,7 @@ from arm_sim.sim_core import (
 )
 from idrrl_common.cli import ArgumentParser, positive_seconds
 from idrrl_common.errors import ConfigError
+from idrrl_common.params import EXECUTORS
 from idrrl_common.readiness import PUBLISHING, STOPPING, notify
 from idrrl_common.ros_params import ParamSpec, declare_all, specs_from_dataclass
 from idrrl_common.runtime import publish_reliably, run_node, spin_node, wait_for_acks
@@ -180,6 +178,7 @@ from idrrl_interfaces.arm import (
     TOPICS_BY_NAME,
     qos_profile,
 )
+from idrrl_interfaces.arm_description import JOINT_NAMES, TASKS
 from idrrl_interfaces.cdr import CdrTemplate, default_typestore
 
 NODE_NAME = 'arm_sim'

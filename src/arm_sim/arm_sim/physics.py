@@ -335,7 +335,9 @@ def action_accelerations(actions: np.ndarray | int, params: ArmParams) -> np.nda
     act = np.asarray(actions, dtype=np.int64)
     joint = act // 2
     sign = np.where(act % 2 == 0, 1.0, -1.0)
-    return (joint[..., None] == np.arange(N_USED_JOINTS)) * (sign * params.accel_rad_s2)[..., None]
+    out: np.ndarray = ((joint[..., None] == np.arange(N_USED_JOINTS))
+                       * (sign * params.accel_rad_s2)[..., None])
+    return out
 
 
 def ball_acceleration(pitch: np.ndarray, roll: np.ndarray, params: ArmParams) -> np.ndarray:
@@ -343,13 +345,15 @@ def ball_acceleration(pitch: np.ndarray, roll: np.ndarray, params: ArmParams) ->
 
     ``ax = g sin(roll)`` (positive roll sends the ball to +x), ``ay = g sin(pitch)``.
     """
-    return params.gravity_m_s2 * np.sin(np.stack([roll, pitch], axis=-1))
+    out: np.ndarray = params.gravity_m_s2 * np.sin(np.stack([roll, pitch], axis=-1))
+    return out
 
 
 def ball_on_plate(state: np.ndarray, params: ArmParams) -> np.ndarray:
     """True where the ball is on the plate (edges included), shape (...) for state (..., 12)."""
     s = np.asarray(state, dtype=np.float64)
-    return np.all(np.abs(s[..., BALL_POS]) <= _limits(params).half_sizes, axis=-1)
+    out: np.ndarray = np.all(np.abs(s[..., BALL_POS]) <= _limits(params).half_sizes, axis=-1)
+    return out
 
 
 def step_with_accelerations(

@@ -26,7 +26,7 @@ import numpy as np
 
 from arm_sim import task_code
 from arm_sim.markers import MarkerEncoder, MarkerStyle, arm_scene, markers_due
-from arm_sim.physics import JOINT_NAMES, N_ACTIONS
+from arm_sim.physics import N_ACTIONS
 from arm_sim.sim_core import (
     CommandLayout,
     EpisodeEvent,
@@ -41,6 +41,7 @@ from idrrl_bags.run_index import EpisodeRecord, open_run
 from idrrl_bags.splitter import CloseEpisode, EpisodeSplitter, OpenEpisode, WriteMessage
 from idrrl_bags.writer import EpisodeBagWriter, FlushPolicy, TopicInfo
 from idrrl_interfaces import arm as ifc
+from idrrl_interfaces.arm_description import JOINT_NAMES, code_plate_angles
 from idrrl_interfaces.cdr import default_typestore
 
 GRAVITY_M_S2 = 9.81
@@ -144,7 +145,7 @@ def code_balancing_action(sim: np.ndarray, rng: np.random.Generator, noise: floa
         return int(rng.integers(n_actions))
     q, w = sim[task_code.Q], sim[task_code.W]
     x, v = sim[task_code.BALL_P], sim[task_code.BALL_V]
-    pitch, roll = task_code.plate_angles(q)
+    pitch, roll = code_plate_angles(q)
     pitch_rate, roll_rate = w[1] + w[3] - w[0], w[2] + w[4]
     want = np.clip((-gain * gain * x - 2.0 * gain * v) / 9.8, -0.5, 0.5)
     pitch_err = 5.0 * (math.asin(want[0]) - pitch) - pitch_rate

@@ -329,12 +329,14 @@ class SimConfig:
     def arm_params(self) -> ArmParams:
         """The text task's physics parameters this configuration describes (validated for
         either task; the code task's are :attr:`code_params`)."""
-        return self._params  # type: ignore[attr-defined]  # set by __post_init__
+        params: ArmParams = self._params  # type: ignore[attr-defined]  # set by __post_init__
+        return params
 
     @property
     def code_params(self) -> CodeArmParams | None:
         """The code task's physics parameters; None with task 'text'."""
-        return self._code_params  # type: ignore[attr-defined]  # set by __post_init__
+        params: CodeArmParams | None = self._code_params  # type: ignore[attr-defined]  # set by __post_init__
+        return params
 
     @property
     def task_params(self) -> ArmParams | CodeArmParams:
@@ -601,7 +603,8 @@ class SimCore:
     def state(self) -> np.ndarray:
         """The current simulation state (a copy): the text's 12 numbers, or the code task's
         14 (``task_code.SIM_STATE_NAMES``; the learner observes 9 of them)."""
-        return self._state[0].copy()
+        state: np.ndarray = self._state[0].copy()
+        return state
 
     def begin(self) -> list[Output]:
         """Start the first episode (``first_episode``, default 1) at sim time 0: its start

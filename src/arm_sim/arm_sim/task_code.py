@@ -202,7 +202,8 @@ def code_arm_spec(max_episode_steps: int = DEFAULT_MAX_EPISODE_STEPS,
 def _accelerations_of(act: np.ndarray, params: CodeArmParams) -> np.ndarray:
     sign = np.where(act % 2 == 0, params.accel_rad_s2, -params.accel_rad_s2)
     # The no-op (index 10) selects joint 5, which does not exist: a row of zeros.
-    return (act[..., None] // 2 == np.arange(N_JOINTS)) * sign[..., None]
+    out: np.ndarray = (act[..., None] // 2 == np.arange(N_JOINTS)) * sign[..., None]
+    return out
 
 
 @functools.lru_cache(maxsize=16)
@@ -451,7 +452,8 @@ class CodeArmEnv:
 
     @property
     def sim_state(self) -> np.ndarray:
-        return self._vec.sim_state[0]
+        state: np.ndarray = self._vec.sim_state[0]
+        return state
 
     def _info(self) -> dict[str, Any]:
         steps = int(self._vec.elapsed_steps[0])

@@ -136,7 +136,8 @@ def _rot(axis: str, angle: np.ndarray) -> np.ndarray:
 
 
 def _apply(rot: np.ndarray, vec: tuple[float, float, float]) -> np.ndarray:
-    return rot @ np.asarray(vec)
+    out: np.ndarray = rot @ np.asarray(vec)
+    return out
 
 
 def link_points(joint_positions_rad: np.ndarray, geometry: ArmGeometry) -> np.ndarray:

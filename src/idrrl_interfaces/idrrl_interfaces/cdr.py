@@ -59,7 +59,8 @@ def _time_at(raw: bytes, offset: int, what: str) -> int:
     if sec < 0 or nanosec >= 10**9:
         msg = f'{what} out of range: sec={sec}, nanosec={nanosec}'
         raise RecordingError(msg)
-    return sec * 10**9 + nanosec
+    ns: int = sec * 10**9 + nanosec
+    return ns
 
 
 def header_stamp_ns(raw: bytes) -> int:

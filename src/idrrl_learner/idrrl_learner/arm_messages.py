@@ -16,8 +16,9 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from arm_sim import task_code
-from arm_sim.physics import FALL_REWARD, JOINT_NAMES, STEP_REWARD, ArmParams
+from arm_sim.physics import FALL_REWARD, STEP_REWARD, ArmParams
 from idrrl_interfaces import arm as interfaces
+from idrrl_interfaces.arm_description import JOINT_NAMES
 from idrrl_learner.arm_tasks import JointStateError, StateLayout, arm_task
 from idrrl_learner.validation import first_outside
 

@@ -34,15 +34,15 @@ import numpy as np
 
 from arm_sim import task_code
 from arm_sim.env import arm_spec
-from arm_sim.physics import JOINT_NAMES, ArmParams, action_accelerations
+from arm_sim.physics import ArmParams, action_accelerations
 from arm_sim.sim_core import (
-    TASKS,
     CommandLayout,
     CommandRejected,
     command_layout,
     command_to_action,
 )
 from idrrl_common.domain import DomainSpec
+from idrrl_interfaces.arm_description import JOINT_NAMES, TASKS
 from idrrl_learner.errors import ConfigError
 
 __all__ = ['BALL_FIELDS', 'TASKS', 'ArmTask', 'JointStateError', 'StateLayout', 'arm_task']
