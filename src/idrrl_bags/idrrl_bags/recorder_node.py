@@ -478,6 +478,12 @@ class RecorderNode(Node):
         self.diverged = 0
         self.max_divergence_ns = 0
         self._uses_sim_time = bool(self.get_parameter('use_sim_time').value)
+        # The recorder's clock at receipt, read per message: through rclpy only under sim time
+        # (the graph's /clock); without it the node's ROS clock is the system clock, which
+        # time.time_ns reads directly (rclpy's Clock.now builds a Time object per call).
+        clock = self.get_clock()
+        self._receipt_ns: Callable[[], int] = (
+            (lambda: clock.now().nanoseconds) if self._uses_sim_time else time.time_ns)
         # Stamps are compared with the recorder's clock at receipt when that clock is the
         # stamps' time base (use_sim_time: the graph's /clock), or when it is the bag time
         # (log_time:=receipt). A recorder on wall time writing sim-time stamps does not compare
@@ -630,7 +636,7 @@ class RecorderNode(Node):
         # Arrival.log_time_ns is the recorder's clock at receipt; the time written is chosen
         # by _log_time when the message is written.
         arrival = self.inspector.arrival(
-            topic, type_name, raw, log_time_ns=self.get_clock().now().nanoseconds,
+            topic, type_name, raw, log_time_ns=self._receipt_ns(),
             arrival_ns=waits_from, source_ns=source_ns)
         if arrival.stamp_ns is not None and topic in interfaces.TOPICS_BY_NAME:
             if self._newest_stamp is None or arrival.stamp_ns > self._newest_stamp:
