@@ -136,3 +136,33 @@ def test_percent_better_reads_the_thesis_way() -> None:
     assert '| IDRRL-CAE vs Q-learning | +71% | +71%' in comparisons_markdown(rows)
     with pytest.raises(KeyError, match='no condition'):
         comparisons({'experiment': 'x', 'conditions': {}})
+
+
+def test_fig417_code_reading_fits_the_code_reducers(tmp_path: Path) -> None:
+    # The code reading: fig4.16's code demonstrations (mc3d-code), PCA without standardisation
+    # and the author's cascade; checked against reducers fitted here on the same states.
+    from idrrl_learner.experiments.registry import for_reading
+    from idrrl_learner.reducers import PCAReducer
+
+    exp = for_reading(EXPERIMENTS['fig4.16'], 'code')
+    summary = reconstruction_rms(out=tmp_path / 'fig417c', q_cfg=exp.q, domain=exp.domain,
+                                 quality='random', n_states=600, demo_sets=1,
+                                 cache_dir=tmp_path / 'demos', variants=('pca', 'cae'),
+                                 reading='code')
+    assert summary['reading'] == 'code' and summary['domain'] == 'mc3d-code'
+    assert summary['cae_settings']['architecture'] == 'code'
+    assert summary['title'].endswith('[code reading]')
+    from idrrl_learner.experiments.demos import make_demonstration_sets
+
+    x = make_demonstration_sets('mc3d-code', 'random', 600, summary['demo_seeds'], q_cfg=exp.q,
+                                cache_dir=tmp_path / 'demos')[0].states
+    scale = x.std(axis=0)
+    for standardize in (False, True):
+        pca = PCAReducer(standardize=standardize).fit(x)
+        err = x - pca.inverse_transform(pca.transform(x, 1))
+        rms = float(np.sqrt(np.mean((err / scale) ** 2)))
+        got = summary['results']['pca']['fit_z']['mean'][0]
+        assert (got == pytest.approx(rms, rel=1e-9)) is (not standardize)
+    assert summary['results']['pca']['fit_z']['mean'][-1] == pytest.approx(0.0, abs=1e-9)
+    table = (tmp_path / 'fig417c' / 'table.md').read_text()
+    assert "CAE (the author's network)" in table and 'PCA (not standardised)' in table

@@ -20,6 +20,11 @@ make_demonstration_sets`, with the same seeds and cache as a fig4.16 run with th
 
 Each is evaluated on its own demonstration set (``fit``) and on the 4^4 grid over the state box
 (``grid``: how the reconstruction carries to states the demonstrations did not visit).
+
+``reading='code'`` (``--reading code``) fits the reducers as the code reading of fig4.16 does:
+its demonstrations (``mc3d-code``, the code's Q settings), PCA without standardisation and the
+author's cascade (``architecture='code'``: sigmoid code units, RMSprop, the last 20% of the
+states held out, no early stopping), so ``cae_holdout`` does not apply.
 """
 
 from __future__ import annotations
@@ -81,7 +86,8 @@ def reconstruction_rms(*, out: Path, q_cfg: QLearningConfig, domain: str = 'mc3d
                        quality: str = 'good', n_states: int = 10000, seed: int = 0,
                        demo_sets: int = 5, quick: bool = False,
                        cache_dir: Path | None = None,
-                       variants: tuple[str, ...] = VARIANTS) -> dict[str, Any]:
+                       variants: tuple[str, ...] = VARIANTS,
+                       reading: str = 'text') -> dict[str, Any]:
     """Fit PCA and CAE on each demonstration set; write summary.json, table.md and plot.png.
 
     ``variants`` must include 'pca' and 'cae'; 'cae_holdout' may be left out. ``quick`` only
@@ -110,11 +116,11 @@ def reconstruction_rms(*, out: Path, q_cfg: QLearningConfig, domain: str = 'mc3d
         x = demos.states
         scale = x.std(axis=0)
         scale = np.where(scale > 0.0, scale, 1.0)
-        cae_kw = reducer_kwargs('cae', s, spec, quick=False)
+        cae_kw = reducer_kwargs('cae', s, spec, quick=False, reading=reading)
         for v in variants:
             t = time.perf_counter()
             if v == 'pca':
-                r: Reducer = PCAReducer().fit(x)
+                r: Reducer = PCAReducer(standardize=reading != 'code').fit(x)
             else:
                 kw = {**cae_kw, 'validation': 'holdout'} if v == 'cae_holdout' else cae_kw
                 r = make_reducer('cae', **kw).fit(x)
@@ -143,12 +149,14 @@ def reconstruction_rms(*, out: Path, q_cfg: QLearningConfig, domain: str = 'mc3d
         'holds': bool(cae1.mean() < pca1.mean()),
     }
     summary = {
-        'experiment': 'fig4.17', 'figure': 'Fig 4.17',
-        'title': 'MC3D: reconstruction RMS per dimension, PCA vs CAE (good demonstrations)',
+        'experiment': 'fig4.17', 'figure': 'Fig 4.17', 'reading': reading,
+        'title': 'MC3D: reconstruction RMS per dimension, PCA vs CAE (good demonstrations)'
+                 + (' [code reading]' if reading == 'code' else ''),
         'domain': domain, 'quality': quality, 'n_states': n_states, 'demo_sets': demo_sets,
         'demo_seeds': seeds, 'seed': seed, 'quick': quick,
         'cae_settings': {k: (v.tolist() if isinstance(v, np.ndarray) else v)
-                         for k, v in reducer_kwargs('cae', seeds[0], spec, False).items()
+                         for k, v in reducer_kwargs('cae', seeds[0], spec, False,
+                                                    reading=reading).items()
                          if k not in ('seed',)},
         'q_config': to_flat_dict(q_cfg),
         'units': {'z': 'RMS of (x - reconstruction) / std of x in the demonstration set',
@@ -167,6 +175,13 @@ def reconstruction_rms(*, out: Path, q_cfg: QLearningConfig, domain: str = 'mc3d
 
 _LABELS = {'pca': 'PCA', 'cae': 'CAE (grid validation, thesis)',
            'cae_holdout': 'CAE (held-out validation)'}
+_CODE_LABELS = {'pca': 'PCA (not standardised)', 'cae': "CAE (the author's network)"}
+
+
+def _label(variant: str, summary: dict[str, Any]) -> str:
+    if summary.get('reading') == 'code':
+        return _CODE_LABELS[variant]
+    return _LABELS[variant]
 
 
 def reconstruction_markdown(summary: dict[str, Any]) -> str:
@@ -183,7 +198,7 @@ def reconstruction_markdown(summary: dict[str, Any]) -> str:
     for where, title in (('fit', 'on the demonstrations'), ('grid', 'on the 4^4 grid over '
                                                             'the state box')):
         lines.append(f'RMS {title}:\n')
-        lines.append('| d | ' + ' | '.join(_LABELS[v] for v in variants) + ' |')
+        lines.append('| d | ' + ' | '.join(_label(v, summary) for v in variants) + ' |')
         lines.append('|---' * (len(variants) + 1) + '|')
         for d in range(n):
             cells = [f'{res[v][f"{where}_z"]["mean"][d]:.3f} ± {res[v][f"{where}_z"]["sd"][d]:.3f}'
@@ -198,7 +213,7 @@ def reconstruction_markdown(summary: dict[str, Any]) -> str:
                  f'{c["sets_where_cae_lower"]} of {c["sets"]} sets'
                  f'{"" if p is None else f", paired t-test p = {p:.2g}"}): '
                  f'{"holds" if c["holds"] else "does not hold"}.')
-    fits = ', '.join(f'{_LABELS[v]} {res[v]["fit_seconds_mean"]:.1f} s' for v in variants)
+    fits = ', '.join(f'{_label(v, summary)} {res[v]["fit_seconds_mean"]:.1f} s' for v in variants)
     lines.append(f'\nMean fit time per set: {fits}.')
     return head + '\n'.join(lines) + '\n'
 
@@ -215,7 +230,8 @@ def plot_reconstruction(summary: dict[str, Any], path: Path) -> Path:
         for j, v in enumerate(v for v in VARIANTS if v in res):
             m = np.asarray(res[v][f'{where}_z']['mean'])
             s = np.asarray(res[v][f'{where}_z']['sd'])
-            ax.errorbar(d + (j - 1) * 0.06, m, yerr=s, marker='o', capsize=3, label=_LABELS[v],
+            ax.errorbar(d + (j - 1) * 0.06, m, yerr=s, marker='o', capsize=3,
+                        label=_label(v, summary),
                         ls='-' if v != 'cae_holdout' else '--')
         ax.set_xticks(d)
         ax.set_xlabel('dimension d (codes used)')
@@ -230,14 +246,15 @@ def plot_reconstruction(summary: dict[str, Any], path: Path) -> Path:
 
 
 def run(*, out: Path, seed: int = 0, demo_sets: int | None = None,
-        demo_states: int | None = None, quick: bool = False) -> int:
-    """Fig 4.17 with fig4.16's demonstrations and Q settings; prints the table. Exit status.
+        demo_states: int | None = None, quick: bool = False, reading: str = 'text') -> int:
+    """Fig 4.17 with fig4.16's demonstrations and Q settings (in ``reading``); prints the
+    table. Exit status.
 
     Defaults: 5 demonstration sets (2 with ``quick``) of fig4.16's 10,000 states.
     """
-    from idrrl_learner.experiments.registry import EXPERIMENTS
+    from idrrl_learner.experiments.registry import EXPERIMENTS, for_reading
 
-    exp = EXPERIMENTS['fig4.16']
+    exp = for_reading(EXPERIMENTS['fig4.16'], reading)
     cond = next(c for c in exp.conditions if c.reducer == 'cae')
     sets = demo_sets if demo_sets is not None else (2 if quick else 5)
     n_states = demo_states if demo_states is not None else cond.n_demo_states
@@ -246,9 +263,10 @@ def run(*, out: Path, seed: int = 0, demo_sets: int | None = None,
               f'{n_states})', file=sys.stderr)
         return 2
     try:
-        summary = reconstruction_rms(out=out, q_cfg=exp.q, domain=exp.domain,
-                                     quality=cond.demos, n_states=n_states, seed=seed,
-                                     demo_sets=sets, quick=quick)
+        summary = reconstruction_rms(
+            out=out, q_cfg=exp.q, domain=exp.domain, quality=cond.demos, n_states=n_states,
+            seed=seed, demo_sets=sets, quick=quick, reading=reading,
+            variants=('pca', 'cae') if reading == 'code' else VARIANTS)
     except IdrrlError as err:
         print(f'fig4.17: error: {err}', file=sys.stderr)
         return 1
@@ -267,10 +285,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument('--demo-sets', type=int, default=None, help='default: 5 (2 with --quick)')
     p.add_argument('--demo-states', type=int, default=None,
                    help='states per demonstration set (default: 10000)')
-    p.add_argument('--out', type=Path, default=Path('results') / 'fig4.17')
+    p.add_argument('--reading', choices=('text', 'code'), default='text',
+                   help="the thesis's text (default) or its author's code (fig4.16's readings)")
+    p.add_argument('--out', type=Path, default=None,
+                   help='default: results/fig4.17 (results/fig4.17-code with --reading code)')
     args = p.parse_args(argv)
-    return run(out=args.out, seed=args.seed, demo_sets=args.demo_sets,
-               demo_states=args.demo_states, quick=args.quick)
+    out = args.out if args.out is not None else Path('results') / (
+        'fig4.17-code' if args.reading == 'code' else 'fig4.17')
+    return run(out=out, seed=args.seed, demo_sets=args.demo_sets,
+               demo_states=args.demo_states, quick=args.quick, reading=args.reading)
 
 
 if __name__ == '__main__':
