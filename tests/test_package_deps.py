@@ -9,6 +9,7 @@ is imported.
 from __future__ import annotations
 
 import ast
+import functools
 import xml.etree.ElementTree as ET
 from graphlib import CycleError, TopologicalSorter
 from pathlib import Path
@@ -27,6 +28,12 @@ def declared(package: str) -> set[str]:
 
 def imported_siblings(package: str) -> dict[str, str]:
     """Sibling packages imported by the package's library code -> one file that imports it."""
+    return dict(_imported_siblings(package))
+
+
+@functools.cache
+def _imported_siblings(package: str) -> tuple[tuple[str, str], ...]:
+    # Parsed once per package (several tests ask about the same one), kept immutable.
     found: dict[str, str] = {}
     for path in sorted((SRC / package / package).rglob('*.py')):
         tree = ast.parse(path.read_text(), filename=str(path))
@@ -41,7 +48,7 @@ def imported_siblings(package: str) -> dict[str, str]:
                 top = name.split('.')[0]
                 if top in PACKAGES and top != package:
                     found.setdefault(top, str(path.relative_to(SRC)))
-    return found
+    return tuple(found.items())
 
 
 def test_the_workspace_has_the_expected_packages() -> None:

@@ -64,9 +64,20 @@ def kind(request: pytest.FixtureRequest) -> str:
     return str(request.param)
 
 
+@pytest.fixture(scope='module')
+def saved_bytes(tmp_path_factory: pytest.TempPathFactory, reducer: Reducer) -> bytes:
+    """A trained IDRRL agent's checkpoint, trained and saved once for the module (training is
+    seeded: every test would save the same bytes)."""
+    path = save_agent(trained('idrrl', reducer), tmp_path_factory.mktemp('ckpt') / 'agent.npz')
+    return path.read_bytes()
+
+
 @pytest.fixture
-def saved(tmp_path: Path, reducer: Reducer) -> Path:
-    return save_agent(trained('idrrl', reducer), tmp_path / 'agent.npz')
+def saved(tmp_path: Path, saved_bytes: bytes) -> Path:
+    """That checkpoint as a file of the test's own, alone in its directory."""
+    path = tmp_path / 'agent.npz'
+    path.write_bytes(saved_bytes)
+    return path
 
 
 def rewrite(src: Path, dst: Path, **changes: Any) -> Path:

@@ -117,13 +117,18 @@ def test_stable_baselines3_dqn_trains_through_the_interface() -> None:
     import torch
 
     threads = torch.get_num_threads()
-    # One thread: on a busy 2-core machine torch's default pool makes the 2,000 steps take
+    # One thread: on a busy 2-core machine torch's default pool makes 2,000 steps take
     # minutes instead of seconds (measured: 159 s against 12 s).
     torch.set_num_threads(1)
     try:
         _train_dqn(sb3, torch)
     finally:
         torch.set_num_threads(threads)
+
+
+# 4 episodes of 200 steps: 200 steps to fill the buffer, then a gradient step every 4 (150) and
+# the target network copied every 250; each layer changes at the first gradient step already.
+DQN_STEPS = 800
 
 
 def _train_dqn(sb3: Any, torch: Any) -> None:
@@ -133,10 +138,10 @@ def _train_dqn(sb3: Any, torch: Any) -> None:
                     train_freq=4, target_update_interval=250, seed=0, verbose=0,
                     device='cpu')
     before = [p.detach().clone() for p in model.q_net.parameters()]
-    model.learn(total_timesteps=2000)
-    assert model.num_timesteps == 2000
-    assert model.replay_buffer.size() == 2000
-    stored = model.replay_buffer.observations[:2000, 0]
+    model.learn(total_timesteps=DQN_STEPS)
+    assert model.num_timesteps == DQN_STEPS
+    assert model.replay_buffer.size() == DQN_STEPS
+    stored = model.replay_buffer.observations[:DQN_STEPS, 0]
     assert all(env.observation_space.contains(o.astype(np.float64)) for o in stored[::50])
     changed = [not torch.equal(a, b) for a, b in zip(before, model.q_net.parameters(),
                                                       strict=True)]

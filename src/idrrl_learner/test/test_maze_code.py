@@ -77,17 +77,30 @@ def run(policy, seed: int, max_steps: int = 1000):
 
 
 def brute_laser(state) -> float:
-    """The laser's shortest reading by sampling every wall's outline every ~1 mm."""
+    """The laser's shortest reading by sampling every wall's outline every ~1 mm.
+
+    A side is sampled only while it may hold a sample nearer than the best so far: sides in
+    order of their distance to the laser point, stopping at the first one farther than that
+    best (none of its samples can be nearer), so the minimum is the one over all samples.
+    """
     lp = LAY.laser_point(np.array([state]))[0]
     h = np.array([math.cos(state[2]), math.sin(state[2])])
+    polys = LAY.wall_polygons()
+    starts = polys.reshape(-1, 2)
+    ends = np.roll(polys, -1, axis=1).reshape(-1, 2)
+    side = ends - starts
+    u = np.clip(np.einsum('ij,ij->i', lp - starts, side) / np.einsum('ij,ij->i', side, side),
+                0.0, 1.0)
+    nearest = np.hypot(*(lp - (starts + u[:, None] * side)).T)   # of each whole side
     best = math.inf
     t = np.linspace(0.0, 1.0, 8000)[:, None]
-    for poly in LAY.wall_polygons():
-        for i in range(4):
-            pts = poly[i] + t * (poly[(i + 1) % 4] - poly[i])
-            ahead = (pts - lp) @ h >= 0.0
-            if ahead.any():
-                best = min(best, float(np.hypot(*(pts[ahead] - lp).T).min()))
+    for k in np.argsort(nearest, kind='stable'):
+        if nearest[k] > best + 1e-9:
+            break
+        pts = starts[k] + t * (ends[k] - starts[k])
+        ahead = (pts - lp) @ h >= 0.0
+        if ahead.any():
+            best = min(best, float(np.hypot(*(pts[ahead] - lp).T).min()))
     return best
 
 

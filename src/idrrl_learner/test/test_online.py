@@ -79,7 +79,10 @@ def batch_agent(algo: str, domain: str, config: OnlineConfig,
                                               ('mc3d', 'idrrl')])
 def test_same_returns_as_batched_train(domain: str, algo: str,
                                        demos_mc3d: Demonstrations) -> None:
-    episodes = 12
+    # IDRRL: 12 episodes, up a level after episodes 3, 6 and 9 (to d = 4). One level: 6 (on
+    # mc2d episodes 3 and 5 reach the goal, so both endings are compared; the mc3d runs end
+    # by the step limit only, as they do in 12).
+    episodes = 12 if algo == 'idrrl' else 6
     config = make_config(algo)
     demos = demos_mc3d if algo != 'q' else None
     env = make_env(domain, max_episode_steps=STEPS)

@@ -3,6 +3,7 @@ processes (experiments/backends.py: QueueProgress -> ProgressBoard)."""
 
 from __future__ import annotations
 
+import dataclasses
 import multiprocessing
 import queue as queue_mod
 from concurrent.futures import ProcessPoolExecutor
@@ -48,7 +49,8 @@ def test_the_board_counts_what_worker_processes_report() -> None:
 
 
 def test_jobs_above_one_show_a_line_per_condition(tmp_path: Path, capsys: object) -> None:
-    exp = EXPERIMENTS['main']
+    # 100-step episodes, not the job's 1,000: the progress lines, not the learning, are checked.
+    exp = dataclasses.replace(EXPERIMENTS['main'], max_episode_steps=100)
     settings = RunSettings(runs=2, episodes=3, seed=0, out=tmp_path / 'o', quick=True, jobs=2,
                            snapshot_minutes=0.0)
     run_experiment(exp, settings)
@@ -68,7 +70,8 @@ def test_curves_grow_as_conditions_finish_and_within_a_condition(
     from idrrl_learner.experiments import execute
     from idrrl_learner.runner import TrainState
 
-    exp = EXPERIMENTS['main']
+    # 100-step episodes: the curve's rows, not the learning, are checked.
+    exp = dataclasses.replace(EXPERIMENTS['main'], max_episode_steps=100)
     real = execute.run_condition
     calls: list[str] = []
 

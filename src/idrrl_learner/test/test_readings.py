@@ -183,7 +183,9 @@ def test_a_text_reading_checkpoint_of_an_older_build_loads_and_resumes_unchanged
     """A checkpoint written before the code reading existed has none of its fields."""
     import json
 
-    env = make_vector_env('mc3d', 2)
+    # 200-step episodes, not 1,000: the same paths (no level change in either; the resumed
+    # episodes include goal-reaching ones, after 13 and 29 steps).
+    env = make_vector_env('mc3d', 2, max_episode_steps=200)
     spec = env.spec
     red = PCAReducer().fit(np.random.default_rng(0).uniform(spec.state_low, spec.state_high,
                                                              (400, 4)))
@@ -208,7 +210,8 @@ def test_a_text_reading_checkpoint_of_an_older_build_loads_and_resumes_unchanged
     for la, lb in zip(agent.levels, restored.levels, strict=True):
         np.testing.assert_array_equal(la.weights, lb.weights)
     # Both continue identically.
-    env_a, env_b = make_vector_env('mc3d', 2), make_vector_env('mc3d', 2)
+    env_a = make_vector_env('mc3d', 2, max_episode_steps=200)
+    env_b = make_vector_env('mc3d', 2, max_episode_steps=200)
     log_a = train(agent, env_a, 2, seed=9)
     log_b = train(restored, env_b, 2, seed=9)
     np.testing.assert_array_equal(log_a.returns, log_b.returns)
@@ -370,7 +373,9 @@ def test_the_cli_runs_a_figure_in_the_code_reading(tmp_path, capsys) -> None:
     from idrrl_learner.experiments.cli import main
 
     out = tmp_path / 'main'
-    assert main(['main', '--reading', 'code', '--runs', '2', '--episodes', '2',
+    # One episode (of the code reading's 2,000 steps) per run: the settings in the summary,
+    # not the learning, are checked; two runs, for the claim's t-test.
+    assert main(['main', '--reading', 'code', '--runs', '2', '--episodes', '1',
                  '--jobs', '1', '--demo-sets', '1', '--out', str(out),
                  '--idrrl.streak', '2', '--q.epsilon', '0.2']) == 0
     summary = json.loads((out / 'summary.json').read_text())

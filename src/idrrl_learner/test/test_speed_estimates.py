@@ -110,7 +110,17 @@ def test_idrrl_on_the_code_arm_learns_over_the_fourteen_variables(tmp_path: Path
     from idrrl_learner.experiments.registry import EXPERIMENTS
 
     exp = EXPERIMENTS['arm-idrrl-speeds']
-    cond = dataclasses.replace(exp.conditions[1], n_demo_states=300)
+
+    # Tables of 2**14 rows, not the experiment's 2**22: what is checked here is the agent's
+    # levels and reduction, not the hashing, and 15 levels x 2 learners of 2**22 rows of 11
+    # random weights cost most of the test.
+    def small(tiles: TileCodingConfig) -> TileCodingConfig:
+        return dataclasses.replace(tiles, memory_size=2**14)
+    exp = dataclasses.replace(exp, q=dataclasses.replace(exp.q, tiles=small(exp.q.tiles)))
+    base = exp.conditions[1]
+    assert [k for k, _ in base.q_overrides] == ['tiles']   # the 14 widths, kept
+    cond = dataclasses.replace(base, n_demo_states=300,
+                               q_overrides=(('tiles', small(base.q_overrides[0][1])),))
     settings = RunSettings(runs=2, episodes=1, seed=0, out=tmp_path / 'x', quick=True, jobs=1)
     agent, venv = build_agent(exp, cond, settings, tmp_path / '_demos')
     assert venv.spec.n_states == 14

@@ -99,6 +99,12 @@ def _code_order(n: int) -> list[int]:
     return [2 * n, 2 * n + 1] + [i for k in range(n) for i in (k, n + k)]
 
 
+def _step(env: SwimmerVectorEnv, acts: np.ndarray) -> tuple[np.ndarray, ...]:
+    """One step: copies of the observation, reward and truncation flags."""
+    obs, reward, _, trunc = env.step(acts)
+    return obs.copy(), np.array(reward, copy=True), np.array(trunc, copy=True)
+
+
 @needs_numba
 @pytest.mark.parametrize('actions', ['full', 'small'])
 @pytest.mark.parametrize('n', [2, 3, 6, 10])
@@ -115,21 +121,36 @@ def test_500_step_trajectories_agree_at_every_step(n: int, actions: str) -> None
     np.testing.assert_array_equal(text.reset(seed=n), obs_ref)
     np.testing.assert_array_equal(code.reset(seed=n), obs_ref[:, order])
     rng = np.random.default_rng(n)
+    # Every step's numbers, compared after the run (each step's, element by element, to the
+    # same tolerances): one comparison per quantity instead of 3,500 small ones.
+    seen: dict[str, list[np.ndarray]] = {k: [] for k in (
+        'obs_ref', 'r_ref', 'trunc_ref', 'obs_text', 'r_text', 'trunc_text', 'obs_code',
+        'r_code', 'theta_text', 'theta_code', 'pos0_text', 'pos0_code')}
     for t in range(steps):
         if t % 10 == 0:
             acts = rng.integers(ref.spec.n_actions, size=b)
-        obs_ref, r_ref, _, trunc_ref = ref.step(acts)
-        obs_text, r_text, _, trunc_text = text.step(acts)
-        obs_code, r_code, _, _ = code.step(acts)
-        np.testing.assert_allclose(obs_text, obs_ref, rtol=RTOL, atol=ATOL)
-        np.testing.assert_allclose(r_text, r_ref, rtol=RTOL, atol=ATOL)
-        np.testing.assert_allclose(obs_code, obs_ref[:, order], rtol=RTOL, atol=ATOL)
-        np.testing.assert_allclose(r_code, obs_ref[:, 2 * n], rtol=RTOL, atol=ATOL)
-        np.testing.assert_array_equal(trunc_text, trunc_ref)
-        # The layouts share one kernel: the same state bit for bit.
-        np.testing.assert_array_equal(code._b.theta, text._b.theta)
-        np.testing.assert_array_equal(code._b.pos0, text._b.pos0)
-    assert trunc_ref.all()
+        for key, value in zip(('obs_ref', 'r_ref', 'trunc_ref'), _step(ref, acts), strict=True):
+            seen[key].append(value)
+        for key, value in zip(('obs_text', 'r_text', 'trunc_text'), _step(text, acts),
+                              strict=True):
+            seen[key].append(value)
+        obs_code, r_code, _ = _step(code, acts)
+        seen['obs_code'].append(obs_code)
+        seen['r_code'].append(r_code)
+        for key, env in (('text', text), ('code', code)):
+            seen[f'theta_{key}'].append(env._b.theta.copy())
+            seen[f'pos0_{key}'].append(env._b.pos0.copy())
+    got = {k: np.stack(v) for k, v in seen.items()}     # (steps, b, ...)
+    obs_ref = got['obs_ref']
+    np.testing.assert_allclose(got['obs_text'], obs_ref, rtol=RTOL, atol=ATOL)
+    np.testing.assert_allclose(got['r_text'], got['r_ref'], rtol=RTOL, atol=ATOL)
+    np.testing.assert_allclose(got['obs_code'], obs_ref[..., order], rtol=RTOL, atol=ATOL)
+    np.testing.assert_allclose(got['r_code'], obs_ref[..., 2 * n], rtol=RTOL, atol=ATOL)
+    np.testing.assert_array_equal(got['trunc_text'], got['trunc_ref'])
+    # The layouts share one kernel: the same state bit for bit.
+    np.testing.assert_array_equal(got['theta_code'], got['theta_text'])
+    np.testing.assert_array_equal(got['pos0_code'], got['pos0_text'])
+    assert not got['trunc_ref'][:-1].any() and got['trunc_ref'][-1].all()
     assert np.ptp(ref._b.theta) > 0.5          # the bodies did move
     np.testing.assert_allclose(text.center_of_mass, ref.center_of_mass, rtol=RTOL, atol=ATOL)
 

@@ -66,7 +66,9 @@ def test_q_learning_is_bit_identical_with_and_without_the_kernels(
 
 
 def _idrrl_run() -> tuple:
-    env = make_vector_env('mc3d-code', 3, max_episode_steps=200)
+    # 100-step episodes (all truncated, as 200-step ones are): the levels rise after episodes
+    # 4 and 8 all the same, so the last 4 episodes look up two frozen sources.
+    env = make_vector_env('mc3d-code', 3, max_episode_steps=100)
     rng = np.random.default_rng(0)
     states = rng.uniform(env.spec.state_low, env.spec.state_high, size=(500, env.spec.n_states))
     reducer = make_reducer('pca', standardize=False).fit(states)
@@ -81,6 +83,7 @@ def _idrrl_run() -> tuple:
 def test_idrrl_with_frozen_levels_is_bit_identical(monkeypatch: pytest.MonkeyPatch) -> None:
     log_fast, w_fast = _idrrl_run()
     assert log_fast.dims.max() > 1   # levels changed: masked lookups and frozen sources ran
+    np.testing.assert_array_equal(log_fast.dims[:, -1], 3)   # two frozen sources at the end
     _numpy_only(monkeypatch)
     log_np, w_np = _idrrl_run()
     np.testing.assert_array_equal(log_fast.returns, log_np.returns)

@@ -91,7 +91,11 @@ def test_a_trace_is_dropped_below_trace_min_and_at_the_episode_end() -> None:
     assert agent.traces.count[0] == 0
 
 
-def _mc_run(q: QLearningConfig, runs: int = 3, episodes: int = 8) -> tuple:
+def _mc_run(q: QLearningConfig, runs: int = 3, episodes: int = 4) -> tuple:
+    # 4 episodes of 300 steps (all truncated): 3,600 updates per learner. Measured: lambda = 0
+    # matches one-step Q-learning to 3e-17 (as after 8 episodes), and replacing traces at
+    # lambda = 0.9 move the weights by up to 0.54 from one-step's (0.70 after 8), against the
+    # 0.1 asserted below; traces that did nothing would move them by 0.
     env = make_vector_env('mc3d', runs, max_episode_steps=300)
     agent = QLearningAgent(env.spec, q, num_learners=runs, seed=1)
     log = train(agent, env, episodes, seed=2)

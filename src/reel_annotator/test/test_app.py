@@ -57,6 +57,7 @@ def test_a_bad_path_prints_why_and_exits_2(qapp: Any, tmp_path: Path,
     assert f'reel: cannot open {path}' in err and says in err
 
 
+@pytest.mark.gui   # the reel program (Qt, offscreen) in a child process
 def test_the_console_entry_point_fails_cleanly_in_a_fresh_process(tmp_path: Path) -> None:
     junk = tmp_path / 'junk.mcap'
     junk.write_bytes(b'hello')

@@ -167,6 +167,7 @@ def test_a_damaged_chunk_opens_without_it_and_names_the_range(tmp_path: Path, ki
         assert list(bag.messages_between('/chatter', start, end)) == []
 
 
+@pytest.mark.gui   # the reel program's window (Qt, offscreen) in a child process
 @pytest.mark.parametrize('kind', ['own', 'lz4'])
 def test_the_reel_command_opens_a_damaged_bag_without_a_traceback(tmp_path: Path,
                                                                   kind: str) -> None:

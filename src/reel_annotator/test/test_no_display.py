@@ -18,6 +18,7 @@ def _env(**changes: str) -> dict[str, str]:
     return env
 
 
+@pytest.mark.gui   # the reel program (Qt's widgets imported) in a child process
 def test_no_display_names_what_is_missing_and_exits_3() -> None:
     result = subprocess.run([sys.executable, '-m', 'reel_annotator.app', '--quit-after-ms',
                              '100'], capture_output=True, text=True,
@@ -40,6 +41,7 @@ def test_missing_display_decides_from_the_environment() -> None:
     assert app.missing_display({'QT_QPA_PLATFORM': 'minimal:fontengine=freetype'}) is None
 
 
+@pytest.mark.gui   # the reel program's window, offscreen, in a child process
 def test_offscreen_without_a_display_still_runs() -> None:
     result = subprocess.run([sys.executable, '-m', 'reel_annotator.app', '--quit-after-ms',
                              '100'], capture_output=True, text=True,
@@ -48,6 +50,7 @@ def test_offscreen_without_a_display_still_runs() -> None:
     assert 'no display' not in result.stderr
 
 
+@pytest.mark.gui   # the reel program (Qt's widgets imported) in a child process
 def test_missing_xcb_libraries_are_named_with_their_packages_and_exit_3() -> None:
     """With a display but without a library Qt's xcb platform needs, ``reel`` names the
     libraries and the apt packages before Qt would abort (the check's ldd answer is
