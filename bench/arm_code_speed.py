@@ -24,7 +24,6 @@ import numpy as np
 
 from idrrl_learner.agents import QLearningAgent
 from idrrl_learner.domains import make_vector_env
-from idrrl_learner.experiments.demos import ensure_domain
 from idrrl_learner.experiments.registry import EXPERIMENTS, for_reading
 from idrrl_learner.runner import train
 
@@ -35,7 +34,6 @@ def learner_rate(domain: str, q, runs: int, episodes: int, steps: int, *, warmup
     touches of a fresh 2^22-row table are page faults, a one-off cost), then ``repeats`` timed
     blocks of ``episodes``; the median block is reported, with the range (this machine's
     2-s measurements varied by +-20% from run to run)."""
-    ensure_domain(domain)
     env = make_vector_env(domain, runs, max_episode_steps=steps)
     t0 = time.perf_counter()
     agent = QLearningAgent(env.spec, q, num_learners=runs, seed=0)
@@ -58,7 +56,6 @@ def learner_rate(domain: str, q, runs: int, episodes: int, steps: int, *, warmup
 
 
 def physics_rate(domain: str, runs: int, steps: int) -> float:
-    ensure_domain(domain)
     env = make_vector_env(domain, runs)
     rng = np.random.default_rng(0)
     env.reset(seed=0)

@@ -23,13 +23,11 @@ import numpy as np
 from idrrl_learner.agents import QLearningAgent
 from idrrl_learner.domains import make_vector_env
 from idrrl_learner.experiments.collisions import CollisionProbe
-from idrrl_learner.experiments.demos import ensure_domain
 from idrrl_learner.experiments.registry import _ARM_CODE, _MC4D_CODE, _SWIM6_CODE
 from idrrl_learner.runner import train
 
 
 def measure(domain: str, q, episodes: int, steps: int, sizes: list[int]) -> dict:
-    ensure_domain(domain)
     env = make_vector_env(domain, 1, max_episode_steps=steps)
     agent = QLearningAgent(env.spec, q, 1, 0)
     probe = CollisionProbe(agent, stride=1, cap=episodes * steps)

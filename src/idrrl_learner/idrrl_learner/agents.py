@@ -30,14 +30,19 @@ from idrrl_learner.config import DRRLConfig, IDRRLConfig, QLearningConfig, TileC
 from idrrl_learner.domains.base import DomainSpec
 from idrrl_learner.errors import ConfigError
 from idrrl_learner.reducers import IdentityReducer, Reducer
-from idrrl_learner.tilecoding import TileCoder
+from idrrl_learner.tilecoding import CoderStack, TileCoder
 from idrrl_learner.validation import as_states
 
 
 class Features(NamedTuple):
-    """Active tiles of a batch of states: one (B, T) index array per computed level."""
+    """Active tiles of a batch of states: one (B, T) index array per computed level.
+
+    ``stack`` is the same rows as one (levels, B, T) array when :meth:`ReuseAgent.features`
+    made them (``tiles[j]`` are its views): the compiled kernels take every level in one call.
+    """
 
     tiles: tuple[np.ndarray, ...]
+    stack: np.ndarray | None = None
 
 
 class StepResult(NamedTuple):
@@ -325,7 +330,40 @@ class ReuseAgent:
         self.episodes_in_level = np.zeros(num_learners, dtype=np.int64)
         self._step = q_cfg.alpha / q_cfg.tiles.n_tilings
         self._all = np.arange(num_learners)
+        # What the compiled kernels need of the levels besides their tables (every level has
+        # the configured number of tilings: only widths and intervals differ between them).
+        self._n_rows = np.array([lv.coder.n_rows for lv in self.levels], dtype=np.int64)
+        self._hashed = np.array([lv.coder.hashed for lv in self.levels], dtype=np.bool_)
+        self._everyone = np.ones(num_learners, dtype=np.bool_)
+        self._tables = tuple(lv._flat1d for lv in self.levels)
+        self._params = np.array([q_cfg.gamma, q_cfg.gap_kappa, self._step, self.r_max])
+        self._coders = CoderStack([lv.coder for lv in self.levels],
+                                  [lv.raw for lv in self.levels], num_learners)
         self.traces = Traces(q_cfg, num_learners) if q_cfg.traces != 'none' else None
+
+    def __getstate__(self) -> dict[str, Any]:
+        # The levels' flat views are rebuilt when they are loaded (Level.__setstate__), and
+        # the tuple of them with them.
+        state = dict(self.__dict__)
+        state.pop('_tables', None)
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        # Every level's flat weights for the compiled kernels: views of the loaded tables.
+        self._tables = tuple(lv._flat1d for lv in self.levels)
+        # An agent pickled before the kernels' level arrays existed (a resumable experiment
+        # snapshot of an earlier version) gets them from its levels.
+        if '_params' not in state:
+            cfg = self.q_cfg
+            self._params = np.array([cfg.gamma, cfg.gap_kappa, self._step, self.r_max])
+        if '_coders' not in state:
+            self._coders = CoderStack([lv.coder for lv in self.levels],
+                                      [lv.raw for lv in self.levels], self.num_learners)
+        if '_n_rows' not in state:
+            self._n_rows = np.array([lv.coder.n_rows for lv in self.levels], dtype=np.int64)
+            self._hashed = np.array([lv.coder.hashed for lv in self.levels], dtype=np.bool_)
+            self._everyone = np.ones(self.num_learners, dtype=np.bool_)
 
     # --- acting ---------------------------------------------------------------------------
 
@@ -354,20 +392,31 @@ class ReuseAgent:
 
         ``touch=False`` looks without recording the rows as seen (evaluation: a greedy
         rollout must leave the learner as it was)."""
-        top = int(self.level_of.max())
+        top = int(self.level_of[0]) if self.num_learners == 1 else int(self.level_of.max())
         n_coded = top if self.levels[top].raw else top + 1
         codes = self.codes(states, self.dims[n_coded - 1]) if n_coded else states
-        tiles = tuple(self.levels[j].coder.indices(states if self.levels[j].raw
-                                                   else codes[:, :self.dims[j]])
-                      for j in range(top + 1))
+        stack = np.empty((top + 1, states.shape[0], self.q_cfg.tiles.n_tilings),
+                         dtype=np.int64)
+        if self._coders.rows(codes, states, stack):
+            tiles = tuple(stack)
+        else:
+            tiles = tuple(self.levels[j].coder.indices(states if self.levels[j].raw
+                                                       else codes[:, :self.dims[j]],
+                                                       out=stack[j])
+                          for j in range(top + 1))
         if touch and self.q_cfg.init_high > 0.0:
             for j in range(top + 1):
                 sel = self._all if top == 0 else np.flatnonzero(self.level_of == j)
                 self.levels[j].touch(sel, tiles[j][sel])
-        return Features(tiles)
+        return Features(tiles, stack)
 
     def q_values(self, feats: Features) -> np.ndarray:
         """Combined Q(s, .) of Eq. 4.1 for every learner, shape (B, A)."""
+        if feats.stack is not None and feats.stack.shape[1] == self.num_learners:
+            fast = table_kernels.reuse_q(self._tables, feats.stack, self.level_of,
+                                         self._n_rows, self.r_max, self.spec.n_actions)
+            if fast is not None:
+                return fast
         total = self.levels[0].q(feats.tiles[0])
         for j in range(1, len(feats.tiles)):
             mask = self.level_of >= j
@@ -383,6 +432,12 @@ class ReuseAgent:
         """Epsilon-greedy actions (B,), ties among greedy actions broken uniformly."""
         eps = self.q_cfg.epsilon if epsilon is None else epsilon
         ties = self.rng.random(q.shape)
+        if q.shape[0] == 1:
+            return self._select_one(q, ties, eps)
+        return self._select_rows(q, ties, eps)
+
+    def _select_rows(self, q: np.ndarray, ties: np.ndarray, eps: float) -> np.ndarray:
+        """:meth:`select` for any number of learners, given the tie-breaking numbers."""
         n_rows: int = q.shape[0]
         if eps > 0.0 and table_kernels.available():
             # The same random numbers, drawn in the same order, then one compiled pass.
@@ -399,6 +454,30 @@ class ReuseAgent:
         random_a = self.rng.integers(0, q.shape[1], size=n_rows)
         return np.where(explore, random_a, greedy)
 
+    def _select_one(self, q: np.ndarray, ties: np.ndarray, eps: float) -> np.ndarray:
+        """:meth:`select` for one learner (q (1, A)) in plain Python: the same random numbers
+        drawn in the same order (scalar draws give the numbers of size-1 arrays and leave the
+        generator in the same state: tested), the same choice, without a dozen numpy calls
+        on arrays of one row (the single learner of the ROS node and of interactive use)."""
+        if eps > 0.0:
+            u = self.rng.random()
+            random_a = int(self.rng.integers(0, q.shape[1]))
+            if u < eps:
+                return np.array([random_a], dtype=np.int64)
+        row = q[0].tolist()
+        total = sum(row)  # NaN if a value is NaN (or for inf - inf): then look closer
+        if total != total and any(x != x for x in row):
+            return np.zeros(1, dtype=np.int64)  # numpy's choice when a value is NaN
+        tie = ties[0].tolist()
+        m = max(row)
+        best_k = 0
+        best_v = tie[0] if row[0] == m else 0.0
+        for k in range(1, len(row)):
+            v = tie[k] if row[k] == m else 0.0
+            if v > best_v:
+                best_v, best_k = v, k
+        return np.array([best_k], dtype=np.int64)
+
     def act_one(self, state: np.ndarray, epsilon: float | None = None) -> int:
         """Single-learner decision: validate one state, return an action (B must be 1)."""
         if self.num_learners != 1:
@@ -408,6 +487,50 @@ class ReuseAgent:
         return int(self.select(self.q_values(self.features(s)), epsilon)[0])
 
     # --- learning -------------------------------------------------------------------------
+
+    def _learned(self, rewards: np.ndarray, active: np.ndarray | None) -> None:
+        """Called after every learning step with its rewards (IDRRL's plateau rule sums
+        them); nothing here."""
+
+    def observe(self, feats: Features, q_s: np.ndarray, actions: np.ndarray,
+                rewards: np.ndarray, states_next: np.ndarray, terminated: np.ndarray,
+                active: np.ndarray | None = None) -> tuple[Features, np.ndarray, StepResult]:
+        """What a learning loop does after each env step: ``feats_next =
+        features(states_next)``, ``q_next = q_values(feats_next)`` and
+        ``update(feats, q_s, actions, rewards, feats_next, q_next, terminated, active)``;
+        returns ``(feats_next, q_next, step result)``.
+
+        Without traces or random initial values this is one compiled call (the same numbers:
+        tested), since for one learner the three calls' fixed costs were most of a step.
+        """
+        cfg = self.q_cfg
+        b = self.num_learners
+        if (cfg.traces == 'none' and cfg.init_high <= 0.0 and feats.stack is not None
+                and feats.stack.shape[1] == b and rewards.dtype == np.float64
+                and rewards.flags.c_contiguous and states_next.dtype == np.float64):
+            top = int(self.level_of[0]) if b == 1 else int(self.level_of.max())
+            if feats.stack.shape[0] == top + 1:
+                n_coded = top if self.levels[top].raw else top + 1
+                codes = (self.codes(states_next, self.dims[n_coded - 1]) if n_coded
+                         else states_next)
+                no_future = (np.zeros(b, dtype=bool) if cfg.bootstrap_terminal
+                             else np.ascontiguousarray(terminated, dtype=bool))
+                fused = table_kernels.observe(
+                    codes, states_next, self._coders, self._tables, self.level_of,
+                    np.ascontiguousarray(q_s, dtype=np.float64), feats.stack,
+                    np.ascontiguousarray(actions, dtype=np.int64), rewards,
+                    no_future, self._everyone if active is None
+                    else np.ascontiguousarray(active, dtype=bool), self._params,
+                    cfg.operator, self.spec.n_actions)
+                if fused is not None:
+                    tiles_n, q_next, delta, q_after, unchanged = fused
+                    self._learned(rewards, active)
+                    return (Features(tuple(tiles_n), tiles_n), q_next,
+                            StepResult(delta, q_after, unchanged))
+        feats_next = self.features(states_next)
+        q_next = self.q_values(feats_next)
+        return feats_next, q_next, self.update(feats, q_s, actions, rewards, feats_next,
+                                               q_next, terminated, active)
 
     def update(self, feats: Features, q_s: np.ndarray, actions: np.ndarray,
                rewards: np.ndarray, feats_next: Features, q_next: np.ndarray,
@@ -424,6 +547,15 @@ class ReuseAgent:
         by default those whose action is not greedy in ``q_s`` (Watkins). Unused without
         traces.
         """
+        res = self._update(feats, q_s, actions, rewards, feats_next, q_next, terminated,
+                           active, cut)
+        self._learned(rewards, active)
+        return res
+
+    def _update(self, feats: Features, q_s: np.ndarray, actions: np.ndarray,
+                rewards: np.ndarray, feats_next: Features, q_next: np.ndarray,
+                terminated: np.ndarray, active: np.ndarray | None,
+                cut: np.ndarray | None) -> StepResult:
         b = self._all
         cfg = self.q_cfg
         no_future = (np.zeros(b.size, dtype=bool) if cfg.bootstrap_terminal
@@ -431,15 +563,17 @@ class ReuseAgent:
         if self.traces is not None:
             return self._update_traced(feats, q_s, actions, rewards, feats_next, q_next,
                                        no_future, active, cut)
-        if len(self.levels) == 1 and rewards.dtype == np.float64:
-            # One level that every learner learns in (Q-learning): the fused kernel, the
-            # same arithmetic in the same order (test_table_kernels).
-            level = self.levels[0]
-            fused = table_kernels.q_step(
+        if (rewards.dtype == np.float64 and rewards.flags.c_contiguous
+                and feats.stack is not None and feats_next.stack is not None
+                and feats.stack.shape == feats_next.stack.shape
+                and feats.stack.shape[1] == b.size):
+            # Every level of every learner in one fused kernel, the same arithmetic in the
+            # same order (test_table_kernels).
+            fused = table_kernels.reuse_step(
                 q_s, q_next, actions, rewards, no_future,
-                np.ones(b.size, dtype=bool) if active is None else active, cfg.gamma,
-                cfg.operator, cfg.gap_kappa, self._step, feats.tiles[0], feats_next.tiles[0],
-                level._flat1d, level._row_base[:, 0], level.coder.hashed)
+                self._everyone if active is None else active, cfg.gamma,
+                cfg.operator, cfg.gap_kappa, self._step, feats.stack, feats_next.stack,
+                self._tables, self._n_rows, self._hashed, self.level_of)
             if fused is not None:
                 return StepResult(*fused)
         delta = self._td_error(feats, q_s, actions, rewards, feats_next, q_next, no_future,
@@ -637,16 +771,10 @@ class IDRRLAgent(ReuseAgent):
                 raise ValueError(msg)
             current[...] = value
 
-    def update(self, feats: Features, q_s: np.ndarray, actions: np.ndarray,
-               rewards: np.ndarray, feats_next: Features, q_next: np.ndarray,
-               terminated: np.ndarray, active: np.ndarray | None = None, *,
-               cut: np.ndarray | None = None) -> StepResult:
-        """:meth:`ReuseAgent.update`, also summing the episode return for the plateau rule."""
-        res = super().update(feats, q_s, actions, rewards, feats_next, q_next, terminated,
-                             active, cut=cut)
+    def _learned(self, rewards: np.ndarray, active: np.ndarray | None) -> None:
+        """Sum the episode return for the plateau rule."""
         if self.cfg.plateau_window > 0:
             self._ep_return += rewards if active is None else np.where(active, rewards, 0.0)
-        return res
 
     def _plateaued(self, mask: np.ndarray) -> np.ndarray:
         """Record the episodes just ended in ``mask``; who has levelled off (plateau rule)."""

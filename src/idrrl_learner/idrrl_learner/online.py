@@ -478,11 +478,10 @@ class OnlineLearner:
             s2 = self._speeds.step(s2_task).reshape(1, -1)
         self._s_task = s2_task
         agent = self.agent
-        feats2 = agent.features(s2)
-        q2 = agent.q_values(feats2)
         # Terminated only, never terminated | truncated: a truncated s2 is bootstrapped from.
-        res = agent.update(self._feats, self._q, np.array([self._action]), np.array([r_learn]),
-                           feats2, q2, np.array([term]))
+        # observe: the tiles and values of s2 and the update, one compiled call where it can.
+        feats2, _, res = agent.observe(self._feats, self._q, np.array([self._action]),
+                                       np.array([r_learn]), s2, np.array([term]))
         self._s = s2[0].copy()
         self._ep_return += r
         self._ep_shaped_return += r_learn

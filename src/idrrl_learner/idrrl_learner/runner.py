@@ -142,21 +142,21 @@ def train(agent: ReuseAgent, env: VectorEnv, episodes: int, *, seed: int,
     ep_len, ep_decisions, ep_unchanged = st.ep_len, st.ep_decisions, st.ep_unchanged
     obs, feats, q = st.obs, st.feats, st.q
     shaping_gets_terminated = shaping is not None and _takes_five(shaping)
-    while True:
-        active = done_eps < episodes
-        if not active.any():
-            break
+    # Who still learns changes only when an episode ends: recomputed then, not per step (a
+    # few numpy calls a step are a tenth of a single learner's step).
+    active = done_eps < episodes
+    # np.count_nonzero, not ndarray.any(): a fifth of the cost on arrays of a few elements.
+    while np.count_nonzero(active):
         actions = agent.select(q)
         obs2, rewards, terminated, truncated = env.step(actions)
-        feats2 = agent.features(obs2)
-        q2 = agent.q_values(feats2)
         if shaping is None:
             learned = rewards
         elif shaping_gets_terminated:
             learned = shaping(obs, actions, rewards, obs2, terminated)
         else:
             learned = shaping(obs, actions, rewards, obs2)
-        res = agent.update(feats, q, actions, learned, feats2, q2, terminated, active)
+        # features(obs2), q_values of them and update, in one call where it can be.
+        feats2, _, res = agent.observe(feats, q, actions, learned, obs2, terminated, active)
         ep_return += rewards
         if shaping is not None:
             ep_shaped += learned
@@ -167,8 +167,9 @@ def train(agent: ReuseAgent, env: VectorEnv, episodes: int, *, seed: int,
         ep_decisions += 1
         ep_unchanged += res.greedy_unchanged
         restart = terminated | truncated
-        ended = restart & active
-        if ended.any():
+        any_restart = np.count_nonzero(restart) > 0
+        ended = restart & active if any_restart else restart
+        if any_restart and np.count_nonzero(ended):
             idx = np.flatnonzero(ended)
             k = done_eps[idx]
             frac = ep_unchanged / np.maximum(ep_decisions, 1)
@@ -188,8 +189,9 @@ def train(agent: ReuseAgent, env: VectorEnv, episodes: int, *, seed: int,
             ep_unchanged[idx] = 0
             if progress is not None:
                 progress(idx.size)
+            active = done_eps < episodes
         stepped = obs2
-        if restart.any():
+        if any_restart:
             obs2 = env.reset_where(restart)
             feats2 = agent.features(obs2)  # levels may have changed: recompute for all
             q = agent.q_values(feats2)

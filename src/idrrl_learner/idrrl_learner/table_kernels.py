@@ -9,17 +9,22 @@ replaces, so the results are bit for bit the same (tested against the numpy path
 
 * :func:`gather_q`: ``flat[tiles + base[:, None]].sum(axis=1, dtype=float64)``; numpy reduces
   the tiling axis (not the contiguous one) element by element in tiling order;
-* :func:`q_step`: one Q-learning step of a single-level agent (target, update, the values
-  after it), as :meth:`idrrl_learner.agents.ReuseAgent.update` computes it;
+* :func:`reuse_q`: Q-Value Reuse (Eq. 4.1) over all of a batch's levels in one pass, as
+  :meth:`idrrl_learner.agents.ReuseAgent.q_values` sums it level by level;
+* :func:`reuse_step`: one learning step without traces (target, the update of each learner's
+  current level, the values after it), as :meth:`idrrl_learner.agents.ReuseAgent.update`
+  computes it for Q-learning, DRRL and every IDRRL level;
 * :func:`select`: epsilon-greedy selection with ties broken by the same random numbers;
 * :func:`trace_step`: one step of Watkins Q(lambda) over sparse per-learner traces (no numpy
   expression to match: without numba the same loops run as Python);
 * :func:`touch`: marking the rows a learner looked up (an author's-code table with random
   initial values, ``init_high``): numpy's fancy assignment cost half of the tile lookup.
 
-IDRRL's multi-level update keeps numpy: separate compiled scatter-add and tile-overlap loops
-for it were measured on MC4D's code reading (10 learners at d = 2) and gave no speed-up
-beyond run-to-run noise, so they were removed.
+Separate compiled scatter-add and tile-overlap loops for IDRRL's multi-level update were
+measured on MC4D's code reading (10 learners at d = 2) and gave no speed-up beyond run-to-run
+noise; what pays, above all for one learner (B = 1: the ROS node, interactive use), is one
+call per operation over every level (:func:`reuse_q`, :func:`reuse_step`), since a compiled
+call costs a few microseconds of argument checking whatever its work.
 
 numba is optional (as for the hashed tile rows, tilecoding._hashed_kernel): without it, or for
 inputs these loops are not written for, the callers keep the numpy expressions.
@@ -48,20 +53,122 @@ def _gather_q_loops(flat: np.ndarray, tiles: np.ndarray, base: np.ndarray,
                 out[i, a] += np.float64(flat[r, a])
 
 
+
+
+def _reuse_q_loops(tables: Any, tiles: np.ndarray, level_of: np.ndarray,
+                   n_rows: np.ndarray, r_max: float, out: np.ndarray) -> None:
+    """ReuseAgent.q_values (Eq. 4.1) over every level at once: per learner ``i`` the sum of
+    its levels ``j <= level_of[i]``, each level's value summed over its tilings first (as
+    :func:`_gather_q_loops`), plus ``r_max`` per frozen source. ``tables`` holds each level's
+    flat 1-D weights, ``tiles`` (levels computed, B, T) the rows of each level."""
+    n, n_actions = out.shape
+    t_count = tiles.shape[2]
+    part = np.empty(n_actions, dtype=np.float64)
+    for i in range(n):
+        top = min(level_of[i], tiles.shape[0] - 1)
+        for j in range(top + 1):
+            flat = tables[j]
+            off = i * n_rows[j]
+            for a in range(n_actions):
+                part[a] = 0.0
+            for t in range(t_count):
+                r = (tiles[j, i, t] + off) * n_actions
+                for a in range(n_actions):
+                    part[a] += np.float64(flat[r + a])
+            for a in range(n_actions):
+                out[i, a] = part[a] if j == 0 else out[i, a] + part[a]
+        if r_max != 0.0:
+            extra = r_max * np.float64(level_of[i])
+            for a in range(n_actions):
+                out[i, a] += extra
+
+
+def _stack_rows_loops(codes: np.ndarray, states: np.ndarray, top: int, ci: np.ndarray,
+                      cf: np.ndarray, cu: np.ndarray, out: np.ndarray) -> None:
+    """The tile rows of levels 0..top of a :class:`idrrl_learner.tilecoding.CoderStack` in one
+    call, into ``out[j]`` (B, T): level ``j`` reads ``states`` if it is raw, else ``codes``.
+
+    Per level the float operations of ``TileCoder._coords`` in its order, then its dense
+    numbering or its hash (``tilecoding._dense_rows_loops`` / ``_hashed_rows_loops``), so the
+    rows are those of each coder's :meth:`~idrrl_learner.tilecoding.TileCoder.indices`.
+    ``ci`` / ``cf`` / ``cu`` are the stack's packed ints, floats and hash words."""
+    n_levels, n_tilings, width, n_boxes = ci[0], ci[1], ci[2], ci[3]
+    p = 4
+    raw = ci[p:p + n_levels]
+    p += n_levels
+    dims = ci[p:p + n_levels]
+    p += n_levels
+    hashed = ci[p:p + n_levels]
+    p += n_levels
+    clip = ci[p:p + n_levels]
+    p += n_levels
+    n_rows = ci[p:p + n_levels]
+    p += n_levels
+    offsets = ci[p:p + n_levels * n_tilings * width].reshape((n_levels, n_tilings, width))
+    p += n_levels * n_tilings * width
+    strides = ci[p:p + n_levels * width].reshape((n_levels, width))
+    p += n_levels * width
+    tiling_base = ci[p:p + n_levels * n_tilings].reshape((n_levels, n_tilings))
+    intervals = cf[:n_levels]
+    box = n_levels * n_boxes * width
+    low = cf[n_levels:n_levels + box].reshape((n_levels, n_boxes, width))
+    scale = cf[n_levels + box:n_levels + 2 * box].reshape((n_levels, n_boxes, width))
+    mult = cu[:n_levels * width].reshape((n_levels, width))
+    salt = cu[n_levels * width:].reshape((n_levels, n_tilings))
+    n = out.shape[1]
+    t_float = float(n_tilings)
+    m1 = np.uint64(0xBF58476D1CE4E5B9)
+    m2 = np.uint64(0x94D049BB133111EB)
+    s30, s27, s31 = np.uint64(30), np.uint64(27), np.uint64(31)
+    q = np.empty(width, dtype=np.int64)
+    for j in range(top + 1):
+        d_j = dims[j]
+        rows = np.uint64(n_rows[j])
+        for i in range(n):
+            for k in range(d_j):
+                x = states[i, k] if raw[j] != 0 else codes[i, k]
+                u = (x - low[j, i, k]) * scale[j, i, k]
+                if clip[j] != 0:
+                    u = min(max(u, 0.0), intervals[j])
+                q[k] = np.int64(np.floor(u * t_float))
+            for t in range(n_tilings):
+                if hashed[j] != 0:
+                    h = np.uint64(0)
+                    for k in range(d_j):
+                        c = (q[k] + offsets[j, t, k]) // n_tilings
+                        h += np.uint64(c) * mult[j, k]
+                    h += salt[j, t]
+                    h ^= h >> s30
+                    h *= m1
+                    h ^= h >> s27
+                    h *= m2
+                    h ^= h >> s31
+                    out[j, i, t] = np.int64(h % rows)
+                else:
+                    r = tiling_base[j, t]
+                    for k in range(d_j):
+                        r += ((q[k] + offsets[j, t, k]) // n_tilings) * strides[j, k]
+                    out[j, i, t] = r
+
+
 OPERATOR_CODES = {'bellman': 0, 'consistent': 1, 'al': 2, 'pal': 3}
 
 
-def _q_step_loops(q_s: np.ndarray, q_next: np.ndarray, actions: np.ndarray,
-                  rewards: np.ndarray, no_future: np.ndarray, active: np.ndarray,
-                  gamma: float, op: int, kappa: float, step_size: float,
-                  tiles_s: np.ndarray, tiles_n: np.ndarray, flat1d: np.ndarray,
-                  row_base: np.ndarray, hashed: bool, vals: np.ndarray,
-                  delta_out: np.ndarray, q_next_after: np.ndarray,
-                  unchanged: np.ndarray) -> None:
-    """ReuseAgent.update for one level that every learner learns in (Q-learning): the TD
-    error of the operator, the weight update and the values after it, per learner."""
+def _reuse_step_loops(q_s: np.ndarray, q_next: np.ndarray, actions: np.ndarray,
+                      rewards: np.ndarray, no_future: np.ndarray, active: np.ndarray,
+                      gamma: float, op: int, kappa: float, step_size: float,
+                      tiles_s: np.ndarray, tiles_n: np.ndarray, tables: Any,
+                      n_rows: np.ndarray, hashed: np.ndarray, level_of: np.ndarray,
+                      vals: np.ndarray, delta_out: np.ndarray, q_next_after: np.ndarray,
+                      unchanged: np.ndarray) -> None:
+    """ReuseAgent.update without traces, every level at once: the TD error of the operator,
+    the update of each learner's current level ``level_of[i]`` (the sources below stay
+    frozen), and the values after it, per learner. ``tiles_s`` / ``tiles_n`` are (levels
+    computed, B, T); ``tables`` each level's flat 1-D weights; the consistent operator's
+    "s' indistinguishable from s" looks at every computed level, as the numpy path does."""
     n, n_actions = q_s.shape
-    t_count = tiles_s.shape[1]
+    n_levels = tiles_s.shape[0]
+    t_count = tiles_s.shape[2]
     for i in range(n):
         a = actions[i]
         v_next = q_next[i, 0]
@@ -72,9 +179,12 @@ def _q_step_loops(q_s: np.ndarray, q_next: np.ndarray, actions: np.ndarray,
         best_next = v_next
         if op == 1:
             same = True
-            for t in range(t_count):
-                if tiles_s[i, t] != tiles_n[i, t]:
-                    same = False
+            for lv in range(n_levels):
+                for t in range(t_count):
+                    if tiles_s[lv, i, t] != tiles_n[lv, i, t]:
+                        same = False
+                        break
+                if not same:
                     break
             if same:
                 v_next = q_next[i, a]
@@ -100,27 +210,29 @@ def _q_step_loops(q_s: np.ndarray, q_next: np.ndarray, actions: np.ndarray,
         if delta == 0.0:
             unchanged[i] = True
             continue
+        lv = level_of[i]
+        flat1d = tables[lv]
         step = step_size * delta
         vals[i] = step
         v = vals[i]
-        off = row_base[i]
+        off = i * n_rows[lv]
         for t in range(t_count):
-            j = (tiles_s[i, t] + off) * n_actions + a
+            j = (tiles_s[lv, i, t] + off) * n_actions + a
             flat1d[j] = flat1d[j] + v
         ov_self = 0
         ov_next = 0
-        if hashed:
+        if hashed[lv]:
             for t in range(t_count):
-                x = tiles_s[i, t]
+                x = tiles_s[lv, i, t]
                 for u in range(t_count):
-                    if x == tiles_s[i, u]:
+                    if x == tiles_s[lv, i, u]:
                         ov_self += 1
-                    if x == tiles_n[i, u]:
+                    if x == tiles_n[lv, i, u]:
                         ov_next += 1
         else:
             ov_self = t_count
             for t in range(t_count):
-                if tiles_s[i, t] == tiles_n[i, t]:
+                if tiles_s[lv, i, t] == tiles_n[lv, i, t]:
                     ov_next += 1
         q_next_after[i, a] = q_next[i, a] + step * ov_next
         after_a = q_s[i, a] + step * ov_self
@@ -133,6 +245,28 @@ def _q_step_loops(q_s: np.ndarray, q_next: np.ndarray, actions: np.ndarray,
                 best = x
                 arg_after = k
         unchanged[i] = arg_before == arg_after
+
+
+def _observe_loops(codes: np.ndarray, states2: np.ndarray, ci: np.ndarray, cf: np.ndarray,
+                   cu: np.ndarray, tables: Any, level_of: np.ndarray, q_s: np.ndarray,
+                   tiles_s: np.ndarray,
+                   actions: np.ndarray, rewards: np.ndarray, no_future: np.ndarray,
+                   active: np.ndarray, params: np.ndarray, op: int, vals: np.ndarray,
+                   tiles_n: np.ndarray, q_next: np.ndarray, delta: np.ndarray,
+                   q_next_after: np.ndarray, unchanged: np.ndarray) -> None:
+    """What a learning loop does after each env step, in one call: the rows of s' at every
+    computed level (:func:`_stack_rows_loops`), Q(s', .) before the update
+    (:func:`_reuse_q_loops`) and the update (:func:`_reuse_step_loops`). ``params`` is
+    (gamma, kappa, step size, r_max); the levels' row counts and hashed flags are read from
+    the stack's packed ints (``ci``)."""
+    n_levels = ci[0]
+    hashed = ci[4 + 2 * n_levels:4 + 3 * n_levels]
+    n_rows = ci[4 + 4 * n_levels:4 + 5 * n_levels]
+    _stack_rows_loops(codes, states2, tiles_n.shape[0] - 1, ci, cf, cu, tiles_n)
+    _reuse_q_loops(tables, tiles_n, level_of, n_rows, params[3], q_next)
+    _reuse_step_loops(q_s, q_next, actions, rewards, no_future, active, params[0], op,
+                      params[1], params[2], tiles_s, tiles_n, tables, n_rows, hashed,
+                      level_of, vals, delta, q_next_after, unchanged)
 
 
 def _select_loops(q: np.ndarray, ties: np.ndarray, explore: np.ndarray,
@@ -221,7 +355,15 @@ def _compiled() -> dict[str, Callable[..., Any]] | None:
     except ImportError:
         return None
     jit = numba.njit(cache=True)
-    return {'gather_q': jit(_gather_q_loops), 'q_step': jit(_q_step_loops),
+    # The loops that _observe_loops calls become compiled functions under their own names
+    # first: a compiled function calls the compiled functions it finds among the globals.
+    module = globals()
+    for name in ('_stack_rows_loops', '_reuse_q_loops', '_reuse_step_loops'):
+        if not isinstance(module[name], numba.core.registry.CPUDispatcher):
+            module[name] = jit(module[name])
+    return {'gather_q': jit(_gather_q_loops), 'reuse_q': module['_reuse_q_loops'],
+            'reuse_step': module['_reuse_step_loops'],
+            'stack_rows': module['_stack_rows_loops'], 'observe': jit(_observe_loops),
             'select': jit(_select_loops), 'touch': jit(_touch_loops),
             'trace_step': jit(_trace_step_loops)}
 
@@ -241,13 +383,62 @@ def gather_q(flat: np.ndarray, tiles: np.ndarray, base: np.ndarray) -> np.ndarra
     return out
 
 
-def q_step(q_s: np.ndarray, q_next: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
-           no_future: np.ndarray, active: np.ndarray, gamma: float, operator: str,
-           kappa: float, step_size: float, tiles_s: np.ndarray, tiles_n: np.ndarray,
-           flat1d: np.ndarray, row_base: np.ndarray,
-           hashed: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-    """One learning step of a single-level learner batch, fused (:func:`_q_step_loops`):
-    ``(delta, q_next_after, unchanged)``, the weights updated in place; None without numba."""
+def reuse_q(tables: tuple[np.ndarray, ...], tiles: np.ndarray, level_of: np.ndarray,
+            n_rows: np.ndarray, r_max: float, n_actions: int) -> np.ndarray | None:
+    """Combined Q(s, .) (B, A) of Eq. 4.1 in one pass (:func:`_reuse_q_loops`); None without
+    numba. ``tables``: every level's flat weights; ``tiles``: (levels computed, B, T)."""
+    k = _compiled()
+    if k is None:
+        return None
+    out = np.empty((tiles.shape[1], n_actions), dtype=np.float64)
+    k['reuse_q'](tables, tiles, level_of, n_rows, float(r_max), out)
+    return out
+
+
+def stack_rows(codes: np.ndarray, states: np.ndarray, ci: np.ndarray, cf: np.ndarray,
+               cu: np.ndarray, out: np.ndarray) -> bool:
+    """:func:`_stack_rows_loops` for levels ``0..len(out) - 1``; False without numba or for
+    inputs that are not float64."""
+    k = _compiled()
+    if k is None or codes.dtype != np.float64 or states.dtype != np.float64:
+        return False
+    k['stack_rows'](codes, states, out.shape[0] - 1, ci, cf, cu, out)
+    return True
+
+
+def observe(codes: np.ndarray, states2: np.ndarray, coders: Any, tables: tuple[np.ndarray, ...],
+            level_of: np.ndarray, q_s: np.ndarray,
+            tiles_s: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
+            no_future: np.ndarray, active: np.ndarray, params: np.ndarray, operator: str,
+            n_actions: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                                     np.ndarray] | None:
+    """:func:`_observe_loops`: ``(tiles of s', Q(s', .) before the update, delta, Q(s', .)
+    after it, greedy unchanged)``, the weights updated in place; None without numba. The
+    caller passes contiguous arrays of the kernel's dtypes (the agent keeps them so)."""
+    k = _compiled()
+    if k is None:
+        return None
+    n = q_s.shape[0]
+    tiles_n = np.empty(tiles_s.shape, dtype=np.int64)
+    q = np.empty((2, n, n_actions))
+    delta = np.empty(n)
+    unchanged = np.empty(n, dtype=np.bool_)
+    k['observe'](codes, states2, coders.ints, coders.floats, coders.uints, tables, level_of,
+                 q_s, tiles_s, actions, rewards, no_future, active, params,
+                 OPERATOR_CODES[operator], np.empty(n, dtype=tables[0].dtype), tiles_n, q[0],
+                 delta, q[1], unchanged)
+    return tiles_n, q[0], delta, q[1], unchanged
+
+
+def reuse_step(q_s: np.ndarray, q_next: np.ndarray, actions: np.ndarray,
+               rewards: np.ndarray, no_future: np.ndarray, active: np.ndarray, gamma: float,
+               operator: str, kappa: float, step_size: float, tiles_s: np.ndarray,
+               tiles_n: np.ndarray, tables: tuple[np.ndarray, ...], n_rows: np.ndarray,
+               hashed: np.ndarray,
+               level_of: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """One learning step of a learner batch over its levels, fused (:func:`_reuse_step_loops`):
+    ``(delta, q_next_after, unchanged)``, the weights updated in place; None without numba.
+    The caller passes contiguous arrays of the kernel's dtypes (the agent keeps them so)."""
     k = _compiled()
     if k is None:
         return None
@@ -255,18 +446,14 @@ def q_step(q_s: np.ndarray, q_next: np.ndarray, actions: np.ndarray, rewards: np
     delta = np.empty(n, dtype=np.float64)
     q_next_after = np.empty_like(q_next, dtype=np.float64)
     unchanged = np.empty(n, dtype=np.bool_)
-    vals = np.empty(n, dtype=flat1d.dtype)
-    k['q_step'](np.ascontiguousarray(q_s, dtype=np.float64),
-                np.ascontiguousarray(q_next, dtype=np.float64),
-                np.ascontiguousarray(actions, dtype=np.int64),
-                np.ascontiguousarray(rewards, dtype=np.float64),
-                np.ascontiguousarray(no_future, dtype=np.bool_),
-                np.ascontiguousarray(active, dtype=np.bool_), float(gamma),
-                OPERATOR_CODES[operator], float(kappa), float(step_size),
-                np.ascontiguousarray(tiles_s, dtype=np.int64),
-                np.ascontiguousarray(tiles_n, dtype=np.int64), flat1d,
-                np.ascontiguousarray(row_base, dtype=np.int64), bool(hashed), vals, delta,
-                q_next_after, unchanged)
+    vals = np.empty(n, dtype=tables[0].dtype)
+    k['reuse_step'](np.ascontiguousarray(q_s, dtype=np.float64),
+                    np.ascontiguousarray(q_next, dtype=np.float64),
+                    np.ascontiguousarray(actions, dtype=np.int64), rewards,
+                    np.ascontiguousarray(no_future, dtype=np.bool_),
+                    np.ascontiguousarray(active, dtype=np.bool_), float(gamma),
+                    OPERATOR_CODES[operator], float(kappa), float(step_size), tiles_s, tiles_n,
+                    tables, n_rows, hashed, level_of, vals, delta, q_next_after, unchanged)
     return delta, q_next_after, unchanged
 
 

@@ -26,6 +26,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from idrrl_learner import table_kernels
 from idrrl_learner.config import TileCodingConfig
 from idrrl_learner.errors import ConfigError
 
@@ -98,17 +99,21 @@ class TileCoder:
                             coords.shape[:-1] + (1,))
         return np.concatenate([t, coords], axis=-1)
 
-    def indices(self, states: np.ndarray) -> np.ndarray:
+    def indices(self, states: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """Row index of the active tile in each tiling: shape ``states.shape[:-1] + (T,)``.
 
         ``states`` must already be validated (finite, right width): this is the hot path.
-        Hashed coders use the compiled kernel (:func:`_hashed_kernel`) when numba imports:
-        the same rows, bit for bit (tested), in one pass instead of a dozen numpy calls.
+        A batch (B, D) of float64 states goes through a compiled kernel when numba imports
+        (:func:`_kernels`): the same rows, bit for bit (tested), in one pass instead of a
+        dozen numpy calls (at B = 1 the dense numpy path cost 35-60 us, the kernel ~2 us).
+        ``out`` (B, T) int64, C-contiguous, receives the rows on that path (a level's slot of
+        the agent's stacked tiles), also on the numpy path.
         """
-        if self.hashed:
-            kernel = _hashed_kernel()
-            if kernel is not None and states.ndim == 2 and states.dtype == np.float64:
-                out = np.empty((states.shape[0], self.cfg.n_tilings), dtype=np.int64)
+        if states.ndim == 2 and states.dtype == np.float64:
+            kernels = _kernels()
+            if kernels is not None:
+                if out is None:
+                    out = np.empty((states.shape[0], self.cfg.n_tilings), dtype=np.int64)
                 # The broadcast views of this batch size, made once (np.broadcast_to costs
                 # more than the kernel's work for a batch of 10 states).
                 views = self._broadcast.get(states.shape)
@@ -117,15 +122,22 @@ class TileCoder:
                              np.broadcast_to(self.scale, states.shape))
                     self._broadcast[states.shape] = views
                 low, scale = views
-                kernel(states, low, scale, float(self.cfg.intervals), not self.unbounded,
-                       self.cfg.n_tilings, self._offsets, self._hash_mult, self._tiling_salt,
-                       self.n_rows, out)
+                if self.hashed:
+                    kernels[0](states, low, scale, float(self.cfg.intervals), not self.unbounded,
+                               self.cfg.n_tilings, self._offsets, self._hash_mult,
+                               self._tiling_salt, self.n_rows, out)
+                else:
+                    kernels[1](states, low, scale, float(self.cfg.intervals),
+                               self.cfg.n_tilings, self._offsets, self._strides,
+                               self._tiling_base, out)
                 return out
         coords = self._coords(states)
-        if not self.hashed:
-            rows: np.ndarray = coords @ self._strides + self._tiling_base
-            return rows
-        return self._hashed_rows(coords, self._tiling_salt)
+        rows: np.ndarray = (coords @ self._strides + self._tiling_base if not self.hashed
+                            else self._hashed_rows(coords, self._tiling_salt))
+        if out is not None:
+            out[...] = rows
+            return out
+        return rows
 
     def _coords(self, states: np.ndarray) -> np.ndarray:
         """Tile coordinates (..., T, D) of states (..., D)."""
@@ -185,15 +197,101 @@ def _hashed_rows_loops(states: np.ndarray, low: np.ndarray, scale: np.ndarray,
             out[i, t] = np.int64(h % rows)
 
 
+def _dense_rows_loops(states: np.ndarray, low: np.ndarray, scale: np.ndarray,
+                      intervals: float, n_tilings: int, offsets: np.ndarray,
+                      strides: np.ndarray, tiling_base: np.ndarray, out: np.ndarray) -> None:
+    """:meth:`TileCoder._coords` + the dense numbering (``coords @ strides + tiling_base``) as
+    loops, for numba: the same float operations in the same order, so the same rows."""
+    n, dims = states.shape
+    t_float = float(n_tilings)
+    q = np.empty(dims, dtype=np.int64)
+    for i in range(n):
+        for j in range(dims):
+            u = (states[i, j] - low[i, j]) * scale[i, j]
+            u = min(max(u, 0.0), intervals)
+            q[j] = np.int64(np.floor(u * t_float))
+        for t in range(n_tilings):
+            r = tiling_base[t]
+            for j in range(dims):
+                r += ((q[j] + offsets[t, j]) // n_tilings) * strides[j]
+            out[i, t] = r
+
+
 @functools.cache
-def _hashed_kernel() -> Callable[..., None] | None:
-    """The compiled :func:`_hashed_rows_loops`, or None when numba does not import (numba is
-    optional; compiled on first use or loaded from numba's on-disk cache)."""
+def _kernels() -> tuple[Callable[..., None], Callable[..., None]] | None:
+    """The compiled (:func:`_hashed_rows_loops`, :func:`_dense_rows_loops`), or None when
+    numba does not import (numba is optional; compiled on first use or loaded from numba's
+    on-disk cache)."""
     try:
         import numba
     except ImportError:
         return None
-    return numba.njit(cache=True)(_hashed_rows_loops)
+    jit = numba.njit(cache=True)
+    return jit(_hashed_rows_loops), jit(_dense_rows_loops)
+
+
+def _hashed_kernel() -> Callable[..., None] | None:
+    """The compiled :func:`_hashed_rows_loops`, or None without numba."""
+    k = _kernels()
+    return None if k is None else k[0]
+
+
+class CoderStack:
+    """The tile coders of an agent's levels packed for one compiled call per batch of states.
+
+    A step of a single learner at d = n = 12 looked its rows up level by level: twelve
+    compiled calls of a few microseconds of argument checking each, for a few hundred
+    nanoseconds of work. :meth:`rows` does every level at once with each coder's own numbers
+    (box, scale, offsets, hash), so the rows are those of :meth:`TileCoder.indices` (tested).
+
+    Args:
+        coders: One coder per level, all with the same number of tilings.
+        raw: Per level, whether it reads the raw state instead of the codes.
+        num_learners: B; a coder's box of shape (dims,) is shared by every learner.
+    """
+
+    def __init__(self, coders: list[TileCoder], raw: list[bool], num_learners: int) -> None:
+        tilings = {c.cfg.n_tilings for c in coders}
+        if len(tilings) != 1 or len(raw) != len(coders):
+            msg = (f'a coder stack needs one raw flag per coder and one number of tilings, '
+                   f'got {len(raw)} flags for {len(coders)} coders and tilings {tilings}')
+            raise ConfigError(msg)
+        n_levels, t, b = len(coders), tilings.pop(), num_learners
+        width = max(c.dims for c in coders)
+        offsets = np.zeros((n_levels, t, width), dtype=np.int64)
+        strides = np.zeros((n_levels, width), dtype=np.int64)
+        tiling_base = np.zeros((n_levels, t), dtype=np.int64)
+        low = np.zeros((n_levels, b, width))
+        scale = np.zeros((n_levels, b, width))
+        mult = np.zeros((n_levels, width), dtype=np.uint64)
+        salt = np.zeros((n_levels, t), dtype=np.uint64)
+        for j, c in enumerate(coders):
+            d = c.dims
+            low[j, :, :d] = c.low
+            scale[j, :, :d] = c.scale
+            offsets[j, :, :d] = c._offsets
+            if c.hashed:
+                mult[j, :d] = c._hash_mult
+                salt[j] = c._tiling_salt
+            else:
+                strides[j, :d] = c._strides
+                tiling_base[j] = c._tiling_base
+        # Three flat arrays (the layout table_kernels._stack_rows_loops unpacks): a compiled
+        # call checks each argument's type, ~0.3 us apiece, so fewer arguments are cheaper.
+        self.ints = np.concatenate([
+            [n_levels, t, width, b], np.asarray(raw, dtype=np.int64),
+            [c.dims for c in coders], [int(c.hashed) for c in coders],
+            [int(not c.unbounded) for c in coders], [c.n_rows for c in coders],
+            offsets.ravel(), strides.ravel(), tiling_base.ravel()]).astype(np.int64)
+        self.floats = np.concatenate([[float(c.cfg.intervals) for c in coders], low.ravel(),
+                                      scale.ravel()])
+        self.uints = np.concatenate([mult.ravel(), salt.ravel()]).astype(np.uint64)
+
+    def rows(self, codes: np.ndarray, states: np.ndarray, out: np.ndarray) -> bool:
+        """Rows (levels, B, T) of levels ``0..len(out) - 1`` into ``out`` (int64,
+        C-contiguous); float64 ``codes`` (B, >= the highest reduced level's d) and ``states``
+        (B, n). False without numba (the caller then asks each coder)."""
+        return table_kernels.stack_rows(codes, states, self.ints, self.floats, self.uints, out)
 
 
 def collision_rate(coder: TileCoder, states: np.ndarray) -> tuple[float, int]:

@@ -379,3 +379,63 @@ def test_factories() -> None:
         make_vector_env('submarine', 2)
     with pytest.raises(ConfigError, match='fixes n_axes=2, got n_axes=1'):
         make_env('mc3d', n_axes=1)
+
+
+def _rollout(domain: str, vector: bool, steps: int = 3000) -> list[np.ndarray]:
+    """Every observation, reward and end flag of random actions, restarting ended copies."""
+    rng = np.random.default_rng(0)
+    out: list[np.ndarray] = []
+    if vector:
+        vec = make_vector_env(domain, 3, max_episode_steps=150)
+        out.append(vec.reset(seed=3))
+        for _ in range(steps):
+            obs, rew, term, trunc = vec.step(rng.integers(0, vec.spec.n_actions, size=3))
+            out += [obs, rew, term, trunc]
+            if (term | trunc).any():
+                out.append(vec.reset_where(term | trunc))
+        return out
+    env = make_env(domain, max_episode_steps=150)
+    out.append(env.reset(seed=3)[0])
+    for _ in range(steps):
+        obs, rew, term, trunc, _ = env.step(int(rng.integers(0, env.spec.n_actions)))
+        out += [obs, np.array(rew), np.array(term), np.array(trunc)]
+        if term or trunc:
+            out.append(env.reset()[0])
+    return out
+
+
+@pytest.mark.parametrize('domain', ['mc2d', 'mc3d', 'mc4d', 'mc2d-code', 'mc3d-code'])
+@pytest.mark.parametrize('vector', [True, False])
+def test_the_compiled_step_is_step_dynamics_bit_for_bit(
+        domain: str, vector: bool, monkeypatch: pytest.MonkeyPatch) -> None:
+    """With numba the envs step through one compiled loop (the cosine still numpy's): every
+    observation, reward and end flag must be those of step_dynamics, over episodes that end
+    both ways, with either left wall."""
+    from idrrl_learner.domains import mountain_car
+
+    if mountain_car._vector_step_kernel() is None:
+        pytest.skip('numba is not installed: step_dynamics is the only path')
+    fast = _rollout(domain, vector)
+    monkeypatch.setattr(mountain_car, '_vector_step_kernel', lambda: None)
+    slow = _rollout(domain, vector)
+    assert len(fast) == len(slow)
+    for a, b in zip(fast, slow, strict=True):
+        assert a.dtype == b.dtype and a.shape == b.shape
+        np.testing.assert_array_equal(a, b)
+    ends = [x for x in slow[1:] if x.dtype == bool]
+    assert any(x.any() for x in ends)   # episodes ended, so resets were compared too
+
+
+def test_a_refused_action_leaves_the_copies_as_they_were() -> None:
+    """The compiled step checks every action before it moves any copy."""
+    vec, ref = MountainCarVectorEnv(3, n_axes=2), MountainCarVectorEnv(3, n_axes=2)
+    vec.reset(seed=5)
+    ref.reset(seed=5)
+    with pytest.raises(ConfigError, match=r'got 9 for copy 1'):
+        vec.step(np.array([2, 9, 1]))
+    with pytest.raises(ConfigError, match=r'got -1 for copy 2'):
+        vec.step(np.array([2, 1, -1]))
+    got, want = vec.step(np.array([2, 1, 4])), ref.step(np.array([2, 1, 4]))
+    for a, b in zip(got, want, strict=True):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(vec.elapsed_steps, [1, 1, 1])

@@ -83,6 +83,8 @@ when the vector env has one copy).
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -172,6 +174,60 @@ def step_dynamics(
         vel = np.where((pos <= POSITION_MIN) & (vel < 0.0), 0.0, vel)
     reached = np.all(pos >= goal_position, axis=-1)
     return pos, vel, reached
+
+
+def _vector_step_loops(pos: np.ndarray, vel: np.ndarray, acts: np.ndarray,
+                       cos3: np.ndarray, n_actions: int, stop_wall: bool,
+                       goal_position: float, steps: np.ndarray, max_steps: int,
+                       goal_reward: float, obs: np.ndarray, reward: np.ndarray,
+                       terminated: np.ndarray, truncated: np.ndarray,
+                       done: np.ndarray) -> int:
+    """:func:`step_dynamics` plus :meth:`MountainCarVectorEnv.step`'s bookkeeping as loops, for
+    numba, with ``cos3 = np.cos(3.0 * pos)`` computed by numpy (so that the same cosine is used
+    wherever numpy's and the C library's differ): the same float operations in the same order,
+    in place on ``pos``, ``vel``, ``steps``. Returns the first copy with an action outside
+    0..n_actions - 1 (nothing changed then), or -1."""
+    n, n_axes = pos.shape
+    for i in range(n):
+        if acts[i] < 0 or acts[i] >= n_actions:
+            return i
+    for i in range(n):
+        action = acts[i]
+        axis = (action - 1) // 2
+        sign = 0.0
+        if action > 0:
+            sign = -1.0 if (action - 1) % 2 == 0 else 1.0
+        at_goal = True
+        for k in range(n_axes):
+            push = (1.0 if axis == k else 0.0) * sign
+            v = vel[i, k] + FORCE * push - GRAVITY * cos3[i, k]
+            v = min(max(v, -VELOCITY_LIMIT), VELOCITY_LIMIT)
+            x = min(max(pos[i, k] + v, POSITION_MIN), POSITION_MAX)
+            if stop_wall and x <= POSITION_MIN and v < 0.0:
+                v = 0.0
+            pos[i, k] = x
+            vel[i, k] = v
+            obs[i, k] = x
+            obs[i, n_axes + k] = v
+            at_goal = at_goal and x >= goal_position
+        steps[i] += 1
+        terminated[i] = at_goal
+        truncated[i] = (not at_goal) and steps[i] >= max_steps
+        done[i] = terminated[i] or truncated[i]
+        reward[i] = goal_reward if at_goal else STEP_REWARD
+    return -1
+
+
+@functools.cache
+def _vector_step_kernel() -> Callable[..., int] | None:
+    """The compiled :func:`_vector_step_loops`, or None when numba does not import (then the
+    vector env steps through :func:`step_dynamics`). At B = 1 the numpy step cost ~90 us, a
+    dozen calls on 2-element arrays; the kernel ~5 us."""
+    try:
+        import numba
+    except ImportError:
+        return None
+    return numba.njit(cache=True)(_vector_step_loops)
 
 
 def sample_start(
@@ -376,15 +432,26 @@ class MountainCarEnv:
         ):
             msg = f'action must be an int in 0..{n_actions - 1}, got {action!r}'
             raise ConfigError(msg)
-        pos, vel, reached = step_dynamics(
-            self._pos,
-            self._vel,
-            np.array([action], dtype=np.int64),
-            self.n_axes,
-            left_wall=self.left_wall,
-            goal_position=self.goal_position,
-        )
-        self._pos, self._vel = pos, vel
+        kernel = _vector_step_kernel()
+        if kernel is not None:
+            # The vector env's compiled step on this one copy (same numbers: tested).
+            obs = np.empty((1, 2 * self.n_axes))
+            flags = np.empty((3, 1), dtype=bool)
+            kernel(self._pos, self._vel, np.array([action], dtype=np.int64),
+                   np.cos(3.0 * self._pos), n_actions, self.left_wall == 'stop',
+                   self.goal_position, np.zeros(1, dtype=np.int64), 1, 0.0, obs,
+                   np.empty(1), flags[0], flags[1], flags[2])
+            reached = flags[0]
+        else:
+            pos, vel, reached = step_dynamics(
+                self._pos,
+                self._vel,
+                np.array([action], dtype=np.int64),
+                self.n_axes,
+                left_wall=self.left_wall,
+                goal_position=self.goal_position,
+            )
+            self._pos, self._vel = pos, vel
         self._steps += 1
         terminated = bool(reached[0])
         # The time limit only truncates an episode that did not also reach the goal.
@@ -479,6 +546,22 @@ class MountainCarVectorEnv:
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Step every copy; returns ``(obs, reward, terminated, truncated)``, batch-first."""
         check_can_step('MountainCarVectorEnv', self._started, self._done)
+        kernel = _vector_step_kernel()
+        if (kernel is not None and isinstance(actions, np.ndarray)
+                and actions.dtype == np.int64 and actions.shape == (self.num_envs,)):
+            n = self.num_envs
+            obs = np.empty((n, 2 * self.n_axes))
+            reward = np.empty(n)
+            terminated = np.empty(n, dtype=bool)
+            truncated = np.empty(n, dtype=bool)
+            done = np.empty(n, dtype=bool)
+            bad = kernel(self._pos, self._vel, actions, np.cos(3.0 * self._pos),
+                         self.spec.n_actions, self.left_wall == 'stop', self.goal_position,
+                         self._steps, self.max_episode_steps, self.goal_reward, obs, reward,
+                         terminated, truncated, done)
+            if bad < 0:
+                self._done = done
+                return obs, reward, terminated, truncated
         acts = check_actions(actions, self.num_envs, self.spec.n_actions)
         self._pos, self._vel, reached = step_dynamics(
             self._pos,
