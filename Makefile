@@ -20,10 +20,13 @@ STAMP := $(VENV)/.stamp-$(REQ_SHA)
 COLCON_BUILD_ARGS := --symlink-install --base-paths ../src --event-handlers console_cohesion-
 PYTEST_ARGS ?=
 
-.PHONY: help setup build run train evaluate reel experiment test test-fast bench lint clean
+.PHONY: help setup mario-setup mario-setup-if-possible build run train evaluate reel experiment \
+	test test-fast bench lint clean
 
 help:
 	@echo 'make setup  create .venv ($(PYTHON)) and install requirements.txt (once per content)'
+	@echo 'make mario-setup  create .venv-mario (Python 3.13: $$MARIO_PYTHON, python3.13 on PATH or'
+	@echo '            pyenv 3.13.0) with requirements-mario.txt: the Mario emulator workers'
 	@echo 'make build  colcon build of src/* into ros2_ws/ (symlink install)'
 	@echo 'make run    setup + build, then idrrl-bringup: sim + learner + recorder, episodes recorded'
 	@echo 'make train  setup + build, then train the arm through the graph until its greedy policy'
@@ -34,7 +37,7 @@ help:
 	@echo 'make experiment  setup + build, then idrrl-experiment main --quick (in-process MC3D)'
 	@echo 'make test   setup + build, then pytest over src/*/test and tests/'
 	@echo 'make test-fast  the unit lane only (LANE=ros|gui|e2e|study for another lane)'
-	@echo 'make bench  setup + build, then every bench/*.py'
+	@echo 'make bench  setup + build + requirements-bench.txt (the peer), then every bench/*.py'
 	@echo 'make lint   ruff check and mypy (scripts/typecheck.sh)'
 	@echo 'make clean  remove ros2_ws/build, ros2_ws/install and ros2_ws/log'
 
@@ -50,6 +53,55 @@ $(STAMP):
 		| { grep -v 'is ignored: it is neither a file nor a directory' || true; }
 	rm -f $(VENV)/.stamp-*
 	touch $@
+
+# The Mario domain's emulator (nes-py, gym-super-mario-bros) needs Python 3.13; the learner stays
+# on $(PYTHON) and runs the emulators as worker processes of .venv-mario (docs/mario.md). The
+# interpreter: $MARIO_PYTHON if set, else python3.13 on PATH (one that runs: a pyenv shim
+# without 3.13 selected does not), else pyenv's 3.13.0. Stamped like setup.
+MARIO_VENV := .venv-mario
+MARIO_REQ_SHA := $(shell sha256sum requirements-mario.txt | cut -d' ' -f1)
+MARIO_STAMP := $(MARIO_VENV)/.stamp-$(MARIO_REQ_SHA)
+define MARIO_FIND_PYTHON
+py="$${MARIO_PYTHON:-}"; \
+if [[ -z $$py ]]; then \
+	if command -v python3.13 >/dev/null 2>&1 && python3.13 -c '' >/dev/null 2>&1; then \
+		py=python3.13; \
+	elif command -v pyenv >/dev/null 2>&1; then \
+		py="$$(PYENV_VERSION=3.13.0 pyenv which python3.13 2>/dev/null || true)"; \
+	fi; \
+fi; \
+if [[ -n $$py ]] && ! "$$py" -c 'import sys; sys.exit(sys.version_info[:2] != (3, 13))' \
+		>/dev/null 2>&1; then \
+	why="$$py is not a working Python 3.13"; py=; \
+else \
+	why='no Python 3.13: $$MARIO_PYTHON is unset, python3.13 is not on PATH (or does not run), and pyenv has no 3.13.0'; \
+fi
+endef
+
+mario-setup: $(MARIO_STAMP)
+
+$(MARIO_STAMP):
+	@$(MARIO_FIND_PYTHON); \
+	if [[ -z $$py ]]; then \
+		echo "make mario-setup: $$why; install CPython 3.13 (e.g. pyenv install 3.13.0) or set MARIO_PYTHON=/path/to/python3.13" >&2; \
+		exit 2; \
+	fi; \
+	if [[ -x $(MARIO_VENV)/bin/python ]] && ! $(MARIO_VENV)/bin/python -c \
+			'import sys; sys.exit(sys.version_info[:2] != (3, 13))' >/dev/null 2>&1; then \
+		echo "make mario-setup: $(MARIO_VENV) is not a Python 3.13 venv; remove it and run again" >&2; \
+		exit 2; \
+	fi; \
+	test -x $(MARIO_VENV)/bin/python || "$$py" -m venv $(MARIO_VENV)
+	$(MARIO_VENV)/bin/python -m pip install --quiet -r requirements-mario.txt 2>&1 \
+		| { grep -v 'is ignored: it is neither a file nor a directory' || true; }
+	rm -f $(MARIO_VENV)/.stamp-*
+	touch $@
+
+# `make test` runs the emulator tests where a Python 3.13 exists; elsewhere they skip (saying so).
+mario-setup-if-possible:
+	@$(MARIO_FIND_PYTHON); \
+	if [[ -n $$py ]]; then $(MAKE) --no-print-directory mario-setup; \
+	else echo "mario-setup skipped: $$why (the Mario emulator tests will skip)"; fi
 
 build: setup
 	cd ros2_ws && COLCON_DEFAULTS_FILE="$$PWD/defaults.yaml" \
@@ -82,7 +134,7 @@ experiment: build
 	$(WS_ENV) scripts/ros2-run.sh idrrl_learner idrrl-experiment main --quick --out results/main
 
 test: export QT_QPA_PLATFORM ?= offscreen
-test: build
+test: build mario-setup-if-possible
 	$(WS_ENV) pytest $(wildcard src/*/test) tests $(PYTEST_ARGS)
 
 # The unit lane (conftest.py, lane_of): every package's pure core, no rclpy, Qt or process
@@ -94,7 +146,11 @@ test-fast: export QT_QPA_PLATFORM ?= offscreen
 test-fast: build
 	$(WS_ENV) pytest -q -n $(WORKERS) -m $(LANE) $(wildcard src/*/test) tests $(PYTEST_ARGS)
 
-bench: build
+# The published peer bench/throughput.py measures the learner against (requirements-bench.txt):
+# bench-only, so not in requirements.txt.
+bench: build mario-setup-if-possible
+	$(VENV)/bin/python -m pip install --quiet -r requirements-bench.txt 2>&1 \
+		| { grep -v 'is ignored: it is neither a file nor a directory' || true; }
 	@shopt -s nullglob; scripts=(bench/*.py); \
 	if (( $${#scripts[@]} == 0 )); then echo 'make bench: no bench/*.py scripts'; fi; \
 	for f in "$${scripts[@]}"; do echo "== $$f"; $(WS_ENV) python "$$f"; done

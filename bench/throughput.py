@@ -16,9 +16,10 @@ reference; the batches >= 10x the peer. ``--scaling`` adds steps/s against the b
 the state dimension.
 
 The variants are measured in interleaved rounds and the medians reported, so that load from
-other processes on the machine affects each alike. Agent construction (allocating and
-writing the weight tables) is outside the timed region. Prints one JSON line at the end;
-``--quick`` shortens the measurement.
+other processes on the machine affects each alike; rates are per second of the process's CPU
+time (``--clock wall`` for wall time), which other processes' load inflates far less. Agent
+construction (allocating and writing the weight tables) is outside the timed region. Prints
+one JSON line at the end; ``--quick`` shortens the measurement.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import random
 import time
 from collections.abc import Callable
@@ -88,6 +90,13 @@ class ReferenceTileQ:
         return self.rnd.choice([a for a, v in enumerate(qs) if v == best])
 
 
+# The clock every rate is measured with (--clock): the process's CPU time by default, since
+# on this shared 2-core machine other processes' load inflates wall time several-fold (a
+# 3-round run at load 4 gave the reference 2,101-4,162 steps/s by wall time) and CPU time
+# much less; --clock wall for the wall-clock rate.
+CLOCK: list[Callable[[], float]] = [time.process_time]
+
+
 class PeerTileQ:
     """The same per-step Q-learning on the published Rust tile coder ``PyFixedReps``
     (pyfixedreps-andnp, requirements-bench.txt): 16 cascade-offset tilings of 10 tiles per
@@ -144,8 +153,8 @@ def _per_step_loop(agent, domain: str, seconds: float, seed: int, as_list: bool)
     to_state = (lambda o: o.tolist()) if as_list else (lambda o: o)
     tiles, qs = agent.values(to_state(obs))
     steps = 0
-    t0 = time.perf_counter()
-    while time.perf_counter() - t0 < seconds:
+    t0 = CLOCK[0]()
+    while CLOCK[0]() - t0 < seconds:
         a = agent.choose(qs)
         obs2, r, term, trunc, _ = env.step(a)
         tiles2, qs2 = agent.values(to_state(obs2))
@@ -158,7 +167,7 @@ def _per_step_loop(agent, domain: str, seconds: float, seed: int, as_list: bool)
         # Values of s' from before the update are reused for the next action, as simple
         # implementations do: it makes both faster, the comparison conservative.
         tiles, qs = tiles2, qs2
-    return steps / (time.perf_counter() - t0)
+    return steps / (CLOCK[0]() - t0)
 
 
 def run_reference(domain: str, seconds: float, seed: int) -> float:
@@ -192,9 +201,9 @@ def run_project(kind: str, domain: str, batch: int, seconds: float, seed: int,
     train(agent, venv, 1, seed=seed + 1)
     steps, spent = 0, 0.0
     while spent < seconds:
-        t0 = time.perf_counter()
+        t0 = CLOCK[0]()
         log = train(agent, venv, 1, seed=seed + 2 + steps)
-        spent += time.perf_counter() - t0
+        spent += CLOCK[0]() - t0
         steps += log.total_steps
     return steps / spent
 
@@ -217,10 +226,13 @@ def main() -> None:
                         'from other processes affects every variant alike')
     p.add_argument('--domains', default='mc3d,arm',
                    help="domains of the single-learner comparison (default: 'mc3d,arm')")
+    p.add_argument('--clock', choices=('cpu', 'wall'), default='cpu',
+                   help="measure rates in the process's CPU time (default) or wall time")
     p.add_argument('--scaling', action='store_true',
                    help='also Q-learning steps/s against the batch size (1..256, MC3D) and '
                         'the state dimension (MC2D/3D/4D, the arm; B = 1)')
     args = p.parse_args()
+    CLOCK[0] = time.process_time if args.clock == 'cpu' else time.perf_counter
     if not peer_available():
         raise SystemExit('bench/throughput.py needs the published peer: '
                          'pip install -r requirements-bench.txt (make bench installs it)')
@@ -259,7 +271,9 @@ def main() -> None:
             print(f'  {name:26s} {samples[name][-1]:12,.0f} agent-steps/s', flush=True)
     res = {k: float(np.median(v)) for k, v in samples.items()}
     out: dict = {'benchmark': 'throughput', 'batch': args.batch, 'rounds': args.rounds,
-                 'seconds': seconds, 'unit': 'agent-steps/s',
+                 'seconds': seconds, 'clock': args.clock,
+                 'unit': f'agent-steps per {args.clock} second',
+                 'load_avg_1min': round(os.getloadavg()[0], 2),
                  **{k: round(v, 1) for k, v in res.items()}}
     checks = []
     print(f"\n{'variant':26s} {'steps/s':>12s} {'x reference':>12s} {'x peer':>8s}   rounds")

@@ -106,6 +106,14 @@ class DomainEnv(gym.Env[np.ndarray, np.int64]):
         return (np.asarray(obs, dtype=np.float64), float(reward), bool(terminated),
                 bool(truncated), dict(info))
 
+    def close(self) -> None:
+        """Close the domain's env where it holds resources (Mario's emulator workers end
+        now, not when the object is collected)."""
+        closer = getattr(self._env, 'close', None)
+        if callable(closer):
+            closer()
+        super().close()
+
 
 class DomainVectorEnv(VectorEnv):
     """``num_envs`` copies of the named domain, stepped by the domain's batched code."""

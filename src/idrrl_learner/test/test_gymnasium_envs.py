@@ -15,7 +15,9 @@ from idrrl_learner.domains import known_domains, make_env
 from idrrl_learner.errors import ConfigError
 
 # The swimmers of every length share one class: 3 and 6 links (the thesis's) stand for them.
-IDS = [i for i in ge.IDS if 'swimmer' not in i or any(f'swimmer{n}' in i for n in (3, 6))]
+# Mario's emulator workers need .venv-mario: its checker test is in test_mario_worker.py.
+IDS = [i for i in ge.IDS if ('swimmer' not in i or any(f'swimmer{n}' in i for n in (3, 6)))
+       and i != 'idrrl/mario-v0']
 
 
 def test_every_domain_has_an_id() -> None:

@@ -228,3 +228,7 @@ register_domain('maze-code', 'idrrl_learner.domains.maze_code:MazeCodeEnv',
 # pay for the arm's modules.
 register_domain('arm', 'arm_sim.env:ArmBalanceEnv', 'arm_sim.env:ArmBalanceVectorEnv')
 register_domain('arm-code', 'arm_sim.task_code:CodeArmEnv', 'arm_sim.task_code:CodeArmVectorEnv')
+# Super Mario Bros. on the NES (Sec 3.2): emulator workers under .venv-mario (make mario-setup),
+# imported when first built.
+register_domain('mario', 'idrrl_learner.domains.mario.env:MarioEnv',
+                'idrrl_learner.domains.mario.env:MarioVectorEnv')
