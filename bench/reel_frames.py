@@ -30,10 +30,13 @@ run again with the plot visible (``--no-plot`` skips them):
 7. **worst case, plot visible**: as phase 4;
 8. **click and look, plot visible**: as phase 5.
 
-Each phase reports wall time and the GUI thread's CPU time per frame (on a machine shared
-with other jobs the wall time also holds what they took); the plot phases also the decoding
-thread's CPU time, the messages it decoded and how many plot results were applied or
-dropped as stale. The phases without the plot, in the same run, are their baseline.
+Each phase starts once the window has painted what its set-up changed (a view range set
+before the first frame is not charged to it). Each phase reports wall time and the GUI
+thread's CPU time per frame (on a machine shared with other jobs the wall time also holds
+what they took); the drag also the frames in which the view paged, on their own (1 in 100
+of its frames: its p99 is about its slowest frame that did not page); the plot phases also
+the decoding thread's CPU time, the messages it decoded and how many plot results were
+applied or dropped as stale. The phases without the plot, in the same run, are their baseline.
 
 Also timed: from the open request to the timeline shown, and to the reward graph filled.
 
@@ -123,6 +126,13 @@ def timed_frames(app: Any, count: int, move: Callable[[int], None], pace_s: floa
         wall.append((time.perf_counter() - t0) * 1e3)
         cpu.append((time.thread_time() - c0) * 1e3)
     return wall, cpu
+
+
+def settle(app: Any) -> None:
+    """Paint what a phase's set-up changed (a new view range re-renders every row and the
+    reward graph) before its frames are timed, so that it is not charged to the first one."""
+    for _ in range(3):
+        app.processEvents()
 
 
 def naive_row_paint_ms(stamps: np.ndarray, width: int, frames: int) -> float:
@@ -230,7 +240,7 @@ class PlotCounters:
 
 
 def run(n_messages: int, frames: int, baseline_frames: int, work: Path,
-        plot_phases: bool = True) -> dict[str, Any]:
+        plot_phases: bool = True, bag: Path | None = None) -> dict[str, Any]:
     os.environ.setdefault('QT_QPA_PLATFORM', 'offscreen')
     from PySide6.QtCore import QEventLoop, QTimer
     from PySide6.QtWidgets import QApplication
@@ -240,9 +250,13 @@ def run(n_messages: int, frames: int, baseline_frames: int, work: Path,
     from reel_annotator.playback import SPEEDS
     from reel_annotator.timemap import ViewRange
 
-    bag_dir = work / 'bench_bag'
     t0 = time.perf_counter()
-    info = generate_bag(bag_dir, n_messages)
+    if bag is None:
+        bag_dir = work / 'bench_bag'
+        message_count = generate_bag(bag_dir, n_messages).message_count
+    else:  # one generated earlier (A/B runs of two trees on the same bag)
+        bag_dir = bag
+        message_count = -1
     gen_s = time.perf_counter() - t0
     bag_bytes = sum(p.stat().st_size for p in bag_dir.iterdir())
 
@@ -292,6 +306,7 @@ def run(n_messages: int, frames: int, baseline_frames: int, work: Path,
     pb = window.playback
 
     window.timeline.zoom_fit()
+    settle(app)
     scrub = timed_frames(app, frames, lambda k: pb.set_position(targets[k]))
     rss['after_scrub'] = rss_mib()
 
@@ -300,17 +315,29 @@ def run(n_messages: int, frames: int, baseline_frames: int, work: Path,
     step = ZOOM_SPAN_NS // 100
     pb.set_position(lo)
     window.timeline.set_view_range(ViewRange(lo, lo + ZOOM_SPAN_NS))
-    drag = timed_frames(app, frames, lambda k: pb.set_position(lo + (k + 1) * step))
+    settle(app)
+    paged: list[int] = []
+
+    def drag_frame(k: int) -> None:
+        view = window.timeline.view_range()
+        pb.set_position(lo + (k + 1) * step)
+        if window.timeline.view_range() != view:
+            paged.append(k)
+
+    drag = timed_frames(app, frames, drag_frame)
 
     # Worst case: a jump that pages the view on every frame.
     window.timeline.set_view_range(ViewRange(lo, lo + ZOOM_SPAN_NS))
+    settle(app)
     scrub_zoomed = timed_frames(app, frames, lambda k: pb.set_position(targets[k]))
     rss['after_zoomed_scrub'] = rss_mib()
     window.timeline.set_view_range(ViewRange(lo, lo + ZOOM_SPAN_NS))
+    settle(app)
     click = timed_frames(app, frames, jump_and_rest(pb, targets), FRAME_S)
 
     pb.set_position(lo)
     window.timeline.set_view_range(ViewRange(lo, lo + ZOOM_SPAN_NS))
+    settle(app)
     pb.set_speed(SPEEDS[-1])
     pb.play()
 
@@ -389,12 +416,16 @@ def run(n_messages: int, frames: int, baseline_frames: int, work: Path,
     baseline_ms = naive_row_paint_ms(all_stamps, row_width, baseline_frames)
     cache = getattr(bag, '_message_cache', None)
     result = {
-        'messages': info.message_count, 'bag_bytes': bag_bytes,
+        'messages': message_count if message_count >= 0 else bag.message_count,
+        'bag_bytes': bag_bytes,
         'bag_duration_s': round((hi - lo) / 1e9, 1), 'generate_s': round(gen_s, 2),
         'window_open_s': round(open_s, 3), 'reward_graph_s': round(rewards_s, 3),
         'reward_note': window.reward_plot.note.toPlainText(),
         'scrub': percentiles(scrub[0]), 'scrub_cpu': percentiles(scrub[1]),
         'drag_zoomed': percentiles(drag[0]), 'drag_zoomed_cpu': percentiles(drag[1]),
+        # The frames in which the view paged (1 in 100 by construction), on their own.
+        'drag_zoomed_page_frames': percentiles([drag[0][k] for k in paged] or [0.0]),
+        'drag_zoomed_page_frames_cpu': percentiles([drag[1][k] for k in paged] or [0.0]),
         'jump_paging': percentiles(scrub_zoomed[0]),
         'jump_paging_cpu': percentiles(scrub_zoomed[1]),
         'click_look': percentiles(click[0]), 'click_look_cpu': percentiles(click[1]),
@@ -431,16 +462,20 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help='skip the phases with the state plots visible')
     parser.add_argument('--dir', type=Path, default=None,
                         help='work directory (default: a temporary one, removed afterwards)')
+    parser.add_argument('--bag', type=Path, default=None,
+                        help='use this bag (a generate_bag bag directory) instead of '
+                             'generating one')
     args = parser.parse_args(argv)
     n = args.messages or (QUICK_MESSAGES if args.quick else FULL_MESSAGES)
     frames = args.frames or (120 if args.quick else 400)
     base = args.baseline_frames or (3 if args.quick else 5)
     if args.dir is not None:
         args.dir.mkdir(parents=True, exist_ok=True)
-        result = run(n, frames, base, Path(tempfile.mkdtemp(dir=args.dir)), not args.no_plot)
+        result = run(n, frames, base, Path(tempfile.mkdtemp(dir=args.dir)), not args.no_plot,
+                     args.bag)
     else:
         with tempfile.TemporaryDirectory(prefix='reel_frames_') as tmp:
-            result = run(n, frames, base, Path(tmp), not args.no_plot)
+            result = run(n, frames, base, Path(tmp), not args.no_plot, args.bag)
     print(f"bag: {result['messages']:,} messages, {result['bag_bytes'] / 2**20:.1f} MiB, "
           f"{result['bag_duration_s']} s of bag time")
     print(f"window shows the timeline {result['window_open_s']:.2f} s after File > Open; the "
@@ -455,6 +490,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         phases += [('play_16x_plot', 'play 16x, state plots visible'),
                    ('jump_paging_plot', 'worst case, state plots visible'),
                    ('click_look_plot', 'click and look, state plots visible')]
+    phases.insert(2, ('drag_zoomed_page_frames', '  drag: the frames that paged'))
     for key, label in phases:
         r, c = result[key], result[key + '_cpu']
         print(f"{label:40s} {r['p50_ms']:7.2f} ({c['p50_ms']:6.2f}) "

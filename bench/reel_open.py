@@ -1,23 +1,33 @@
-"""Reel open benchmark: time to a full timeline from the MCAP indexes vs decoding every message.
+"""Reel open benchmark: time to a full timeline from the MCAP indexes, against the bag size and
+against two baselines measured in the same run.
 
-One run, one generated bag (in a temporary directory, removed afterwards):
+For each size of ``--sizes`` (default 100,000, 1,000,000, 2,000,000 and 5,000,000 messages;
+``--quick``: 10,000 and 100,000), in a temporary directory (each bag removed once measured):
 
-1. :func:`generate_bag` writes an episode bag of ``--messages`` messages (default 1,000,000;
-   ``--quick`` 100,000) with the project's writer (:class:`idrrl_bags.writer.EpisodeBagWriter`,
-   default chunking: a chunk per 200 messages / 256 KiB / 0.5 s of bag time, as the recorder
-   writes; fsync off, it is a temp file). The stream is the graph's at 100 Hz, per step: the
-   command, ``/clock``, ``/joint_states`` (6 joints), ``/ball/odom``, ``/reward``, plus
-   ``/episode/events`` at each episode start and end (an episode per 60 s); sizes are the
-   real messages' (serialized with the rosbags typestore), log time = the header stamp.
-2. **index**: ``reel_annotator.bagmodel.EpisodeBag(path)`` — summary + message indexes, the
-   whole per-topic timeline (``stamps_ns`` of every message), nothing decoded.
-3. **full decode** (rqt_bag's approach): read every message with the rosbags reader and
-   deserialize it with the typestore, collecting per-topic stamps to build the same timeline.
+1. :func:`generate_bag` writes an episode bag of that many messages with the project's writer
+   (:class:`idrrl_bags.writer.EpisodeBagWriter`, default chunking: a chunk per 200 messages /
+   256 KiB / 0.5 s of bag time, as the recorder writes; fsync off, it is a temp file). The
+   stream is the graph's at 100 Hz, per step: the command, ``/clock``, ``/joint_states`` (6
+   joints), ``/ball/odom``, ``/reward``, plus ``/episode/events`` at each episode start and
+   end (an episode per 60 s); sizes are the real messages' (serialized with the rosbags
+   typestore), log time = the header stamp.
+2. **index**: ``reel_annotator.bagmodel.EpisodeBag(path)`` as the reel opens a bag (every
+   chunk's CRC checked, the whole per-topic timeline: ``stamps_ns`` of every message, nothing
+   decoded), twice (the second open is the one printed first: both run with the bag in the
+   page cache, as the generator just wrote it).
+3. **baseline 1, the mcap reader path**: the same open with the index built through the
+   ``mcap`` library's reader (``idrrl_bags.mcap_index._index_with_reader``: summary records
+   parsed by mcap, one ``pread`` and one Python parse per chunk), which was the only path
+   before the numpy one; both timelines are checked to be equal.
+4. **baseline 2, full decode** (rqt_bag's approach; at one size only, ``--decode-size``,
+   default 1,000,000): read every message with the rosbags reader and deserialize it,
+   collecting per-topic stamps to build the same timeline (checked equal too).
 
-Both timelines are checked to be equal (per-topic counts and stamps). Prints the two times,
-the ratio and the peak RSS growth of the index open (VmHWM reset through
-``/proc/self/clear_refs`` before the open; falls back to ``ru_maxrss`` growth) and one JSON line
-(``RESULT {...}``). Targets: index open < 1 s and >= 20x faster than the full decode.
+Prints a table of open time against bag size and one JSON line (``RESULT {...}``) with
+``meets_target``: the index open of ``TARGET_MESSAGES`` (5,000,000) messages under 1 s, and
+>= 20x faster than the full decode where that ran. Also the peak RSS growth of each index
+open (VmHWM reset through ``/proc/self/clear_refs`` before the open; falls back to
+``ru_maxrss`` growth).
 
 ``generate_bag`` is importable (``bench/reel_frames.py`` reuses it).
 """
@@ -27,9 +37,9 @@ from __future__ import annotations
 import argparse
 import gc
 import json
-import math
 import os
 import resource
+import shutil
 import sys
 import tempfile
 import time
@@ -48,6 +58,9 @@ from idrrl_interfaces.cdr import CdrTemplate, default_typestore
 RESULT_PREFIX = 'RESULT '
 FULL_MESSAGES = 1_000_000
 QUICK_MESSAGES = 100_000
+TARGET_MESSAGES = 5_000_000
+DEFAULT_SIZES = (100_000, 1_000_000, 2_000_000, TARGET_MESSAGES)
+QUICK_SIZES = (10_000, QUICK_MESSAGES)
 STEP_NS = 10_000_000
 EPISODE_STEPS = 6000  # the arm's 60 s limit at 100 Hz
 TARGET_OPEN_S = 1.0
@@ -226,18 +239,33 @@ def _reset_peak() -> bool:
     return True
 
 
-def time_index_open(bag: Path) -> tuple[float, dict[str, np.ndarray], dict[str, Any]]:
-    """Open with the bag model; returns (seconds, per-topic stamps, memory figures)."""
+def time_index_open(bag: Path, reader_path: bool = False
+                    ) -> tuple[float, dict[str, np.ndarray], dict[str, Any]]:
+    """Open with the bag model; returns (seconds, per-topic stamps, memory figures).
+
+    ``reader_path``: build the index through the mcap library's reader (the baseline)."""
+    from idrrl_bags import mcap_index
     from reel_annotator.bagmodel import EpisodeBag
 
     gc.collect()
     can_reset = _reset_peak()
     rss0 = _status_kib('VmRSS')
     maxrss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    t0 = time.perf_counter()
-    model = EpisodeBag(bag)
-    stamps = {name: track.stamps_ns for name, track in model.tracks.items()}
-    elapsed = time.perf_counter() - t0
+    fast = mcap_index._index_mapped
+    if reader_path:
+        def declined(*_: Any) -> Any:
+            raise mcap_index._Unusual
+
+        mcap_index._index_mapped = declined  # index_from_summary takes the reader path
+    try:
+        t0 = time.perf_counter()
+        c0 = time.process_time()
+        model = EpisodeBag(bag)
+        stamps = {name: track.stamps_ns for name, track in model.tracks.items()}
+        elapsed = time.perf_counter() - t0
+        cpu = time.process_time() - c0
+    finally:
+        mcap_index._index_mapped = fast
     if can_reset and rss0 is not None:
         peak = _status_kib('VmHWM')
         growth_kib = (peak - rss0) if peak is not None else None
@@ -249,7 +277,7 @@ def time_index_open(bag: Path) -> tuple[float, dict[str, np.ndarray], dict[str, 
     memory = {'peak_rss_growth_mib': None if growth_kib is None else growth_kib / 1024,
               'rss_held_mib': held_kib / 1024, 'method': method,
               'index_bytes_per_message': 12, 'salvaged': model.salvaged,
-              'warnings': list(model.warnings)}
+              'warnings': list(model.warnings), 'cpu_s': cpu}
     model.close()
     return elapsed, stamps, memory
 
@@ -275,59 +303,124 @@ def same_timeline(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> bool:
                for k in keys)
 
 
-def run(n_messages: int, work: Path) -> dict[str, Any]:
-    bag = work / 'bench_bag'
+def measure_size(n_messages: int, work: Path, decode: bool) -> dict[str, Any]:
+    """Generate one bag, time its opens (and the full decode if ``decode``), remove it."""
+    bag = work / f'bench_bag_{n_messages}'
     t0 = time.perf_counter()
     info = generate_bag(bag, n_messages)
     gen_s = time.perf_counter() - t0
     size = sum(p.stat().st_size for p in bag.iterdir())
-    open_s, index_stamps, memory = time_index_open(bag)
-    # A second open: the page cache is warm for both measurements alike (the decode reads
-    # the whole file, which the generator just wrote).
-    open2_s, _, _ = time_index_open(bag)
-    decode_s, decode_stamps = time_full_decode(bag)
-    ratio = decode_s / open_s if open_s > 0 else math.inf
-    return {
-        'messages': info.message_count, 'bag_bytes': size, 'generate_s': round(gen_s, 2),
-        'index_open_s': round(open_s, 4), 'index_open_again_s': round(open2_s, 4),
-        'full_decode_s': round(decode_s, 3), 'speedup': round(ratio, 1),
-        'timelines_equal': same_timeline(index_stamps, decode_stamps),
-        'target_open_s': TARGET_OPEN_S, 'target_speedup': TARGET_RATIO,
-        'open_meets_target': open_s < TARGET_OPEN_S, 'speedup_meets_target': ratio >= TARGET_RATIO,
-        **{k: v for k, v in memory.items() if k != 'warnings'},
-        'model_warnings': memory['warnings'],
+    try:
+        first_s, index_stamps, memory = time_index_open(bag)
+        # Index and reader path alternate, so that both see the same load.
+        reader_s, reader_stamps, reader_memory = time_index_open(bag, reader_path=True)
+        open_s, _, memory2 = time_index_open(bag)
+        reader2_s, _, _ = time_index_open(bag, reader_path=True)
+        row: dict[str, Any] = {
+            'messages': info.message_count, 'bag_bytes': size, 'generate_s': round(gen_s, 2),
+            'index_open_s': round(min(first_s, open_s), 4),
+            'index_open_runs_s': [round(first_s, 4), round(open_s, 4)],
+            'index_open_cpu_s': round(min(memory['cpu_s'], memory2['cpu_s']), 4),
+            'reader_path_open_s': round(min(reader_s, reader2_s), 4),
+            'reader_path_open_runs_s': [round(reader_s, 4), round(reader2_s, 4)],
+            'reader_path_cpu_s': round(reader_memory['cpu_s'], 4),
+            'timelines_equal': same_timeline(index_stamps, reader_stamps),
+            'peak_rss_growth_mib': memory['peak_rss_growth_mib'],
+            'reader_path_peak_rss_growth_mib': reader_memory['peak_rss_growth_mib'],
+            'rss_held_mib': memory['rss_held_mib'], 'method': memory['method'],
+            'salvaged': memory['salvaged'], 'model_warnings': memory['warnings'],
+        }
+        row['speedup_vs_reader_path'] = round(row['reader_path_open_s'] /
+                                              max(row['index_open_s'], 1e-9), 2)
+        if decode:
+            decode_s, decode_stamps = time_full_decode(bag)
+            row['full_decode_s'] = round(decode_s, 3)
+            row['speedup_vs_full_decode'] = round(decode_s / max(row['index_open_s'], 1e-9), 1)
+            row['timelines_equal'] = row['timelines_equal'] and same_timeline(
+                index_stamps, decode_stamps)
+    finally:
+        shutil.rmtree(bag, ignore_errors=True)
+    return row
+
+
+def run(sizes: Sequence[int], work: Path, decode_size: int) -> dict[str, Any]:
+    rows = [measure_size(n, work, decode=(n == decode_size)) for n in sizes]
+    target = next((r for r in rows if r['messages'] == TARGET_MESSAGES), None)
+    decoded = next((r for r in rows if 'full_decode_s' in r), None)
+    result: dict[str, Any] = {
+        'sizes': rows, 'target_messages': TARGET_MESSAGES, 'target_open_s': TARGET_OPEN_S,
+        'target_speedup': TARGET_RATIO,
+        'target_open_s_measured': None if target is None else target['index_open_s'],
+        'open_meets_target': None if target is None else target['index_open_s'] < TARGET_OPEN_S,
+        'speedup_meets_target': None if decoded is None else (
+            decoded['speedup_vs_full_decode'] >= TARGET_RATIO),
+        'timelines_equal': all(r['timelines_equal'] for r in rows),
+        'load_average': [round(x, 2) for x in os.getloadavg()], 'cpus': os.cpu_count(),
     }
+    # How the open grows with the bag: seconds per million messages between the sizes.
+    if len(rows) > 1:
+        n = np.array([r['messages'] for r in rows], dtype=np.float64)
+        t = np.array([r['index_open_s'] for r in rows])
+        slope, intercept = np.polyfit(n / 1e6, t, 1)
+        result['index_open_s_per_million'] = round(float(slope), 4)
+        result['index_open_fixed_s'] = round(float(intercept), 4)
+        tr = np.array([r['reader_path_open_s'] for r in rows])
+        result['reader_path_s_per_million'] = round(float(np.polyfit(n / 1e6, tr, 1)[0]), 4)
+    checks = [v for v in (result['open_meets_target'], result['speedup_meets_target'])
+              if v is not None]
+    result['meets_target'] = bool(checks) and all(checks) and result['timelines_equal']
+    return result
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n', 1)[0])
     parser.add_argument('--quick', action='store_true',
-                        help=f'{QUICK_MESSAGES:,} messages instead of {FULL_MESSAGES:,}')
-    parser.add_argument('--messages', type=int, default=None, help='message count (overrides)')
+                        help=f'sizes {", ".join(f"{n:,}" for n in QUICK_SIZES)} instead of '
+                             f'{", ".join(f"{n:,}" for n in DEFAULT_SIZES)}')
+    parser.add_argument('--sizes', type=int, nargs='+', default=None,
+                        help='message counts to measure (overrides)')
+    parser.add_argument('--messages', type=int, default=None,
+                        help='one message count (same as --sizes N)')
+    parser.add_argument('--decode-size', type=int, default=None,
+                        help='the size at which the full decode baseline runs (default '
+                             f'{FULL_MESSAGES:,}, or the largest size if that is not measured)')
     parser.add_argument('--dir', type=Path, default=None,
                         help='work directory (default: a temporary one, removed afterwards)')
     args = parser.parse_args(argv)
-    n = args.messages or (QUICK_MESSAGES if args.quick else FULL_MESSAGES)
+    sizes = args.sizes or ([args.messages] if args.messages else None) or list(
+        QUICK_SIZES if args.quick else DEFAULT_SIZES)
+    decode_size = args.decode_size or (FULL_MESSAGES if FULL_MESSAGES in sizes else max(sizes))
     if args.dir is not None:
         args.dir.mkdir(parents=True, exist_ok=True)
-        result = run(n, Path(tempfile.mkdtemp(dir=args.dir)))
+        result = run(sizes, Path(tempfile.mkdtemp(dir=args.dir)), decode_size)
     else:
         with tempfile.TemporaryDirectory(prefix='reel_open_') as tmp:
-            result = run(n, Path(tmp))
-    print(f"bag: {result['messages']:,} messages, {result['bag_bytes'] / 2**20:.1f} MiB "
-          f"(generated in {result['generate_s']} s)")
-    print(f"index open (bagmodel, full timeline): {result['index_open_s']:.3f} s "
-          f"(again: {result['index_open_again_s']:.3f} s; target < {TARGET_OPEN_S} s)")
-    print(f"full decode (rqt_bag's approach):      {result['full_decode_s']:.2f} s")
-    print(f"speedup: {result['speedup']}x (target >= {TARGET_RATIO:.0f}x); "
-          f"timelines equal: {result['timelines_equal']}")
-    growth = result['peak_rss_growth_mib']
-    print(f"peak RSS growth of the open: "
-          f"{'n/a' if growth is None else f'{growth:.1f} MiB'} ({result['method']}); "
-          f"held after the open: {result['rss_held_mib']:.1f} MiB")
+            result = run(sizes, Path(tmp), decode_size)
+    print(f"{'messages':>10s} {'MiB':>8s} {'index open s':>13s} {'(CPU s)':>8s} "
+          f"{'mcap reader path s':>19s} {'ratio':>6s} {'full decode s':>14s} "
+          f"{'peak RSS MiB':>13s}")
+    for r in result['sizes']:
+        decode = f"{r['full_decode_s']:14.2f}" if 'full_decode_s' in r else f"{'':14s}"
+        growth = r['peak_rss_growth_mib']
+        print(f"{r['messages']:10,d} {r['bag_bytes'] / 2**20:8.1f} {r['index_open_s']:13.3f} "
+              f"{r['index_open_cpu_s']:8.2f} {r['reader_path_open_s']:19.3f} "
+              f"{r['speedup_vs_reader_path']:6.1f} {decode} "
+              f"{'n/a' if growth is None else f'{growth:.1f}':>13s}")
+    if 'index_open_s_per_million' in result:
+        print(f"open time grows {result['index_open_s_per_million']:.3f} s per million "
+              f"messages (+ {result['index_open_fixed_s']:.3f} s); the mcap reader path "
+              f"{result['reader_path_s_per_million']:.3f} s per million")
+    if result['open_meets_target'] is not None:
+        verdict = 'met' if result['open_meets_target'] else 'NOT met'
+        print(f"target: {TARGET_MESSAGES:,} messages open in < {TARGET_OPEN_S} s "
+              f"({result['target_open_s_measured']:.3f} s) -> {verdict}")
+    if result['speedup_meets_target'] is not None:
+        verdict = 'met' if result['speedup_meets_target'] else 'NOT met'
+        print(f'target: >= {TARGET_RATIO:.0f}x faster than the full decode -> {verdict}')
+    print(f"timelines equal: {result['timelines_equal']}; load average "
+          f"{result['load_average']} on {result['cpus']} CPUs")
     print(RESULT_PREFIX + json.dumps(result), flush=True)
-    ok = result['timelines_equal']
-    return 0 if ok else 1
+    return 0 if result['timelines_equal'] else 1
 
 
 if __name__ == '__main__':

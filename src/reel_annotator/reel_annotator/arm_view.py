@@ -142,6 +142,9 @@ class ArmCanvas(QWidget):
         self.state: ArmState | None = None
         self.caption = 'no state yet'
         self.setMinimumSize(320, 160)
+        # paintEvent fills every pixel first: the dock and tabs under it need not repaint
+        # on every playhead move (~0.4 ms a frame).
+        self.setAttribute(Qt.WidgetAttribute.WA_OpaquePaintEvent, True)
 
     def set_state(self, state: ArmState | None, caption: str) -> None:
         self.state = state

@@ -22,18 +22,21 @@ What can be opened (:func:`open_path`)
     path and what is wrong.
 
 How the timeline is built (no message is decoded or even read)
-    ``mcap.reader.SeekingReader.get_summary`` reads the summary section (schemas, channels,
-    statistics and one ChunkIndex per chunk, which gives the byte range of the chunk's
-    MessageIndex records). The MessageIndex records hold the log time and position of every
-    message; the ``mcap`` library does not expose them through its reader API, so they are
-    parsed here (record opcode ``0x07``: channel id, then ``(log_time u64, offset u64)``
-    pairs): one ``pread`` per chunk, each channel's pairs appended to one buffer and turned
-    into arrays by one ``np.frombuffer`` at the end (a numpy call per record instead cost
-    ~0.5 s on a 1,000,000-message bag). The result is :attr:`TopicTrack.stamps_ns` (int64,
-    sorted) plus, privately, each message's offset in its chunk (uint32) and the chunk of
-    each run of messages: 12 bytes per message, no message data. The statistics' message
-    count is checked against the indexes (a mismatch, or a chunk without a message index,
-    means a linear read instead). ``bench/reel_open.py`` measures it.
+    :func:`idrrl_bags.mcap_index.index_from_summary` reads the summary section (schemas,
+    channels, statistics and one ChunkIndex per chunk, which gives the byte range of the
+    chunk's MessageIndex records). The MessageIndex records hold the log time and position
+    of every message; the ``mcap`` library does not expose them through its reader API, so
+    they are parsed there (record opcode ``0x07``: channel id, then ``(log_time u64, offset
+    u64)`` pairs). A well-formed file is mapped into memory and all its ChunkIndex and
+    MessageIndex records are read and checked with numpy at once, the chunks' CRCs computed
+    on the mapping (in threads for a large file); anything unexpected takes the ``mcap``
+    reader's path (one ``pread`` and one Python parse per chunk), which gives the same index
+    (5,000,000 messages: 0.6-1.3 s against ~2.9 s). The result is :attr:`TopicTrack.stamps_ns`
+    (int64, sorted) plus, privately, each message's offset in its chunk (uint32) and the
+    chunk of each run of messages: 12 bytes per message, no message data. The statistics'
+    message count is checked against the indexes (a mismatch, or a chunk without a message
+    index, means a linear read instead). ``bench/reel_open.py`` measures both paths against
+    the bag size.
 
 Truncated or unindexed files (salvage)
     A file whose writer did not close it (a crash) has no footer, summary or closing magic.

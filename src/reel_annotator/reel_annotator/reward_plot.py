@@ -116,6 +116,55 @@ class SpanBands(pg.GraphicsObject):
                               + [QLineF(b, y0, b, y1) for b in self.x1[mine]])
 
 
+class PlayheadLine(pg.GraphicsObject):
+    """The playhead in one plot row: a vertical line at ``x`` across the view (drawn as
+    ``pg.InfiniteLine(angle=90)`` drew it, which this replaces).
+
+    Moving an ``InfiniteLine`` recomputed its bounding rect from the view and told its view
+    box that its bounds had changed, which re-ran the return row's y auto-range on every
+    frame although the line is added with ``ignoreBounds``: ~1 ms of a 6 ms scrub frame.
+    Here a move is a plain ``setPos`` (no geometry-change notifications), and the bounding
+    rect is recomputed only when the view changes.
+    """
+
+    def __init__(self, pen: Any) -> None:
+        super().__init__()
+        self._pen = pg.mkPen(pen)
+        self._rect: QRectF | None = None
+        # No itemChange round trips (and no informViewBoundsChanged) on every setPos.
+        self.setFlag(QGraphicsItem.GraphicsItemFlag.ItemSendsGeometryChanges, False)
+
+    def set_value(self, x: float) -> None:
+        self.setPos(float(x), 0.0)
+
+    def value(self) -> float:
+        return float(self.pos().x())
+
+    def viewRangeChanged(self) -> None:  # pyqtgraph API
+        self.prepareGeometryChange()
+        self._rect = None
+
+    def viewTransformChanged(self) -> None:  # pyqtgraph API
+        self.prepareGeometryChange()
+        self._rect = None
+
+    def boundingRect(self) -> QRectF:  # Qt API
+        if self._rect is None:
+            vb = self.getViewBox()
+            if vb is None:
+                return QRectF()
+            (_, _), (y0, y1) = vb.viewRange()
+            # A few pixels wide, in data units, so that the 1 px line is always repainted.
+            px = self.pixelWidth() or 1e-9
+            self._rect = QRectF(-2.0 * px, y0, 4.0 * px, y1 - y0)
+        return self._rect
+
+    def paint(self, painter: QPainter, *args: Any) -> None:
+        rect = self.boundingRect()
+        painter.setPen(self._pen)
+        painter.drawLine(QLineF(0.0, rect.top(), 0.0, rect.bottom()))
+
+
 class RewardPlot(pg.GraphicsLayoutWidget):
     """See the module docstring. Times on the x axis are seconds from the bag start,
     labelled by :class:`~reel_annotator.time_axis.TimeAxis` in the reel's time convention."""
@@ -152,9 +201,9 @@ class RewardPlot(pg.GraphicsLayoutWidget):
             # A moving playhead repaints the plot under it: blit the curves from a pixmap
             # instead of re-stroking thousands of segments every frame.
             curve.curve.setCacheMode(QGraphicsItem.CacheMode.DeviceCoordinateCache)
-        self._playheads = []
+        self._playheads: list[PlayheadLine] = []
         for plot in (self.reward_plot, self.return_plot):
-            line = pg.InfiniteLine(angle=90, pen=PLAYHEAD_PEN, movable=False)
+            line = PlayheadLine(PLAYHEAD_PEN)
             plot.addItem(line, ignoreBounds=True)
             self._playheads.append(line)
         self.bands = SpanBands()
@@ -267,7 +316,7 @@ class RewardPlot(pg.GraphicsLayoutWidget):
     def set_playhead(self, t_ns: int) -> None:
         x = (int(t_ns) - self._origin_ns) / 1e9
         for line in self._playheads:
-            line.setValue(x)
+            line.set_value(x)
 
     def playhead_s(self) -> float:
         return float(self._playheads[0].value())

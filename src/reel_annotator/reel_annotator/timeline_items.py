@@ -188,6 +188,8 @@ class LabelsItem(QGraphicsItem):
         self._lane_h = float(LANE_H)
         self.setZValue(5)
         self.setAcceptedMouseButtons(Qt.MouseButton.NoButton)
+        # Blitted from a pixmap when something over it moves; redrawn on relayout().
+        self.setCacheMode(QGraphicsItem.CacheMode.DeviceCoordinateCache)
 
     def relayout(self, height: float, rows: list[tuple[float, str, str]],
                  lane_h: float = LANE_H) -> None:
@@ -240,6 +242,10 @@ class RulerItem(QGraphicsItem):
         self.selection_px: tuple[float, float] | None = None
         self.setZValue(4)
         self.setAcceptedMouseButtons(Qt.MouseButton.NoButton)  # the view handles the ruler
+        # The playhead crosses the ruler on every move: without a cache each frame re-ran
+        # paint() in full (tick layout, every label: ~0.6 ms of a 6 ms scrub frame). Cached
+        # as a device pixmap it is blitted; relayout() and update() (the selection) redraw.
+        self.setCacheMode(QGraphicsItem.CacheMode.DeviceCoordinateCache)
 
     def relayout(self, tmap: TimeMap, origin_ns: int, bag: tuple[int, int],
                  lane_h: float = LANE_H) -> None:
