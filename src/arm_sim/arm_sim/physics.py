@@ -93,7 +93,7 @@ import functools
 import math
 import numbers
 from dataclasses import dataclass
-from typing import NamedTuple, cast
+from typing import Any, NamedTuple, cast
 
 import numpy as np
 
@@ -103,6 +103,8 @@ from idrrl_common.validation import is_real as _is_real
 from idrrl_common.validation import require as _require
 from idrrl_interfaces.arm_description import (
     JOINT_NAMES,
+    PITCH_JOINTS,
+    ROLL_JOINTS,
     TEXT_PLATE_SIZE_M,
     USED_JOINT_INDICES,
     ArmGeometry,
@@ -376,6 +378,17 @@ def step_with_accelerations(
     lim = _limits(params)
     dt = params.dt_s
     half_dt2 = 0.5 * dt * dt
+    kernel = _step_kernel()
+    if (kernel is not None and s.ndim == 2 and s.shape[1] == N_STATE
+            and acc.shape == (s.shape[0], N_USED_JOINTS)):
+        n = s.shape[0]
+        new_state = np.empty((n, N_STATE))
+        reward = np.empty(n)
+        terminated = np.empty(n, dtype=bool)
+        kernel(np.ascontiguousarray(s), np.ascontiguousarray(acc), lim.velocity, lim.lower,
+               lim.upper, lim.half_sizes, dt, half_dt2, params.gravity_m_s2, new_state,
+               reward, terminated)
+        return StepResult(new_state, reward, terminated)
 
     q = s[..., JOINT_POS]
     w = s[..., JOINT_VEL]
@@ -405,12 +418,79 @@ def step_with_accelerations(
     return StepResult(new_state, reward, terminated)
 
 
+def _step_loops(s: np.ndarray, acc: np.ndarray, vmax: np.ndarray, lower: np.ndarray,
+                upper: np.ndarray, half_sizes: np.ndarray, dt: float, half_dt2: float,
+                g: float, out: np.ndarray, reward: np.ndarray,
+                terminated: np.ndarray) -> None:
+    """:func:`step_with_accelerations` for a batch (B, 12) as loops, for numba: the same float
+    operations in the same order (the C library's sine, which numpy's equals where it does
+    not use SIMD sines; tested), so the same numbers. At B = 1 the numpy step cost ~160 us,
+    about thirty calls on arrays of a few elements."""
+    n = s.shape[0]
+    p0, p1 = PITCH_JOINTS
+    r0, r1 = ROLL_JOINTS
+    for i in range(n):
+        for j in range(4):
+            q = s[i, j]
+            w = s[i, 4 + j]
+            a = acc[i, j]
+            w_free = w + a * dt
+            w_new = w_free
+            if abs(w_free) > vmax[j]:
+                w_new = (1.0 if w_free > 0.0 else -1.0) * vmax[j]
+                a = (w_new - w) / dt
+            q_free = q + w * dt + a * half_dt2
+            q_new = min(max(q_free, lower[j]), upper[j])
+            if q_new != q_free:
+                w_new = 0.0
+            out[i, j] = q_new
+            out[i, 4 + j] = w_new
+        pitch = out[i, p0] + out[i, p1]
+        roll = out[i, r0] + out[i, r1]
+        on_plate = True
+        for k in range(2):
+            a_ball = g * math.sin(roll if k == 0 else pitch)
+            p = s[i, 8 + k]
+            v = s[i, 10 + k]
+            out[i, 10 + k] = v + a_ball * dt
+            p_new = p + v * dt + a_ball * half_dt2
+            out[i, 8 + k] = p_new
+            if not abs(p_new) <= half_sizes[k]:
+                on_plate = False
+        terminated[i] = not on_plate
+        reward[i] = STEP_REWARD if on_plate else FALL_REWARD
+
+
+@functools.cache
+def _step_kernel() -> Any:
+    """The compiled :func:`_step_loops`, or None when numba does not import (numba is optional:
+    the numpy expressions then step every batch)."""
+    try:
+        import numba
+    except ImportError:
+        return None
+    return numba.njit(cache=True)(_step_loops)
+
+
 def step_dynamics(state: np.ndarray, actions: np.ndarray | int, params: ArmParams) -> StepResult:
     """Advance by one step under discrete actions, shape (...); not checked (0..7 expected).
 
     The same as :func:`step_with_accelerations` with :func:`action_accelerations`.
     """
+    act = np.asarray(actions)
+    if act.dtype == np.int64 and act.ndim == 1:
+        # The rows of action_accelerations(0..7) (signed zeros and all): one lookup instead of
+        # its half-dozen numpy calls.
+        return step_with_accelerations(state, _acceleration_table(params)[act], params)
     return step_with_accelerations(state, action_accelerations(actions, params), params)
+
+
+@functools.lru_cache(maxsize=32)
+def _acceleration_table(params: ArmParams) -> np.ndarray:
+    """:func:`action_accelerations` of every action, shape (8, 4), read-only."""
+    table = action_accelerations(np.arange(2 * N_USED_JOINTS), params)
+    table.flags.writeable = False
+    return table
 
 
 def sample_start(

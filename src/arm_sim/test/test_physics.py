@@ -475,3 +475,68 @@ def test_params_are_hashable_and_physics_is_pure() -> None:
     before = state.copy()
     step_dynamics(state, np.array([3]), P)
     np.testing.assert_array_equal(state, before)
+
+
+def _numpy_step(monkeypatch: pytest.MonkeyPatch, state: np.ndarray, actions: np.ndarray,
+                params: physics.ArmParams) -> physics.StepResult:
+    """The numpy expressions alone: no compiled loop, accelerations from action_accelerations."""
+    with monkeypatch.context() as m:
+        m.setattr(physics, '_step_kernel', lambda: None)
+        return physics.step_with_accelerations(
+            state, physics.action_accelerations(actions, params), params)
+
+
+def test_the_compiled_step_is_the_numpy_step_bit_for_bit(monkeypatch: pytest.MonkeyPatch) -> None:
+    """With numba a batch (B, 12) steps through one compiled loop: on random states in and
+    beyond the box (saturated speeds, joints at their limits, balls off the plate), with every
+    action, the next states, rewards and falls must be the numpy expressions' exactly."""
+    if physics._step_kernel() is None:
+        pytest.skip('numba is not installed: the numpy expressions are the only path')
+    params = physics.ArmParams()
+    low, high = physics.state_bounds(params)
+    rng = np.random.default_rng(2)
+    states = rng.uniform(1.5 * low, 1.5 * high, size=(4000, 12))
+    actions = rng.integers(0, 8, size=4000)
+    got = physics.step_dynamics(states, actions, params)
+    want = _numpy_step(monkeypatch, states, actions, params)
+    for a, b in zip(got, want, strict=True):
+        assert a.dtype == b.dtype
+        np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(np.signbit(a), np.signbit(b))
+    assert 0 < want.terminated.sum() < 4000       # some fell, some did not
+    # any accelerations (tests hold the arm still with zeros; saturation from large ones)
+    acc = rng.uniform(-300.0, 300.0, size=(4000, 4))
+    got = physics.step_with_accelerations(states, acc, params)
+    with monkeypatch.context() as m:
+        m.setattr(physics, '_step_kernel', lambda: None)
+        want = physics.step_with_accelerations(states, acc, params)
+    for a, b in zip(got, want, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_vector_env_runs_are_the_numpy_runs(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Whole episodes through the vector env (falls, restarts, the step limit) compiled and
+    not: every observation, reward and end flag the same."""
+    if physics._step_kernel() is None:
+        pytest.skip('numba is not installed: the numpy expressions are the only path')
+
+    def run() -> list[np.ndarray]:
+        rng = np.random.default_rng(0)
+        vec = ArmBalanceVectorEnv(3, max_episode_steps=400)
+        out = [vec.reset(seed=1)]
+        for _ in range(2000):
+            obs, rew, term, trunc = vec.step(rng.integers(0, 8, size=3))
+            out += [obs, rew, term, trunc]
+            if (term | trunc).any():
+                out.append(vec.reset_where(term | trunc))
+        return out
+
+    fast = run()
+    monkeypatch.setattr(physics, '_step_kernel', lambda: None)
+    monkeypatch.setattr(physics, '_acceleration_table',
+                        lambda params: physics.action_accelerations(np.arange(8), params))
+    slow = run()
+    assert len(fast) == len(slow)
+    for a, b in zip(fast, slow, strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert any(x.any() for x in slow if x.dtype == bool)

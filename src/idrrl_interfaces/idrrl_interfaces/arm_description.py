@@ -26,8 +26,9 @@ JOINT_NAMES = ('joint_1_s', 'joint_2_l', 'joint_3_u', 'joint_4_r', 'joint_5_b', 
 # The joints each task controls (indices into JOINT_NAMES): the text's 4, the code's 5.
 USED_JOINT_INDICES = (1, 2, 3, 4)
 CODE_JOINT_INDICES = (1, 2, 3, 4, 5)
-_PITCH_JOINTS = (0, 2)  # thesis q2 + q4 = joint_2_l + joint_4_r
-_ROLL_JOINTS = (1, 3)  # thesis q3 + q5 = joint_3_u + joint_5_b
+PITCH_JOINTS = (0, 2)  # thesis q2 + q4 = joint_2_l + joint_4_r
+ROLL_JOINTS = (1, 3)  # thesis q3 + q5 = joint_3_u + joint_5_b
+_PITCH_JOINTS, _ROLL_JOINTS = PITCH_JOINTS, ROLL_JOINTS
 
 TASKS = ('text', 'code')
 """The simulator's tasks: 'text' (the thesis's, :mod:`arm_sim.physics`) and 'code' (its author's
