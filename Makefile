@@ -103,9 +103,21 @@ mario-setup-if-possible:
 	if [[ -n $$py ]]; then $(MAKE) --no-print-directory mario-setup; \
 	else echo "mario-setup skipped: $$why (the Mario emulator tests will skip)"; fi
 
-build: setup
+# A symlink install needs a new build only when what colcon installs changes (package
+# manifests, setup files, resources; a .py edit needs none): the stamp names their content, so
+# a second `make build` (each `make test-fast`) skips colcon's ~8 s. `make clean` forgets it.
+BUILD_INPUTS := $(sort $(wildcard src/*/package.xml src/*/setup.py src/*/setup.cfg \
+	src/*/resource/*))
+BUILD_SHA := $(shell sha256sum $(BUILD_INPUTS) ros2_ws/defaults.yaml | sha256sum | cut -c1-16)
+BUILD_STAMP := ros2_ws/install/.stamp-$(BUILD_SHA)
+
+build: setup $(BUILD_STAMP)
+
+$(BUILD_STAMP): $(STAMP)
 	cd ros2_ws && COLCON_DEFAULTS_FILE="$$PWD/defaults.yaml" \
 		../$(WS_ENV) --venv-only colcon build $(COLCON_BUILD_ARGS)
+	rm -f ros2_ws/install/.stamp-*
+	touch $@
 
 # The ROS graph on the embedded default parameters (src/idrrl_bringup/config/bringup.yaml):
 # lockstep training, every episode recorded under bags/<run_id>/, learner output in runs/<run_id>/.
@@ -146,6 +158,9 @@ LANE ?= unit
 # One pytest-xdist worker per core (the conftest gives each worker its own ROS domain).
 WORKERS ?= auto
 test-fast: export QT_QPA_PLATFORM ?= offscreen
+# A quarter of the fuzz tests' examples in the dev loop (idrrl_common.testing.fuzz_examples);
+# `make test` (CI) runs them all.
+test-fast: export IDRRL_FUZZ_SCALE ?= 0.25
 test-fast: build
 	$(WS_ENV) pytest -q -n $(WORKERS) -m $(LANE) $(wildcard src/*/test) tests $(PYTEST_ARGS)
 

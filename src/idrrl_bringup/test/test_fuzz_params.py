@@ -18,6 +18,7 @@ from idrrl_bringup import params_check
 from idrrl_bringup import plan as bringup_plan
 from idrrl_bringup.nodes import NODES, BringupError
 from idrrl_bringup.params_check import ParamsFile, check_parameter_names
+from idrrl_common.testing import fuzz_examples
 
 NOW = datetime.datetime(2025, 1, 31, 23, 59, 59, tzinfo=datetime.UTC)
 DECLARED = params_check.declared_parameters()
@@ -25,7 +26,7 @@ NAMES = sorted(set().union(*DECLARED.values()))
 SECTIONS = ['learner', 'arm_sim', 'recorder', '/**', '/learner', '/arm_sim', 'Learner', 'sim',
             '']
 # No database: nothing written into the source tree (.hypothesis/).
-FUZZ = settings(max_examples=1000, deadline=None, database=None, derandomize=True,
+FUZZ = settings(max_examples=fuzz_examples(1000), deadline=None, database=None, derandomize=True,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 
 

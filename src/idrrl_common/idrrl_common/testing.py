@@ -10,8 +10,28 @@ costs nothing for tests without ROS.
 from __future__ import annotations
 
 import contextlib
+import os
 from collections.abc import Iterator, Sequence
 from typing import Any
+
+FUZZ_SCALE_ENV = 'IDRRL_FUZZ_SCALE'
+
+
+def fuzz_examples(full: int) -> int:
+    """How many examples a fuzz test runs: ``full`` (what ``make test`` and CI run), times
+    ``$IDRRL_FUZZ_SCALE`` when set (a number in (0, 1]; ``make test-fast`` sets 0.25 for the
+    inner loop of development), at least 1."""
+    text = os.environ.get(FUZZ_SCALE_ENV, '').strip()
+    if not text:
+        return full
+    try:
+        scale = float(text)
+    except ValueError:
+        scale = float('nan')
+    if not 0.0 < scale <= 1.0:
+        msg = f'{FUZZ_SCALE_ENV}={text!r} is invalid: expected a number in (0, 1]'
+        raise ValueError(msg)
+    return max(1, round(full * scale))
 
 
 @contextlib.contextmanager

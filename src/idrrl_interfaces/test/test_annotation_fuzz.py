@@ -18,6 +18,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from idrrl_common.testing import fuzz_examples
 from idrrl_interfaces.annotations import (
     Annotation,
     AnnotationError,
@@ -28,7 +29,7 @@ from idrrl_interfaces.annotations import (
     loads,
 )
 
-FUZZ = settings(max_examples=800, deadline=None, derandomize=True, database=None,
+FUZZ = settings(max_examples=fuzz_examples(800), deadline=None, derandomize=True, database=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 
 RUN = 'r1'
@@ -133,7 +134,7 @@ def test_the_message_parser_takes_corrupted_text_and_bytes(text: str | bytes) ->
 
 
 @pytest.mark.timeout(60)
-@settings(FUZZ, max_examples=400)
+@settings(FUZZ, max_examples=fuzz_examples(400))
 @given(st.one_of(corrupted_texts(), mutated_documents().map(_to_text)))
 def test_the_file_parser_takes_the_same_and_names_the_file(data: str | bytes) -> None:
     with tempfile.TemporaryDirectory() as tmp:
@@ -156,7 +157,7 @@ valid_annotations = st.builds(
 
 
 @pytest.mark.timeout(60)
-@settings(FUZZ, max_examples=200)
+@settings(FUZZ, max_examples=fuzz_examples(200))
 @given(st.lists(valid_annotations, max_size=5, unique_by=lambda a: a.id), _ints)
 def test_the_file_text_is_the_document(anns: list[Annotation], revision: int) -> None:
     aset = AnnotationSet(RUN, revision, tuple(anns))

@@ -26,6 +26,7 @@ from mcap.writer import Writer as McapWriter
 from idrrl_bags.errors import RecordingError
 from idrrl_bags.salvage import salvage
 from idrrl_bags.writer import EpisodeBagWriter, FlushPolicy, TopicInfo
+from idrrl_common.testing import fuzz_examples
 from idrrl_interfaces import arm as ifc
 from idrrl_interfaces.cdr import default_typestore
 from reel_annotator.bagmodel import EpisodeBag
@@ -35,7 +36,7 @@ TS = default_typestore()
 T = TS.types
 STRING = 'std_msgs/msg/String'
 V3S = 'geometry_msgs/msg/Vector3Stamped'
-CASES_PER_SEED = 700
+CASES_PER_SEED = fuzz_examples(700)
 
 
 def _string(text: str) -> bytes:
