@@ -40,6 +40,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import struct
 import threading
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -47,7 +48,10 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any, BinaryIO, NamedTuple
 
+import mcap
 import yaml
+from mcap.opcode import Opcode
+from mcap.records import MessageIndex
 from mcap.writer import CompressionType, IndexType
 from mcap.writer import Writer as McapWriter
 
@@ -68,6 +72,66 @@ from idrrl_interfaces.arm import TopicSpec
 from idrrl_interfaces.cdr import default_typestore
 from idrrl_interfaces.errors import RecordingError
 from idrrl_interfaces.qos import qos_profile_dict
+
+# A Message record's opcode, length and fixed fields in one pack (the MCAP spec's layout).
+_MESSAGE_HEAD = struct.Struct('<BQHIQQ')
+_MESSAGE_FIELDS_LEN = 2 + 4 + 8 + 8
+
+
+class _MessageAdder:
+    """``mcap.Writer.add_message`` for a chunked writer, for the mcap version it was written
+    against (1.6.0, pinned): the same bookkeeping of the writer's statistics and the chunk's
+    message index, then the record packed in one ``struct.pack`` instead of a Message object
+    and seven small writes and two seeks. Measured in the recorder's message callback (bench/
+    recorder_throughput.py, the no-DDS part): the library's add_message was ~45% of it with the
+    writer. The bytes written are the library's exactly (test_writer.py compares files). For
+    any other mcap version, or a writer without chunks, :meth:`add` is None and the library's
+    add_message is used."""
+
+    VERSION = '1.6.0'
+
+    def __init__(self, writer: McapWriter) -> None:
+        self.add: Any = None
+        if getattr(mcap, '__version__', None) != self.VERSION:
+            return
+        stats = getattr(writer, '_Writer__statistics', None)
+        chunk = getattr(writer, '_Writer__chunk_builder', None)
+        finalize = getattr(writer, '_Writer__finalize_chunk', None)
+        size = getattr(writer, '_Writer__chunk_size', None)
+        if stats is None or chunk is None or finalize is None or not isinstance(size, int):
+            return
+        buffer_of = chunk.record_writer
+        indices = chunk.message_indices
+        counts = stats.channel_message_counts
+        pack = _MESSAGE_HEAD.pack
+        opcode = int(Opcode.MESSAGE)
+
+        def add(channel_id: int, log_time: int, data: bytes, sequence: int) -> None:
+            if stats.message_count == 0:
+                stats.message_start_time = log_time
+            else:
+                stats.message_start_time = min(log_time, stats.message_start_time)
+            stats.message_end_time = max(log_time, stats.message_end_time)
+            counts[channel_id] += 1
+            stats.message_count += 1
+            if chunk.num_messages == 0:
+                chunk.message_start_time = log_time
+            else:
+                chunk.message_start_time = min(chunk.message_start_time, log_time)
+            chunk.message_end_time = max(chunk.message_end_time, log_time)
+            index = indices.get(channel_id)
+            if not index:
+                index = indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
+            buf = buffer_of._buffer
+            index.records.append((log_time, buf.tell()))
+            chunk.num_messages += 1
+            buf.write(pack(opcode, _MESSAGE_FIELDS_LEN + len(data), channel_id, sequence,
+                           log_time, log_time))
+            buf.write(data)
+            if buf.tell() > size:
+                finalize()
+
+        self.add = add
 
 
 @dataclass(frozen=True, eq=False)
@@ -279,6 +343,7 @@ class EpisodeBagWriter:
         )
         self._mcap.start(profile=MCAP_PROFILE, library=LIBRARY)
         self._stream.flush()
+        self._add_message = _MessageAdder(self._mcap).add
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, _Channel] = {}
         self._counts: dict[str, int] = {}
@@ -354,9 +419,12 @@ class EpisodeBagWriter:
             raise RecordingError(msg)
         payload = data if isinstance(data, bytes) else bytes(data)
         count = self._counts[topic]
-        self._mcap.add_message(
-            channel_id=channel.id, log_time=stamp_ns, publish_time=stamp_ns, data=payload,
-            sequence=count & 0xFFFFFFFF)
+        if self._add_message is not None:
+            self._add_message(channel.id, stamp_ns, payload, count & 0xFFFFFFFF)
+        else:
+            self._mcap.add_message(
+                channel_id=channel.id, log_time=stamp_ns, publish_time=stamp_ns, data=payload,
+                sequence=count & 0xFFFFFFFF)
         self._counts[topic] = count + 1
         self._start_ns = stamp_ns if self._start_ns is None else min(self._start_ns, stamp_ns)
         self._end_ns = stamp_ns if self._end_ns is None else max(self._end_ns, stamp_ns)

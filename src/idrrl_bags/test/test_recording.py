@@ -1110,3 +1110,46 @@ def test_offered_qos_metadata_round_trips_and_tolerates_damage() -> None:
     assert offered_qos_list('- [unclosed') == []
     assert offered_qos_list('depth: 5') == []
     assert offered_qos_list('- 7\n- {depth: 5}') == [{'depth': 5}]
+
+
+def test_the_writers_own_message_packing_writes_the_librarys_bytes(tmp_path: Path) -> None:
+    """EpisodeBagWriter packs each Message record itself (writer._MessageAdder, for the pinned
+    mcap version): the .mcap file must be byte for byte what mcap's add_message writes, over
+    several chunks (a small chunk size), out-of-order stamps, empty and large payloads, and a
+    topic registered mid-way."""
+    rng = random.Random(5)
+    stream = []
+    for i in range(3000):
+        stamp = 1_000 * MS + i * MS + rng.randint(-3, 3) * MS   # not monotone
+        if i % 3 == 0:
+            stream.append((JS, 'sensor_msgs/msg/JointState', stamp,
+                           joint_state_cdr(stamp, 0.01 * i)))
+        elif i % 3 == 1:
+            stream.append((REWARD, 'geometry_msgs/msg/Vector3Stamped', stamp,
+                           reward_cdr(stamp, -1.0, RUNNING, 1)))
+        else:
+            stream.append((EVENTS, 'std_msgs/msg/String', stamp,
+                           string_cdr('x' * rng.choice([0, 1, 70, 5000]))))
+    policy = FlushPolicy(max_messages=10**9, max_bytes=20_000, fsync=False)
+
+    def write(path: Path, own: bool) -> bytes:
+        writer = EpisodeBagWriter(path, contract_topics()[:2], flush=policy)
+        assert writer._add_message is not None   # the pinned mcap: the own packing is on
+        if not own:
+            writer._add_message = None
+        for k, (topic, type_name, stamp, data) in enumerate(stream):
+            if k == 1500:
+                writer.add_topic(TopicInfo.from_spec(ifc.TOPICS_BY_NAME[CLOCK]))
+            writer.write(topic, type_name, stamp, data)
+        writer.close()
+        return writer.mcap_path.read_bytes()
+
+    # the same bag name: the rosbag2 metadata record at the end names the file
+    own = write(tmp_path / 'own' / 'bag', True)
+    library = write(tmp_path / 'library' / 'bag', False)
+    assert own == library
+    # several chunks were written, and the file reads back
+    with open(tmp_path / 'own' / 'bag' / 'bag_0.mcap', 'rb') as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and len(summary.chunk_indexes) > 5
+    assert summary.statistics.message_count == len(stream)
