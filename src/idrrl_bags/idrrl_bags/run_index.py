@@ -164,6 +164,9 @@ class RunIndex:
         self._episodes: list[EpisodeRecord] = list(episodes)
         self.created_utc = created_utc or datetime.datetime.now(datetime.UTC).isoformat(
             timespec='seconds')
+        # Each record's JSON, as it stands in the file (records are frozen): a save encodes
+        # only the new ones, not the whole run again (the rewrite grew with the run).
+        self._encoded: dict[int, tuple[EpisodeRecord, str]] = {}
 
     @property
     def path(self) -> Path:
@@ -212,8 +215,27 @@ class RunIndex:
                 'episodes': [e.to_json() for e in episodes]}
 
     def _save(self, episodes: Sequence[EpisodeRecord]) -> None:
-        text = json.dumps(self._doc(episodes), indent=1, allow_nan=False) + '\n'
-        atomic_write_bytes(self.path, text.encode(), overwrite=True)
+        atomic_write_bytes(self.path, self._text(episodes).encode(), overwrite=True)
+
+    def _text(self, episodes: Sequence[EpisodeRecord]) -> str:
+        """``json.dumps(self._doc(episodes), indent=1)`` and a newline, character for
+        character (tested), from each record's cached text: an item of the episodes list is
+        its own indent=1 text shifted by the list's depth (two spaces)."""
+        head = json.dumps(self._doc(()), indent=1, allow_nan=False)
+        if not episodes:
+            return head + '\n'
+        items = []
+        encoded: dict[int, tuple[EpisodeRecord, str]] = {}
+        for e in episodes:
+            hit = self._encoded.get(id(e))
+            if hit is None or hit[0] is not e:
+                text = json.dumps(e.to_json(), indent=1, allow_nan=False)
+                hit = (e, '  ' + text.replace('\n', '\n  '))
+            encoded[id(e)] = hit
+            items.append(hit[1])
+        self._encoded = encoded
+        assert head.endswith('[]\n}')
+        return head[:-4] + '[\n' + ',\n'.join(items) + '\n ]\n}\n'
 
     @classmethod
     def load(cls, run_dir: str | os.PathLike[str]) -> RunIndex:

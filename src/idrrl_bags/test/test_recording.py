@@ -1153,3 +1153,24 @@ def test_the_writers_own_message_packing_writes_the_librarys_bytes(tmp_path: Pat
         summary = make_reader(f).get_summary()
     assert summary is not None and len(summary.chunk_indexes) > 5
     assert summary.statistics.message_count == len(stream)
+
+
+def test_the_run_index_text_is_json_dumps_of_the_whole_run(tmp_path: Path) -> None:
+    """RunIndex saves from each record's cached text (a long run no longer re-encodes every
+    episode at each end): the file must be json.dumps(doc, indent=1) exactly, after every
+    add, for empty and nested counts, and a non-finite value still refuses to save."""
+    index = rec.RunIndex(tmp_path / 'run', 'r1')
+    index.run_dir.mkdir()
+    index.save()
+    assert index.path.read_text() == json.dumps(index.to_json(), indent=1) + '\n'
+    rng = random.Random(3)
+    for n in range(40):
+        counts = {f'/t{k}': rng.randint(0, 9) for k in range(rng.randint(0, 3))}
+        index.add(_record(n, message_counts=counts, return_=rng.uniform(-5, 5),
+                          path=f'{n:05d}', sim_episode=None if n % 7 == 0 else n + 1))
+        want = json.dumps(index.to_json(), indent=1, allow_nan=False) + '\n'
+        assert index.path.read_text() == want, n
+    assert rec.RunIndex.load(index.run_dir).episodes == index.episodes
+    with pytest.raises(ValueError):
+        index.add(_record(40, return_=float('nan'), path='00040'))
+    assert len(rec.RunIndex.load(index.run_dir).episodes) == 40   # the file kept the 40
