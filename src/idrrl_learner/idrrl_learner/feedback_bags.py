@@ -39,9 +39,10 @@ Reading states (:class:`StateDecoder`)
     ``/ball/odom`` by header stamp into the state of an arm task
     (:mod:`idrrl_learner.arm_tasks`: the text's 12 variables or the code's 9), + the actions
     from the acceleration commands. :func:`bag_decoder` builds the decoder of a domain by name
-    (:data:`BAG_DECODERS`: 'maze', 'maze-code', 'arm', 'arm-code'; a package registers its
-    own by entry point). :class:`BagEpisodeSource` is the feedback source over a
-    bags root: ``source(run_id, episode)`` finds ``<bags_root>/<run_id>/<episode:05d>``
+    (:data:`BAG_DECODERS`: 'maze', 'maze-code', 'arm', 'arm-code', 'mario' (in
+    :mod:`idrrl_learner.domains.mario.bags`); a package registers its own by entry point).
+    :class:`BagEpisodeSource` is the feedback source over a bags root: ``source(run_id,
+    episode)`` finds ``<bags_root>/<run_id>/<episode:05d>``
     through the run index (or the directory of an unindexed episode) and reads it, with an
     LRU cache.
 """
@@ -482,6 +483,7 @@ BAG_DECODERS.register('maze', _maze_decoder)
 BAG_DECODERS.register(_maze_code.DOMAIN_NAME, _maze_code_decoder)
 BAG_DECODERS.register('arm', _arm_decoder)
 BAG_DECODERS.register(CODE_DOMAIN, _arm_code_decoder)
+BAG_DECODERS.register('mario', 'idrrl_learner.domains.mario.bags:MarioDecoder')
 
 
 def bag_decoder(domain: str, /, **options: Any) -> StateDecoder:

@@ -137,7 +137,7 @@ def test_maze_code_bag_round_trip(tmp_path) -> None:
 def test_bag_decoder_by_domain_name(tmp_path) -> None:
     # Each registered domain builds the decoder of its bags; the code maze's reads the
     # actions back that its own table wrote, the text maze's does not.
-    assert sorted(BAG_DECODERS) == ['arm', 'arm-code', 'maze', 'maze-code']
+    assert sorted(BAG_DECODERS) == ['arm', 'arm-code', 'mario', 'maze', 'maze-code']
     run, _, states, actions = record_code(tmp_path)
     path = run.episode_path(0)
     ep = read_episode_states(path, bag_decoder('maze-code'))

@@ -32,7 +32,10 @@ Built in:
 * :class:`~reel_annotator.raw_view.RawView` (any bag): the message of one topic at the
   playhead as a tree (nested fields, arrays with their elements, joints by name;
   :mod:`reel_annotator.message_tree`), or its CDR bytes in hex when its type is unknown;
-* :class:`~reel_annotator.maze_view.MazeView` (maze bags): the maze and the robot's path.
+* :class:`~reel_annotator.maze_view.MazeView` (maze bags): the maze and the robot's path;
+* :class:`~reel_annotator.mario_view.MarioView` (Mario bags: ``/mario/frame`` or
+  ``/mario/state``): the recorded screen nearest the playhead and the feature state (second in
+  the table, so that it is a Mario bag's first tab).
 
 Views decode only the messages they show (``latest_at``; the state plots the window around
 the playhead, off the GUI thread); a view that is not visible does no work until it is
@@ -82,6 +85,7 @@ class StateView(ABC):
 # depend on which module was imported first). Views of other domains register_view().
 BUILTIN_VIEWS = (
     'reel_annotator.arm_view:ArmView',
+    'reel_annotator.mario_view:MarioView',
     'reel_annotator.state_plot:StatePlotView',
     'reel_annotator.raw_view:RawView',
     'reel_annotator.maze_view:MazeView',

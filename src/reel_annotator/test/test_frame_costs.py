@@ -90,6 +90,11 @@ def test_a_playhead_move_neither_redraws_the_ruler_nor_reranges_the_reward_graph
         monkeypatch.setattr(cls, 'paint', paint)
     window = _ready(qtbot, open_window, run_dir)
     assert 'RulerItem' in painted and 'LabelsItem' in painted  # the patch sees the paints
+    # Let the paints the opening queued run first (a view box's pending auto-range, from the
+    # curves set while the window opened, would otherwise land on the first move's frame).
+    for _ in range(3):
+        window.grab()
+        qtbot.wait(50)
     painted.clear()
     reranged: list[Any] = []
     boxes = [window.reward_plot.reward_plot.getViewBox(),
