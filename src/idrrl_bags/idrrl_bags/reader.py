@@ -33,6 +33,7 @@ from mcap.reader import SeekingReader
 from idrrl_bags.errors import ReplayError, RunIndexError
 from idrrl_bags.layout import INDEX_NAME, METADATA_NAME
 from idrrl_bags.run_index import RunIndex
+from idrrl_bags.writer import yaml_load
 from idrrl_interfaces.playback import playback_qos
 from idrrl_interfaces.qos import ReplayQos
 
@@ -203,8 +204,7 @@ def _mcap_files(path: Path) -> tuple[Path, ...]:
     if path.is_file():
         return (path,) if path.suffix == '.mcap' else ()
     try:
-        doc = yaml.load((path / METADATA_NAME).read_text(encoding='utf-8'),
-                        Loader=getattr(yaml, 'CSafeLoader', yaml.SafeLoader))
+        doc = yaml_load((path / METADATA_NAME).read_text(encoding='utf-8'))
         info = doc['rosbag2_bagfile_information']
         if info['storage_identifier'] != 'mcap':
             return ()

@@ -261,6 +261,14 @@ class BagInfo:
 # libyaml's emitter when PyYAML has it: the pure-Python one took ~90 ms per episode bag (the
 # QoS of six channels, the metadata twice), most of a recorder's CPU at a few episodes/s.
 _YAML_DUMPER: Any = getattr(yaml, 'CSafeDumper', yaml.SafeDumper)
+# libyaml's safe loader when present: a bag's metadata.yaml parses ~10x faster.
+_YAML_LOADER: Any = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
+
+
+def yaml_load(text: str) -> Any:
+    """The bags' YAML back (safe: plain data only; libyaml's parser when PyYAML has it), for
+    every reader of ``metadata.yaml`` and of the offered QoS. Raises ``yaml.YAMLError``."""
+    return yaml.load(text, Loader=_YAML_LOADER)
 
 
 def yaml_dump(doc: Any) -> str:
@@ -288,7 +296,7 @@ def offered_qos_list(text: str) -> list[dict[str, Any]]:
     if not text:
         return []
     try:
-        doc = yaml.load(text, Loader=getattr(yaml, 'CSafeLoader', yaml.SafeLoader))
+        doc = yaml_load(text)
     except yaml.YAMLError:
         return []
     return [q for q in doc if isinstance(q, dict)] if isinstance(doc, list) else []

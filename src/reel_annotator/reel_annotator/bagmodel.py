@@ -136,7 +136,7 @@ from idrrl_bags.mcap_index import (
 )
 from idrrl_bags.run_index import RunIndex, check_run_id
 from idrrl_bags.salvage import DamagedChunk
-from idrrl_bags.writer import offered_qos_list, offered_qos_yaml
+from idrrl_bags.writer import offered_qos_list, offered_qos_yaml, yaml_load
 from idrrl_interfaces import arm as interfaces
 from idrrl_interfaces.cdr import default_typestore
 from reel_annotator.errors import BagOpenError, BagReadError, UnknownTopicError
@@ -162,8 +162,6 @@ MAX_FLAT_SEQUENCE = 64
 
 _CHUNK_FIXED = struct.Struct('<QQQII')  # start, end, uncompressed size, crc, compression len
 _NUMERIC_KINDS = 'biuf'
-# libyaml's safe loader when present: metadata.yaml of a bag parses 10x faster.
-_YamlLoader = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
 
 
 # --------------------------------------------------------------------------------------------
@@ -254,7 +252,7 @@ def _bag_files(path: Path) -> tuple[Path, list[Path], dict[str, Any] | None, lis
     meta_path = path / METADATA_NAME
     if meta_path.is_file():
         try:
-            doc = yaml.load(meta_path.read_text(encoding='utf-8'), Loader=_YamlLoader)
+            doc = yaml_load(meta_path.read_text(encoding='utf-8'))
             metadata = doc['rosbag2_bagfile_information']
             if not isinstance(metadata, dict):
                 raise TypeError('rosbag2_bagfile_information is not a mapping')
