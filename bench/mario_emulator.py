@@ -27,7 +27,7 @@ import time
 
 import numpy as np
 
-from idrrl_learner.domains.mario import MarioSetupError, MarioVectorEnv, find_worker_python
+from idrrl_learner.domains.mario import MarioVectorEnv, emulator_missing, find_worker_python
 
 _RAW = r'''
 import sys, time
@@ -69,11 +69,11 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument('--quick', action='store_true')
     args = p.parse_args()
-    try:
-        python = str(find_worker_python())
-    except MarioSetupError as err:
-        print(json.dumps({'bench': 'mario_emulator', 'skipped': str(err)}))
+    missing = emulator_missing()
+    if missing is not None:
+        print(json.dumps({'bench': 'mario_emulator', 'skipped': missing}))
         return
+    python = str(find_worker_python())
     rounds, steps = (2, 150) if args.quick else (5, 600)
     rng = np.random.default_rng(0)
     results: dict[str, list[float]] = {'raw': [], 'one_fs1': [], 'one_fs2': [], 'two_fs2': []}

@@ -20,7 +20,7 @@ from idrrl_interfaces import arm as ifc
 from idrrl_interfaces import mario as mi
 from idrrl_interfaces.annotations import Annotation, AnnotationSet
 from idrrl_interfaces.cdr import default_typestore
-from idrrl_learner.domains.mario import ram
+from idrrl_learner.domains.mario import emulator_missing, ram
 from idrrl_learner.domains.mario.bags import (
     MarioDecoder,
     encode_png,
@@ -370,26 +370,12 @@ def test_record_an_episode_from_an_env(tmp_path: Path) -> None:
 
 # --- the real emulator (slow: the study lane; skipped without .venv-mario) --------------------
 
-def _emulator_missing() -> str | None:
-    import subprocess
-
-    from idrrl_learner.domains.mario import MarioSetupError, find_worker_python
-
-    try:
-        python = find_worker_python()
-    except MarioSetupError as err:
-        return str(err)
-    probe = subprocess.run([str(python), '-c', 'import nes_py, gym_super_mario_bros'],
-                           capture_output=True, text=True, timeout=120)
-    if probe.returncode:
-        return f'{python} cannot import the emulator; run `make mario-setup`'
-    return None
 
 
 @pytest.mark.slow
 def test_the_cli_records_a_real_emulator_episode(tmp_path: Path,
                                                  capsys: pytest.CaptureFixture[str]) -> None:
-    missing = _emulator_missing()
+    missing = emulator_missing()
     if missing is not None:
         pytest.skip(f'Mario emulator: {missing}')
     from idrrl_learner.domains.mario.bags import main

@@ -8,14 +8,13 @@ say what is missing, as test_mario_worker.py does.
 from __future__ import annotations
 
 import json
-import subprocess
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 
-from idrrl_learner.domains.mario import MarioSetupError, find_worker_python
+from idrrl_learner.domains.mario import emulator_missing
 from idrrl_learner.domains.mario import ram as m
 from idrrl_learner.errors import ConfigError
 from idrrl_learner.experiments import mario_pca
@@ -23,20 +22,9 @@ from idrrl_learner.experiments import mario_pca
 STATES = 300
 
 
-def _emulator_missing() -> str | None:
-    try:
-        python = find_worker_python()
-    except MarioSetupError as err:
-        return str(err)
-    probe = subprocess.run([str(python), '-c', 'import nes_py, gym_super_mario_bros'],
-                           capture_output=True, text=True, timeout=120)
-    if probe.returncode:
-        return (f'{python} cannot import the emulator ({probe.stderr.strip().splitlines()[-1]});'
-                ' run `make mario-setup`')
-    return None
 
 
-MISSING = _emulator_missing()
+MISSING = emulator_missing()
 needs_emulator = pytest.mark.skipif(MISSING is not None, reason=f'Mario emulator: {MISSING}')
 
 ARGS = ['--states', str(STATES), '--seed', '3', '--max-episode-steps', '120']

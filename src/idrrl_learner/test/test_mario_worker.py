@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import os
 import signal
-import subprocess
 import sys
 
 import numpy as np
@@ -22,6 +21,7 @@ from idrrl_learner.domains.mario import (
     MarioSetupError,
     MarioVectorEnv,
     MarioWorkerError,
+    emulator_missing,
     find_worker_python,
 )
 from idrrl_learner.domains.mario import ram as m
@@ -30,20 +30,9 @@ from idrrl_learner.domains.mario import worker as proto
 pytestmark = pytest.mark.slow
 
 
-def _emulator_missing() -> str | None:
-    try:
-        python = find_worker_python()
-    except MarioSetupError as err:
-        return str(err)
-    probe = subprocess.run([str(python), '-c', 'import nes_py, gym_super_mario_bros'],
-                           capture_output=True, text=True, timeout=120)
-    if probe.returncode:
-        return (f'{python} cannot import the emulator ({probe.stderr.strip().splitlines()[-1]});'
-                ' run `make mario-setup`')
-    return None
 
 
-MISSING = _emulator_missing()
+MISSING = emulator_missing()
 needs_emulator = pytest.mark.skipif(MISSING is not None, reason=f'Mario emulator: {MISSING}')
 
 RIGHT_RUN = m.ACTION_NAMES.index('right+run')

@@ -16,6 +16,7 @@ from idrrl_learner.domains.mario.env import (
     DEFAULT_STAGES,
     MarioEnv,
     MarioVectorEnv,
+    emulator_missing,
     find_worker_python,
     mario_spec,
 )
@@ -30,6 +31,7 @@ __all__ = [
     'MarioSetupError',
     'MarioVectorEnv',
     'MarioWorkerError',
+    'emulator_missing',
     'find_worker_python',
     'mario_spec',
 ]

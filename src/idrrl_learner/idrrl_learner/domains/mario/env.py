@@ -98,6 +98,24 @@ def find_worker_python() -> Path:
     raise MarioSetupError(msg)
 
 
+def emulator_missing() -> str | None:
+    """None when the Mario emulator can run here, else what is missing, said so that a
+    skipped test or benchmark can print it: no ``.venv-mario`` (:func:`find_worker_python`'s
+    message), or an interpreter that cannot import nes-py and gym-super-mario-bros (with the
+    last line of its error)."""
+    try:
+        python = find_worker_python()
+    except MarioSetupError as err:
+        return str(err)
+    probe = subprocess.run([str(python), '-I', '-c', 'import nes_py, gym_super_mario_bros'],
+                           capture_output=True, text=True, timeout=120)
+    if probe.returncode:
+        lines = probe.stderr.strip().splitlines()
+        return (f'{python} cannot import the emulator ({lines[-1] if lines else "no error"});'
+                ' run `make mario-setup`')
+    return None
+
+
 def mario_spec(max_episode_steps: int = 5000) -> DomainSpec:
     low, high = mario_ram.FEATURE_LOW.copy(), mario_ram.FEATURE_HIGH.copy()
     low.flags.writeable = False
