@@ -18,7 +18,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from idrrl_learner import table_kernels, tilecoding
+from idrrl_learner import table_kernels
 from idrrl_learner.agents import IDRRLAgent
 from idrrl_learner.config import IDRRLConfig, QLearningConfig, TileCodingConfig
 from idrrl_learner.domains.base import DomainSpec
@@ -29,10 +29,8 @@ TARGET_P99_US = 500.0
 
 def kernels_off() -> Callable[[], None]:
     """Switch the compiled loops off (the numpy path, the same numbers); returns the undo."""
-    saved = [(table_kernels, '_compiled', table_kernels._compiled),
-             (tilecoding, '_kernels', tilecoding._kernels)]
+    saved = [(table_kernels, '_compiled', table_kernels._compiled)]
     table_kernels._compiled = lambda: None   # type: ignore[assignment]
-    tilecoding._kernels = lambda: None       # type: ignore[assignment]
 
     def undo() -> None:
         for module, name, value in saved:

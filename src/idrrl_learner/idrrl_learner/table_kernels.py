@@ -26,8 +26,9 @@ noise; what pays, above all for one learner (B = 1: the ROS node, interactive us
 call per operation over every level (:func:`reuse_q`, :func:`reuse_step`), since a compiled
 call costs a few microseconds of argument checking whatever its work.
 
-numba is optional (as for the hashed tile rows, tilecoding._hashed_kernel): without it, or for
-inputs these loops are not written for, the callers keep the numpy expressions.
+numba is optional: without it, or for inputs these loops are not written for, the callers
+(also :class:`idrrl_learner.tilecoding.CoderStack` for the tile rows) keep the numpy
+expressions.
 """
 
 from __future__ import annotations
@@ -89,7 +90,7 @@ def _stack_rows_loops(codes: np.ndarray, states: np.ndarray, top: int, ci: np.nd
     call, into ``out[j]`` (B, T): level ``j`` reads ``states`` if it is raw, else ``codes``.
 
     Per level the float operations of ``TileCoder._coords`` in its order, then its dense
-    numbering or its hash (``tilecoding._dense_rows_loops`` / ``_hashed_rows_loops``), so the
+    numbering or its hash (``TileCoder._coords`` and ``_hashed_rows``, loop by loop), so the
     rows are those of each coder's :meth:`~idrrl_learner.tilecoding.TileCoder.indices`.
     ``ci`` / ``cf`` / ``cu`` are the stack's packed ints, floats and hash words."""
     n_levels, n_tilings, width, n_boxes = ci[0], ci[1], ci[2], ci[3]

@@ -21,9 +21,6 @@ Each row holds one weight per action, so the values of all actions in a state co
 
 from __future__ import annotations
 
-import functools
-from collections.abc import Callable
-
 import numpy as np
 
 from idrrl_learner import table_kernels
@@ -70,7 +67,7 @@ class TileCoder:
         else:
             self.low = low
             self.scale = cfg.intervals / (high - low)
-        self._broadcast: dict[tuple[int, ...], tuple[np.ndarray, np.ndarray]] = {}
+        self._stacks: dict[int, CoderStack] = {}
         t = np.arange(cfg.n_tilings, dtype=np.int64)[:, None]
         j = np.arange(self.dims, dtype=np.int64)[None, :]
         self._offsets = (t * (2 * j + 1)) % cfg.n_tilings  # (T, D), in 1/T of a tile
@@ -88,6 +85,13 @@ class TileCoder:
             self._strides = side ** np.arange(self.dims, dtype=np.int64)
             self._tiling_base = np.arange(cfg.n_tilings, dtype=np.int64) * tiles_per_tiling
 
+    def __setstate__(self, state: dict[str, object]) -> None:
+        # A coder pickled before the one-level stacks (a resumable snapshot of an earlier
+        # version) kept broadcast views instead.
+        state.pop('_broadcast', None)
+        self.__dict__.update(state)
+        self.__dict__.setdefault('_stacks', {})
+
     def tile_keys(self, states: np.ndarray) -> np.ndarray:
         """The exact tiles of states (..., D): ``(..., T, D + 1)`` int64 rows (tiling, coords).
 
@@ -103,34 +107,24 @@ class TileCoder:
         """Row index of the active tile in each tiling: shape ``states.shape[:-1] + (T,)``.
 
         ``states`` must already be validated (finite, right width): this is the hot path.
-        A batch (B, D) of float64 states goes through a compiled kernel when numba imports
-        (:func:`_kernels`): the same rows, bit for bit (tested), in one pass instead of a
-        dozen numpy calls (at B = 1 the dense numpy path cost 35-60 us, the kernel ~2 us).
-        ``out`` (B, T) int64, C-contiguous, receives the rows on that path (a level's slot of
-        the agent's stacked tiles), also on the numpy path.
+        A batch (B, D) of float64 states goes through the compiled loop of
+        :class:`CoderStack` when numba imports: the same rows, bit for bit (tested), in one
+        pass instead of a dozen numpy calls (at B = 1 the dense numpy path cost 35-60 us, the
+        loop ~2 us). ``out`` (B, T) int64, C-contiguous, receives the rows (a level's slot of
+        the agent's stacked tiles).
         """
-        if states.ndim == 2 and states.dtype == np.float64:
-            kernels = _kernels()
-            if kernels is not None:
-                if out is None:
-                    out = np.empty((states.shape[0], self.cfg.n_tilings), dtype=np.int64)
-                # The broadcast views of this batch size, made once (np.broadcast_to costs
-                # more than the kernel's work for a batch of 10 states).
-                views = self._broadcast.get(states.shape)
-                if views is None:
-                    views = (np.broadcast_to(self.low, states.shape),
-                             np.broadcast_to(self.scale, states.shape))
-                    self._broadcast[states.shape] = views
-                low, scale = views
-                if self.hashed:
-                    kernels[0](states, low, scale, float(self.cfg.intervals), not self.unbounded,
-                               self.cfg.n_tilings, self._offsets, self._hash_mult,
-                               self._tiling_salt, self.n_rows, out)
-                else:
-                    kernels[1](states, low, scale, float(self.cfg.intervals),
-                               self.cfg.n_tilings, self._offsets, self._strides,
-                               self._tiling_base, out)
-                return out
+        if (states.ndim == 2 and states.dtype == np.float64 and table_kernels.available()
+                and (out is None or out.flags.c_contiguous)):
+            n = states.shape[0]
+            # This coder as a one-level stack for batches of n states (the packed box of n
+            # rows made once per batch size): the agent's stacked rows and these are one loop.
+            stack = self._stacks.get(n)
+            if stack is None:
+                stack = self._stacks[n] = CoderStack([self], [True], n)
+            rows3 = (np.empty((1, n, self.cfg.n_tilings), dtype=np.int64) if out is None
+                     else out.reshape(1, n, self.cfg.n_tilings))
+            if stack.rows(states, states, rows3):
+                return rows3[0] if out is None else out
         coords = self._coords(states)
         rows: np.ndarray = (coords @ self._strides + self._tiling_base if not self.hashed
                             else self._hashed_rows(coords, self._tiling_salt))
@@ -162,78 +156,6 @@ class TileCoder:
         h ^= h >> np.uint64(31)
         rows: np.ndarray = (h % np.uint64(self.n_rows)).astype(np.int64)
         return rows
-
-
-def _hashed_rows_loops(states: np.ndarray, low: np.ndarray, scale: np.ndarray,
-                      intervals: float, clip: bool, n_tilings: int, offsets: np.ndarray,
-                      mult: np.ndarray, salt: np.ndarray, n_rows: int,
-                      out: np.ndarray) -> None:
-    """:meth:`TileCoder._coords` + :meth:`TileCoder._hashed_rows` as loops, for numba: the
-    same float operations in the same order, uint64 arithmetic that wraps the same way."""
-    n, dims = states.shape
-    t_float = float(n_tilings)
-    m1 = np.uint64(0xBF58476D1CE4E5B9)
-    m2 = np.uint64(0x94D049BB133111EB)
-    s30, s27, s31 = np.uint64(30), np.uint64(27), np.uint64(31)
-    rows = np.uint64(n_rows)
-    q = np.empty(dims, dtype=np.int64)
-    for i in range(n):
-        for j in range(dims):
-            u = (states[i, j] - low[i, j]) * scale[i, j]
-            if clip:
-                u = min(max(u, 0.0), intervals)
-            q[j] = np.int64(np.floor(u * t_float))
-        for t in range(n_tilings):
-            h = np.uint64(0)
-            for j in range(dims):
-                c = (q[j] + offsets[t, j]) // n_tilings
-                h += np.uint64(c) * mult[j]
-            h += salt[t]
-            h ^= h >> s30
-            h *= m1
-            h ^= h >> s27
-            h *= m2
-            h ^= h >> s31
-            out[i, t] = np.int64(h % rows)
-
-
-def _dense_rows_loops(states: np.ndarray, low: np.ndarray, scale: np.ndarray,
-                      intervals: float, n_tilings: int, offsets: np.ndarray,
-                      strides: np.ndarray, tiling_base: np.ndarray, out: np.ndarray) -> None:
-    """:meth:`TileCoder._coords` + the dense numbering (``coords @ strides + tiling_base``) as
-    loops, for numba: the same float operations in the same order, so the same rows."""
-    n, dims = states.shape
-    t_float = float(n_tilings)
-    q = np.empty(dims, dtype=np.int64)
-    for i in range(n):
-        for j in range(dims):
-            u = (states[i, j] - low[i, j]) * scale[i, j]
-            u = min(max(u, 0.0), intervals)
-            q[j] = np.int64(np.floor(u * t_float))
-        for t in range(n_tilings):
-            r = tiling_base[t]
-            for j in range(dims):
-                r += ((q[j] + offsets[t, j]) // n_tilings) * strides[j]
-            out[i, t] = r
-
-
-@functools.cache
-def _kernels() -> tuple[Callable[..., None], Callable[..., None]] | None:
-    """The compiled (:func:`_hashed_rows_loops`, :func:`_dense_rows_loops`), or None when
-    numba does not import (numba is optional; compiled on first use or loaded from numba's
-    on-disk cache)."""
-    try:
-        import numba
-    except ImportError:
-        return None
-    jit = numba.njit(cache=True)
-    return jit(_hashed_rows_loops), jit(_dense_rows_loops)
-
-
-def _hashed_kernel() -> Callable[..., None] | None:
-    """The compiled :func:`_hashed_rows_loops`, or None without numba."""
-    k = _kernels()
-    return None if k is None else k[0]
 
 
 class CoderStack:

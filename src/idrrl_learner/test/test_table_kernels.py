@@ -96,13 +96,11 @@ def _every_kernel_off(monkeypatch: pytest.MonkeyPatch) -> None:
     """The numpy path everywhere: the table loops (with the agent's stacked tile rows and
     the fused observe), the single learner's selection, each tile coder's rows and Mountain
     Car's compiled step."""
-    from idrrl_learner import tilecoding
     from idrrl_learner.domains import mountain_car
 
     _numpy_only(monkeypatch)
     monkeypatch.setattr(ReuseAgent, '_select_one',
                         lambda self, q, ties, eps: self._select_rows(q, ties, eps))
-    monkeypatch.setattr(tilecoding, '_kernels', lambda: None)
     monkeypatch.setattr(mountain_car, '_vector_step_kernel', lambda: None)
 
 

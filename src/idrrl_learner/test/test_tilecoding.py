@@ -290,9 +290,9 @@ def test_the_compiled_hashed_kernel_gives_the_numpy_rows_bit_for_bit(widths: str
     """Hashed coders look their rows up in a compiled kernel when numba imports; it must be
     the numpy arithmetic exactly: in and outside the box, negative coordinates, one box per
     learner, non-contiguous input."""
-    from idrrl_learner import tilecoding
+    from idrrl_learner import table_kernels
 
-    if tilecoding._hashed_kernel() is None:
+    if not table_kernels.available():
         pytest.skip('numba is not installed: the numpy path is the only one')
     cfg = TileCodingConfig(n_tilings=16, intervals=7, widths=widths, memory_size=1021)
     rng = np.random.default_rng(3)
