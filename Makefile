@@ -149,8 +149,9 @@ test: export QT_QPA_PLATFORM ?= offscreen
 # The full suite on pytest-xdist, one worker per core (WORKERS=0 for one process): each worker
 # has its own ROS domain (conftest.py). 11 min 20 s on 2 cores under load 3, against ~19 min
 # in one process on a quieter machine.
+# --durations: the slowest tests, which set the suite's tail on two workers, in every CI log.
 test: build mario-setup-if-possible
-	$(WS_ENV) pytest -n $(WORKERS) $(wildcard src/*/test) tests $(PYTEST_ARGS)
+	$(WS_ENV) pytest -n $(WORKERS) --durations=15 $(wildcard src/*/test) tests $(PYTEST_ARGS)
 
 # The unit lane (conftest.py, lane_of): every package's pure core, no rclpy, Qt or process
 # graph. LANE=ros|gui|e2e|study runs another lane, e.g. `make test-fast LANE=ros`.

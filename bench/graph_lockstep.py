@@ -103,7 +103,8 @@ REPUBLISH_S = 0.2
 FIRST_STATE_TIMEOUT_S = 30.0
 RESULT_PREFIX = 'RESULT '
 CONFIGS = ('raw_pingpong', 'raw_pingpong_events', 'raw_sim_topics', 'raw_sim_topics_events',
-           'responder_single', 'responder', 'responder_no_clock', 'learner', 'learner_single',
+           'responder_single', 'responder', 'responder_no_clock', 'responder_step', 'learner',
+           'learner_topics', 'learner_single',
            'responder_inproc')
 EXECUTOR_KINDS = ('single', 'events')
 
@@ -244,7 +245,7 @@ class Responder(Node):
     """
 
     def __init__(self, meter: Meter, *, seed: int = 0, command_subscribers: int = 1,
-                 accel_rad_s2: float = 0.5) -> None:
+                 accel_rad_s2: float = 0.5, source: str = 'topics') -> None:
         super().__init__('bench_responder')
         self.meter = meter
         self.commands_sent = 0
@@ -259,18 +260,35 @@ class Responder(Node):
         self._last = -1
         self._answer = (interfaces.STATUS_RUNNING, interfaces.STATUS_START)
         state_qos = interfaces.qos_profile(interfaces.STATE_QOS)
-        self.create_subscription(JointState, interfaces.JOINT_STATES,
-                                 lambda m: self._part(_stamp_ns(m.header.stamp), 1), state_qos)
-        self.create_subscription(Odometry, interfaces.BALL_ODOM,
-                                 lambda m: self._part(_stamp_ns(m.header.stamp), 2), state_qos)
-        self.create_subscription(
-            Vector3Stamped, interfaces.REWARD,
-            lambda m: self._part(_stamp_ns(m.header.stamp), 4, int(m.vector.y)), state_qos)
+        if source == 'step':
+            # /arm/step: the whole state in one message, taken as bytes (as the learner does).
+            from idrrl_learner.arm_messages import StepDecoder
+
+            decode = StepDecoder().decode
+
+            def on_step(raw: bytes) -> None:
+                data = decode(raw)
+                stamp = int(data[0]) * 1_000_000_000 + int(data[1])
+                self._part(stamp, 1, int(data[3]), parts=1)
+
+            self.create_subscription(Float64MultiArray, interfaces.STEP, on_step, state_qos,
+                                     raw=True)
+        else:
+            self.create_subscription(
+                JointState, interfaces.JOINT_STATES,
+                lambda m: self._part(_stamp_ns(m.header.stamp), 1), state_qos)
+            self.create_subscription(
+                Odometry, interfaces.BALL_ODOM,
+                lambda m: self._part(_stamp_ns(m.header.stamp), 2), state_qos)
+            self.create_subscription(
+                Vector3Stamped, interfaces.REWARD,
+                lambda m: self._part(_stamp_ns(m.header.stamp), 4, int(m.vector.y)), state_qos)
         self.pub = self.create_publisher(Float64MultiArray, interfaces.COMMANDS,
                                          interfaces.qos_profile(interfaces.COMMAND_QOS))
         self._matched = False
 
-    def _part(self, stamp: int, bit: int, status: int | None = None) -> None:
+    def _part(self, stamp: int, bit: int, status: int | None = None,
+              parts: int = _ALL_PARTS) -> None:
         if stamp <= self._last:
             self.duplicates += 1
             return
@@ -278,7 +296,7 @@ class Responder(Node):
             self._status[stamp] = status
         # By part, not by count: a re-published state repeats parts of an unanswered stamp.
         mask = self._parts.get(stamp, 0) | bit
-        if mask != _ALL_PARTS:
+        if mask != parts:
             self._parts[stamp] = mask
             return
         self._parts.pop(stamp, None)
@@ -468,7 +486,7 @@ def role_pong(args: argparse.Namespace) -> int:
 def role_responder(args: argparse.Namespace) -> int:
     rclpy.init()
     meter = Meter(args.warmup_s, args.measure_s, args.peer_pid)
-    node = Responder(meter, seed=args.seed)
+    node = Responder(meter, seed=args.seed, source=args.state_source)
     return run_metered(meter, [node], lambda: {'duplicates_ignored': node.duplicates},
                        executor_kind=args.executor)
 
@@ -510,16 +528,17 @@ def role_learner(args: argparse.Namespace) -> int:
     meter = Meter(args.warmup_s, args.measure_s, args.peer_pid)
 
     class MeteredLearner(LearnerNode):
-        # The step assembler calls _on_step once per new complete stamp (duplicates are
+        # The step assembler calls _on_state once per new complete stamp (duplicates are
         # dropped before): one call = one simulator step. Past the window it stops acting.
-        def _on_step(self, stamp: int, parts: dict[str, Any]) -> None:
+        def _on_state(self, stamp: int, state: Any, rew: Any) -> None:
             if meter.step():
-                super()._on_step(stamp, parts)
+                super()._on_state(stamp, state, rew)
 
     rclpy.init(args=['learner', '--ros-args', '--params-file', str(default_params_path())])
     node = MeteredLearner(parameter_overrides=[
         Parameter('runs_root', value=args.runs_root), Parameter('run_id', value=args.run_id),
-        Parameter('max_episodes', value=0), Parameter('shutdown_when_done', value=False)])
+        Parameter('max_episodes', value=0), Parameter('shutdown_when_done', value=False),
+        Parameter('state_source', value=args.state_source)])
 
     def extras() -> dict[str, Any]:
         learner = node.learner
@@ -617,6 +636,11 @@ def config_executor(name: str) -> str:
                                  'learner_single') else 'events')
 
 
+def config_source(name: str) -> str:
+    """Where the command side of a config takes its states: 'step' (/arm/step) or 'topics'."""
+    return 'step' if name in ('responder_step', 'learner', 'learner_single') else 'topics'
+
+
 def run_config(name: str, args: argparse.Namespace, env: dict[str, str], work: Path,
                state_bytes: int, round_no: int) -> dict[str, Any]:
     kind = config_executor(name)
@@ -640,22 +664,23 @@ def run_config(name: str, args: argparse.Namespace, env: dict[str, str], work: P
         'raw_pingpong': raw_one, 'raw_pingpong_events': raw_one,
         'raw_sim_topics': raw_sim, 'raw_sim_topics_events': raw_sim,
         'responder': sim(), 'responder_single': sim(),
-        'responder_no_clock': sim(publish_clock='false'),
-        'learner': sim(), 'learner_single': sim(),
+        'responder_no_clock': sim(publish_clock='false'), 'responder_step': sim(),
+        'learner': sim(), 'learner_topics': sim(), 'learner_single': sim(),
         'responder_inproc': None,
     }[name]
     server = Child(f'{tag}-server', server_cmd, env, work) if server_cmd else None
     peer = ['--peer-pid', str(server.pid)] if server else []
     pong = [*me('client'), '--role', 'pong', *timing, *peer]
-    responder = [*me('client'), '--role', 'responder', *timing, *peer]
-    learner = [*me('client'), '--role', 'learner', *timing, *peer, '--runs-root',
+    source = ['--state-source', config_source(name)]
+    responder = [*me('client'), '--role', 'responder', *timing, *peer, *source]
+    learner = [*me('client'), '--role', 'learner', *timing, *peer, *source, '--runs-root',
                str(work / 'runs'), '--run-id', f'bench-{tag}']
     client_cmd = {
         'raw_pingpong': pong, 'raw_pingpong_events': pong,
         'raw_sim_topics': responder, 'raw_sim_topics_events': responder,
         'responder': responder, 'responder_single': responder,
-        'responder_no_clock': responder,
-        'learner': learner, 'learner_single': learner,
+        'responder_no_clock': responder, 'responder_step': responder,
+        'learner': learner, 'learner_topics': learner, 'learner_single': learner,
         'responder_inproc': [*me('client'), '--role', 'inproc', *timing],
     }[name]
     client = Child(f'{name}-{round_no}-client', client_cmd, env, work)
@@ -804,6 +829,12 @@ def orchestrate(args: argparse.Namespace) -> int:
     learner = rate('learner')
     out['learner_meets_target_x_realtime'] = bool(learner
                                                   and learner * STEP_S >= TARGET_X_REALTIME)
+    # Issue 17's target for the real learner: >= 2,000 steps/s and >= 0.5x the events
+    # ping-pong of the same run.
+    learner_x = ratio('learner', 'raw_pingpong_events')
+    out['learner_x_raw_pingpong_events'] = None if learner_x is None else round(learner_x, 3)
+    out['meets_target'] = bool(learner and learner * STEP_S >= TARGET_X_REALTIME
+                               and learner_x is not None and learner_x >= TARGET_X_RAW)
     del raw
     print(json.dumps(out))
     errors = [n for n in configs if 'error' in summary[n]]
@@ -832,6 +863,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument('--executor', choices=EXECUTOR_KINDS, default='single',
                    help=argparse.SUPPRESS)
     p.add_argument('--variant', choices=('one', 'sim'), help=argparse.SUPPRESS)
+    p.add_argument('--state-source', choices=('step', 'topics'), default='topics',
+                   help=argparse.SUPPRESS)
     p.add_argument('--state-bytes', type=int, default=0, help=argparse.SUPPRESS)
     p.add_argument('--peer-pid', type=int, default=None, help=argparse.SUPPRESS)
     p.add_argument('--seed', type=int, default=0, help=argparse.SUPPRESS)

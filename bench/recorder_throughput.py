@@ -33,7 +33,10 @@ it), every bag in a temporary directory:
 * ``no DDS``: the same stream serialized beforehand and written by ``EpisodeBagWriter`` alone
   (default flush policy, background fsync, and without fsync), and fed to the recorder node's
   message callback directly (``RecorderNode._on_message``: inspection, episode splitting,
-  writing; no DDS, no executor): where the time goes.
+  writing; no DDS, no executor): where the time goes. Two rates: wall time until the last bag
+  is closed (``node_callback_per_s``) and the callback thread's own CPU time
+  (``node_callback_thread_cpu_per_s``, target 40,000 msgs/s: the bags are closed in the
+  recorder's closing thread, off the callback).
 
 Before the QoS change (KEEP_LAST: commands 10, states 100, the recorder's reader 1000) a
 recorder that fell behind lost what its writers' histories had moved past; now a full writer
@@ -103,6 +106,8 @@ MATCH_TIMEOUT_S = 30.0
 SETTLE_S = 1.0
 # The paced flood offers the graph's target rate: 20x real time (graph_lockstep.py).
 TARGET_STEPS_PER_S = 2000.0
+# Issue 17: the recorder's message callback at >= 40,000 msgs/s (its thread's CPU time).
+TARGET_CALLBACK_PER_S = 40_000.0
 TYPES = {t.name: t.type_name for t in interfaces.TOPICS}
 # Reliable topics: every message must reach the bag. /clock is best effort by contract.
 RELIABLE = tuple(t.name for t in interfaces.TOPICS if t.qos.reliable)
@@ -606,11 +611,15 @@ def run_no_dds(args: argparse.Namespace, work: Path) -> dict[str, Any]:
         node = RecorderNode(parameter_overrides=[
             Parameter('bags_root', value=str(work / 'bags')), Parameter('run_id', value='node')])
         t0 = time.perf_counter()
+        c0 = time.thread_time()
         for topic, type_name, raw in stream[:n_node]:
             node._on_message(topic, type_name, raw)
+        # The callback thread's CPU (the episodes' closing runs in the recorder's own thread).
+        callback_cpu = time.thread_time() - c0
         node.close_recording()
         elapsed = time.perf_counter() - t0
         out['node_callback_per_s'] = round(n_node / elapsed, 1)
+        out['node_callback_thread_cpu_per_s'] = round(n_node / callback_cpu, 1)
         out['node_callback_messages'] = n_node
         out['node_callback_written'] = sum(node.written.values())
         node.destroy_node()
@@ -693,7 +702,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f'no DDS: EpisodeBagWriter {raw["bag_writer_per_s"]:,.0f} msgs/s (fsync every 200 '
           f'in the writing thread), {raw["bag_writer_background_fsync_per_s"]:,.0f} msgs/s '
           f'(background fsync), {raw["bag_writer_no_fsync_per_s"]:,.0f} msgs/s (no fsync); '
-          f'recorder callback {raw["node_callback_per_s"]:,.0f} msgs/s')
+          f'recorder callback {raw["node_callback_per_s"]:,.0f} msgs/s (wall, the bags closed '
+          f'included), {raw["node_callback_thread_cpu_per_s"]:,.0f} msgs/s of its thread\'s CPU '
+          f'(target {TARGET_CALLBACK_PER_S:,.0f})')
 
     def lost(summary: dict[str, Any]) -> Any:
         return summary.get('lost_reliable')
@@ -725,6 +736,9 @@ def main(argv: Sequence[str] | None = None) -> int:
            'bag_writer_background_fsync_per_s': raw['bag_writer_background_fsync_per_s'],
            'bag_writer_no_fsync_per_s': raw['bag_writer_no_fsync_per_s'],
            'node_callback_per_s': raw['node_callback_per_s'],
+           'node_callback_thread_cpu_per_s': raw['node_callback_thread_cpu_per_s'],
+           'target_callback_per_s': TARGET_CALLBACK_PER_S,
+           'callback_meets_target': raw['node_callback_thread_cpu_per_s'] >= TARGET_CALLBACK_PER_S,
            'graph': graph, 'graph_loaded': graph_loaded, 'graph_per_run': runs,
            'loaded_per_run': loaded, 'flood': flood, 'paced': paced, 'no_dds': raw,
            'target_lost': 0,

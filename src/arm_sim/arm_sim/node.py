@@ -16,6 +16,10 @@ Publishes, for every state (all with the same ``header.stamp`` = sim time):
   that led to the state (0 at an episode start), ``vector.y`` status (``STATUS_*``),
   ``vector.z`` episode number (from 1).
 * ``/clock`` (rosgraph_msgs/Clock) with the same time, unless ``publish_clock`` is false.
+* ``/arm/step`` (std_msgs/Float64MultiArray, :data:`idrrl_interfaces.arm.STEP_FIELDS`): the same
+  state in one message, published right after /reward and before /clock, /joint_states and
+  /ball/odom (a learner in lockstep answers it while the node publishes those), unless
+  ``publish_step`` is false.
 * ``/arm/markers`` (visualization_msgs/MarkerArray, frame ``markers_frame_id``, default
   ``world``), unless ``publish_markers`` is false: the arm's links and joints, the plate and
   the ball (:mod:`arm_sim.markers`), for RViz and Foxglove, every marker stamped like the
@@ -175,6 +179,10 @@ from idrrl_interfaces.arm import (
     PLATE_FRAME,
     RESET_SERVICE,
     REWARD,
+    STEP,
+    STEP_FIELDS,
+    STEP_LABEL,
+    STEP_TOPIC,
     TOPICS_BY_NAME,
     qos_profile,
 )
@@ -321,6 +329,28 @@ class StateEncoder:
         clock = t['rosgraph_msgs/msg/Clock'](
             t['builtin_interfaces/msg/Time'](_SEC_MARK, _NSEC_MARK))
         self.clock = _StateTemplate(cdr(clock), [])
+        # /arm/step: the data is the message's last field, one run of doubles after a layout
+        # that never changes; the stamp travels in it as two doubles (exact: int32 / uint32).
+        step_marks = _DOUBLE_MARKS[:len(STEP_FIELDS)]
+        std = 'std_msgs/msg/'
+        step = t[std + 'Float64MultiArray'](
+            t[std + 'MultiArrayLayout']([t[std + 'MultiArrayDimension'](
+                STEP_LABEL, len(STEP_FIELDS), len(STEP_FIELDS))], 0),
+            np.array(step_marks))
+        template = CdrTemplate(cdr(step), '/arm/step message')
+        slot = template.slot(f'{len(STEP_FIELDS)}d', step_marks)
+        self._step_raw = template.raw
+        self._step_at = (slot.packer.pack_into, slot.offsets[0])
+
+    def encode_step(self, snap: Snapshot) -> bytes:
+        """The /arm/step CDR bytes of one state (:data:`~idrrl_interfaces.arm.STEP_FIELDS`)."""
+        sec, nanosec = stamp_parts(snap.stamp_ns)
+        buf = bytearray(self._step_raw)
+        pack_into, at = self._step_at
+        pack_into(buf, at, sec, nanosec, snap.episode, snap.status, snap.reward,
+                  *snap.joint_positions_rad, *snap.joint_velocities_rad_s,
+                  *snap.ball_position_m, *snap.ball_velocity_m_s)
+        return bytes(buf)
 
     def encode(self, snap: Snapshot) -> tuple[bytes, bytes, bytes, bytes]:
         """``(joint_states, odom, reward, clock)`` CDR bytes of one state."""
@@ -359,6 +389,7 @@ class ArmSimNode(Node):
             super().destroy_node()
             raise
         self.core = SimCore(self.config)
+        self.core.warm_up()  # the compiled physics loads now, not at the first command
         self._command_layout = self.config.command_layout
         self._rejects = RejectCounter(REJECT_LOG_INTERVAL_S)
         self.commands_accepted = 0
@@ -382,6 +413,10 @@ class ArmSimNode(Node):
         self._events_pub = self.create_publisher(String, EPISODE_EVENTS, qos(EPISODE_EVENTS))
         self._clock_pub = (self.create_publisher(ClockMsg, CLOCK, qos(CLOCK))
                            if self.config.publish_clock else None)
+        self._step_pub = (self.create_publisher(Float64MultiArray, STEP,
+                                                qos_profile(STEP_TOPIC.qos))
+                          if self.config.publish_step else None)
+        self._step_cdr = b''
         self._markers_pub = (self.create_publisher(MarkerArray, MARKERS, qos(MARKERS))
                              if self.config.publish_markers else None)
         self._command_sub = self.create_subscription(
@@ -525,14 +560,24 @@ class ArmSimNode(Node):
 
     def _fill(self, snap: Snapshot) -> None:
         self.filled = snap
+        if self._step_pub is not None:
+            self._step_cdr = self._encoder.encode_step(snap)
         self._state_cdr = self._encoder.encode(snap)
 
     def _publish_state(self) -> None:
         js, od, rw, clock = self._state_cdr
-        # /clock first, so that a use_sim_time subscriber's clock has reached the stamp.
+        # /reward first: a command answering this state is then published after it, which is
+        # how the recorder places a command at its state's stamp (source timestamps); then
+        # /arm/step, which the learner answers while the rest goes out; then /clock before the
+        # two it stamps for use_sim_time subscribers.
+        self.publish_retries += publish_reliably(self._reward_pub, rw, self.context,
+                                                 self._on_blocked)
+        if self._step_pub is not None:
+            self.publish_retries += publish_reliably(self._step_pub, self._step_cdr,
+                                                     self.context, self._on_blocked)
         if self._clock_pub is not None:
             self._clock_pub.publish(clock)  # best effort: never blocks
-        for pub, raw in ((self._joint_pub, js), (self._odom_pub, od), (self._reward_pub, rw)):
+        for pub, raw in ((self._joint_pub, js), (self._odom_pub, od)):
             self.publish_retries += publish_reliably(pub, raw, self.context, self._on_blocked)
 
     def _publish_markers(self, snap: Snapshot) -> None:

@@ -226,6 +226,12 @@ class SimConfig:
         default=1.0, low=0.0, high=3600.0,
     )
     publish_clock: bool = _doc('Publish sim time on /clock.', default=True)
+    publish_step: bool = _doc(
+        'Publish each state also as one /arm/step message (std_msgs/Float64MultiArray, '
+        'idrrl_interfaces.arm.STEP_FIELDS), right after /reward: the control path '
+        "a learner takes in one message (the learner's state_source 'step').",
+        default=True,
+    )
     publish_markers: bool = _doc(
         'Publish the arm, plate and ball as a visualization_msgs/MarkerArray on /arm/markers '
         '(RViz, Foxglove; arm_sim.markers); the recorder records it by default.',
@@ -270,7 +276,8 @@ class SimConfig:
                  'max_episode_steps', self.max_episode_steps, 'an integer >= 1')
         _require(_is_int(self.max_episodes) and self.max_episodes >= 0, 'max_episodes',
                  self.max_episodes, 'an integer >= 0 (0: unlimited)')
-        for name in ('shutdown_when_done', 'publish_clock', 'noop', 'publish_markers'):
+        for name in ('shutdown_when_done', 'publish_clock', 'publish_step', 'noop',
+                     'publish_markers'):
             value = getattr(self, name)
             _require(isinstance(value, bool), name, value, 'true or false')
         _require(_is_int(self.markers_every_n_steps) and self.markers_every_n_steps >= 1,
@@ -658,6 +665,16 @@ class SimCore:
         if terminated or truncated:
             out += self._end_episode(END_REASON_FELL if terminated else END_REASON_TIME_LIMIT)
         return out
+
+    def warm_up(self) -> None:
+        """Run the task's physics step once on a state of its own, changing nothing: numba
+        loads the compiled step at its first call (seconds, which the first command of a run
+        would otherwise wait for); the node calls this before it publishes."""
+        state = np.zeros_like(self._state)
+        if self._code is not None:
+            task_code.step_sim(state, np.array([CODE_NOOP_ACTION], dtype=np.int64), self._code)
+        else:
+            step_dynamics(state, np.zeros(1, dtype=np.int64), self._arm)
 
     def reset(self) -> list[Output]:
         """End the current episode (reason ``'reset'``) and start the next, as a step would."""

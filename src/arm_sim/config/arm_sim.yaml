@@ -40,6 +40,9 @@ arm_sim:
     # 0: never.
     lockstep_republish_s: 1.0
     publish_clock: true
+    # Each state also as one /arm/step message, before the others: the learner's control path
+    # (state_source 'step').
+    publish_step: true
     # The arm, plate and ball as a visualization_msgs/MarkerArray on /arm/markers (RViz,
     # Foxglove; docs/visualization.md): every markers_every_n_steps-th state of an episode and
     # its last state, in the fixed frame markers_frame_id (no /tf is published).

@@ -503,3 +503,21 @@ def test_code_episodes_are_those_of_code_arm_env(noop: bool) -> None:
                 assert events(out)[0].reason == ends[-1]
                 break
     assert 'fell' in ends
+
+
+@pytest.mark.parametrize('task', ['text', 'code'])
+def test_warm_up_changes_nothing(task: str) -> None:
+    """The node's warm-up (the compiled step's first call) leaves the core's run as it was."""
+    warmed, plain = SimCore(SimConfig(task=task, seed=3)), SimCore(SimConfig(task=task, seed=3))
+    warmed.warm_up()
+    outs = [(warmed.begin(), plain.begin())]
+    actions = warmed.config.command_layout.n_actions
+    for k in range(60):
+        outs.append((warmed.step(k % actions), plain.step(k % actions)))
+    for a, b in outs:
+        assert [type(o) for o in a] == [type(o) for o in b]
+        for x, y in zip(a, b, strict=True):
+            if isinstance(x, Snapshot):
+                assert x.stamp_ns == y.stamp_ns and x.status == y.status
+                np.testing.assert_array_equal(x.joint_positions_rad, y.joint_positions_rad)
+                np.testing.assert_array_equal(x.ball_position_m, y.ball_position_m)

@@ -26,7 +26,10 @@ the message only and commands are attributed by arrival (+-1 command at an episo
 Messages are split into episodes by :class:`idrrl_bags.splitter.EpisodeSplitter` (the rule is in
 that module's docstring) and written by :class:`idrrl_bags.writer.EpisodeBagWriter` into
 ``<bags_root>/<run_id>/<episode:05d>/``; ``<bags_root>/<run_id>/index.json`` lists the closed
-episodes (:class:`idrrl_bags.run_index.RunIndex`). Each connection carries the publishers' offered
+episodes (:class:`idrrl_bags.run_index.RunIndex`). An ended episode's bag is closed (last chunk,
+summary, fsync, ``metadata.yaml``) and added to the index by one closing thread, in the order
+the episodes ended, so that the message callback goes on meanwhile; :meth:`RecorderNode.
+close_recording` waits for it. Each connection carries the publishers' offered
 QoS as reported by the graph when the bag was opened (the contract's QoS if no publisher was
 known).
 Open bags are flushed every ``flush_period_s`` of wall time (see the crash-loss bound in
@@ -459,7 +462,8 @@ class RecorderNode(Node):
         self.received: Counter[str] = Counter({t: 0 for t in topics})
         self.written: Counter[str] = Counter({t: 0 for t in topics})
         self.errors: Counter[str] = Counter()
-        self.closed_episodes: list[EpisodeRecord] = []
+        self.closed_episodes: list[EpisodeRecord] = []  # appended by the closing thread
+        self._closer: Any = None  # concurrent.futures.ThreadPoolExecutor, made at the 1st close
         self._writers: dict[int, EpisodeBagWriter] = {}
         self._types: dict[str, str] = {}
         self._last_qos: dict[str, tuple[dict[str, Any], ...]] = {}
@@ -763,6 +767,10 @@ class RecorderNode(Node):
         self._check_divergence(action.number, arrival)
 
     def _close(self, action: CloseEpisode) -> None:
+        """Hand the episode's bag to the closing thread: its last chunk, summary and fsync,
+        its metadata.yaml and the run's index.json (~6 ms of CPU and the fsyncs' waits per
+        episode) no longer stop the message callback. One thread, in order: the index gets
+        the episodes in the order they closed, as before."""
         writer = self._writers.pop(action.number, None)
         self._bag_sim_episode.pop(action.number, None)
         checked, diverged, worst = self._divergence.pop(action.number, (0, 0, 0))
@@ -773,23 +781,39 @@ class RecorderNode(Node):
             'stamp_divergence_count': str(diverged),
             'stamp_divergence_max_ns': str(worst),
             'stamp_divergence_threshold_ns': str(self.divergence_ns)})
+        if self._closer is None:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._closer = ThreadPoolExecutor(max_workers=1, thread_name_prefix='bag-close')
+        self._closer.submit(self._finish_close, action, writer, (checked, diverged, worst))
+
+    def _finish_close(self, action: CloseEpisode, writer: EpisodeBagWriter,
+                      divergence: tuple[int, int, int]) -> None:
+        checked, diverged, worst = divergence
         try:
             info = writer.close()
             record = EpisodeRecord.from_close(action.summary, info, self.run.run_dir)
             self.run.add(record)
         except (RecordingError, OSError) as err:
             self.errors['close_failed'] += 1
-            self.get_logger().error(f'closing the bag of episode {action.number} failed: {err}')
+            self._closing_logger().error(
+                f'closing the bag of episode {action.number} failed: {err}')
             return
         self.closed_episodes.append(record)
         s = action.summary
-        self.get_logger().info(
+        self._closing_logger().info(
             f'episode {s.number} closed: {record.message_count} messages, steps {s.steps}, '
             f'return {s.return_}, end {s.end_reason}'
             + (f', {s.late_messages} late' if s.late_messages else '')
             + f'; bag time {self.log_time_mode}: {diverged} of {checked} stamp(s) checked '
             f"more than {self.divergence_ns / 1e9:g} s from the recorder's clock at receipt "
             f'(max {worst / 1e9:.3f} s)')
+
+    def wait_closed(self) -> None:
+        """Wait until every bag handed to the closing thread is closed and indexed."""
+        if self._closer is not None:
+            self._closer.shutdown(wait=True)
+            self._closer = None
 
     def _clock_now(self, topic: str, source_ns: int | None) -> int:
         """The splitter's clock with source timestamps: how far every dense topic has come.
@@ -875,6 +899,7 @@ class RecorderNode(Node):
             # Only if the splitter failed to close a bag it opened (a bug): keep the data.
             self._close(CloseEpisode(number, EpisodeSummary(
                 number, None, True, None, None, None, None, END_REASON_RECORDING_STOPPED, 0)))
+        self.wait_closed()
         log = self._closing_logger()
         for topic in sorted(self.received):
             log.info(f'{topic}: received {self.received[topic]}, '

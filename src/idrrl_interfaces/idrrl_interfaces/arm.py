@@ -17,6 +17,7 @@ table below says so.
 | ``/acceleration_controller/commands`` | std_msgs/Float64MultiArray | command | - | 4 joint accelerations, rad/s^2, for joints 2-5 (joint_2_l .. joint_5_b); exactly one entry +-0.5 (the sim's accel_rad_s2; within 1e-9), the others 0 (the 8 actions); anything else, the all-zero command included (no neutral action), is dropped |
 | ``/clock`` | rosgraph_msgs/Clock | clock | - | sim time |
 | ``/arm/markers`` | visualization_msgs/MarkerArray | state | ``world`` (= ``base_link``) | the arm's links and joints, the plate and the ball for RViz / Foxglove (:mod:`arm_sim.markers`), m; every marker's header.stamp = the step's sim time; every ``markers_every_n_steps``-th state of an episode, its start and its last; parameter ``publish_markers`` |
+| ``/arm/step`` | std_msgs/Float64MultiArray | state | - | the control path: one message per state with everything a learner needs, published right after /reward, before /clock, /joint_states and /ball/odom; ``data`` in :data:`STEP_FIELDS` order (stamp sec, stamp nanosec, episode, status, reward, the 6 joints' positions rad, their velocities rad/s, ball x y m, vx vy m/s: the numbers of the three state topics of the same stamp), the field list also the layout's label; parameter ``publish_step`` |
 | ``/arm_sim/reset`` (service) | std_srvs/Trigger | - | - | end the current episode (reason "reset") and start a new one |
 
 QoS names (:data:`STATE_QOS` ...): *state* and *command* are reliable, volatile, KEEP_ALL (no
@@ -25,6 +26,12 @@ subscriber, such as the recorder under load, slows the publisher down instead of
 messages); *events* are reliable, transient local, KEEP_LAST 100 (late joiners get the recent
 events; the simulator keeps its unacknowledged events below that depth, see
 :mod:`arm_sim.node`); *clock* is best effort, KEEP_LAST 1 (as rclcpp's ClockQoS: it may drop).
+
+``/arm/step`` carries nothing the three state topics do not: it exists so that a learner in
+lockstep takes one message a step instead of assembling three (each delivered message costs
+both processes a wake-up and a conversion), while the three keep serving the recorder, the
+reel and any other subscriber. It is not recorded by default (not in :data:`TOPICS`: the bag
+has its numbers already). A learner may use either source (the learner's ``state_source``).
 
 ``/arm/markers`` is for viewing only: nothing on the graph consumes it, the recorder records
 it (a bag opened in Foxglove shows the arm moving) and logs it at its markers' stamp, but an
@@ -45,6 +52,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+from idrrl_interfaces.arm_description import JOINT_NAMES
 from idrrl_interfaces.qos import QosSpec, qos_profile
 
 __all__ = ['QosSpec', 'qos_profile']  # re-exported: the arm's topics use them
@@ -57,6 +65,15 @@ COMMANDS = '/acceleration_controller/commands'
 CLOCK = '/clock'
 MARKERS = '/arm/markers'
 RESET_SERVICE = '/arm_sim/reset'
+STEP = '/arm/step'
+
+# /arm/step's data, in order (also its layout's one dimension's label, comma-separated). The
+# joint and ball names are the learner's state field names (idrrl_learner.arm_tasks).
+STEP_HEAD = ('stamp_sec', 'stamp_nanosec', 'episode', 'status', 'reward')
+STEP_FIELDS = (STEP_HEAD + tuple(f'{j}_rad' for j in JOINT_NAMES)
+               + tuple(f'{j}_vel_rad_s' for j in JOINT_NAMES)
+               + ('ball_x_m', 'ball_y_m', 'ball_vx_m_s', 'ball_vy_m_s'))
+STEP_LABEL = ','.join(STEP_FIELDS)
 
 BASE_FRAME = 'base_link'
 PLATE_FRAME = 'plate'
@@ -102,6 +119,8 @@ TOPICS: tuple[TopicSpec, ...] = (
     TopicSpec(MARKERS, 'visualization_msgs/msg/MarkerArray', STATE_QOS),
 )
 TOPICS_BY_NAME = {t.name: t for t in TOPICS}
+# The control path (see the module docstring): reliable KEEP_ALL like the states it repeats.
+STEP_TOPIC = TopicSpec(STEP, 'std_msgs/msg/Float64MultiArray', STATE_QOS)
 
 
 def message_class(type_name: str) -> Any:

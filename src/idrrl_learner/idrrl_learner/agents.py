@@ -488,6 +488,22 @@ class ReuseAgent:
 
     # --- learning -------------------------------------------------------------------------
 
+    def warm_up(self) -> None:
+        """Run one step's compiled kernels once without changing the agent: the features and
+        values of the state box's centre (nothing touched) and, without traces, the fused step
+        with no learner active. numba loads its cached machine code at a kernel's first call:
+        ~3.5 s measured at the arm learner's first state, which a lockstep simulator then
+        waits for; a node calls this before it subscribes."""
+        b = self.num_learners
+        centre = 0.5 * (self.spec.state_low + self.spec.state_high)
+        states = np.repeat(np.asarray(centre, dtype=np.float64)[None], b, axis=0)
+        feats = self.features(states, touch=False)
+        q = self.q_values(feats)
+        if self.q_cfg.traces == 'none':
+            # No learner active: the kernel updates no weight and _learned adds nothing.
+            self.observe(feats, q, np.zeros(b, dtype=np.int64), np.zeros(b), states,
+                         np.zeros(b, dtype=bool), np.zeros(b, dtype=bool))
+
     def _learned(self, rewards: np.ndarray, active: np.ndarray | None) -> None:
         """Called after every learning step with its rewards (IDRRL's plateau rule sums
         them); nothing here."""

@@ -196,7 +196,12 @@ def parse_ball(msg: Any, layout: StateLayout = TEXT_LAYOUT,
 
 def parse_reward(msg: Any) -> RewardPart:
     """``/reward``: x reward, y status, z episode number."""
-    r, status, episode = msg.vector.x, msg.vector.y, msg.vector.z
+    return reward_part(msg.vector.x, msg.vector.y, msg.vector.z)
+
+
+def reward_part(r: float, status: float, episode: float) -> RewardPart:
+    """The reward, status and episode number of a state (``/reward``'s vector, or the same
+    fields of ``/arm/step``), checked."""
     if not math.isfinite(r):
         raise Rejected('non_finite', f'reward {r}')
     if not REWARD_RANGE[0] <= r <= REWARD_RANGE[1]:
@@ -209,6 +214,91 @@ def parse_reward(msg: Any) -> RewardPart:
         raise Rejected('bad_episode', f'episode number {episode}: expected an integer in '
                        f'[0, 2^53]')
     return RewardPart(float(r), int(status), int(episode))
+
+
+# --- /arm/step: the state in one message ---------------------------------------------------
+
+_STEP_N = len(interfaces.STEP_FIELDS)
+_STEP_SEC, _STEP_NSEC, _STEP_EPISODE, _STEP_STATUS, _STEP_REWARD = range(len(
+    interfaces.STEP_HEAD))
+
+
+def step_index(layout: StateLayout) -> tuple[int, ...]:
+    """Where each field of ``layout`` is in ``/arm/step``'s data (the names are the same)."""
+    return tuple(interfaces.STEP_FIELDS.index(f) for f in layout.fields)
+
+
+def parse_step(data: Sequence[float], layout: StateLayout, index: Sequence[int],
+               ranges: StateRanges | None = None) -> tuple[int, np.ndarray, RewardPart]:
+    """``(stamp ns, state of layout, reward part)`` of one ``/arm/step`` data array
+    (:data:`idrrl_interfaces.arm.STEP_FIELDS`; ``index`` from :func:`step_index`), checked as
+    the three state topics are: the stamp, then the reward part, then every state field within
+    ``ranges`` (None: finite only)."""
+    if len(data) != _STEP_N:
+        raise Rejected('malformed', f'/arm/step holds {len(data)} values, expected {_STEP_N} '
+                       f'({interfaces.STEP_LABEL})')
+    sec, nsec = data[_STEP_SEC], data[_STEP_NSEC]
+    if not (math.isfinite(sec) and math.isfinite(nsec) and sec == int(sec)
+            and nsec == int(nsec) and -2**31 <= sec < 2**31):
+        raise Rejected('bad_stamp', f'stamp ({sec}, {nsec}) is not an int32 sec and uint32 '
+                       'nanosec')
+    if not 0 <= nsec < 1_000_000_000:
+        raise Rejected('bad_stamp', f'stamp nanosec {int(nsec)} is outside [0, 1e9)')
+    part = reward_part(data[_STEP_REWARD], data[_STEP_STATUS], data[_STEP_EPISODE])
+    values = [data[i] for i in index]
+    nj = layout.n_joint_fields
+    if ranges is None:
+        state = _finite(values, 'non_finite', '/arm/step state')
+    else:
+        _in_range(values[:nj], ranges.joint_names, ranges.joint_low, ranges.joint_high,
+                  f'joint state of {list(layout.joints)}')
+        _in_range(values[nj:], ranges.ball_names, ranges.ball_low, ranges.ball_high,
+                  'ball odometry')
+        state = np.array(values, dtype=np.float64)
+    return int(sec) * 1_000_000_000 + int(nsec), state, part
+
+
+class StepDecoder:
+    """The data of serialized ``/arm/step`` messages (CDR bytes, as a raw subscription takes
+    them): a message laid out as the simulator's (the same bytes up to the data: one
+    dimension labelled :data:`~idrrl_interfaces.arm.STEP_LABEL`) is unpacked at its known
+    offset; any other is deserialized (rosbags) and its layout checked. Raw bytes skip rclpy's
+    conversion to a message object, a list of dimension objects and a label string per step.
+    """
+
+    def __init__(self) -> None:
+        import struct
+
+        from idrrl_interfaces.cdr import default_typestore
+
+        ts = default_typestore()
+        t = ts.types
+        std = 'std_msgs/msg/'
+        msg = t[std + 'Float64MultiArray'](
+            t[std + 'MultiArrayLayout']([t[std + 'MultiArrayDimension'](
+                interfaces.STEP_LABEL, _STEP_N, _STEP_N)], 0),
+            np.zeros(_STEP_N))
+        raw = bytes(ts.serialize_cdr(msg, msg.__msgtype__))
+        self._typestore = ts
+        self._prefix = raw[:-8 * _STEP_N]
+        self._size = len(raw)
+        self._unpack = struct.Struct(f'<{_STEP_N}d').unpack_from
+
+    def decode(self, raw: bytes) -> Sequence[float]:
+        """The message's data. Raises :class:`Rejected` ('malformed': not a
+        Float64MultiArray; 'step_layout': another layout than /arm/step's)."""
+        if len(raw) == self._size and raw.startswith(self._prefix):
+            return self._unpack(raw, len(self._prefix))
+        try:
+            msg = self._typestore.deserialize_cdr(bytes(raw), 'std_msgs/msg/Float64MultiArray')
+        except Exception as err:  # rosbags raises several kinds on truncated or bad bytes
+            raise Rejected('malformed', f'/arm/step is not a Float64MultiArray: {err}') from None
+        dims = msg.layout.dim
+        if len(dims) != 1 or dims[0].label != interfaces.STEP_LABEL:
+            labels = [d.label for d in dims]
+            raise Rejected('step_layout', f'/arm/step layout labels {labels}: expected one '
+                           f'dimension labelled {interfaces.STEP_LABEL!r}')
+        return [float(v) for v in msg.data]
 
 
 class StepAssembler:

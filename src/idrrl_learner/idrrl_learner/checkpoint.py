@@ -57,6 +57,24 @@ def _json_scalar(o: Any) -> Any:
 
 def save_agent(agent: ReuseAgent, path: str | Path, *, overwrite: bool = True) -> Path:
     """Write ``agent`` to ``path`` atomically; returns the path."""
+    return write_snapshot(snapshot_agent(agent, copy=False), path, overwrite=overwrite)
+
+
+class AgentSnapshot:
+    """What :func:`save_agent` writes, taken from an agent at one moment: the arrays of the
+    file and the reducers' state, to be checked and written later (another thread) while the
+    agent goes on learning. With ``copy`` the arrays are the agent's copied; without, its own
+    (for an immediate write)."""
+
+    def __init__(self, arrays: dict[str, np.ndarray], reducers: list[tuple[str, dict[str, Any]]],
+                 n_levels: int) -> None:
+        self.arrays = arrays
+        self.reducers = reducers
+        self.n_levels = n_levels
+
+
+def snapshot_agent(agent: ReuseAgent, *, copy: bool = True) -> AgentSnapshot:
+    """The agent as :func:`save_agent` writes it (see :class:`AgentSnapshot`)."""
     if agent.kind not in _CONFIGS:
         msg = f'cannot checkpoint agent kind {agent.kind!r}: expected one of {sorted(_CONFIGS)}'
         raise CheckpointError(msg)
@@ -73,26 +91,35 @@ def save_agent(agent: ReuseAgent, path: str | Path, *, overwrite: bool = True) -
         'rng_state': agent.rng.bit_generator.state,
         'reducer_kinds': [r.kind for r in agent.reducers],
     }
+    take = np.array if copy else np.asarray
     # default=: a seed or config value given as a numpy scalar (np.int64 from np.arange, ...)
     # is written as the plain number it stands for instead of failing the save.
     arrays: dict[str, np.ndarray] = {'meta': np.array(json.dumps(meta, default=_json_scalar))}
     for j, level in enumerate(agent.levels):
-        arrays[f'level{j}'] = level.weights
+        arrays[f'level{j}'] = take(level.weights)
+    reducers = []
     for i, reducer in enumerate(agent.reducers):
-        for key, value in reducer.state_dict().items():
-            arrays[f'reducer{i}.{key}'] = np.asarray(value)
+        state = {key: take(value) for key, value in reducer.state_dict().items()}
+        reducers.append((reducer.kind, state))
+        for key, value in state.items():
+            arrays[f'reducer{i}.{key}'] = value
     for key, value in agent.extra_state().items():
-        arrays[f'state.{key}'] = np.asarray(value)
+        arrays[f'state.{key}'] = take(value)
+    return AgentSnapshot(arrays, reducers, len(agent.levels))
+
+
+def write_snapshot(snap: AgentSnapshot, path: str | Path, *, overwrite: bool = True) -> Path:
+    """Check ``snap`` (:func:`_verify_restorable`) and write it to ``path`` atomically."""
     path = Path(path)
-    _verify_restorable(agent, path)
+    _verify_restorable(snap, path)
     with atomic_open(path, 'wb', overwrite=overwrite) as fh:
         # allow_pickle spelled out (its default): no array name can then be taken for it.
-        np.savez(fh, allow_pickle=True, **arrays)
+        np.savez(fh, allow_pickle=True, **snap.arrays)
     return path
 
 
-def _verify_restorable(agent: ReuseAgent, path: Path) -> None:
-    """CheckpointError if a checkpoint of ``agent`` could not be loaded back, or would load
+def _verify_restorable(snap: AgentSnapshot, path: Path) -> None:
+    """CheckpointError if a checkpoint of the agent could not be loaded back, or would load
     an agent that cannot act (non-finite weights): then nothing is written, and the run keeps
     its last good checkpoint.
 
@@ -101,15 +128,15 @@ def _verify_restorable(agent: ReuseAgent, path: Path) -> None:
     milliseconds): a NaN or inf anywhere makes the sum non-finite, and only then is the table
     searched for the first one.
     """
-    for i, reducer in enumerate(agent.reducers):
+    for i, (kind, state) in enumerate(snap.reducers):
         try:
-            REDUCERS[reducer.kind].from_state_dict(reducer.state_dict())
+            REDUCERS[kind].from_state_dict(state)
         except IdrrlError as err:
-            msg = (f'not saving checkpoint {path}: reducer {i} ({reducer.kind!r}) could not be '
+            msg = (f'not saving checkpoint {path}: reducer {i} ({kind!r}) could not be '
                    f'loaded back: {err}')
             raise CheckpointError(msg) from err
-    for j, level in enumerate(agent.levels):
-        w = level.weights
+    for j in range(snap.n_levels):
+        w = snap.arrays[f'level{j}']
         with np.errstate(over='ignore', invalid='ignore'):
             total = float(np.sum(w))
         if np.isfinite(total) or np.all(np.isfinite(w)):

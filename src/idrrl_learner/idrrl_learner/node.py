@@ -9,13 +9,19 @@ online learner's.
 
 Topics (names, types and QoS from :mod:`idrrl_interfaces.arm`):
 
-* in: ``/joint_states`` (sensor_msgs/JointState), ``/ball/odom`` (nav_msgs/Odometry),
-  ``/reward`` (geometry_msgs/Vector3Stamped: x reward, y status, z episode), QoS 'state';
+* in, parameter ``state_source``: ``step`` (default): ``/arm/step`` (std_msgs/Float64MultiArray,
+  :data:`idrrl_interfaces.arm.STEP_FIELDS`: the state, reward, status and episode of a step in
+  one message, taken as serialized bytes), QoS 'state'; ``topics``: ``/joint_states``
+  (sensor_msgs/JointState), ``/ball/odom`` (nav_msgs/Odometry), ``/reward``
+  (geometry_msgs/Vector3Stamped: x reward, y status, z episode), QoS 'state', assembled by
+  stamp (below): for a simulator or robot that does not publish ``/arm/step``;
 * out: ``/acceleration_controller/commands`` (std_msgs/Float64MultiArray, QoS 'command'):
   ``text``: 4 accelerations in rad/s^2 for joint_2_l .. joint_5_b, one of them +-0.5;
   ``code``: 5 for joint_2_l .. joint_6_t, one of them +-0.5, or all 0 for the no-op.
 
-Assembling a step. The three messages of one simulator step carry the same ``header.stamp``;
+Assembling a step. With ``state_source`` 'step' one message is one step (its stamp deduplicated
+and ordered as below, 'duplicate_stamp' and 'stale' alike). The three messages of one simulator
+step carry the same ``header.stamp``;
 a step is assembled only from three messages with equal stamps (:class:`StepAssembler`).
 Parts wait in a buffer of a few stamps; when a stamp is complete it is used, and every older
 buffered stamp is dropped (counted 'incomplete', or 'stale' if older than the last used
@@ -42,7 +48,10 @@ Episodes: status START begins an episode (a running one is first aborted: record
 tested for convergence); RUNNING is a step; TERMINATED / TRUNCATED end the episode (updated
 with ``terminated`` only; a truncated state is bootstrapped from) and get no command -- the
 simulator starts the next episode itself. A node started in the middle of an episode joins it
-at the first state it sees. After each episode the run is checkpointed and one line is logged.
+at the first state it sees. After each episode the run is checkpointed and one line is logged;
+the checkpoint is a copy of the agent taken at once and written by a worker thread
+(``checkpoint_background``; the commit protocol of :mod:`idrrl_learner.online` unchanged: a
+crash while it is written is a crash before the commit, and that episode runs again on resume).
 With ``max_episodes`` reached, the node stops acting and, if ``shutdown_when_done``, exits
 with status 0.
 
@@ -52,8 +61,8 @@ dimension, epsilon, shaped return, feedback samples] (the order is also the layo
 so that PlotJuggler or Foxglove plot the run while it learns (``/learner/episode.data[1]``:
 the return).
 
-Shutdown (Ctrl-C, SIGTERM, ``--duration-s``): the checkpoint of the completed episodes is
-already on disk (written after each one); the running episode is discarded, the CSV closed,
+Shutdown (Ctrl-C, SIGTERM, ``--duration-s``): the node waits for the checkpoint in flight, so
+that the completed episodes are on disk; the running episode is discarded, the CSV closed,
 and the process exits with status 0. At a normal end (``max_episodes``, ``--duration-s``) the
 node first waits, at most ``COMMAND_ACK_TIMEOUT_S``, until its last commands are acknowledged
 (the commands topic is KEEP_ALL: a recorder that lags behind still gets them).
@@ -81,6 +90,7 @@ Run it with ``ros2 run idrrl_learner learner --ros-args -p algo:=idrrl -p demo_e
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import functools
 import math
@@ -122,11 +132,14 @@ from idrrl_learner.arm_messages import (
     Rejected,
     RewardPart,
     StepAssembler,
+    StepDecoder,
     parse_ball,
     parse_joint_state,
     parse_reward,
+    parse_step,
     stamp_ns,
     state_ranges,
+    step_index,
 )
 from idrrl_learner.arm_tasks import TASKS, ArmTask, arm_task
 from idrrl_learner.config import flat_fields, from_flat_dict
@@ -149,6 +162,17 @@ from idrrl_learner.online import (
 from idrrl_learner.run_directory import RunDirectory
 
 NODE_NAME = 'learner'
+
+
+def command_cdr(data: Sequence[float]) -> bytes:
+    """A std_msgs/Float64MultiArray command of ``data`` (empty layout) as CDR bytes."""
+    from idrrl_interfaces.cdr import default_typestore
+
+    ts = default_typestore()
+    t = ts.types
+    msg = t['std_msgs/msg/Float64MultiArray'](t['std_msgs/msg/MultiArrayLayout']([], 0),
+                                              np.asarray(data, dtype=np.float64))
+    return bytes(ts.serialize_cdr(msg, msg.__msgtype__))
 
 # The arm's tile coding (thesis Sec 4.2.1.3: 64 tilings, 8 intervals, hashed). 2^18 rows per
 # hashed level: the 9 hashed levels of IDRRL (d = 4..12) then hold 9 * 2^18 * 8 actions
@@ -183,6 +207,10 @@ NODE_PARAMETERS: dict[str, tuple[type, Any, str]] = {
                             'to the commands topic are matched: 1 (the simulator), or 2 when a '
                             'recorder must record the first commands too (idrrl-bringup).'),
     'executor': (str, DEFAULT_EXECUTOR, EXECUTOR_HELP),
+    'state_source': (str, 'step', "Where a step's state comes from: 'step' (/arm/step, one "
+                     "message a step, as arm_sim publishes it by default) or 'topics' "
+                     '(/joint_states, /ball/odom and /reward assembled by stamp: a simulator '
+                     'or robot without /arm/step).'),
     'feedback.enabled': (bool, True, 'Fold human feedback in: load the annotation files of '
                          'feedback.runs at start and apply every /reward_annotations snapshot '
                          'of those runs (Sec 5.2).'),
@@ -190,6 +218,11 @@ NODE_PARAMETERS: dict[str, tuple[type, Any, str]] = {
                            'the annotations refer to (<bags_root>/<run_id>/).'),
     'feedback.runs': (str, '', 'Comma-separated run ids whose annotations count; empty: this '
                       "learner's own run_id (the recorder's run of idrrl-bringup)."),
+    'checkpoint_background': (bool, True, 'Write each checkpoint in a worker thread from a copy '
+                              "of the agent taken at the episode's end, so that the next "
+                              'episode starts at once (the same files and commit protocol; a '
+                              'failure is reported at the next checkpoint); false: write it '
+                              'before the next state is taken.'),
     'checkpoint_every': (int, 1, 'Checkpoint after every N-th episode (and at the end of the '
                          'demonstrations, at each evaluation and at shutdown). With tables of '
                          "10^8 weights (the code task's learner) a checkpoint takes longer than "
@@ -223,6 +256,9 @@ COMMAND_RETRY_PERIOD_S = 0.05
 # At a normal end, how long the node waits for its commands to be acknowledged (KEEP_ALL: a
 # recorder that lags behind would otherwise lose the last ones).
 COMMAND_ACK_TIMEOUT_S = 10.0
+STATE_SOURCES = ('step', 'topics')
+# How often a node that has taken no state yet checks that its state source has a publisher.
+SOURCE_CHECK_S = 5.0
 # Exit status of a start refused for its settings (as arm_sim's): a bad or unknown parameter.
 
 
@@ -295,7 +331,8 @@ class LearnerNode(Node):
             self._setup()
         except BaseException:
             if self.learner is not None:
-                self.learner.close()
+                with contextlib.suppress(OSError, IdrrlError):
+                    self.learner.close()
             if self.feedback is not None:
                 self.feedback.close()
             super().destroy_node()
@@ -314,6 +351,11 @@ class LearnerNode(Node):
         self.shutdown_when_done = bool(values['shutdown_when_done'])
         self.command_subscribers = int(values['command_subscribers'])
         self.executor_kind = check_executor(values['executor'])
+        self.state_source = str(values['state_source'])
+        if self.state_source not in STATE_SOURCES:
+            msg = (f'state_source = {self.state_source!r} is invalid: expected one of '
+                   f'{list(STATE_SOURCES)}')
+            raise ConfigError(msg)
         if self.max_episodes < 0:
             msg = f'max_episodes = {self.max_episodes} is invalid: expected >= 0 (0: unlimited)'
             raise ConfigError(msg)
@@ -400,31 +442,35 @@ class LearnerNode(Node):
                      f'variables, {spec.n_actions} actions), algo {config.algo}, reducer '
                      f'{config.reducer}, {source}, seed {config.seed}')
         self.learner.checkpoint_every = self.checkpoint_every
-        qos = interfaces.qos_profile(interfaces.STATE_QOS)
+        self.learner.background_checkpoints = bool(values['checkpoint_background'])
+        # The compiled kernels load now, not at the first state (seconds the simulator waits).
+        t_warm = time.perf_counter()
+        self.learner.agent.warm_up()
+        log.info(f'learner kernels ready in {time.perf_counter() - t_warm:.2f} s')
         topics = interfaces.TOPICS_BY_NAME
-        self._assembler = StepAssembler(
-            ('joints', 'ball', 'reward'),
-            is_restart=lambda parts: parts['reward'].status == interfaces.STATUS_START,
-            on_drop=self._drop)
         layout = self.task.layout
-
         ranges = self.ranges
-
-        def joints(msg: Any) -> np.ndarray:
-            return parse_joint_state(msg, layout, ranges)
-
-        def ball(msg: Any) -> np.ndarray:
-            return parse_ball(msg, layout, ranges)
-
-        for topic, part, parse in ((interfaces.JOINT_STATES, 'joints', joints),
-                                   (interfaces.BALL_ODOM, 'ball', ball),
-                                   (interfaces.REWARD, 'reward', parse_reward)):
-            self.create_subscription(interfaces.message_class(topics[topic].type_name), topic,
-                                     self._callback(part, parse), qos)
+        if self.state_source == 'step':
+            self._assembler = StepAssembler(
+                ('step',), is_restart=lambda parts: parts['step'][1].status == (
+                    interfaces.STATUS_START), on_drop=self._drop)
+            decoder = StepDecoder()
+            index = step_index(layout)
+            step_type = interfaces.message_class(interfaces.STEP_TOPIC.type_name)
+            self.create_subscription(step_type, interfaces.STEP,
+                                     self._step_callback(decoder, layout, index, ranges),
+                                     interfaces.qos_profile(interfaces.STEP_TOPIC.qos),
+                                     raw=True)
+        else:
+            self._subscribe_topics(layout, ranges)
+        self.states_taken = 0
+        self._source_timer = self.create_timer(
+            SOURCE_CHECK_S, self._check_source, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._cmd_type = interfaces.message_class(topics[interfaces.COMMANDS].type_name)
-        # The task's commands, built once (not a message and a list per step). Message objects,
-        # not rclpy's serialize_message bytes: those carry uninitialised alignment padding.
-        self._commands = [self._cmd_type(data=self.task.command(action))
+        # The task's commands serialized once (rosbags: canonical CDR, padding zeroed; rclpy's
+        # serialize_message leaves it uninitialised): a publish hands the bytes to the rmw
+        # without converting a message object each step.
+        self._commands = [command_cdr(self.task.command(action))
                           for action in range(spec.n_actions)]
         self._cmd_pub = self.create_publisher(
             self._cmd_type, interfaces.COMMANDS,
@@ -544,6 +590,64 @@ class LearnerNode(Node):
                 f'dropped {count} message(s), {reason}: {detail} ({self.drops[reason]} so far;'
                 f' next warning for {reason!r} in {WARN_PERIOD_S:g} s at the earliest)')
 
+    def _check_source(self) -> str | None:
+        """Until the first state: say so when the chosen source has no publisher but the other
+        has (a simulator or robot without /arm/step, or one that publishes only it); returns
+        the warning."""
+        if self.states_taken:
+            self._source_timer.cancel()
+            return None
+        step = self.count_publishers(interfaces.STEP)
+        topics = self.count_publishers(interfaces.JOINT_STATES)
+        text = None
+        if self.state_source == 'step' and not step and topics:
+            text = (f'no state yet: nothing publishes {interfaces.STEP}, but {topics} node(s) '
+                    f'publish {interfaces.JOINT_STATES}: set state_source:=topics to learn '
+                    'from the three state topics')
+        elif self.state_source == 'topics' and not topics and step:
+            text = (f'no state yet: nothing publishes {interfaces.JOINT_STATES}, but {step} '
+                    f'node(s) publish {interfaces.STEP}: set state_source:=step')
+        if text is not None:
+            self.get_logger().warning(text, throttle_duration_sec=30.0)
+        return text
+
+    def _subscribe_topics(self, layout: Any, ranges: Any) -> None:
+        """state_source 'topics': the three state topics, assembled by stamp."""
+        qos = interfaces.qos_profile(interfaces.STATE_QOS)
+        topics = interfaces.TOPICS_BY_NAME
+        self._assembler = StepAssembler(
+            ('joints', 'ball', 'reward'),
+            is_restart=lambda parts: parts['reward'].status == interfaces.STATUS_START,
+            on_drop=self._drop)
+
+        def joints(msg: Any) -> np.ndarray:
+            return parse_joint_state(msg, layout, ranges)
+
+        def ball(msg: Any) -> np.ndarray:
+            return parse_ball(msg, layout, ranges)
+
+        for topic, part, parse in ((interfaces.JOINT_STATES, 'joints', joints),
+                                   (interfaces.BALL_ODOM, 'ball', ball),
+                                   (interfaces.REWARD, 'reward', parse_reward)):
+            self.create_subscription(interfaces.message_class(topics[topic].type_name), topic,
+                                     self._callback(part, parse), qos)
+
+    def _step_callback(self, decoder: StepDecoder, layout: Any, index: Sequence[int],
+                       ranges: Any) -> Callable[[bytes], None]:
+        def on_step(raw: bytes) -> None:
+            try:
+                stamp, state, part = parse_step(decoder.decode(raw), layout, index, ranges)
+            except Rejected as rej:
+                self._drop(rej.reason, 1, f'step: {rej.detail}')
+                return
+            except (TypeError, ValueError, OverflowError) as err:
+                self._drop('malformed', 1, f'step: {err}')
+                return
+            step = self._assembler.add('step', stamp, (state, part))
+            if step is not None:
+                self._on_state(stamp, state, part)
+        return on_step
+
     def _callback(self, part: str, parse: Callable[[Any], Any]) -> Callable[[Any], None]:
         def on_message(msg: Any) -> None:
             try:
@@ -557,19 +661,20 @@ class LearnerNode(Node):
                 return
             step = self._assembler.add(part, stamp, payload)
             if step is not None:
-                self._on_step(*step)
+                parts = step[1]
+                self._on_state(stamp, np.concatenate([parts['joints'], parts['ball']]),
+                               parts['reward'])
         return on_message
 
     # acting
 
-    def _on_step(self, stamp: int, parts: dict[str, Any]) -> None:
+    def _on_state(self, stamp: int, state: np.ndarray, rew: RewardPart) -> None:
+        self.states_taken += 1
         learner = self.learner
         if learner is None or self._finished:
             return
         if self.feedback is not None and self.feedback.has_ready:
             self._install_feedback(learner)
-        state = np.concatenate([parts['joints'], parts['ball']])
-        rew: RewardPart = parts['reward']
         status = rew.status
         log = self.get_logger()
         try:
@@ -700,6 +805,7 @@ class LearnerNode(Node):
         try:
             if learner.unsaved and learner.run_dir is not None:
                 learner.checkpoint()   # the evaluated policy is the checkpoint on disk
+                learner.flush()
             results = evaluate_agent(learner.agent, limit_s=self.eval_limit_s,
                                      accel_rad_s2=self.task.accel_rad_s2,
                                      seed=learner.episodes_done)
@@ -772,7 +878,10 @@ class LearnerNode(Node):
                     learner.checkpoint()
                 except (OSError, IdrrlError) as err:
                     log.error(f'final checkpoint failed: {err}')
-            learner.close()
+            try:
+                learner.close()  # waits for a background checkpoint in flight
+            except (OSError, IdrrlError) as err:
+                log.error(f'final checkpoint failed: {err}')
             if self.feedback is not None:
                 self.feedback.close()
                 fb_drops = dict(sorted(self.feedback.drops.items())) or 'none'

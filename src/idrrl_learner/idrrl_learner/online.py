@@ -85,7 +85,13 @@ from idrrl_common.validation import is_int as _is_int
 from idrrl_learner import speed_estimates
 from idrrl_learner.agents import DRRLAgent, IDRRLAgent, QLearningAgent, ReuseAgent
 from idrrl_learner.atomic import atomic_open
-from idrrl_learner.checkpoint import load_agent, save_agent
+from idrrl_learner.checkpoint import (
+    AgentSnapshot,
+    load_agent,
+    save_agent,
+    snapshot_agent,
+    write_snapshot,
+)
 from idrrl_learner.config import (
     DRRLConfig,
     IDRRLConfig,
@@ -332,6 +338,15 @@ class OnlineLearner:
         self.orphan_rows = 0
         self._log = None
         self._unsaved = False
+        # With background_checkpoints (the node's checkpoint_background) each checkpoint is a
+        # copy of the agent taken at once and committed by one worker thread (the same files,
+        # the same protocol), so that the next episode starts without waiting for the disk;
+        # at most one commit is in flight (the next checkpoint waits for it), and close()
+        # waits for the last one.
+        self.background_checkpoints = False
+        self._writer: Any = None  # concurrent.futures.ThreadPoolExecutor, made on first use
+        self._commit_pending: Any = None  # its Future
+        self._commit_episodes = 0  # episodes_done of the commit in flight
         # Checkpoint after every this-many episodes (the node's checkpoint_every); the run's
         # end and a shutdown checkpoint whatever was not saved.
         self.checkpoint_every = 1
@@ -657,29 +672,77 @@ class OnlineLearner:
 
         Called after every episode; call it yourself only to retry after a failure. With an
         episode running, the weights include that episode's updates so far while the episode
-        count does not include it.
+        count does not include it. With :attr:`background_checkpoints` the commit of a copy
+        taken now happens in a worker thread and this returns at once (after waiting for the
+        commit still in flight, if any: a failure of that one is raised here, and this
+        checkpoint is then not taken).
+
+        Raises:
+            CheckpointError, OSError: the checkpoint (or, in the background, the previous one)
+                was not written; the run keeps its last committed checkpoint.
         """
         if self.run_dir is None:
             msg = 'this learner has no run directory to checkpoint to'
             raise ConfigError(msg)
+        self.flush()
         rd = self.run_dir
-        save_agent(self.agent, rd.staged_checkpoint, overwrite=True)
-        digest = _sha256(rd.staged_checkpoint)
-        self._write_sidecar(rd, self._sidecar(digest))  # the commit
-        os.replace(rd.staged_checkpoint, rd.checkpoint)
-        fsync_dir(rd.path)
+        meta = self._sidecar('')
+        keep = None if self._in_episode else self.episodes_done
+        if not self.background_checkpoints:
+            save_agent(self.agent, rd.staged_checkpoint, overwrite=True)
+            self._commit(rd, meta, keep)
+            self._unsaved = False
+            return rd.checkpoint
+        snap = snapshot_agent(self.agent)  # copies: the agent learns on while it is written
+        if self._writer is None:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._writer = ThreadPoolExecutor(max_workers=1, thread_name_prefix='checkpoint')
         self._unsaved = False
-        # Only between episodes: a mid-episode save must not replace "before episode k".
-        if not self._in_episode:
-            self._keep_checkpoint(rd, rd.checkpoint)
+        self._commit_episodes = self.episodes_done
+        self._commit_pending = self._writer.submit(self._write_and_commit, rd, snap, meta, keep)
         return rd.checkpoint
 
-    def _keep_checkpoint(self, rd: RunDirectory, committed: Path) -> None:
-        """Keep ``committed`` as ``checkpoints/<episodes_done>.npz``; prune beyond the limit."""
+    def _write_and_commit(self, rd: RunDirectory, snap: AgentSnapshot, meta: dict[str, Any],
+                          keep: int | None) -> None:
+        write_snapshot(snap, rd.staged_checkpoint, overwrite=True)
+        self._commit(rd, meta, keep)
+
+    def _commit(self, rd: RunDirectory, meta: dict[str, Any], keep: int | None) -> None:
+        """Commit the staged checkpoint: its hash in learner.json, then the rename; keep it as
+        ``checkpoints/<keep>.npz`` (None: taken mid-episode, not kept)."""
+        meta['checkpoint_sha256'] = _sha256(rd.staged_checkpoint)
+        self._write_sidecar(rd, meta)  # the commit
+        os.replace(rd.staged_checkpoint, rd.checkpoint)
+        fsync_dir(rd.path)
+        # Only between episodes: a mid-episode save must not replace "before episode k".
+        if keep is not None:
+            self._keep_checkpoint(rd, rd.checkpoint, keep)
+
+    def flush(self) -> None:
+        """Wait for the background commit in flight, if any.
+
+        Raises:
+            CheckpointError: it failed (the run keeps the commit before it; the learner counts
+                its episodes as not saved, so that the next checkpoint takes them again).
+        """
+        pending, self._commit_pending = self._commit_pending, None
+        if pending is None:
+            return
+        try:
+            pending.result()
+        except (OSError, CheckpointError) as err:
+            self._unsaved = True
+            msg = (f'the background checkpoint after episode {self._commit_episodes} was not '
+                   f'written: {err}')
+            raise CheckpointError(msg) from err
+
+    def _keep_checkpoint(self, rd: RunDirectory, committed: Path, episodes: int) -> None:
+        """Keep ``committed`` as ``checkpoints/<episodes>.npz``; prune beyond the limit."""
         limit = keep_limit(rd.keep_checkpoints)
         if limit == 0:
             return
-        target = rd.episode_checkpoint(self.episodes_done)
+        target = rd.episode_checkpoint(episodes)
         tmp = target.with_name(f'.{target.name}.tmp')
         try:
             rd.checkpoints_dir.mkdir(exist_ok=True)
@@ -700,14 +763,24 @@ class OnlineLearner:
             fsync_dir(rd.checkpoints_dir)
         except OSError as err:
             msg = (f'the run is committed, but its checkpoint before episode '
-                   f'{self.episodes_done} was not kept as {target}: {err}')
+                   f'{episodes} was not kept as {target}: {err}')
             raise CheckpointError(msg) from err
 
     def close(self) -> None:
-        """Close the CSV file (checkpoints are already on disk)."""
-        if self._log is not None:
-            self._log.close()
-            self._log = None
+        """Wait for a background checkpoint in flight, then close the CSV file.
+
+        Raises:
+            CheckpointError: that checkpoint failed (the CSV is closed all the same).
+        """
+        try:
+            self.flush()
+        finally:
+            if self._writer is not None:
+                self._writer.shutdown(wait=True)
+                self._writer = None
+            if self._log is not None:
+                self._log.close()
+                self._log = None
 
     @staticmethod
     def saved_config(run_dir: RunDirectory) -> OnlineConfig:
@@ -803,7 +876,7 @@ class OnlineLearner:
             learner._write_sidecar(run_dir, learner._sidecar(digest))
             # The resumed state is "before episode episodes_done": keep it if it is not yet.
             if not run_dir.episode_checkpoint(episodes_done).exists():
-                learner._keep_checkpoint(run_dir, path)
+                learner._keep_checkpoint(run_dir, path, episodes_done)
         except BaseException:
             learner.close()
             raise

@@ -598,3 +598,22 @@ def test_batched_projection_is_bit_identical_to_each_learners_transform() -> Non
         codes = agent.codes(states, 4)
         for b in range(6):
             np.testing.assert_array_equal(codes[b], fits[b % 3].transform_unchecked(states[b], 4))
+
+
+@pytest.mark.parametrize(('kind', 'traces'), [('q', 'none'), ('q', 'replacing'),
+                                              ('idrrl', 'none'), ('idrrl', 'replacing')])
+def test_warm_up_changes_nothing(kind: str, traces: str) -> None:
+    """A node warms the compiled kernels up before its first state: the agent, its weights,
+    traces and random stream (all it pickles) are the same after as before."""
+    import pickle
+
+    spec = make_vector_env('mc3d', 1).spec
+    q = QLearningConfig(traces=traces, trace_lambda=0.5)
+    if kind == 'q':
+        agent: ReuseAgent = QLearningAgent(spec, q, 1, 0)
+    else:
+        states = np.random.default_rng(0).uniform(spec.state_low, spec.state_high, (200, 4))
+        agent = IDRRLAgent(spec, IDRRLConfig(q=q), make_reducer('pca').fit(states), 1, 0)
+    before = pickle.dumps(agent)
+    agent.warm_up()
+    assert pickle.dumps(agent) == before

@@ -1,5 +1,6 @@
 """The learner node against a fake lockstep simulator (the arm physics behind the contract's
-topics), malformed and duplicate messages, resume, --help, and SIGTERM in a real process."""
+topics), malformed and duplicate messages (on /arm/step and on the three state topics), resume,
+--help, and SIGTERM in a real process."""
 
 from __future__ import annotations
 
@@ -22,14 +23,18 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from arm_sim.env import ArmBalanceEnv
+from arm_sim.node import StateEncoder
 from arm_sim.physics import JOINT_NAMES, full_joint_positions, full_joint_velocities
+from arm_sim.sim_core import SimConfig, SimCore, Snapshot
 from idrrl_interfaces import arm as interfaces
 from idrrl_learner import arm_messages
 from idrrl_learner import node as learner_node
+from idrrl_learner.arm_tasks import arm_task
 from idrrl_learner.checkpoint import load_agent
 from idrrl_learner.demonstrations import Demonstrations
 from idrrl_learner.episode_log import read_episodes
@@ -52,13 +57,29 @@ def learner_parameters(runs_root: Path, run_id: str, **extra: Any) -> list[Param
     return [Parameter(k, value=v) for k, v in values.items()]
 
 
+def step_message(stamp_ns: int, episode: float, status: float, reward: float,
+                 positions: Any, velocities: Any, ball: Any,
+                 label: str = interfaces.STEP_LABEL) -> Float64MultiArray:
+    """An /arm/step message (interfaces.STEP_FIELDS order) as a message object."""
+    from std_msgs.msg import MultiArrayDimension
+
+    sec, nsec = divmod(stamp_ns, 1_000_000_000)
+    msg = Float64MultiArray(data=[float(v) for v in (
+        sec, nsec, episode, status, reward, *positions, *velocities, *ball)])
+    msg.layout.dim = [MultiArrayDimension(label=label, size=len(msg.data),
+                                          stride=len(msg.data))]
+    return msg
+
+
 class FakeArmSim(Node):
     """The contract's lockstep simulator on the arm physics, small enough to read.
 
     Publishes joint states (joint order shuffled: the learner must map by name), ball odometry
-    and reward with one stamp per step; steps on each command; after an episode's end it
-    publishes the terminal state and at once the next episode's start. While no command comes
-    it re-publishes the last state with the same stamp (the learner must deduplicate).
+    and reward with one stamp per step, and the same state as one /arm/step message (as a
+    message object: rclpy serializes it, not the simulator's template); steps on each command;
+    after an episode's end it publishes the terminal state and at once the next episode's
+    start. While no command comes it re-publishes the last state with the same stamp (the
+    learner must deduplicate).
     """
 
     def __init__(self, context: Context, *, max_episode_steps: int = 25,
@@ -68,6 +89,7 @@ class FakeArmSim(Node):
         self.pub_joints = self.create_publisher(JointState, interfaces.JOINT_STATES, qos)
         self.pub_ball = self.create_publisher(Odometry, interfaces.BALL_ODOM, qos)
         self.pub_reward = self.create_publisher(Vector3Stamped, interfaces.REWARD, qos)
+        self.pub_step = self.create_publisher(Float64MultiArray, interfaces.STEP, qos)
         self.create_subscription(Float64MultiArray, interfaces.COMMANDS, self._on_command,
                                  interfaces.qos_profile(interfaces.COMMAND_QOS))
         self.env = ArmBalanceEnv(max_episode_steps=max_episode_steps)
@@ -89,8 +111,10 @@ class FakeArmSim(Node):
         self.create_timer(0.05, self._tick)
 
     def _matched(self) -> bool:
-        return all(p.get_subscription_count() > 0
-                   for p in (self.pub_joints, self.pub_ball, self.pub_reward))
+        """The learner's source is matched: /arm/step, or the three state topics."""
+        return self.pub_step.get_subscription_count() > 0 or all(
+            p.get_subscription_count() > 0
+            for p in (self.pub_joints, self.pub_ball, self.pub_reward))
 
     def _tick(self) -> None:
         if not self.started:
@@ -129,6 +153,8 @@ class FakeArmSim(Node):
         rw.header.stamp = js.header.stamp
         rw.header.frame_id = interfaces.PLATE_FRAME
         rw.vector.x, rw.vector.y, rw.vector.z = float(reward), float(status), float(self.episode)
+        self.pub_step.publish(step_message(self.stamp, self.episode, status, reward, pos, vel,
+                                           state[8:12]))
         self.pub_joints.publish(js)
         self.pub_ball.publish(od)
         self.pub_reward.publish(rw)
@@ -192,12 +218,16 @@ def run_learner_against_sim(context: Context, params: list[Parameter],
     return node, sim
 
 
-@pytest.mark.parametrize('restart_clock', [False, True],
-                         ids=['continuous-clock', 'clock-per-episode'])
+@pytest.mark.parametrize(('source', 'restart_clock'),
+                         [('step', False), ('step', True), ('topics', False)],
+                         ids=['step-continuous-clock', 'step-clock-per-episode',
+                              'topics-continuous-clock'])
 def test_learner_completes_episodes_against_a_lockstep_sim(context: Context, tmp_path: Path,
+                                                           source: str,
                                                            restart_clock: bool) -> None:
-    node, sim = run_learner_against_sim(context, learner_parameters(tmp_path, 'r1'),
-                                        restart_clock=restart_clock)
+    node, sim = run_learner_against_sim(
+        context, learner_parameters(tmp_path, 'r1', state_source=source),
+        restart_clock=restart_clock)
     run = RunDirectory.of(tmp_path, 'r1')
     rows = read_episodes(run.episodes_csv)
     assert [int(r['episode']) for r in rows] == [0, 1, 2]
@@ -293,8 +323,8 @@ def test_malformed_messages_are_counted_and_never_commanded(context: Context,
                                                             tmp_path: Path) -> None:
     executor = SingleThreadedExecutor(context=context)
     rogue = RoguePublisher(context)
-    node = learner_node.LearnerNode(context=context,
-                                    parameter_overrides=learner_parameters(tmp_path, 'r4'))
+    node = learner_node.LearnerNode(context=context, parameter_overrides=learner_parameters(
+        tmp_path, 'r4', state_source='topics'))
     executor.add_node(rogue)
     executor.add_node(node)
     start, run = interfaces.STATUS_START, interfaces.STATUS_RUNNING
@@ -379,7 +409,8 @@ def test_code_task_learner_runs_the_code_task_sim(context: Context, tmp_path: Pa
         assert node.learner.spec.name == 'arm-code' and node.learner.spec.n_states == 9
         assert node.task.layout.fields == task_code.STATE_NAMES
         layout = command_layout('code')
-        sent = [list(m.data) for m in node._commands]
+        # The commands are serialized once (CDR bytes): what the simulator receives.
+        sent = [list(deserialize_message(raw, Float64MultiArray).data) for raw in node._commands]
         assert len(sent) == 11 and all(len(c) == 5 for c in sent)
         assert [command_to_action(c, 0.5, layout=layout) for c in sent] == list(range(11))
         assert sent[10] == [0.0] * 5  # the no-op
@@ -412,8 +443,6 @@ def test_task_parameter_is_checked(context: Context, tmp_path: Path) -> None:
 
 
 def test_parsers_follow_the_declared_state_fields() -> None:
-    from idrrl_learner.arm_tasks import arm_task
-
     layout = arm_task('code').layout
     js = JointState(name=list(reversed(JOINT_NAMES)),
                     position=[6.0, 5.0, 4.0, 3.0, 2.0, 1.0], velocity=[9.0] * 6)
@@ -533,3 +562,176 @@ def test_each_episode_is_published_for_live_plots(context: Context, tmp_path: Pa
         assert fields['steps'] == int(row['steps']) and fields['dim'] == int(row['dim'])
         assert 0.0 <= fields['epsilon'] <= 1.0
     assert labels[0] == ','.join(arm_messages.EPISODE_FIELDS)
+
+
+# --- /arm/step, the one-message control path ------------------------------------------------
+# The simulator's step message carries exactly the numbers of its three state topics, the
+# learner's decoder reads the simulator's bytes and any other serialization alike, and a
+# malformed step message is counted and never commanded.
+
+def _snapshots(task: str, n: int) -> list[Snapshot]:
+    """The states of a short run of the simulator's core: a start, running states and (with a
+    2-step limit) truncations and restarts."""
+    core = SimCore(SimConfig(task=task, max_episode_steps=2, seed=4))
+    out = [o for o in core.begin() if isinstance(o, Snapshot)]
+    actions = core.config.command_layout.n_actions
+    k = 0
+    while len(out) < n:
+        out += [o for o in core.step(k % actions) if isinstance(o, Snapshot)]
+        k += 1
+    return out[:n]
+
+
+@pytest.mark.parametrize('task', ['text', 'code'])
+def test_the_step_message_carries_the_numbers_of_the_three_state_topics(task: str) -> None:
+    enc = StateEncoder()
+    dec = arm_messages.StepDecoder()
+    layout = arm_task(task).layout
+    ranges = arm_messages.state_ranges(task, layout)
+    index = arm_messages.step_index(layout)
+    statuses = set()
+    for snap in _snapshots(task, 8):
+        js, od, rw = (deserialize_message(raw, cls) for raw, cls in zip(
+            enc.encode(snap)[:3], (JointState, Odometry, Vector3Stamped), strict=True))
+        want_state = np.concatenate([arm_messages.parse_joint_state(js, layout, ranges),
+                                     arm_messages.parse_ball(od, layout, ranges)])
+        want_part = arm_messages.parse_reward(rw)
+        want_stamp = arm_messages.stamp_ns(js.header)
+        raw = enc.encode_step(snap)
+        stamp, state, part = arm_messages.parse_step(dec.decode(raw), layout, index, ranges)
+        assert stamp == want_stamp == snap.stamp_ns
+        np.testing.assert_array_equal(state, want_state)
+        assert part == want_part
+        statuses.add(part.status)
+        # The same message serialized by rclpy (a message object) decodes to the same data.
+        msg = deserialize_message(raw, Float64MultiArray)
+        assert msg.layout.dim[0].label == interfaces.STEP_LABEL
+        assert list(dec.decode(serialize_message(msg))) == list(dec.decode(raw))
+    assert statuses >= {interfaces.STATUS_START, interfaces.STATUS_RUNNING,
+                        interfaces.STATUS_TRUNCATED}
+
+
+def test_the_decoder_names_what_is_wrong() -> None:
+    dec = arm_messages.StepDecoder()
+    layout = arm_task('text').layout
+    index = arm_messages.step_index(layout)
+    with pytest.raises(arm_messages.Rejected, match='malformed: /arm/step is not a '):
+        dec.decode(b'\x00\x01\x00\x00\xff\xff\xff\x7f')
+    other = step_message(0, 1, 3, 0.0, [0.0] * 6, [0.0] * 6, [0.0] * 4, label='xyz')
+    with pytest.raises(arm_messages.Rejected, match=r"step_layout: .*\['xyz'\]"):
+        dec.decode(serialize_message(other))
+    short = step_message(0, 1, 3, 0.0, [0.0] * 6, [0.0] * 5, [0.0] * 4)
+    with pytest.raises(arm_messages.Rejected, match='malformed: /arm/step holds 20 values'):
+        arm_messages.parse_step(dec.decode(serialize_message(short)), layout, index)
+
+    def data(**change: float) -> list[float]:
+        values = dict.fromkeys(interfaces.STEP_FIELDS, 0.0)
+        values.update({'episode': 1.0, 'status': float(interfaces.STATUS_RUNNING), **change})
+        return list(values.values())
+
+    ranges = arm_messages.state_ranges('text', layout)
+    for change, reason in (({'stamp_nanosec': 1e9}, 'bad_stamp'),
+                           ({'stamp_sec': 0.5}, 'bad_stamp'),
+                           ({'stamp_sec': float('nan')}, 'bad_stamp'),
+                           ({'status': 9.0}, 'unknown_status'),
+                           ({'reward': float('inf')}, 'non_finite'),
+                           ({'episode': -1.0}, 'bad_episode'),
+                           ({'joint_3_u_rad': 1e308}, 'out_of_range'),
+                           ({'ball_vy_m_s': float('nan')}, 'non_finite')):
+        with pytest.raises(arm_messages.Rejected) as err:
+            arm_messages.parse_step(data(**change), layout, index, ranges)
+        assert err.value.reason == reason, (change, err.value)
+    # Joints the layout does not read may hold anything finite or not (joint_1_s, joint_6_t).
+    stamp, state, _ = arm_messages.parse_step(data(stamp_sec=2.0, stamp_nanosec=5.0,
+                                                   joint_1_s_rad=1e300), layout, index, ranges)
+    assert stamp == 2_000_000_005 and state.shape == (12,)
+
+
+class RogueStep(Node):
+    """Publishes hand-made /arm/step messages and counts the learner's commands."""
+
+    def __init__(self, context: Context) -> None:
+        super().__init__('rogue_step', context=context)
+        self.pub = self.create_publisher(Float64MultiArray, interfaces.STEP,
+                                         interfaces.qos_profile(interfaces.STEP_TOPIC.qos))
+        self.commands: list[list[float]] = []
+        self.create_subscription(Float64MultiArray, interfaces.COMMANDS,
+                                 lambda m: self.commands.append(list(m.data)),
+                                 interfaces.qos_profile(interfaces.COMMAND_QOS))
+
+    def step(self, stamp_ns: int, status: float, reward: float = 0.0, **kw: Any) -> None:
+        values = {'positions': [0.01] * 6, 'velocities': [0.0] * 6, 'ball': [0.0] * 4}
+        label = kw.pop('label', interfaces.STEP_LABEL)
+        values.update(kw)
+        self.pub.publish(step_message(stamp_ns, 0.0, status, reward, label=label,
+                                            **values))
+
+
+def test_malformed_step_messages_are_counted_and_never_commanded(context: Context,
+                                                                 tmp_path: Path) -> None:
+    executor = SingleThreadedExecutor(context=context)
+    rogue = RogueStep(context)
+    node = learner_node.LearnerNode(
+        context=context, parameter_overrides=learner_parameters(tmp_path, 's1'))
+    executor.add_node(rogue)
+    executor.add_node(node)
+    start, run = interfaces.STATUS_START, interfaces.STATUS_RUNNING
+    try:
+        assert spin_until(executor, lambda: rogue.pub.get_subscription_count() > 0
+                                and node._cmd_pub.get_subscription_count() > 0)
+
+        def settle(reason: str, count: int) -> None:
+            assert spin_until(executor, lambda: node.drops[reason] >= count), dict(
+                node.drops)
+            spin_for(executor, 0.2)  # room for a (wrong) command to arrive
+
+        rogue.step(1_000, start, positions=[0.0, float('nan')] + [0.0] * 4)
+        settle('non_finite', 1)
+        rogue.step(2_000, start, positions=[0.0, 1e308] + [0.0] * 4)
+        settle('out_of_range', 1)
+        rogue.step(3_000, 7.0)
+        settle('unknown_status', 1)
+        rogue.step(4_000, start, velocities=[0.0] * 5)
+        settle('malformed', 1)
+        rogue.step(5_000, start, label='joint_states')
+        settle('step_layout', 1)
+        assert rogue.commands == [] and node.states_taken == 0
+
+        rogue.step(7_000, start)  # a valid start: one command
+        assert spin_until(executor, lambda: len(rogue.commands) == 1)
+        assert sum(abs(a) > 0 for a in rogue.commands[0]) == 1
+        rogue.step(7_000, start)  # the lockstep re-publication of the same stamp
+        settle('duplicate_stamp', 1)
+        rogue.step(6_500, run, reward=1.0)  # older than the last used step
+        settle('stale', 1)
+        assert len(rogue.commands) == 1
+        assert node.learner is not None and node.learner.total_steps == 0
+        rogue.step(8_000, run, reward=1.0)  # a learning step and a command
+        assert spin_until(executor, lambda: len(rogue.commands) == 2)
+        assert node.learner.total_steps == 1 and node.states_taken == 2
+    finally:
+        node.destroy_node()
+        rogue.destroy_node()
+        executor.shutdown()
+
+
+def test_a_learner_without_its_source_says_which_parameter_to_set(context: Context,
+                                                                  tmp_path: Path) -> None:
+    executor = SingleThreadedExecutor(context=context)
+    topics_only = RoguePublisher(context)
+    node = learner_node.LearnerNode(
+        context=context, parameter_overrides=learner_parameters(tmp_path, 's2'))
+    executor.add_node(topics_only)
+    executor.add_node(node)
+    try:
+        assert spin_until(
+            executor, lambda: node.count_publishers(interfaces.JOINT_STATES) > 0)
+        text = node._check_source()
+        assert text is not None and 'set state_source:=topics' in text
+        topics_only.step(1_000, interfaces.STATUS_START)
+        spin_for(executor, 0.3)
+        assert node.states_taken == 0 and topics_only.commands == []  # nothing taken
+    finally:
+        node.destroy_node()
+        topics_only.destroy_node()
+        executor.shutdown()

@@ -355,3 +355,78 @@ def test_config_conflicts_ignores_defaults_and_equal_values() -> None:
     requested['idrrl.q.alpha'] = 0.3          # a contradiction
     conflicts = config_conflicts(saved, requested, defaults)
     assert len(conflicts) == 1 and conflicts[0].startswith('idrrl.q.alpha')
+
+
+def _committed(run: RunDirectory) -> tuple[dict[str, object], list[dict[str, str]], dict]:
+    """What a run directory holds, without the times: the commit record, the CSV rows, and
+    every kept checkpoint's arrays."""
+    meta = json.loads(run.sidecar.read_text())
+    for key in ('created_utc', 'updated_utc', 'run_id', 'checkpoint_sha256'):
+        meta.pop(key)
+    rows = [{k: v for k, v in r.items() if k != 'wall_s'} for r in read_episodes(run.episodes_csv)]
+    kept = {}
+    for k, path in run.kept_checkpoints().items():
+        with np.load(path) as z:
+            kept[k] = {name: z[name] for name in z.files}
+    return meta, rows, kept
+
+
+@pytest.mark.parametrize('algo', ['q', 'idrrl'])
+def test_background_checkpoints_commit_what_synchronous_ones_do(tmp_path: Path,
+                                                                algo: str) -> None:
+    """The same run with checkpoints written in a worker thread: the same commit record, CSV
+    and kept checkpoints (each the agent before its episode, though the agent learned on while
+    it was written), and it resumes to the same agent."""
+    env = make_env('mc3d', max_episode_steps=60)
+    runs = []
+    for background in (False, True):
+        run = RunDirectory.of(tmp_path, f'bg-{background}', keep_checkpoints='all')
+        learner = OnlineLearner(env.spec, make_config(algo, demo_episodes=2), run)
+        learner.background_checkpoints = background
+        drive(learner, env, 7, first_seed=ENV_SEED)
+        learner.close()
+        assert not learner.unsaved
+        runs.append(run)
+    (meta_a, rows_a, kept_a), (meta_b, rows_b, kept_b) = (_committed(r) for r in runs)
+    assert meta_a == meta_b and meta_a['episodes_done'] == 7
+    assert rows_a == rows_b and len(rows_a) == 7
+    assert sorted(kept_a) == sorted(kept_b) == list(range(8))
+    for k in kept_a:
+        assert sorted(kept_a[k]) == sorted(kept_b[k])
+        for name in kept_a[k]:
+            np.testing.assert_array_equal(kept_a[k][name], kept_b[k][name], err_msg=f'{k} {name}')
+    a, b = (OnlineLearner.resume(r) for r in runs)
+    for la, lb in zip(a.agent.levels, b.agent.levels, strict=True):
+        np.testing.assert_array_equal(la.weights, lb.weights)
+    a.close()
+    b.close()
+
+
+def test_a_failed_background_checkpoint_is_raised_at_the_next_and_nothing_is_lost(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    env = make_env('mc2d', max_episode_steps=30)
+    run = RunDirectory.of(tmp_path, 'bg-fail')
+    learner = OnlineLearner(env.spec, make_config('q'), run)
+    learner.background_checkpoints = True
+    drive(learner, env, 1, first_seed=ENV_SEED)
+    learner.flush()
+
+    def no_write(*args: object, **kw: object) -> None:
+        raise OSError('disk full')
+
+    monkeypatch.setattr(online, 'write_snapshot', no_write)
+    drive(learner, env, 1, first_seed=None)  # its commit fails in the worker
+    with pytest.raises(CheckpointError,
+                       match='background checkpoint after episode 2 was not written: disk full'):
+        drive(learner, env, 1, first_seed=None)
+    assert learner.unsaved  # episodes 2 and 3 are not committed: the next checkpoint takes them
+    assert json.loads(run.sidecar.read_text())['episodes_done'] == 1
+    monkeypatch.undo()
+    drive(learner, env, 1, first_seed=None)
+    learner.close()
+    assert not learner.unsaved
+    resumed = OnlineLearner.resume(run)
+    assert resumed.episodes_done == 4 and resumed.orphan_rows == 0
+    for a, b in zip(resumed.agent.levels, learner.agent.levels, strict=True):
+        np.testing.assert_array_equal(a.weights, b.weights)
+    resumed.close()

@@ -46,6 +46,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from idrrl_common.validation import check_int, doc
+from idrrl_learner.agents import ReuseAgent
 from idrrl_learner.atomic import atomic_open
 from idrrl_learner.demonstrations import Demonstrations
 from idrrl_learner.domains.base import DomainSpec
@@ -241,6 +242,7 @@ def run_condition(cfg: Fig43Config, name: str, demo_states: np.ndarray | None
                           frame_skip=cfg.frame_skip, max_episode_steps=cfg.max_episode_steps)
     try:
         tracker = EpisodeTracker(venv)
+        agent: ReuseAgent
         if d == 0:
             agent = mario_learner.q_agent(venv.spec, cfg.trials, seed=agent_seed)
         else:
@@ -250,7 +252,7 @@ def run_condition(cfg: Fig43Config, name: str, demo_states: np.ndarray | None
             agent = mario_learner.drrl_agent(venv.spec, demos, d, cfg.trials,
                                              seed=agent_seed)
         t0 = time.perf_counter()
-        log = train(agent, tracker, cfg.episodes, seed=env_seed)  # type: ignore[arg-type]
+        log = train(agent, tracker, cfg.episodes, seed=env_seed)
         seconds = time.perf_counter() - t0
         extra = tracker.arrays(cfg.episodes)
     finally:
