@@ -79,6 +79,8 @@ from arm_sim.physics import (
     BALL_STARTS,
     BALL_VEL,
     FALL_REWARD,
+    JOINT_POS,
+    JOINT_VEL,
     MH5F_POSITION_LOWER_RAD,
     MH5F_POSITION_UPPER_RAD,
     MH5F_VELOCITY_LIMIT_RAD_S,
@@ -88,8 +90,6 @@ from arm_sim.physics import (
     STEP_REWARD,
     USED_JOINTS,
     ArmParams,
-    full_joint_positions,
-    full_joint_velocities,
     sample_start,
     step_dynamics,
     step_with_accelerations,
@@ -719,8 +719,18 @@ class SimCore:
                                      task_code.full_joint_velocities(s))
             ball_p, ball_v = s[task_code.BALL_P], s[task_code.BALL_V]
         else:
-            positions, velocities = full_joint_positions(s), full_joint_velocities(s)
-            ball_p, ball_v = s[BALL_POS], s[BALL_VEL]
+            # The text task's 12 numbers read once (tolist: Python floats) and placed in the
+            # 6-joint order: full_joint_positions / full_joint_velocities build two arrays and
+            # two index arrays a state for the same values (tested equal).
+            v = s.tolist()
+            snap = Snapshot(
+                stamp_ns=self.sim_time_ns, episode=self.episode, steps=self.steps,
+                status=status, reward=float(reward),
+                joint_positions_rad=(0.0, *v[JOINT_POS], 0.0),
+                joint_velocities_rad_s=(0.0, *v[JOINT_VEL], 0.0),
+                ball_position_m=tuple(v[BALL_POS]), ball_velocity_m_s=tuple(v[BALL_VEL]))
+            self.latest = snap
+            return snap
         snap = Snapshot(
             stamp_ns=self.sim_time_ns,
             episode=self.episode,

@@ -521,3 +521,21 @@ def test_warm_up_changes_nothing(task: str) -> None:
                 assert x.stamp_ns == y.stamp_ns and x.status == y.status
                 np.testing.assert_array_equal(x.joint_positions_rad, y.joint_positions_rad)
                 np.testing.assert_array_equal(x.ball_position_m, y.ball_position_m)
+
+
+def test_a_text_snapshot_holds_the_states_numbers_in_the_six_joint_order() -> None:
+    from arm_sim.physics import full_joint_positions, full_joint_velocities
+
+    core = SimCore(SimConfig(seed=2, ball_start='random'))
+    snaps = [o for o in core.begin() if isinstance(o, Snapshot)]
+    for k in range(30):
+        snaps += [o for o in core.step(k % 8) if isinstance(o, Snapshot)]
+        s = core._state[0]
+        last = snaps[-1]
+        if last.status == STATUS_START:
+            continue
+        assert last.joint_positions_rad == tuple(full_joint_positions(s).tolist())
+        assert last.joint_velocities_rad_s == tuple(full_joint_velocities(s).tolist())
+        assert last.ball_position_m == (float(s[8]), float(s[9]))
+        assert last.ball_velocity_m_s == (float(s[10]), float(s[11]))
+        assert all(type(v) is float for v in last.joint_positions_rad + last.ball_position_m)

@@ -155,12 +155,18 @@ def _in_range(values: Sequence[float], names: Sequence[str], low: Sequence[float
               high: Sequence[float], what: str) -> np.ndarray:
     bad = first_outside(values, low, high)
     if bad is not None:
-        value = values[bad]
-        if not math.isfinite(value):
-            raise Rejected('non_finite', f'{what} holds a non-finite value: {list(values)}')
-        raise Rejected('out_of_range', f'{what}: {names[bad]} = {value!r} is outside its '
-                       f'plausible range [{low[bad]:g}, {high[bad]:g}]')
+        raise _outside(values, bad, names, low, high, what)
     return np.array(values, dtype=np.float64)
+
+
+def _outside(values: Sequence[float], bad: int, names: Sequence[str], low: Sequence[float],
+             high: Sequence[float], what: str) -> Rejected:
+    """The rejection of ``values[bad]``, outside ``[low[bad], high[bad]]``."""
+    value = values[bad]
+    if not math.isfinite(value):
+        return Rejected('non_finite', f'{what} holds a non-finite value: {list(values)}')
+    return Rejected('out_of_range', f'{what}: {names[bad]} = {value!r} is outside its '
+                    f'plausible range [{low[bad]:g}, {high[bad]:g}]')
 
 
 TEXT_LAYOUT = arm_task('text').layout
@@ -246,15 +252,19 @@ def parse_step(data: Sequence[float], layout: StateLayout, index: Sequence[int],
         raise Rejected('bad_stamp', f'stamp nanosec {int(nsec)} is outside [0, 1e9)')
     part = reward_part(data[_STEP_REWARD], data[_STEP_STATUS], data[_STEP_EPISODE])
     values = [data[i] for i in index]
-    nj = layout.n_joint_fields
     if ranges is None:
-        state = _finite(values, 'non_finite', '/arm/step state')
-    else:
-        _in_range(values[:nj], ranges.joint_names, ranges.joint_low, ranges.joint_high,
-                  f'joint state of {list(layout.joints)}')
-        _in_range(values[nj:], ranges.ball_names, ranges.ball_low, ranges.ball_high,
-                  'ball odometry')
-        state = np.array(values, dtype=np.float64)
+        return (int(sec) * 1_000_000_000 + int(nsec),
+                _finite(values, 'non_finite', '/arm/step state'), part)
+    bad = first_outside(values, ranges.joint_low + ranges.ball_low,
+                        ranges.joint_high + ranges.ball_high)
+    if bad is not None:  # said as the three topics' parsers say it
+        nj = layout.n_joint_fields
+        if bad < nj:
+            raise _outside(values[:nj], bad, ranges.joint_names, ranges.joint_low,
+                           ranges.joint_high, f'joint state of {list(layout.joints)}')
+        raise _outside(values[nj:], bad - nj, ranges.ball_names, ranges.ball_low,
+                       ranges.ball_high, 'ball odometry')
+    state = np.array(values, dtype=np.float64)
     return int(sec) * 1_000_000_000 + int(nsec), state, part
 
 

@@ -223,6 +223,12 @@ NODE_PARAMETERS: dict[str, tuple[type, Any, str]] = {
                               'episode starts at once (the same files and commit protocol; a '
                               'failure is reported at the next checkpoint); false: write it '
                               'before the next state is taken.'),
+    'checkpoint_min_interval_s': (float, 1.0, 'With checkpoint_background: commit at most one '
+                                  'checkpoint per this many seconds, the newest (it holds all '
+                                  'the older ones learned; a crash then loses at most this '
+                                  "much learning, whose episodes run again on resume); 0: as "
+                                  'fast as the disk allows. Kept checkpoints (keep_checkpoints '
+                                  "other than 'last') are each committed."),
     'checkpoint_every': (int, 1, 'Checkpoint after every N-th episode (and at the end of the '
                          'demonstrations, at each evaluation and at shutdown). With tables of '
                          "10^8 weights (the code task's learner) a checkpoint takes longer than "
@@ -443,6 +449,12 @@ class LearnerNode(Node):
                      f'{config.reducer}, {source}, seed {config.seed}')
         self.learner.checkpoint_every = self.checkpoint_every
         self.learner.background_checkpoints = bool(values['checkpoint_background'])
+        interval = float(values['checkpoint_min_interval_s'])
+        if not (math.isfinite(interval) and 0.0 <= interval <= 3600.0):
+            msg = (f'checkpoint_min_interval_s = {interval} is invalid: expected seconds in '
+                   '[0, 3600]')
+            raise ConfigError(msg)
+        self.learner.background_min_interval_s = interval
         # The compiled kernels load now, not at the first state (seconds the simulator waits).
         t_warm = time.perf_counter()
         self.learner.agent.warm_up()

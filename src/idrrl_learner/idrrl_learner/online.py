@@ -62,15 +62,19 @@ segment per episode).
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import csv
+import functools
 import hashlib
 import inspect
 import json
 import math
 import os
 import shutil
+import threading
 import time
+import weakref
 from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -229,6 +233,23 @@ def config_conflicts(saved: OnlineConfig, requested: dict[str, Any],
             if key in saved_flat and value != defaults.get(key) and value != saved_flat[key]]
 
 
+# At interpreter exit, how long a learner's checkpoint worker may take to finish its commits.
+EXIT_COMMIT_TIMEOUT_S = 120.0
+
+
+def _finish_checkpoints_at_exit(ref: weakref.ref[OnlineLearner]) -> None:
+    """atexit: let a learner that was not closed commit the copies handed to its worker (the
+    daemon thread would otherwise die with the interpreter, which the protocol survives, but
+    the run would lose episodes)."""
+    learner = ref()
+    if learner is None or learner._bg_thread is None:
+        return
+    with learner._bg:
+        learner._bg_stop = True
+        learner._bg.notify_all()
+    learner._bg_thread.join(EXIT_COMMIT_TIMEOUT_S)
+
+
 def _sha256(path: Path) -> str:
     digest = hashlib.sha256()
     with path.open('rb') as fh:
@@ -340,13 +361,23 @@ class OnlineLearner:
         self._unsaved = False
         # With background_checkpoints (the node's checkpoint_background) each checkpoint is a
         # copy of the agent taken at once and committed by one worker thread (the same files,
-        # the same protocol), so that the next episode starts without waiting for the disk;
-        # at most one commit is in flight (the next checkpoint waits for it), and close()
-        # waits for the last one.
+        # the same protocol), so that the next episode starts without waiting for the disk
+        # (an fsync-bound commit takes ~40 ms here, longer than a short episode). A copy taken
+        # while the worker still commits the one before waits in one slot, and a newer copy
+        # replaces it (it holds all the older one learned): with kept checkpoints ('all' or
+        # N) every copy is committed instead, one at a time. close() waits for the last one.
         self.background_checkpoints = False
-        self._writer: Any = None  # concurrent.futures.ThreadPoolExecutor, made on first use
-        self._commit_pending: Any = None  # its Future
-        self._commit_episodes = 0  # episodes_done of the commit in flight
+        # ... and at most one commit per this many seconds (the newest copy; 0: back to back):
+        # a disk that commits as fast as short episodes end keeps a core busy writing.
+        self.background_min_interval_s = 1.0
+        self._bg_hurry = False  # flush(): commit what is waiting now, do not wait the interval
+        self._bg = threading.Condition()
+        self._bg_job: tuple[Any, ...] | None = None  # the newest copy not yet being written
+        self._bg_busy = False  # the worker is writing a copy
+        self._bg_error: tuple[int, BaseException] | None = None  # a failed commit's
+        self._bg_thread: threading.Thread | None = None
+        self._bg_stop = False
+        self._exit_hook: Callable[[], None] | None = None
         # Checkpoint after every this-many episodes (the node's checkpoint_every); the run's
         # end and a shutdown checkpoint whatever was not saved.
         self.checkpoint_every = 1
@@ -409,8 +440,11 @@ class OnlineLearner:
 
     @property
     def unsaved(self) -> bool:
-        """True if an episode ended since the last successful checkpoint."""
-        return self._unsaved
+        """True if an episode ended since the last successful checkpoint (a background one
+        counts once committed)."""
+        with self._bg:
+            return (self._unsaved or self._bg_job is not None or self._bg_busy
+                    or self._bg_error is not None)
 
     # --- acting and learning --------------------------------------------------------------------
 
@@ -684,24 +718,67 @@ class OnlineLearner:
         if self.run_dir is None:
             msg = 'this learner has no run directory to checkpoint to'
             raise ConfigError(msg)
-        self.flush()
+        self._raise_background_error()
         rd = self.run_dir
         meta = self._sidecar('')
         keep = None if self._in_episode else self.episodes_done
         if not self.background_checkpoints:
+            self._wait_idle()  # a commit of the worker's must not interleave with this one
             save_agent(self.agent, rd.staged_checkpoint, overwrite=True)
             self._commit(rd, meta, keep)
             self._unsaved = False
             return rd.checkpoint
+        if keep_limit(rd.keep_checkpoints) != 0:
+            self._wait_idle()  # each kept checkpoint is one episode's: commit every copy
         snap = snapshot_agent(self.agent)  # copies: the agent learns on while it is written
-        if self._writer is None:
-            from concurrent.futures import ThreadPoolExecutor
-
-            self._writer = ThreadPoolExecutor(max_workers=1, thread_name_prefix='checkpoint')
+        with self._bg:
+            self._bg_job = (rd, snap, meta, keep, self.episodes_done)
+            if self._bg_thread is None:
+                self._bg_stop = False
+                # A daemon thread, so that a learner never closed does not hold its process
+                # at exit; the exit hook lets it finish the commit in flight first.
+                self._bg_thread = threading.Thread(target=self._bg_run, name='checkpoint',
+                                                   daemon=True)
+                self._bg_thread.start()
+                # One hook per learner (unregister removes every registration equal to it).
+                self._exit_hook = functools.partial(_finish_checkpoints_at_exit,
+                                                    weakref.ref(self))
+                atexit.register(self._exit_hook)
+            self._bg.notify_all()
         self._unsaved = False
-        self._commit_episodes = self.episodes_done
-        self._commit_pending = self._writer.submit(self._write_and_commit, rd, snap, meta, keep)
         return rd.checkpoint
+
+    def _bg_run(self) -> None:
+        """The checkpoint worker: commit the newest copy, until told to stop with none left."""
+        while True:
+            with self._bg:
+                while self._bg_job is None and not self._bg_stop:
+                    self._bg.wait()
+                if self._bg_job is None:
+                    return
+                job, self._bg_job = self._bg_job, None
+                self._bg_busy = True
+            rd, snap, meta, keep, episodes = job
+            try:
+                self._write_and_commit(rd, snap, meta, keep)
+            except (OSError, CheckpointError) as err:
+                with self._bg:
+                    self._bg_error = (episodes, err)
+            finally:
+                with self._bg:
+                    self._bg_busy = False
+                    self._bg.notify_all()
+                    if self.background_min_interval_s > 0:
+                        self._bg.wait_for(lambda: self._bg_stop or self._bg_hurry,
+                                          timeout=self.background_min_interval_s)
+
+    def _wait_idle(self) -> None:
+        with self._bg:
+            self._bg_hurry = True
+            self._bg.notify_all()
+            while self._bg_job is not None or self._bg_busy:
+                self._bg.wait()
+            self._bg_hurry = False
 
     def _write_and_commit(self, rd: RunDirectory, snap: AgentSnapshot, meta: dict[str, Any],
                           keep: int | None) -> None:
@@ -720,21 +797,23 @@ class OnlineLearner:
             self._keep_checkpoint(rd, rd.checkpoint, keep)
 
     def flush(self) -> None:
-        """Wait for the background commit in flight, if any.
+        """Wait until the background worker has committed every copy handed to it.
 
         Raises:
-            CheckpointError: it failed (the run keeps the commit before it; the learner counts
-                its episodes as not saved, so that the next checkpoint takes them again).
+            CheckpointError: a background commit failed (the run keeps the commit before it;
+                the learner counts its episodes as not saved, so that the next checkpoint
+                takes them again).
         """
-        pending, self._commit_pending = self._commit_pending, None
-        if pending is None:
-            return
-        try:
-            pending.result()
-        except (OSError, CheckpointError) as err:
+        self._wait_idle()
+        self._raise_background_error()
+
+    def _raise_background_error(self) -> None:
+        with self._bg:
+            failed, self._bg_error = self._bg_error, None
+        if failed is not None:
+            episodes, err = failed
             self._unsaved = True
-            msg = (f'the background checkpoint after episode {self._commit_episodes} was not '
-                   f'written: {err}')
+            msg = f'the background checkpoint after episode {episodes} was not written: {err}'
             raise CheckpointError(msg) from err
 
     def _keep_checkpoint(self, rd: RunDirectory, committed: Path, episodes: int) -> None:
@@ -775,9 +854,15 @@ class OnlineLearner:
         try:
             self.flush()
         finally:
-            if self._writer is not None:
-                self._writer.shutdown(wait=True)
-                self._writer = None
+            with self._bg:
+                self._bg_stop = True
+                self._bg.notify_all()
+            if self._bg_thread is not None:
+                self._bg_thread.join()
+                self._bg_thread = None
+                if self._exit_hook is not None:
+                    atexit.unregister(self._exit_hook)
+                    self._exit_hook = None
             if self._log is not None:
                 self._log.close()
                 self._log = None

@@ -402,7 +402,7 @@ def test_background_checkpoints_commit_what_synchronous_ones_do(tmp_path: Path,
     b.close()
 
 
-def test_a_failed_background_checkpoint_is_raised_at_the_next_and_nothing_is_lost(
+def test_a_failed_background_checkpoint_is_raised_and_nothing_is_lost(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     env = make_env('mc2d', max_episode_steps=30)
     run = RunDirectory.of(tmp_path, 'bg-fail')
@@ -418,15 +418,56 @@ def test_a_failed_background_checkpoint_is_raised_at_the_next_and_nothing_is_los
     drive(learner, env, 1, first_seed=None)  # its commit fails in the worker
     with pytest.raises(CheckpointError,
                        match='background checkpoint after episode 2 was not written: disk full'):
-        drive(learner, env, 1, first_seed=None)
-    assert learner.unsaved  # episodes 2 and 3 are not committed: the next checkpoint takes them
+        learner.flush()
+    assert learner.unsaved  # episode 2 is not committed: the next checkpoint takes it
     assert json.loads(run.sidecar.read_text())['episodes_done'] == 1
+    drive(learner, env, 1, first_seed=None)  # fails in the worker again ...
+    learner._wait_idle()
+    with pytest.raises(CheckpointError, match='after episode 3 was not written'):
+        drive(learner, env, 1, first_seed=None)  # ... and is raised at the next episode's end
     monkeypatch.undo()
     drive(learner, env, 1, first_seed=None)
     learner.close()
     assert not learner.unsaved
     resumed = OnlineLearner.resume(run)
-    assert resumed.episodes_done == 4 and resumed.orphan_rows == 0
+    assert resumed.episodes_done == 5 and resumed.orphan_rows == 0
     for a, b in zip(resumed.agent.levels, learner.agent.levels, strict=True):
         np.testing.assert_array_equal(a.weights, b.weights)
     resumed.close()
+
+
+def test_a_slow_disk_commits_the_newest_copy_and_skips_the_ones_it_covers(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Episodes shorter than a commit: the copies taken meanwhile are replaced by newer ones
+    (each holds all an older one learned) instead of queuing; kept checkpoints ('all') are
+    each committed instead."""
+    import time as _time
+
+    written: list[int] = []
+    real = online.write_snapshot
+
+    def slow(snap: object, path: object, **kw: object) -> object:
+        _time.sleep(0.2)
+        written.append(1)
+        return real(snap, path, **kw)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(online, 'write_snapshot', slow)
+    env = make_env('mc2d', max_episode_steps=20)
+    for keep, episodes in (('last', 8), ('all', 4)):
+        written.clear()
+        run = RunDirectory.of(tmp_path, f'slow-{keep}', keep_checkpoints=keep)
+        learner = OnlineLearner(env.spec, make_config('q'), run)
+        learner.background_checkpoints = True
+        drive(learner, env, episodes, first_seed=ENV_SEED)
+        learner.close()
+        meta = json.loads(run.sidecar.read_text())
+        assert meta['episodes_done'] == episodes
+        if keep == 'last':
+            assert 1 <= len(written) < episodes, written
+        else:
+            assert len(written) == episodes and sorted(run.kept_checkpoints()) == list(
+                range(episodes + 1))
+        resumed = OnlineLearner.resume(run)
+        for a, b in zip(resumed.agent.levels, learner.agent.levels, strict=True):
+            np.testing.assert_array_equal(a.weights, b.weights)
+        resumed.close()
