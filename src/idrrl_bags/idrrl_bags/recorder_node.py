@@ -799,6 +799,12 @@ class RecorderNode(Node):
             self._closing_logger().error(
                 f'closing the bag of episode {action.number} failed: {err}')
             return
+        except Exception as err:  # a bug: said, not lost in the thread's future
+            self.errors['close_failed'] += 1
+            self._closing_logger().error(
+                f'closing the bag of episode {action.number} failed: '
+                f'{type(err).__name__}: {err}')
+            raise
         self.closed_episodes.append(record)
         s = action.summary
         self._closing_logger().info(

@@ -223,12 +223,13 @@ NODE_PARAMETERS: dict[str, tuple[type, Any, str]] = {
                               'episode starts at once (the same files and commit protocol; a '
                               'failure is reported at the next checkpoint); false: write it '
                               'before the next state is taken.'),
-    'checkpoint_min_interval_s': (float, 1.0, 'With checkpoint_background: commit at most one '
-                                  'checkpoint per this many seconds, the newest (it holds all '
-                                  'the older ones learned; a crash then loses at most this '
-                                  "much learning, whose episodes run again on resume); 0: as "
-                                  'fast as the disk allows. Kept checkpoints (keep_checkpoints '
-                                  "other than 'last') are each committed."),
+    'checkpoint_min_interval_s': (float, 1.0, "With checkpoint_background: after an episode, "
+                                  'copy the agent for the worker only if it is idle and this '
+                                  'many seconds passed since its last commit; the episodes in '
+                                  'between are saved with the next copy (a crash loses at most '
+                                  'those, which run again on resume; the node commits them at '
+                                  'its end); 0: whenever the worker is idle. Kept checkpoints '
+                                  "(keep_checkpoints other than 'last') are each committed."),
     'checkpoint_every': (int, 1, 'Checkpoint after every N-th episode (and at the end of the '
                          'demonstrations, at each evaluation and at shutdown). With tables of '
                          "10^8 weights (the code task's learner) a checkpoint takes longer than "

@@ -362,15 +362,18 @@ class OnlineLearner:
         # With background_checkpoints (the node's checkpoint_background) each checkpoint is a
         # copy of the agent taken at once and committed by one worker thread (the same files,
         # the same protocol), so that the next episode starts without waiting for the disk
-        # (an fsync-bound commit takes ~40 ms here, longer than a short episode). A copy taken
-        # while the worker still commits the one before waits in one slot, and a newer copy
-        # replaces it (it holds all the older one learned): with kept checkpoints ('all' or
-        # N) every copy is committed instead, one at a time. close() waits for the last one.
+        # (an fsync-bound commit takes ~40 ms here, longer than a short episode). After an
+        # episode the copy is taken only if the worker is ready for it (_episode_checkpoint);
+        # an explicit checkpoint() always hands one over (replacing one still waiting: the
+        # newer holds all the older learned). With kept checkpoints ('all' or N) every
+        # episode's copy is committed, one at a time. close() commits the rest and waits.
         self.background_checkpoints = False
-        # ... and at most one commit per this many seconds (the newest copy; 0: back to back):
-        # a disk that commits as fast as short episodes end keeps a core busy writing.
+        # ... and at most one copy per this many seconds after an episode (the episodes in
+        # between are saved by the next; 0: whenever the worker is idle): a disk that commits
+        # as fast as short episodes end keeps a core busy writing, and each copy costs the
+        # step that takes it ~1-3 ms.
         self.background_min_interval_s = 1.0
-        self._bg_hurry = False  # flush(): commit what is waiting now, do not wait the interval
+        self._bg_ready_at = 0.0  # time.monotonic() from which the worker takes the next copy
         self._bg = threading.Condition()
         self._bg_job: tuple[Any, ...] | None = None  # the newest copy not yet being written
         self._bg_busy = False  # the worker is writing a copy
@@ -644,7 +647,7 @@ class OnlineLearner:
         if self.run_dir is not None and (self.episodes_done % self.checkpoint_every == 0
                                          or self.phase != record.phase):
             try:
-                self.checkpoint()
+                self._episode_checkpoint()
             except (OSError, CheckpointError) as err:
                 io_errors.append(f'checkpoint not written: {err}')
         if io_errors:
@@ -767,18 +770,28 @@ class OnlineLearner:
             finally:
                 with self._bg:
                     self._bg_busy = False
+                    self._bg_ready_at = time.monotonic() + self.background_min_interval_s
                     self._bg.notify_all()
-                    if self.background_min_interval_s > 0:
-                        self._bg.wait_for(lambda: self._bg_stop or self._bg_hurry,
-                                          timeout=self.background_min_interval_s)
 
     def _wait_idle(self) -> None:
         with self._bg:
-            self._bg_hurry = True
-            self._bg.notify_all()
             while self._bg_job is not None or self._bg_busy:
                 self._bg.wait()
-            self._bg_hurry = False
+
+    def _episode_checkpoint(self) -> None:
+        """The checkpoint after an episode. In the background, with no checkpoint kept per
+        episode, a copy is taken only when the worker is ready for one (idle, and
+        :attr:`background_min_interval_s` after its last commit): the episodes in between stay
+        unsaved, and the next copy (or :meth:`close`) holds them."""
+        rd = self.run_dir
+        if self.background_checkpoints and rd is not None and keep_limit(
+                rd.keep_checkpoints) == 0:
+            self._raise_background_error()
+            with self._bg:
+                if (self._bg_job is not None or self._bg_busy
+                        or time.monotonic() < self._bg_ready_at):
+                    return
+        self.checkpoint()
 
     def _write_and_commit(self, rd: RunDirectory, snap: AgentSnapshot, meta: dict[str, Any],
                           keep: int | None) -> None:
@@ -846,12 +859,16 @@ class OnlineLearner:
             raise CheckpointError(msg) from err
 
     def close(self) -> None:
-        """Wait for a background checkpoint in flight, then close the CSV file.
+        """Commit what the background checkpoints have not yet taken, wait for the worker,
+        then close the CSV file.
 
         Raises:
             CheckpointError: that checkpoint failed (the CSV is closed all the same).
         """
         try:
+            if (self.background_checkpoints and self.run_dir is not None
+                    and self._bg_thread is not None and self._unsaved):
+                self.checkpoint()
             self.flush()
         finally:
             with self._bg:

@@ -127,6 +127,9 @@ def test_checkpoint_every_saves_every_nth_episode_and_at_shutdown(
 
 @pytest.mark.parametrize(('extra', 'match'), [
     ({'checkpoint_every': 0}, r'checkpoint_every = 0 is invalid'),
+    ({'checkpoint_min_interval_s': -1.0}, r'checkpoint_min_interval_s = -1.0 is invalid'),
+    ({'checkpoint_min_interval_s': float('nan')}, r'checkpoint_min_interval_s = nan is invalid'),
+    ({'state_source': 'bags'}, r"state_source = 'bags' is invalid: expected one of"),
     ({'eval.every': -1}, r'eval.every = -1 is invalid'),
     ({'eval.every': 2, 'eval.limit_s': 0.0}, r'eval.limit_s = 0.0 is invalid'),
     ({'eval.stop_when_balanced': True}, r'eval.stop_when_balanced needs eval.every'),

@@ -408,6 +408,7 @@ def test_a_failed_background_checkpoint_is_raised_and_nothing_is_lost(
     run = RunDirectory.of(tmp_path, 'bg-fail')
     learner = OnlineLearner(env.spec, make_config('q'), run)
     learner.background_checkpoints = True
+    learner.background_min_interval_s = 0.0  # a copy after every episode the worker is idle
     drive(learner, env, 1, first_seed=ENV_SEED)
     learner.flush()
 
@@ -438,9 +439,9 @@ def test_a_failed_background_checkpoint_is_raised_and_nothing_is_lost(
 
 def test_a_slow_disk_commits_the_newest_copy_and_skips_the_ones_it_covers(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """Episodes shorter than a commit: the copies taken meanwhile are replaced by newer ones
-    (each holds all an older one learned) instead of queuing; kept checkpoints ('all') are
-    each committed instead."""
+    """Episodes shorter than a commit: no copy is taken while the worker writes or within its
+    interval after (the next copy holds those episodes; close() commits the last ones); kept
+    checkpoints ('all') are each committed instead."""
     import time as _time
 
     written: list[int] = []
