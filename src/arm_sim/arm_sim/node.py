@@ -187,7 +187,7 @@ from idrrl_interfaces.arm import (
     qos_profile,
 )
 from idrrl_interfaces.arm_description import JOINT_NAMES, TASKS
-from idrrl_interfaces.cdr import CdrTemplate, default_typestore
+from idrrl_interfaces.cdr import CdrTemplate, default_typestore, float64_multiarray_cdr
 
 NODE_NAME = 'arm_sim'
 REJECT_LOG_INTERVAL_S = 5.0
@@ -332,12 +332,8 @@ class StateEncoder:
         # /arm/step: the data is the message's last field, one run of doubles after a layout
         # that never changes; the stamp travels in it as two doubles (exact: int32 / uint32).
         step_marks = _DOUBLE_MARKS[:len(STEP_FIELDS)]
-        std = 'std_msgs/msg/'
-        step = t[std + 'Float64MultiArray'](
-            t[std + 'MultiArrayLayout']([t[std + 'MultiArrayDimension'](
-                STEP_LABEL, len(STEP_FIELDS), len(STEP_FIELDS))], 0),
-            np.array(step_marks))
-        template = CdrTemplate(cdr(step), '/arm/step message')
+        template = CdrTemplate(float64_multiarray_cdr(step_marks, STEP_LABEL),
+                               '/arm/step message')
         slot = template.slot(f'{len(STEP_FIELDS)}d', step_marks)
         self._step_raw = template.raw
         self._step_at = (slot.packer.pack_into, slot.offsets[0])

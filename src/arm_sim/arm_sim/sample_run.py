@@ -42,7 +42,7 @@ from idrrl_bags.splitter import CloseEpisode, EpisodeSplitter, OpenEpisode, Writ
 from idrrl_bags.writer import EpisodeBagWriter, FlushPolicy, TopicInfo
 from idrrl_interfaces import arm as ifc
 from idrrl_interfaces.arm_description import JOINT_NAMES, code_plate_angles
-from idrrl_interfaces.cdr import default_typestore
+from idrrl_interfaces.cdr import default_typestore, float64_multiarray_cdr
 
 GRAVITY_M_S2 = 9.81
 
@@ -101,13 +101,10 @@ class _Messages:
 
     def command(self, action: int, accel_rad_s2: float,
                 commands: CommandLayout | None = None) -> tuple[str, str, bytes]:
-        t = self.types
-        layout = t['std_msgs/msg/MultiArrayLayout']([], 0)
         values = (action_to_command(action, accel_rad_s2) if commands is None
                   else action_to_command(action, accel_rad_s2, layout=commands))
-        msg = t['std_msgs/msg/Float64MultiArray'](layout, np.array(values))
-        return ifc.COMMANDS, 'std_msgs/msg/Float64MultiArray', self._ser(
-            msg, 'std_msgs/msg/Float64MultiArray')
+        return (ifc.COMMANDS, 'std_msgs/msg/Float64MultiArray',
+                float64_multiarray_cdr(values))
 
 
 def balancing_action(state: np.ndarray, rng: np.random.Generator, noise: float,

@@ -1,7 +1,8 @@
 """CDR: the few fields the tools need, read straight from the bytes (header stamps, /clock,
 a MarkerArray's first stamp, Vector3Stamped, String; malformed bytes raise
 :class:`~idrrl_interfaces.errors.RecordingError`), messages of a fixed layout written by
-packing values into a serialized template (:class:`CdrTemplate`), and the rosbags typestore of
+packing values into a serialized template (:class:`CdrTemplate`), a Float64MultiArray written
+canonically (:func:`float64_multiarray_cdr`), and the rosbags typestore of
 ROS 2 Jazzy for full (de)serialisation (:func:`default_typestore`). Reading the numeric fields
 of many messages at their byte offsets is :mod:`idrrl_interfaces.cdr_layout`.
 """
@@ -187,3 +188,20 @@ def default_typestore() -> Any:
     from rosbags.typesys import Stores, get_typestore
 
     return get_typestore(Stores.ROS2_JAZZY)
+
+
+def float64_multiarray_cdr(data: Sequence[float], label: str | None = None) -> bytes:
+    """A std_msgs/Float64MultiArray as canonical CDR (rosbags: padding zeroed, exact length;
+    rclpy's ``serialize_message`` leaves the padding uninitialised): an empty layout, or with
+    ``label`` one dimension of that label and ``size = stride = len(data)``. The learner's
+    commands, /arm/step and its template are all made here."""
+    import numpy as np
+
+    ts = default_typestore()
+    t = ts.types
+    std = 'std_msgs/msg/'
+    dims = ([] if label is None
+            else [t[std + 'MultiArrayDimension'](label, len(data), len(data))])
+    msg = t[std + 'Float64MultiArray'](t[std + 'MultiArrayLayout'](dims, 0),
+                                       np.asarray(data, dtype=np.float64))
+    return bytes(ts.serialize_cdr(msg, msg.__msgtype__))

@@ -279,17 +279,10 @@ class StepDecoder:
     def __init__(self) -> None:
         import struct
 
-        from idrrl_interfaces.cdr import default_typestore
+        from idrrl_interfaces.cdr import default_typestore, float64_multiarray_cdr
 
-        ts = default_typestore()
-        t = ts.types
-        std = 'std_msgs/msg/'
-        msg = t[std + 'Float64MultiArray'](
-            t[std + 'MultiArrayLayout']([t[std + 'MultiArrayDimension'](
-                interfaces.STEP_LABEL, _STEP_N, _STEP_N)], 0),
-            np.zeros(_STEP_N))
-        raw = bytes(ts.serialize_cdr(msg, msg.__msgtype__))
-        self._typestore = ts
+        raw = float64_multiarray_cdr([0.0] * _STEP_N, interfaces.STEP_LABEL)
+        self._typestore = default_typestore()
         self._prefix = raw[:-8 * _STEP_N]
         self._size = len(raw)
         self._unpack = struct.Struct(f'<{_STEP_N}d').unpack_from

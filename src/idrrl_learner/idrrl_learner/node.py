@@ -123,6 +123,7 @@ from idrrl_common.ros_params import (
 from idrrl_common.runtime import publish_reliably, run_node, spin_node, wait_for_acks
 from idrrl_interfaces import arm as interfaces
 from idrrl_interfaces.annotations import ANNOTATION_TOPIC, annotation_qos_profile
+from idrrl_interfaces.cdr import float64_multiarray_cdr
 from idrrl_interfaces.run_ids import new_run_id
 from idrrl_learner.arm_messages import (
     CODE_JOINT_RAD,
@@ -163,16 +164,6 @@ from idrrl_learner.run_directory import RunDirectory
 
 NODE_NAME = 'learner'
 
-
-def command_cdr(data: Sequence[float]) -> bytes:
-    """A std_msgs/Float64MultiArray command of ``data`` (empty layout) as CDR bytes."""
-    from idrrl_interfaces.cdr import default_typestore
-
-    ts = default_typestore()
-    t = ts.types
-    msg = t['std_msgs/msg/Float64MultiArray'](t['std_msgs/msg/MultiArrayLayout']([], 0),
-                                              np.asarray(data, dtype=np.float64))
-    return bytes(ts.serialize_cdr(msg, msg.__msgtype__))
 
 # The arm's tile coding (thesis Sec 4.2.1.3: 64 tilings, 8 intervals, hashed). 2^18 rows per
 # hashed level: the 9 hashed levels of IDRRL (d = 4..12) then hold 9 * 2^18 * 8 actions
@@ -480,10 +471,9 @@ class LearnerNode(Node):
         self._source_timer = self.create_timer(
             SOURCE_CHECK_S, self._check_source, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._cmd_type = interfaces.message_class(topics[interfaces.COMMANDS].type_name)
-        # The task's commands serialized once (rosbags: canonical CDR, padding zeroed; rclpy's
-        # serialize_message leaves it uninitialised): a publish hands the bytes to the rmw
-        # without converting a message object each step.
-        self._commands = [command_cdr(self.task.command(action))
+        # The task's commands serialized once: a publish hands the bytes to the rmw without
+        # converting a message object each step.
+        self._commands = [float64_multiarray_cdr(self.task.command(action))
                           for action in range(spec.n_actions)]
         self._cmd_pub = self.create_publisher(
             self._cmd_type, interfaces.COMMANDS,
