@@ -715,32 +715,27 @@ class SimCore:
     def _snapshot(self, status: int, reward: float) -> Snapshot:
         s = self._state[0]
         if self._code is not None:
-            positions, velocities = (task_code.full_joint_positions(s),
-                                     task_code.full_joint_velocities(s))
-            ball_p, ball_v = s[task_code.BALL_P], s[task_code.BALL_V]
+            positions = tuple(task_code.full_joint_positions(s).tolist())
+            velocities = tuple(task_code.full_joint_velocities(s).tolist())
+            ball_p, ball_v = s[task_code.BALL_P].tolist(), s[task_code.BALL_V].tolist()
         else:
             # The text task's 12 numbers read once (tolist: Python floats) and placed in the
             # 6-joint order: full_joint_positions / full_joint_velocities build two arrays and
             # two index arrays a state for the same values (tested equal).
             v = s.tolist()
-            snap = Snapshot(
-                stamp_ns=self.sim_time_ns, episode=self.episode, steps=self.steps,
-                status=status, reward=float(reward),
-                joint_positions_rad=(0.0, *v[JOINT_POS], 0.0),
-                joint_velocities_rad_s=(0.0, *v[JOINT_VEL], 0.0),
-                ball_position_m=tuple(v[BALL_POS]), ball_velocity_m_s=tuple(v[BALL_VEL]))
-            self.latest = snap
-            return snap
+            positions = (0.0, *v[JOINT_POS], 0.0)
+            velocities = (0.0, *v[JOINT_VEL], 0.0)
+            ball_p, ball_v = v[BALL_POS], v[BALL_VEL]
         snap = Snapshot(
             stamp_ns=self.sim_time_ns,
             episode=self.episode,
             steps=self.steps,
             status=status,
             reward=float(reward),
-            joint_positions_rad=tuple(positions.tolist()),
-            joint_velocities_rad_s=tuple(velocities.tolist()),
-            ball_position_m=(float(ball_p[0]), float(ball_p[1])),
-            ball_velocity_m_s=(float(ball_v[0]), float(ball_v[1])),
+            joint_positions_rad=positions,
+            joint_velocities_rad_s=velocities,
+            ball_position_m=(ball_p[0], ball_p[1]),
+            ball_velocity_m_s=(ball_v[0], ball_v[1]),
         )
         self.latest = snap
         return snap
