@@ -43,7 +43,8 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Any]]
 @needs_emulator
 def test_every_condition_is_written_and_summarised(run: tuple[Path, dict[str, Any]]) -> None:
     out, summary = run
-    for name in ('summary.json', 'table.md', 'fig4.3.png', 'demonstrations.npz',
+    for name in ('summary.json', 'table.md', 'fig4.3.png',
+                 f"demonstrations-{summary['run_hash']}.npz",
                  *(f'{c}.json' for c in CONDITIONS)):
         assert (out / name).stat().st_size > 0, name
     assert (out / 'fig4.3.png').read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'

@@ -23,7 +23,9 @@ whether a policy plays the level at all.
 
 Resumable: each condition is written to ``<out>/<condition>.json`` (atomically) when it ends,
 with the hash of the settings it ran under; a second run with the same settings skips the
-conditions already there and only makes the summary. The settings, the claims' rules and the
+conditions already there and only makes the summary; the demonstrations are kept as
+``<out>/demonstrations-<hash>.npz`` (:class:`~idrrl_learner.demonstrations.Demonstrations`).
+The settings, the claims' rules and the
 statistics were fixed before the first run (``CLAIMS``).
 
 Run: ``scripts/ws-env.sh python -m idrrl_learner.experiments.mario_drrl [--trials N]
@@ -216,19 +218,20 @@ class EpisodeTracker:
                 'finished': a[..., 2].astype(bool)}
 
 
-def demonstration_states(cfg: Fig43Config) -> tuple[np.ndarray, dict[str, Any]]:
+def demonstration_states(cfg: Fig43Config) -> tuple[Demonstrations, dict[str, Any]]:
+    """The scripted demonstrator's states of ``cfg`` (what every DRRL condition's PCA is fitted
+    on) and what they were."""
     t0 = time.perf_counter()
     with MarioEnv(stages=cfg.stages, modes=cfg.modes, frame_skip=cfg.frame_skip,
                   max_episode_steps=cfg.max_episode_steps) as env:
         demos = mario_learner.demonstrations(env, cfg.demo_states, seed=cfg.seed)
-    lengths = np.asarray(demos.episode_length)
-    info = {'states': len(demos), 'episodes': int(lengths.size),
+    info = {'states': len(demos), 'episodes': int(np.asarray(demos.episode_length).size),
             'episode_return_mean': float(np.mean(demos.episode_return)),
             'seconds': time.perf_counter() - t0}
-    return np.asarray(demos.states, dtype=np.float64), info
+    return demos, info
 
 
-def run_condition(cfg: Fig43Config, name: str, demo_states: np.ndarray | None
+def run_condition(cfg: Fig43Config, name: str, demos: Demonstrations | None
                   ) -> dict[str, Any]:
     """One condition: ``cfg.trials`` learners x ``cfg.episodes`` episodes."""
     from idrrl_learner.runner import train
@@ -246,9 +249,8 @@ def run_condition(cfg: Fig43Config, name: str, demo_states: np.ndarray | None
         if d == 0:
             agent = mario_learner.q_agent(venv.spec, cfg.trials, seed=agent_seed)
         else:
-            if demo_states is None:
+            if demos is None:
                 raise IdrrlError(f'condition {name} needs demonstration states')
-            demos = _as_demos(demo_states)
             agent = mario_learner.drrl_agent(venv.spec, demos, d, cfg.trials,
                                              seed=agent_seed)
         t0 = time.perf_counter()
@@ -266,14 +268,6 @@ def run_condition(cfg: Fig43Config, name: str, demo_states: np.ndarray | None
         'max_x': extra['max_x'].tolist(), 'died': extra['died'].astype(int).tolist(),
         'finished': extra['finished'].astype(int).tolist(),
     }
-
-
-def _as_demos(states: np.ndarray) -> Demonstrations:
-    """The stored states as one pseudo-episode (the PCA fit reads ``states`` only)."""
-    n = states.shape[0]
-    return Demonstrations(states=states, episode_index=np.zeros(n, dtype=np.int64),
-                          episode_return=np.zeros(1), episode_length=np.asarray([n - 1]),
-                          reached_goal=np.zeros(1, dtype=bool), quality='good', domain='mario')
 
 
 def _stats(a: np.ndarray, b: np.ndarray) -> dict[str, float]:
@@ -437,21 +431,21 @@ def run_fig43(cfg: Fig43Config, out: Path, *, log: Any = None) -> dict[str, Any]
         old = _load(out / f'{name}.json', h)
         if old is not None:
             results[name] = old
-    demo_file = out / 'demonstrations.npz'
-    demo_states: np.ndarray | None = None
+    # The settings' own file: a rerun with other settings collects its own.
+    demo_file = out / f'demonstrations-{h}.npz'
+    demos: Demonstrations | None = None
     if any(c != 'q' and c not in results for c in cfg.conditions):
-        demo_states = _load_demos(demo_file, h)
-        if demo_states is None:
-            demo_states, info = demonstration_states(cfg)
-            with atomic_open(demo_file, 'wb', overwrite=True) as fh:
-                np.savez(fh, states=demo_states, run_hash=np.asarray(h),
-                         info=np.asarray(json.dumps(info)))
+        if demo_file.exists():
+            demos = Demonstrations.load(demo_file)
+        else:
+            demos, info = demonstration_states(cfg)
+            demos.save(demo_file)
             _say(log, f'demonstrations: {info}')
     for name in cfg.conditions:
         if name in results:
             _say(log, f'{name}: already run')
             continue
-        res = run_condition(cfg, name, demo_states)
+        res = run_condition(cfg, name, demos)
         with atomic_open(out / f'{name}.json', 'wb', overwrite=True) as fh:
             fh.write(json.dumps(res, allow_nan=False).encode())
         results[name] = res
@@ -467,15 +461,6 @@ def run_fig43(cfg: Fig43Config, out: Path, *, log: Any = None) -> dict[str, Any]
     if results:
         plot_fig43(summary, results, out / 'fig4.3.png')
     return summary
-
-
-def _load_demos(path: Path, run_hash: str) -> np.ndarray | None:
-    if not path.exists():
-        return None
-    with np.load(path) as z:
-        if str(z['run_hash']) != run_hash:
-            return None
-        return np.asarray(z['states'], dtype=np.float64)
 
 
 def _say(log: Any, text: str) -> None:
