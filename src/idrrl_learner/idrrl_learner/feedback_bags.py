@@ -222,6 +222,48 @@ def _serializer(frame_id: str = MAZE_FRAME) -> _Serializer:
     return ser
 
 
+# Bags written whole (not recorded live): no fsync per chunk, one chunk for most episodes.
+WHOLE_BAG_FLUSH = FlushPolicy(fsync=False, max_messages=5000, max_bytes=1 << 20,
+                              max_span_ns=10**12)
+
+
+def step_reward(i: int, k: int, rewards: Sequence[float], final_status: int
+                ) -> tuple[float, int]:
+    """The /reward of state ``i`` of ``k + 1``: START with 0 first, then the step's reward,
+    RUNNING until the last, which gets ``final_status``."""
+    if i == 0:
+        return 0.0, ifc.STATUS_START
+    return rewards[i - 1], final_status if i == k else ifc.STATUS_RUNNING
+
+
+def write_whole_episode(run: RunIndex, number: int, *, topics: Sequence[TopicInfo],
+                        custom: dict[str, str], flush: FlushPolicy | None,
+                        stamps: Sequence[int], sim_episode: int, string: Callable[[str], bytes],
+                        body: Callable[[EpisodeBagWriter], None], event_return: float,
+                        record_return: float | None, reason: str) -> EpisodeRecord:
+    """Episode bag ``<run>/<number:05d>`` from a whole episode: its start event at
+    ``stamps[0]``, what ``body(writer)`` writes, its end event at ``stamps[-1]`` (``steps``
+    ``len(stamps) - 1``, ``event_return``, ``reason``); closed, then indexed with
+    ``record_return``. The maze's, Mario's and the traversals' writers share it."""
+    steps = len(stamps) - 1
+    with EpisodeBagWriter(run.episode_path(number), topics,
+                          flush=flush if flush is not None else WHOLE_BAG_FLUSH,
+                          custom_data=custom) as writer:
+        writer.write(ifc.EPISODE_EVENTS, STRING_TYPE, stamps[0], string(json.dumps(
+            {'event': 'start', 'episode': sim_episode, 'stamp_ns': stamps[0], 'steps': 0,
+             'return': 0.0, 'reason': 'running'})))
+        body(writer)
+        writer.write(ifc.EPISODE_EVENTS, STRING_TYPE, stamps[-1], string(json.dumps(
+            {'event': 'end', 'episode': sim_episode, 'stamp_ns': stamps[-1], 'steps': steps,
+             'return': event_return, 'reason': reason}, allow_nan=False)))
+        info = writer.close()
+    record = EpisodeRecord(number, episode_dir_name(number), sim_episode, False, stamps[0],
+                           stamps[-1], steps, record_return, reason, 0,
+                           dict(info.message_counts), info.start_ns, info.end_ns)
+    run.add(record)
+    return record
+
+
 def write_maze_episode(run: RunIndex, number: int, *, stamps_ns: Sequence[int] | np.ndarray,
                        states: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
                        terminated: bool, sim_episode: int, speed_m_s: float | None = None,
@@ -263,36 +305,21 @@ def write_maze_episode(run: RunIndex, number: int, *, stamps_ns: Sequence[int] |
     v_l, w_l = v.tolist(), omega.tolist()
     reason = END_REASON_GOAL if terminated else END_REASON_TIME_LIMIT
     final_status = ifc.STATUS_TERMINATED if terminated else ifc.STATUS_TRUNCATED
-    path = run.episode_path(number)
     custom = {'run_id': run.run_id, 'episode': str(number), 'sim_episode': str(sim_episode),
               'partial': 'false', 'domain': domain}
-    policy = flush if flush is not None else FlushPolicy(fsync=False, max_messages=5000,
-                                                         max_bytes=1 << 20,
-                                                         max_span_ns=10**12)
-    with EpisodeBagWriter(path, MAZE_TOPICS, flush=policy, custom_data=custom) as writer:
-        start = json.dumps({'event': 'start', 'episode': sim_episode, 'stamp_ns': stamps[0],
-                            'steps': 0, 'return': 0.0, 'reason': 'running'})
-        writer.write(ifc.EPISODE_EVENTS, STRING_TYPE, stamps[0], ser.string(start))
+
+    def body(writer: EpisodeBagWriter) -> None:
         for i in range(k + 1):
             t = stamps[i]
-            if i == 0:
-                rew = ser.reward(t, 0.0, ifc.STATUS_START, sim_episode)
-            else:
-                status = final_status if i == k else ifc.STATUS_RUNNING
-                rew = ser.reward(t, rewards_l[i - 1], status, sim_episode)
-            writer.write(ifc.REWARD, REWARD_TYPE, t, rew)
+            r, status = step_reward(i, k, rewards_l, final_status)
+            writer.write(ifc.REWARD, REWARD_TYPE, t, ser.reward(t, r, status, sim_episode))
             writer.write(MAZE_POSE, POSE_TYPE, t, ser.pose(t, *states_l[i]))
             if i < k:
                 writer.write(MAZE_CMD, TWIST_TYPE, t, ser.twist(t, v_l[i], w_l[i]))
-        end = json.dumps({'event': 'end', 'episode': sim_episode, 'stamp_ns': stamps[-1],
-                          'steps': k, 'return': ret, 'reason': reason}, allow_nan=False)
-        writer.write(ifc.EPISODE_EVENTS, STRING_TYPE, stamps[-1], ser.string(end))
-        info = writer.close()
-    record = EpisodeRecord(number, episode_dir_name(number), sim_episode, False, stamps[0],
-                           stamps[-1], k, ret, reason, 0, dict(info.message_counts),
-                           info.start_ns, info.end_ns)
-    run.add(record)
-    return record
+
+    return write_whole_episode(run, number, topics=MAZE_TOPICS, custom=custom, flush=flush,
+                               stamps=stamps, sim_episode=sim_episode, string=ser.string,
+                               body=body, event_return=ret, record_return=ret, reason=reason)
 
 
 def write_pose_episode(run: RunIndex, number: int, *, stamps_ns: Sequence[int] | np.ndarray,
@@ -313,26 +340,16 @@ def write_pose_episode(run: RunIndex, number: int, *, stamps_ns: Sequence[int] |
     ser = _serializer(frame_id)
     topics = (_state_topic(pose_topic, POSE_TYPE),
               TopicInfo(ifc.EPISODE_EVENTS, STRING_TYPE, (qos_profile_dict(ifc.EVENTS_QOS),)))
-    policy = flush if flush is not None else FlushPolicy(fsync=False, max_messages=5000,
-                                                         max_bytes=1 << 20,
-                                                         max_span_ns=10**12)
     custom = {'run_id': run.run_id, 'episode': str(number), 'partial': 'false'}
-    with EpisodeBagWriter(run.episode_path(number), topics, flush=policy,
-                          custom_data=custom) as writer:
-        writer.write(ifc.EPISODE_EVENTS, STRING_TYPE, stamps[0], ser.string(json.dumps(
-            {'event': 'start', 'episode': number + 1, 'stamp_ns': stamps[0], 'steps': 0,
-             'return': 0.0, 'reason': 'running'})))
+
+    def body(writer: EpisodeBagWriter) -> None:
         for t, (x, y, th) in zip(stamps, poses.tolist(), strict=True):
             writer.write(pose_topic, POSE_TYPE, t, ser.pose(t, x, y, th))
-        writer.write(ifc.EPISODE_EVENTS, STRING_TYPE, stamps[-1], ser.string(json.dumps(
-            {'event': 'end', 'episode': number + 1, 'stamp_ns': stamps[-1],
-             'steps': len(stamps) - 1, 'return': 0.0, 'reason': 'arrived'})))
-        info = writer.close()
-    record = EpisodeRecord(number, episode_dir_name(number), number + 1, False, stamps[0],
-                           stamps[-1], len(stamps) - 1, None, 'arrived', 0,
-                           dict(info.message_counts), info.start_ns, info.end_ns)
-    run.add(record)
-    return record
+
+    return write_whole_episode(run, number, topics=topics, custom=custom, flush=flush,
+                               stamps=stamps, sim_episode=number + 1, string=ser.string,
+                               body=body, event_return=0.0, record_return=None,
+                               reason='arrived')
 
 
 # --------------------------------------------------------------------------------------------

@@ -26,7 +26,6 @@ is the screen the state was read from.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import struct
 import sys
@@ -38,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from idrrl_bags.errors import RecordingError
-from idrrl_bags.run_index import EpisodeRecord, RunIndex, episode_dir_name, open_run
+from idrrl_bags.run_index import EpisodeRecord, RunIndex, open_run
 from idrrl_bags.writer import EpisodeBagWriter, FlushPolicy, TopicInfo
 from idrrl_interfaces import arm as ifc
 from idrrl_interfaces import mario as mi
@@ -46,6 +45,7 @@ from idrrl_interfaces.cdr import default_typestore
 from idrrl_interfaces.qos import qos_profile_dict
 from idrrl_learner.domains.mario import ram as mario_ram
 from idrrl_learner.feedback import EpisodeStates
+from idrrl_learner.feedback_bags import step_reward, write_whole_episode
 
 REWARD_TYPE = 'geometry_msgs/msg/Vector3Stamped'
 STRING_TYPE = 'std_msgs/msg/String'
@@ -273,22 +273,14 @@ def write_mario_episode(run: RunIndex, number: int, *, states: np.ndarray,
         custom['start_mode'] = mi.MODE_NAMES[int(start_mode)]
     if frame_every is not None:
         custom['frame_every'] = str(int(frame_every))
-    policy = flush if flush is not None else FlushPolicy(fsync=False, max_messages=5000,
-                                                         max_bytes=1 << 20, max_span_ns=10**12)
     acts = [int(a) for a in actions.tolist()]
-    with EpisodeBagWriter(run.episode_path(number), mario_topics(image), flush=policy,
-                          custom_data=custom) as writer:
-        writer.write(ifc.EPISODE_EVENTS, STRING_TYPE, stamps[0], ser.string(json.dumps(
-            {'event': 'start', 'episode': sim_episode, 'stamp_ns': stamps[0], 'steps': 0,
-             'return': 0.0, 'reason': 'running'})))
+    rewards_l = rewards.tolist()
+
+    def body(writer: EpisodeBagWriter) -> None:
         for i in range(k + 1):
             t = stamps[i]
-            if i == 0:
-                rew = ser.reward(t, 0.0, ifc.STATUS_START, sim_episode)
-            else:
-                status = final_status if i == k else ifc.STATUS_RUNNING
-                rew = ser.reward(t, float(rewards[i - 1]), status, sim_episode)
-            writer.write(ifc.REWARD, REWARD_TYPE, t, rew)
+            r, status = step_reward(i, k, rewards_l, final_status)
+            writer.write(ifc.REWARD, REWARD_TYPE, t, ser.reward(t, r, status, sim_episode))
             writer.write(mi.STATE_TOPIC, mi.STATE_TYPE, t, ser.state(states[i]))
             if xs is not None:
                 writer.write(mi.POSITION_TOPIC, mi.POSITION_TYPE, t, ser.position(t, xs[i]))
@@ -298,15 +290,11 @@ def write_mario_episode(run: RunIndex, number: int, *, states: np.ndarray,
             if rgb is not None:
                 type_name, data = ser.frame(t, rgb, image)
                 writer.write(mi.FRAME_TOPIC, type_name, t, data)
-        writer.write(ifc.EPISODE_EVENTS, STRING_TYPE, stamps[-1], ser.string(json.dumps(
-            {'event': 'end', 'episode': sim_episode, 'stamp_ns': stamps[-1], 'steps': k,
-             'return': ret, 'reason': reason}, allow_nan=False)))
-        info = writer.close()
-    record = EpisodeRecord(number, episode_dir_name(number), sim_episode, False, stamps[0],
-                           stamps[-1], k, ret, reason, 0, dict(info.message_counts),
-                           info.start_ns, info.end_ns)
-    run.add(record)
-    return record
+
+    return write_whole_episode(run, number, topics=mario_topics(image), custom=custom,
+                               flush=flush, stamps=stamps, sim_episode=sim_episode,
+                               string=ser.string, body=body, event_return=ret,
+                               record_return=ret, reason=reason)
 
 
 def record_mario_episode(env: Any, run: RunIndex, number: int, *, policy: Policy,
